@@ -1,0 +1,94 @@
+"""The G-buffer: what the camera sees, computed once per geometry and camera.
+
+Shading never changes geometry, so visibility is resolved once (NumPy, float64)
+and stored compactly: only the ray samples that hit the surface are kept, with
+the flat index of the pixel each belongs to.  Shading then runs on ``(n, 3)``
+arrays, and :meth:`GBuffer.composite` scatters the shaded samples into an image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class GBuffer:
+    """Visible surface samples of one view.
+
+    Attributes:
+        width, height: image size in pixels.
+        pixel_index: ``(n,)`` flat pixel index ``row * width + col`` of each sample.
+        position: ``(n, 3)`` world-space surface points P.
+        normal: ``(n, 3)`` unit outward normals N.
+        view: ``(n, 3)`` unit vectors V towards the viewer (``normalize(eye - P)``
+            for a local viewer, the camera's constant backward axis otherwise).
+        samples_per_pixel: ray samples per pixel; each sample weighs ``1 / spp``.
+    """
+
+    width: int
+    height: int
+    pixel_index: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+    view: np.ndarray
+    samples_per_pixel: int = 1
+
+    def __post_init__(self) -> None:
+        n = self.pixel_index.shape[0]
+        for name in ("position", "normal", "view"):
+            arr = getattr(self, name)
+            if arr.shape != (n, 3):
+                raise ValueError(f"GBuffer.{name}: expected shape ({n}, 3), got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"GBuffer.{name}: contains non-finite values")
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.pixel_index.shape[0])
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """``(height, width)`` fraction of each pixel's samples that hit the surface."""
+        counts = np.bincount(self.pixel_index, minlength=self.width * self.height)
+        return (counts / self.samples_per_pixel).reshape(self.height, self.width)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """``(height, width)`` bool: pixels entirely covered by the surface (fit mask)."""
+        return self.coverage >= 1.0 - 1e-9
+
+    def composite(self, values, background=(0.0, 0.0, 0.0, 0.0)):
+        """Scatter per-sample RGBA ``values`` ``(n, 4)`` into a ``(height, width, 4)`` image.
+
+        Each pixel is the mean of its samples, uncovered samples taking
+        ``background``.  Works on NumPy and JAX arrays (differentiable in ``values``).
+        """
+        import jax.numpy as jnp
+
+        values = jnp.asarray(values)
+        bg = jnp.asarray(background, dtype=values.dtype)
+        npix = self.width * self.height
+        if self.samples_per_pixel == 1:
+            image = jnp.broadcast_to(bg, (npix, 4)).at[self.pixel_index].set(values)
+        else:
+            w = 1.0 / self.samples_per_pixel
+            summed = jnp.zeros((npix, 4), values.dtype).at[self.pixel_index].add(values * w)
+            uncovered = jnp.asarray(1.0 - self.coverage.reshape(-1), values.dtype)
+            image = summed + uncovered[:, None] * bg
+        return image.reshape(self.height, self.width, 4)
+
+    def select(self, image: np.ndarray) -> np.ndarray:
+        """Pixels of ``image`` ``(height, width, c)`` in sample order (spp = 1 only)."""
+        flat = np.asarray(image).reshape(self.width * self.height, -1)
+        return flat[self.pixel_index]
+
+
+def view_vectors(position: np.ndarray, camera, local_viewer: bool) -> np.ndarray:
+    """V for every surface point: towards the eye, or the constant backward axis."""
+    if local_viewer:
+        v = np.asarray(camera.eye, float) - position
+        norm = np.linalg.norm(v, axis=1, keepdims=True)
+        return v / np.maximum(norm, 1e-12)
+    return np.broadcast_to(camera.backward, position.shape).copy()

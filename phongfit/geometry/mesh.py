@@ -1,0 +1,481 @@
+"""Triangle meshes: loading through trimesh and a fast NumPy z-buffer rasterizer.
+
+The rasterizer resolves visibility once per mesh and camera (it is not part of the
+differentiable path).  It works in two stages:
+
+1. **Coverage** (screen space).  Vertices are projected with :meth:`Camera.project`
+   to continuous pixel coordinates ``(x, y)`` and view depth ``z``.  For every
+   triangle the sample centres inside its screen bounding box are enumerated
+   (vectorised over all triangles at once, in chunks), and a sample ``p`` is covered
+   when its barycentrics, the normalised edge functions
+
+   ``b_i(p) = E_i(p) / E(v0, v1, v2)``,  ``E_0(p) = (v1 - p) x (v2 - p)`` (2-D cross)
+
+   (and cyclically), are all ``>= -1e-9``; the test is inclusive and
+   winding-independent, so there is no back-face culling and shared edges leave no
+   cracks.  Depth is interpolated exactly: ``1/z`` is affine in screen space for a
+   perspective camera, ``z`` for an orthographic one.  A z-buffer keeps the nearest
+   triangle per sample.  Triangles that cross the near plane are clipped there (a
+   perspective camera sees nothing behind it; an orthographic camera's rays start on
+   its eye plane), triangles wholly behind it are dropped.
+
+2. **Exact hit** (world space).  For each sample's winning triangle the sample's own
+   ray (:meth:`Camera.rays`) is intersected with it (Möller–Trumbore):
+   ``o + t d = (1 - b1 - b2) v0 + b1 v1 + b2 v2``, giving the point ``o + t d`` and the
+   barycentrics ``(b0, b1, b2)``; the normal is the barycentric blend of the vertex
+   normals, renormalised, or ``normal_fn(face_ids, bary)`` (e.g. the teapot's exact
+   Bézier normals).  Normals keep the mesh's outward orientation; they are never
+   flipped towards the viewer.
+
+Supersampling with ``k x k`` samples per pixel rasterizes a ``k``-times larger grid:
+sample ``(a, b)`` of pixel ``(row, col)`` sits at ``(col + (a + .5)/k, row + (b + .5)/k)``,
+which is the centre of super-pixel ``(row k + b, col k + a)``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+NormalFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+_COVER_TOL = 1e-9  # inclusive barycentric tolerance of the coverage test
+_CHUNK = 1 << 21  # candidate (sample, triangle) pairs processed at once
+
+
+@dataclass(frozen=True, eq=False)
+class TriangleMesh:
+    """An indexed triangle mesh with unit vertex normals.
+
+    Attributes:
+        vertices: ``(V, 3)`` float64 positions.
+        faces: ``(F, 3)`` int64 vertex indices, counter-clockwise seen from outside
+            where the mesh has an outside.
+        normals: ``(V, 3)`` unit outward vertex normals.
+        patch_id: optional ``(V,)`` int: the parametric patch each vertex was sampled
+            from (all three vertices of a face share it).
+        uv: optional ``(V, 2)`` parameters of each vertex on its patch.
+        normal_matrix: optional ``(3, 3)``: maps a normal of the parametric source
+            surface (patch space) to this mesh's space (the inverse transpose of the
+            accumulated linear placement); identity when omitted.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    patch_id: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    normal_matrix: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        v = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(self.faces, dtype=np.int64)
+        n = np.ascontiguousarray(self.normals, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError(f"TriangleMesh.vertices: expected shape (V, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"TriangleMesh.faces: expected shape (F, 3), got {f.shape}")
+        if n.shape != v.shape:
+            raise ValueError(f"TriangleMesh.normals: expected shape {v.shape}, got {n.shape}")
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError("TriangleMesh.faces: vertex index out of range")
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        object.__setattr__(self, "normals", n)
+        if self.patch_id is not None:
+            object.__setattr__(self, "patch_id", np.asarray(self.patch_id, dtype=np.int64))
+        if self.uv is not None:
+            object.__setattr__(self, "uv", np.asarray(self.uv, dtype=np.float64))
+        if self.normal_matrix is not None:
+            object.__setattr__(self, "normal_matrix", np.asarray(self.normal_matrix, float))
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def num_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def face_normals(self) -> np.ndarray:
+        """``(F, 3)`` unit geometric normals ``(v1 - v0) x (v2 - v0)`` (zero if degenerate)."""
+        tri = self.vertices[self.faces]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+    def transformed(self, transform: np.ndarray) -> TriangleMesh:
+        """The mesh under the affine 4x4 ``transform`` (row-major, column vectors).
+
+        Points map as ``p' = M p + t``, normals by the inverse transpose
+        ``n' ∝ M^-T n`` (which keeps them outward); a mirroring ``M`` (``det < 0``)
+        also reverses the face winding so that it stays counter-clockwise outside.
+        """
+        m = _check_transform(transform)
+        lin, shift = m[:3, :3], m[:3, 3]
+        inv_t = np.linalg.inv(lin).T
+        normals = _normalize(self.normals @ inv_t.T)
+        faces = self.faces[:, ::-1] if np.linalg.det(lin) < 0 else self.faces
+        nm = inv_t if self.normal_matrix is None else inv_t @ self.normal_matrix
+        return TriangleMesh(
+            vertices=self.vertices @ lin.T + shift,
+            faces=faces,
+            normals=normals,
+            patch_id=self.patch_id,
+            uv=self.uv,
+            normal_matrix=nm,
+        )
+
+
+def _check_transform(transform) -> np.ndarray:
+    m = np.asarray(transform, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise InputError("geometry.transform: expected a finite 4x4 matrix")
+    if abs(np.linalg.det(m[:3, :3])) < 1e-300:
+        raise InputError("geometry.transform: the 3x3 part is singular")
+    return m
+
+
+def _normalize(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """Rows of ``v`` scaled to unit length; zero rows take ``fallback`` (or +z)."""
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    ok = norm > 1e-300
+    out = np.divide(v, norm, out=np.zeros_like(v), where=ok)
+    if not np.all(ok):
+        fb = np.array([0.0, 0.0, 1.0]) if fallback is None else fallback
+        out = np.where(ok, out, fb)
+    return out
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> TriangleMesh:
+    """Load a triangle mesh with trimesh (OBJ, PLY, GLB/GLTF, STL, ...).
+
+    Scenes are flattened with their node transforms and concatenated.  Vertices
+    that coincide are merged (trimesh's processing), so vertex normals are smooth:
+    the file's own vertex normals where it has them, otherwise trimesh's
+    area-weighted average of the face normals.  A closed mesh wound inside-out
+    (negative signed volume) is inverted so that its normals point outward.
+    ``transform`` (4x4) is then applied (:meth:`TriangleMesh.transformed`).
+
+    Raises:
+        InputError: ``geometry.path: cannot read mesh '<path>': <reason>``.
+    """
+    import trimesh
+
+    name = os.fspath(path)
+
+    def fail(reason: str) -> InputError:
+        return InputError(f"geometry.path: cannot read mesh '{name}': {reason}")
+
+    if not os.path.isfile(name):
+        raise fail("no such file" if not os.path.exists(name) else "not a regular file")
+    try:
+        loaded = trimesh.load(name, force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many kinds of errors
+        raise fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
+    if isinstance(loaded, list | tuple):
+        loaded = trimesh.util.concatenate(list(loaded)) if loaded else None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise fail("the file holds no triangles")
+    if not np.all(np.isfinite(loaded.vertices)):
+        raise fail("non-finite vertex coordinates")
+
+    cache = getattr(getattr(loaded, "_cache", None), "cache", {})
+    file_normals = cache.get("vertex_normals") if isinstance(cache, dict) else None
+    if file_normals is not None and np.shape(file_normals) == loaded.vertices.shape:
+        normals = np.asarray(file_normals, float)
+        # zero or non-finite file normals fall back to the computed ones
+        computed = np.asarray(
+            trimesh.Trimesh(loaded.vertices, loaded.faces, process=False).vertex_normals
+        )
+        bad = ~np.all(np.isfinite(normals), axis=1) | (np.linalg.norm(normals, axis=1) < 1e-12)
+        normals = np.where(bad[:, None], computed, normals)
+    else:
+        if loaded.is_watertight and loaded.is_winding_consistent and loaded.volume < 0:
+            loaded.invert()
+        normals = np.asarray(loaded.vertex_normals, float)
+    mesh = TriangleMesh(
+        vertices=np.asarray(loaded.vertices, float),
+        faces=np.asarray(loaded.faces, np.int64),
+        normals=_normalize(np.nan_to_num(normals)),
+    )
+    return mesh if transform is None else mesh.transformed(transform)
+
+
+# ----------------------------------------------------------------------- rasterizing
+
+
+def _clip_near(
+    tri: np.ndarray, depth: np.ndarray, near: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Clip triangles ``(T, 3, 3)`` with vertex depths ``(T, 3)`` to ``depth >= near``.
+
+    Returns the clipped triangles and, for each, the index of its source triangle.
+    A triangle with one vertex in front becomes one triangle, with two a quad split
+    in two; the cut points are ``a + (near - z_a) / (z_b - z_a) (b - a)``.
+    """
+    front = depth >= near
+    nfront = front.sum(axis=1)
+    keep = np.flatnonzero(nfront == 3)
+    out_tri = [tri[keep]]
+    out_src = [keep]
+    for count in (1, 2):
+        idx = np.flatnonzero(nfront == count)
+        if idx.size == 0:
+            continue
+        # Rotate vertex order so that the odd one out (front if count == 1, behind if
+        # count == 2) comes first; rotation keeps the winding.
+        odd = front[idx] if count == 1 else ~front[idx]
+        first = np.argmax(odd, axis=1)
+        order = (first[:, None] + np.arange(3)) % 3
+        t = np.take_along_axis(tri[idx], order[:, :, None], axis=1)
+        z = np.take_along_axis(depth[idx], order, axis=1)
+        a, b, c = t[:, 0], t[:, 1], t[:, 2]
+        sab = ((near - z[:, 0]) / (z[:, 1] - z[:, 0]))[:, None]
+        sac = ((near - z[:, 0]) / (z[:, 2] - z[:, 0]))[:, None]
+        pab = a + sab * (b - a)
+        pac = a + sac * (c - a)
+        if count == 1:
+            out_tri.append(np.stack([a, pab, pac], axis=1))
+            out_src.append(idx)
+        else:
+            out_tri.append(np.stack([pab, b, c], axis=1))
+            out_tri.append(np.stack([pab, c, pac], axis=1))
+            out_src.extend([idx, idx])
+    return np.concatenate(out_tri), np.concatenate(out_src)
+
+
+def _raster_coefficients(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, perspective: bool, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-triangle screen bounding boxes and affine coverage/depth coefficients.
+
+    With local coordinates ``(s, t) = (px - x0, py - y0)`` the barycentrics of
+    vertices 1 and 2 are ``b1 = (s (y2 - y0) - t (x2 - x0)) / A`` and
+    ``b2 = (t (x1 - x0) - s (y1 - y0)) / A`` (``A`` the doubled signed area) and the
+    depth key is ``k = k0 + b1 (k1 - k0) + b2 (k2 - k0)`` with ``k_i = -1/z_i``
+    (perspective: ``1/z`` is affine in screen space) or ``k_i = z_i`` (orthographic);
+    smaller keys are nearer.  Returns ``(keep, c0, r0, ncol, nrow, coef)`` with
+    ``coef`` rows ``(ox, oy, b1_s, b1_t, b2_s, b2_t, k0, k_s, k_t)`` where
+    ``ox = c0 + 0.5 - x0`` turns a column offset in the box into ``s``.
+    """
+    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
+    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
+    ex1, ey1, ex2, ey2 = x1 - x0, y1 - y0, x2 - x0, y2 - y0
+    area = ex1 * ey2 - ex2 * ey1
+    finite = np.isfinite(area) & np.all(np.isfinite(z), axis=1)
+    keep = np.flatnonzero(finite & (np.abs(area) > 1e-12))
+    x, y, z = x[keep], y[keep], z[keep]
+    x0, y0 = x0[keep], y0[keep]
+    ex1, ey1, ex2, ey2, area = ex1[keep], ey1[keep], ex2[keep], ey2[keep], area[keep]
+
+    def box(lo: np.ndarray, hi: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+        first = np.ceil(np.clip(lo, -1.0, size + 1.0) - 0.5)
+        last = np.floor(np.clip(hi, -1.0, size + 1.0) - 0.5)
+        first = np.maximum(first, 0).astype(np.int64)
+        last = np.minimum(last, size - 1).astype(np.int64)
+        return first, np.maximum(last - first + 1, 0)
+
+    c0, ncol = box(x.min(axis=1), x.max(axis=1), width)
+    r0, nrow = box(y.min(axis=1), y.max(axis=1), height)
+    inv = 1.0 / area
+    k = -1.0 / z if perspective else z
+    dk1, dk2 = k[:, 1] - k[:, 0], k[:, 2] - k[:, 0]
+    b1s, b1t = ey2 * inv, -ex2 * inv
+    b2s, b2t = -ey1 * inv, ex1 * inv
+    coef = np.stack(
+        [
+            c0 + 0.5 - x0,
+            r0 + 0.5 - y0,
+            b1s,
+            b1t,
+            b2s,
+            b2t,
+            k[:, 0],
+            b1s * dk1 + b2s * dk2,
+            b1t * dk1 + b2t * dk2,
+        ],
+        axis=1,
+    )
+    return keep, c0, r0, ncol, nrow, coef
+
+
+def _zbuffer(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, perspective: bool, width: int, height: int
+) -> np.ndarray:
+    """Index of the nearest covering triangle for every pixel centre (-1: none).
+
+    ``x, y, z`` are ``(T, 3)`` screen coordinates and depths of the triangles.
+    Returns ``(height * width,)`` int64 in row-major pixel order.
+    """
+    keep, c0, r0, ncol, nrow, coef = _raster_coefficients(x, y, z, perspective, width, height)
+    npix = width * height
+    zbuf = np.full(npix, np.inf)
+    winner = np.full(npix, -1, dtype=np.int64)
+    counts = ncol * nrow
+    nz = np.flatnonzero(counts)
+    if nz.size == 0:
+        return winner
+    keep, c0, r0, ncol, counts, coef = keep[nz], c0[nz], r0[nz], ncol[nz], counts[nz], coef[nz]
+    ends = np.cumsum(counts)
+    # chunk boundaries: consecutive triangles with about _CHUNK candidates in all
+    cuts = np.searchsorted(ends, np.arange(_CHUNK, ends[-1], _CHUNK), side="left") + 1
+    bounds = np.unique(np.concatenate([[0], cuts, [len(counts)]]))
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        cnt = counts[lo:hi]
+        total = int(cnt.sum())
+        local_tri = np.repeat(np.arange(hi - lo), cnt)
+        start = np.cumsum(cnt) - cnt
+        offset = np.arange(total) - np.repeat(start, cnt)
+        nc = ncol[lo:hi][local_tri]
+        dr, dc = np.divmod(offset, nc)
+        cf = coef[lo:hi][local_tri]
+        s = dc + cf[:, 0]
+        t = dr + cf[:, 1]
+        b1 = s * cf[:, 2] + t * cf[:, 3]
+        b2 = s * cf[:, 4] + t * cf[:, 5]
+        inside = (b1 >= -_COVER_TOL) & (b2 >= -_COVER_TOL) & (b1 + b2 <= 1.0 + _COVER_TOL)
+        sel = np.flatnonzero(inside)
+        if sel.size == 0:
+            continue
+        key = cf[sel, 6] + s[sel] * cf[sel, 7] + t[sel] * cf[sel, 8]
+        tri = local_tri[sel] + lo
+        pix = (r0[tri] + dr[sel]) * width + (c0[tri] + dc[sel])
+        np.minimum.at(zbuf, pix, key)
+        best = key <= zbuf[pix]
+        winner[pix[best]] = keep[tri[best]]
+    return winner
+
+
+def _ray_triangle(
+    origins: np.ndarray, directions: np.ndarray, tri: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Möller–Trumbore: ray ``o + t d`` against triangle ``(v0, v1, v2)`` row by row.
+
+    Solves ``o + t d = v0 + b1 (v1 - v0) + b2 (v2 - v0)`` by Cramer's rule with
+    ``p = d x e2``, ``det = e1 . p``, ``q = (o - v0) x e1``:
+    ``b1 = (o - v0) . p / det``, ``b2 = d . q / det``, ``t = e2 . q / det``.
+    Returns ``(t, bary (n, 3), ok)``; ``ok`` is false where the ray is parallel to
+    the plane (``det`` ~ 0).
+    """
+    v0 = tri[:, 0]
+    e1 = tri[:, 1] - v0
+    e2 = tri[:, 2] - v0
+    p = np.cross(directions, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+    ok = np.abs(det) > 1e-14 * scale
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tv = origins - v0
+    q = np.cross(tv, e1)
+    b1 = np.einsum("ij,ij->i", tv, p) * inv
+    b2 = np.einsum("ij,ij->i", directions, q) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+    return t, bary, ok
+
+
+def interpolate_normals(mesh: TriangleMesh, face_ids: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Smooth shading normals ``normalize(sum_i b_i n_i)`` at barycentrics ``bary``.
+
+    Where the blend vanishes (opposing vertex normals) the geometric face normal,
+    turned to agree with the vertex normals, is used; the result is always unit.
+    """
+    corner = mesh.normals[mesh.faces[face_ids]]  # (n, 3, 3)
+    blend = np.einsum("ij,ijk->ik", bary, corner)
+    norm = np.linalg.norm(blend, axis=1)
+    bad = norm < 1e-8
+    if np.any(bad):
+        fn = mesh.face_normals[face_ids[bad]]
+        sign = np.sign(np.einsum("ij,ij->i", fn, corner[bad].sum(axis=1)))
+        fn = fn * np.where(sign == 0, 1.0, sign)[:, None]
+        blend[bad] = np.where(np.linalg.norm(fn, axis=1, keepdims=True) > 0, fn, corner[bad, 0])
+    return _normalize(blend)
+
+
+def rasterize_mesh(
+    mesh: TriangleMesh,
+    camera,
+    width: int,
+    height: int,
+    samples_per_pixel: int = 1,
+    normal_fn: NormalFn | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The G-buffer samples of a triangle mesh seen by ``camera``.
+
+    For every ray of ``camera.rays(width, height, samples_per_pixel)`` the nearest
+    triangle hit (any winding) is found by z-buffer rasterization at the sample
+    positions and then intersected exactly with that ray.
+
+    Args:
+        mesh: the triangles, in world space.
+        camera: a :class:`phongfit.camera.Camera` (perspective or orthographic).
+        width, height: image size in pixels.
+        samples_per_pixel: ``k**2`` samples on a regular ``k x k`` grid per pixel.
+        normal_fn: optional ``normal_fn(face_ids (n,), bary (n, 3)) -> (n, 3)`` unit
+            normals at the hits; default :func:`interpolate_normals`.
+
+    Returns:
+        ``(pixel_index, points, normals)`` for the samples that hit, in ray order:
+        ``(n,)`` flat pixel index ``row * width + col``, ``(n, 3)`` world points on
+        the rays and ``(n, 3)`` unit outward normals.
+    """
+    k = int(round(np.sqrt(samples_per_pixel)))
+    if k < 1 or k * k != samples_per_pixel:
+        raise ValueError("image.samples_per_pixel: must be a perfect square (1, 4, 9, ...)")
+    origins, directions, pixel_index = camera.rays(width, height, samples_per_pixel)
+    empty = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    if mesh.num_faces == 0:
+        return empty
+
+    perspective = camera.projection != "orthographic"
+    eye, forward = camera.basis[0], camera.basis[1]
+    tri = mesh.vertices[mesh.faces]  # (F, 3, 3)
+    depth = (tri - eye) @ forward
+    if perspective:
+        near = max(1e-6 * float(np.abs(depth).max()), 1e-12)
+    else:
+        near = 1e-9 * max(float(np.abs(depth).max()), 1.0)
+    if np.all(depth >= near):
+        src = np.arange(len(tri))
+    else:
+        tri, src = _clip_near(tri, depth, near)
+        if len(tri) == 0:
+            return empty
+    x, y, z = camera.project(tri.reshape(-1, 3), width, height)
+    x, y, z = (a.reshape(-1, 3) for a in (x, y, z))
+    winner = _zbuffer(x * k, y * k, z, perspective, width * k, height * k)
+
+    # super-pixel (R, C) = (row k + b, col k + a)  ->  ray (row W + col) k^2 + b k + a
+    hit_sp = np.flatnonzero(winner >= 0)
+    R, C = np.divmod(hit_sp, width * k)
+    row, b = np.divmod(R, k)
+    col, a = np.divmod(C, k)
+    ray = (row * width + col) * (k * k) + b * k + a
+    order = np.argsort(ray, kind="stable")
+    ray = ray[order]
+    face = src[winner[hit_sp[order]]]
+
+    o, d = origins[ray], directions[ray]
+    t, bary, ok = _ray_triangle(o, d, mesh.vertices[mesh.faces[face]])
+    ok &= np.isfinite(t) & (t > 0)
+    if not np.all(ok):
+        ray, face, o, d, t, bary = (arr[ok] for arr in (ray, face, o, d, t, bary))
+    points = o + t[:, None] * d
+    # the coverage test is inclusive by 1e-9: project barycentrics onto the triangle
+    bary = np.clip(bary, 0.0, None)
+    bary /= bary.sum(axis=1, keepdims=True)
+    if normal_fn is None:
+        normals = interpolate_normals(mesh, face, bary)
+    else:
+        normals = _normalize(np.asarray(normal_fn(face, bary), float))
+    return pixel_index[ray], points, normals

@@ -1,0 +1,448 @@
+"""The Utah teapot: Newell's 32 bicubic Bézier patches, exact normals, tessellation.
+
+A patch is a 4x4 control net ``P[i, j]`` (row ``i``, column ``j``) and the surface
+
+    S(u, v) = sum_i sum_j B_i(u) B_j(v) P[i, j],   B_i(t) = C(3, i) t^i (1 - t)^(3 - i),
+
+for ``(u, v)`` in ``[0, 1]^2``; ``u`` runs along the rows of the net, ``v`` along its
+columns.  The partial derivatives use ``B_i'`` and the normal is
+``N = S_u x S_v / |S_u x S_v|``.
+
+Degenerate edges: the lid's and the bottom's first row collapses to one point (the
+top of the knob, (0, 0, 3.15), and the centre of the base, (0, 0, 0)), so on that
+edge ``S_v = 0`` and the cross product vanishes.  Near the edge ``u = u0``,
+``S_v(u, v) = (u - u0) S_uv(u0, v) + O((u - u0)^2)``, so the limit normal is
+``sign(u - u0) S_u x S_uv`` (symmetrically ``sign(v - v0) S_uv x S_v`` for a
+collapsed column); for the teapot it is exactly ``±z``.  Normals are finite and unit
+everywhere.
+
+Orientation: the patches' (u, v) orientation is not consistent (and the teapot is
+neither closed nor free of self-intersections: the lid floats above the rim, handle
+and spout pierce the body, the spout is open).  :func:`patch_orientation` decides,
+per patch, whether ``S_u x S_v`` points outward by ray parity: from sample points
+pushed a little along ``±N`` it casts rays in several fixed directions and counts
+crossings with the (unoriented) tessellated surface; an odd count means inside.
+The majority over points, directions and both offsets decides the patch's sign.
+This is right for handle and spout as well, where "outward" means away from the
+tube's core.
+
+Placement (freeglut ``glutSolidTeapot(size)``): ``p' = Rx(270°) · (size / 2) ·
+(p - (0, 0, 1.5))`` with ``Rx(270°): (x, y, z) -> (x, z, -y)``; y is up, the spout
+points to +x.  Normals rotate with ``Rx(270°)``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .mesh import TriangleMesh, _normalize
+
+#: Rx(270°): (x, y, z) -> (x, z, -y), the rotation of glutSolidTeapot.
+RX270 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+#: Patch index ranges of the teapot's parts in ``teapot.bpt``.
+PARTS = {
+    "rim": range(0, 4),
+    "body": range(4, 12),
+    "handle": range(12, 16),
+    "spout": range(16, 20),
+    "lid": range(20, 28),
+    "bottom": range(28, 32),
+}
+
+_BINOM = np.array([1.0, 3.0, 3.0, 1.0])
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def load_patches(path: str | os.PathLike | None = None) -> np.ndarray:
+    """Read Bézier patches in the plain ``.bpt`` format.
+
+    The first line is the patch count; each patch is a line ``3 3`` (the degrees)
+    followed by 16 lines ``x y z``, the 4x4 control net row by row.  Without
+    ``path`` the teapot shipped with phongfit (``phongfit/data/teapot.bpt``) is read.
+
+    Returns:
+        ``(n, 4, 4, 3)`` float64 control nets (``n = 32`` for the teapot).
+
+    Raises:
+        InputError: the file is missing or malformed.
+    """
+    if path is None:
+        text = resources.files("phongfit").joinpath("data/teapot.bpt").read_text()
+        name = "phongfit/data/teapot.bpt"
+    else:
+        name = os.fspath(path)
+        try:
+            text = Path(name).read_text()
+        except OSError as exc:
+            raise InputError(f"teapot patches: cannot read '{name}': {exc.strerror}") from None
+    tokens = text.split()
+    try:
+        count = int(tokens[0])
+        nets = []
+        pos = 1
+        for k in range(count):
+            if tokens[pos : pos + 2] != ["3", "3"]:
+                raise ValueError(f"patch {k}: expected degrees '3 3'")
+            values = [float(s) for s in tokens[pos + 2 : pos + 2 + 48]]
+            if len(values) != 48:
+                raise ValueError(f"patch {k}: expected 16 control points")
+            nets.append(values)
+            pos += 50
+        if pos != len(tokens):
+            raise ValueError("trailing data after the last patch")
+    except (IndexError, ValueError) as exc:
+        raise InputError(f"teapot patches: malformed file '{name}': {exc}") from None
+    patches = np.asarray(nets, dtype=np.float64).reshape(count, 4, 4, 3)
+    if count == 0 or not np.all(np.isfinite(patches)):
+        raise InputError(f"teapot patches: malformed file '{name}': no finite patches")
+    return patches
+
+
+@lru_cache(maxsize=1)
+def _default_patches() -> np.ndarray:
+    patches = load_patches()
+    patches.setflags(write=False)
+    return patches
+
+
+# ------------------------------------------------------------------------ evaluation
+
+
+def bernstein(t: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Cubic Bernstein basis ``B_i(t)`` (or its 1st/2nd derivative), shape ``t.shape + (4,)``.
+
+    ``B_i(t) = C(3, i) t^i (1 - t)^(3 - i)``;
+    ``B_i' = 3 (B^2_{i-1} - B^2_i)``, ``B_i'' = 6 (B^1_{i-2} - 2 B^1_{i-1} + B^1_i)``
+    with the quadratic/linear bases ``B^2``, ``B^1`` (zero out of range).
+    """
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    s = 1.0 - t
+    if derivative == 0:
+        i = np.arange(4)
+        return _BINOM * t**i * s ** (3 - i)
+    if derivative == 1:
+        b2 = np.concatenate([s * s, 2 * s * t, t * t], axis=-1)
+        z = np.zeros_like(t)
+        return 3.0 * (np.concatenate([z, b2], axis=-1) - np.concatenate([b2, z], axis=-1))
+    if derivative == 2:
+        b1 = np.concatenate([s, t], axis=-1)
+        z = np.zeros_like(t)
+        return 6.0 * (
+            np.concatenate([z, z, b1], axis=-1)
+            - 2.0 * np.concatenate([z, b1, z], axis=-1)
+            + np.concatenate([b1, z, z], axis=-1)
+        )
+    raise ValueError("bernstein: derivative must be 0, 1 or 2")
+
+
+def evaluate_patches(
+    patches: np.ndarray, patch_id: np.ndarray, u: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points and derivatives of patches ``patch_id`` at ``(u, v)`` (all ``(n,)``).
+
+    Returns ``(S, S_u, S_v, S_uv)``, each ``(n, 3)``:
+    ``S = sum B_i(u) B_j(v) P_ij``, ``S_u = sum B_i'(u) B_j(v) P_ij``,
+    ``S_v = sum B_i(u) B_j'(v) P_ij``, ``S_uv = sum B_i'(u) B_j'(v) P_ij``.
+    """
+    net = np.asarray(patches)[np.asarray(patch_id)]  # (n, 4, 4, 3)
+    bu, bv = bernstein(u), bernstein(v)
+    du, dv = bernstein(u, 1), bernstein(v, 1)
+    s = np.einsum("ni,nj,nijk->nk", bu, bv, net)
+    su = np.einsum("ni,nj,nijk->nk", du, bv, net)
+    sv = np.einsum("ni,nj,nijk->nk", bu, dv, net)
+    suv = np.einsum("ni,nj,nijk->nk", du, dv, net)
+    return s, su, sv, suv
+
+
+def patch_normals(
+    patches: np.ndarray, patch_id: np.ndarray, u: np.ndarray, v: np.ndarray
+) -> np.ndarray:
+    """Unit normals ``S_u x S_v / |S_u x S_v|`` in the patches' own orientation.
+
+    Where the cross product vanishes (a collapsed edge) the limit normal is used:
+    ``sign(0.5 - u) S_u x S_uv`` when ``S_v = 0`` on an edge ``u in {0, 1}``,
+    ``sign(0.5 - v) S_uv x S_v`` when ``S_u = 0`` on an edge ``v in {0, 1}``; if
+    that vanishes too, the normal a small step inside the patch.  Never NaN.
+    """
+    patch_id = np.asarray(patch_id)
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    _, su, sv, suv = evaluate_patches(patches, patch_id, u, v)
+    n = np.cross(su, sv)
+    scale = np.einsum("ij,ij->i", su, su) + np.einsum("ij,ij->i", sv, sv) + 1e-300
+    bad = np.linalg.norm(n, axis=1) <= 1e-9 * scale
+    if np.any(bad):
+        lim = np.where(u[bad] < 0.5, 1.0, -1.0)[:, None] * np.cross(su[bad], suv[bad])
+        lim += np.where(v[bad] < 0.5, 1.0, -1.0)[:, None] * np.cross(suv[bad], sv[bad])
+        still = np.linalg.norm(lim, axis=1) <= 1e-12 * scale[bad]
+        if np.any(still):
+            idx = np.flatnonzero(bad)[still]
+            step = 1e-4
+            ui = u[idx] + step * np.sign(0.5 - u[idx])
+            vi = v[idx] + step * np.sign(0.5 - v[idx])
+            _, a, b, _ = evaluate_patches(patches, patch_id[idx], ui, vi)
+            lim[still] = np.cross(a, b)
+        n[bad] = lim
+    return _normalize(n)
+
+
+# ----------------------------------------------------------------------- orientation
+
+
+def _grid(tessellation: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grid parameters ``(u, v)`` (flattened, u-major) and the quad corner indices."""
+    t = tessellation
+    g = np.linspace(0.0, 1.0, t + 1)
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    i, j = np.meshgrid(np.arange(t), np.arange(t), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    a = i * (t + 1) + j  # (i, j)
+    quads = np.stack([a, a + (t + 1), a + (t + 1) + 1, a + 1], axis=1)  # (i,j) (i+1,j) ...
+    return uu.ravel(), vv.ravel(), quads
+
+
+def _patch_triangles(
+    patches: np.ndarray, tessellation: int, signs: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Tessellate every patch on a uniform grid (patch space, no placement).
+
+    Returns ``(points (V,3), patch_id (V,), uv (V,2), faces (F,3), face_patch (F,))``.
+    Quads ``(i,j) (i+1,j) (i+1,j+1) (i,j+1)`` are split along their first diagonal;
+    that order has geometric normal along ``S_u x S_v`` and is reversed where
+    ``signs`` is -1, making faces counter-clockwise from outside.  Triangles with
+    coincident vertices (on a collapsed edge) are dropped.
+    """
+    n = len(patches)
+    u, v, quads = _grid(tessellation)
+    per = len(u)
+    pid = np.repeat(np.arange(n), per)
+    uu, vv = np.tile(u, n), np.tile(v, n)
+    pts, _, _, _ = evaluate_patches(patches, pid, uu, vv)
+    tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    faces = (tris[None, :, :] + (per * np.arange(n))[:, None, None]).reshape(-1, 3)
+    face_patch = np.repeat(np.arange(n), len(tris))
+    if signs is not None:
+        flip = np.asarray(signs)[face_patch] < 0
+        faces[flip] = faces[flip][:, ::-1]
+    tri = pts[faces]
+    same = (
+        np.all(tri[:, 0] == tri[:, 1], axis=1)
+        | np.all(tri[:, 1] == tri[:, 2], axis=1)
+        | np.all(tri[:, 2] == tri[:, 0], axis=1)
+    )
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    keep = ~same & (area > 1e-14)
+    return pts, pid, np.stack([uu, vv], axis=1), faces[keep], face_patch[keep]
+
+
+def _crossing_parity(origins: np.ndarray, direction: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Parity (0/1) of the number of triangles crossed by rays ``origins + t direction``.
+
+    Möller–Trumbore with a shared direction ``d`` is affine in the origin ``o``:
+    with ``p = d x e2``, ``det = e1 . p`` and ``q = (o - v0) x e1``,
+    ``det b1 = o . p - v0 . p``, ``det b2 = o . (e1 x d) - v0 . (e1 x d)`` and
+    ``det t = o . (e1 x e2) - v0 . (e1 x e2)``: three matrix products.
+    """
+    v0 = tri[:, 0]
+    e1 = tri[:, 1] - v0
+    e2 = tri[:, 2] - v0
+    p = np.cross(direction, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-15
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    a1 = p * inv[:, None]
+    a2 = np.cross(e1, direction) * inv[:, None]
+    a3 = np.cross(e1, e2) * inv[:, None]
+    c1, c2, c3 = (np.einsum("ij,ij->i", v0, a) for a in (a1, a2, a3))
+    parity = np.zeros(len(origins), dtype=np.int64)
+    for start in range(0, len(origins), 512):
+        o = origins[start : start + 512]
+        b1 = o @ a1.T - c1
+        b2 = o @ a2.T - c2
+        t = o @ a3.T - c3
+        hit = ok & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (t > 0)
+        parity[start : start + 512] = hit.sum(axis=1) % 2
+    return parity
+
+
+def patch_orientation(
+    patches: np.ndarray | None = None, *, return_confidence: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Per-patch sign ``s`` (+1/-1) such that ``s · S_u x S_v`` points outward.
+
+    Ray-parity vote: for 5 interior grid points per patch (exact surface points of an
+    8x8 tessellation, so the tessellated surface passes through them) the points
+    ``q± = S ± eps N`` with ``eps = 1e-3 · diameter`` are classified inside/outside
+    by the parity of crossings along 7 fixed, generic directions.  ``N`` points
+    outward at a sample when ``q+`` is outside or ``q-`` inside; the majority of the
+    ``5 x 7 x 2`` votes decides.  With ``return_confidence`` the fraction of votes
+    agreeing with the decision is returned as well (1.0: unanimous).
+    """
+    if patches is None:
+        key = None
+        patches = _default_patches()
+    else:
+        patches = np.asarray(patches, dtype=np.float64)
+        key = (patches.shape, patches.tobytes())
+    signs, conf = _orientation_cached(key) if key is None else _orientation(patches)
+    return (signs.copy(), conf.copy()) if return_confidence else signs.copy()
+
+
+@lru_cache(maxsize=1)
+def _orientation_cached(_key: None) -> tuple[np.ndarray, np.ndarray]:
+    return _orientation(_default_patches())
+
+
+def _orientation(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = len(patches)
+    tess = 8
+    pts, pid, uv, faces, _ = _patch_triangles(patches, tess, None)
+    tri = pts[faces]
+    diameter = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+    eps = 1e-3 * diameter
+    picks = [(2, 2), (2, 6), (6, 2), (6, 6), (4, 4)]
+    local = np.array([i * (tess + 1) + j for i, j in picks])
+    idx = (np.arange(n)[:, None] * (tess + 1) ** 2 + local[None, :]).ravel()
+    p = pts[idx]
+    nrm = patch_normals(patches, pid[idx], uv[idx, 0], uv[idx, 1])
+    directions = np.random.default_rng(20240607).normal(size=(7, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    queries = np.concatenate([p + eps * nrm, p - eps * nrm])
+    votes = np.zeros(len(idx))
+    for d in directions:
+        parity = _crossing_parity(queries, d, tri)
+        outside_plus, inside_minus = parity[: len(idx)] == 0, parity[len(idx) :] == 1
+        votes += outside_plus.astype(float) + inside_minus.astype(float)
+    total = 2.0 * len(directions) * len(picks)
+    per_patch = votes.reshape(n, len(picks)).sum(axis=1) / total
+    signs = np.where(per_patch >= 0.5, 1, -1).astype(np.int64)
+    conf = np.where(signs > 0, per_patch, 1.0 - per_patch)
+    return signs, conf
+
+
+# ------------------------------------------------------------------------- placement
+
+
+def teapot_placement(size: float = 1.0) -> np.ndarray:
+    """The 4x4 matrix of ``glutSolidTeapot(size)``: ``Rx(270°) · (size/2) · (p - (0,0,1.5))``."""
+    m = np.eye(4)
+    m[:3, :3] = 0.5 * size * RX270
+    m[:3, 3] = -0.5 * size * RX270 @ np.array([0.0, 0.0, 1.5])
+    return m
+
+
+def _check_size(size: float, tessellation: int) -> None:
+    if not np.isfinite(size) or size <= 0:
+        raise InputError(f"geometry.size: must be a positive number, got {size!r}")
+    if int(tessellation) != tessellation or tessellation < 1:
+        raise InputError(
+            f"geometry.tessellation: must be a positive integer, got {tessellation!r}"
+        )
+
+
+def teapot_normals(
+    patch_id: np.ndarray, u: np.ndarray, v: np.ndarray, patches: np.ndarray | None = None
+) -> np.ndarray:
+    """Exact outward unit normals of the placed teapot (y up) at ``(patch, u, v)``.
+
+    ``N = Rx(270°) · s_patch · normalize(S_u x S_v)`` (the uniform scale does not
+    change the direction).
+    """
+    signs = patch_orientation(patches)
+    nets = _default_patches() if patches is None else patches
+    n = patch_normals(nets, patch_id, u, v) * signs[np.asarray(patch_id)][:, None]
+    return n @ RX270.T
+
+
+def tessellate_teapot(size: float = 1.0, tessellation: int = 10) -> TriangleMesh:
+    """Triangle mesh of ``glutSolidTeapot(size)``: a uniform grid per patch.
+
+    Each of the 32 patches is sampled on ``(tessellation + 1)^2`` parameter points
+    (vertices are not shared between patches) and split into ``2 tessellation^2``
+    triangles, less those collapsed on the lid's and bottom's degenerate rows.
+    Faces are counter-clockwise seen from outside; vertex normals are the exact
+    outward Bézier normals.  The mesh carries ``patch_id``, ``uv`` and
+    ``normal_matrix = Rx(270°)`` so that :func:`teapot_normal_fn` can evaluate the
+    exact normal at any point of a face.
+    """
+    _check_size(size, tessellation)
+    patches = _default_patches()
+    signs = patch_orientation()
+    pts, pid, uv, faces, _ = _patch_triangles(patches, int(tessellation), signs)
+    normals = teapot_normals(pid, uv[:, 0], uv[:, 1])
+    m = teapot_placement(size)
+    return TriangleMesh(
+        vertices=pts @ m[:3, :3].T + m[:3, 3],
+        faces=faces,
+        normals=normals,
+        patch_id=pid,
+        uv=uv,
+        normal_matrix=RX270.copy(),
+    )
+
+
+def teapot_normal_fn(mesh: TriangleMesh) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A ``normal_fn`` for :func:`rasterize_mesh` giving exact teapot normals.
+
+    A hit on face ``f`` with barycentrics ``b`` has parameters
+    ``(u, v) = sum_i b_i uv[f_i]`` on the face's patch (all three vertices belong to
+    one patch); the normal is the patch's oriented normal there, mapped by
+    ``mesh.normal_matrix`` (so it follows :meth:`TriangleMesh.transformed`).
+    """
+    if mesh.patch_id is None or mesh.uv is None:
+        raise ValueError("teapot_normal_fn: the mesh has no patch parameters")
+    patches = _default_patches()
+    signs = patch_orientation()
+    matrix = np.eye(3) if mesh.normal_matrix is None else mesh.normal_matrix
+    # patch space -> mesh space: the mesh's normal_matrix already includes Rx(270°)
+    faces, pid_v, uv_v = mesh.faces, mesh.patch_id, mesh.uv
+
+    def normal_fn(face_ids: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        corners = faces[face_ids]
+        pid = pid_v[corners[:, 0]]
+        uv = np.einsum("ij,ijk->ik", bary, uv_v[corners])
+        uv = np.clip(uv, 0.0, 1.0)
+        n = patch_normals(patches, pid, uv[:, 0], uv[:, 1]) * signs[pid][:, None]
+        return _normalize(n @ matrix.T)
+
+    return normal_fn
+
+
+def export_teapot(path: str | os.PathLike, size: float = 1.0, tessellation: int = 10) -> Path:
+    """Write the tessellated teapot as a Wavefront OBJ with vertex normals (via trimesh).
+
+    The file is written atomically: to a temporary file in the target folder, then
+    renamed over ``path``.  Returns the path.
+
+    Raises:
+        InputError: the path cannot be written.
+    """
+    import trimesh
+
+    mesh = tessellate_teapot(size, tessellation)
+    target = Path(os.fspath(path))
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_normals=mesh.normals, process=False)
+    text = trimesh.exchange.obj.export_obj(tm, include_normals=True, include_texture=False)
+    folder = target.parent if str(target.parent) else Path(".")
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, target)
+    except OSError as exc:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+        raise InputError(f"output path: cannot write '{target}': {exc.strerror or exc}") from None
+    return target

@@ -1,0 +1,129 @@
+"""``render(scene)``: G-buffer (once, cached) → jit-compiled shading → image.
+
+The compiled shader is specialised to the scene's :class:`~phongfit.shading.ShadingPlan`
+(light types, which colour terms exist, model, clamping) and takes the material,
+the lights and the global ambient as differentiable pytree arguments.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .geometry.gbuffer import GBuffer, view_vectors
+from .scene import Material, Mesh, Scene, Sphere, Teapot
+from .shading import ShadingPlan, make_plan, shade
+
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+
+
+def as_dtype(tree, dtype):
+    """Cast every floating leaf of a pytree (material, lights, arrays) to ``dtype``."""
+    dtype = DTYPES.get(dtype, dtype) if isinstance(dtype, str) else dtype
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype), tree)
+
+
+# --------------------------------------------------------------------------- visibility
+
+
+def _surface_hits(geometry, camera, width: int, height: int, spp: int):
+    """(pixel_index, points, normals) of the visible samples of one geometry."""
+    origins, directions, pixel_index = camera.rays(width, height, spp)
+    transform = None if geometry.transform is None else np.array(geometry.transform, float)
+    if isinstance(geometry, Sphere):
+        from .geometry.sphere import intersect_sphere
+
+        hit, points, normals = intersect_sphere(origins, directions, geometry.center,
+                                                geometry.radius, transform)
+        return pixel_index[hit], points, normals
+    from .geometry.mesh import load_mesh, rasterize_mesh
+
+    if isinstance(geometry, Teapot):
+        from .geometry.teapot import teapot_gbuffer_inputs
+
+        mesh, normal_fn = teapot_gbuffer_inputs(geometry.size, geometry.tessellation, transform)
+    elif isinstance(geometry, Mesh):
+        mesh, normal_fn = load_mesh(geometry.path, transform), None
+    else:
+        raise TypeError(f"unknown geometry {type(geometry).__name__}")
+    return rasterize_mesh(mesh, camera, width, height, spp, normal_fn=normal_fn)
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_gbuffer(geometry, camera, width, height, spp, local_viewer) -> GBuffer:
+    pixel_index, points, normals = _surface_hits(geometry, camera, width, height, spp)
+    return GBuffer(width=width, height=height, pixel_index=np.asarray(pixel_index),
+                   position=points, normal=normals,
+                   view=view_vectors(points, camera, local_viewer), samples_per_pixel=spp)
+
+
+def compute_gbuffer(scene: Scene) -> GBuffer:
+    """The scene's G-buffer (cached per geometry, camera, image size and viewer mode)."""
+    im = scene.image
+    return _cached_gbuffer(scene.geometry, scene.camera, im.width, im.height,
+                           im.samples_per_pixel, scene.local_viewer)
+
+
+# --------------------------------------------------------------------------- shading
+
+
+def scene_plan(scene: Scene, prune: bool = True) -> ShadingPlan:
+    return make_plan(scene.model, scene.global_ambient, scene.lights, scene.clamp, prune)
+
+
+@dataclass(frozen=True)
+class Shader:
+    """A shader compiled for one view: ``shader(material, lights, global_ambient)`` → (4, n)
+    component-major RGBA of the G-buffer's samples.
+
+    Holds the G-buffer arrays (already on the device, in ``dtype``) and the plan.
+    """
+
+    gbuffer: GBuffer
+    plan: ShadingPlan
+    dtype: object
+    fn: Callable
+
+    def __call__(self, material: Material, lights=None, global_ambient=None):
+        return self.fn(material, lights, global_ambient)
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled(plan: ShadingPlan):
+    def fn(normal, view, points, material, lights, global_ambient):
+        return shade(plan, normal, view, points, lights, global_ambient, material)
+
+    return jax.jit(fn)
+
+
+def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
+                prune: bool = True) -> Shader:
+    """Compile the shading of ``scene`` for its G-buffer; lights default to the scene's."""
+    gb = compute_gbuffer(scene) if gbuffer is None else gbuffer
+    dt = DTYPES[dtype] if isinstance(dtype, str) else dtype
+    plan = scene_plan(scene, prune)
+    normal, view, points = (jnp.asarray(a.T, dt) for a in (gb.normal, gb.view, gb.position))
+    default_lights = as_dtype(scene.lights, dt)
+    default_ambient = jnp.asarray(scene.global_ambient, dt)
+    compiled = _compiled(plan)
+
+    def fn(material, lights=None, global_ambient=None):
+        lights = default_lights if lights is None else lights
+        ga = default_ambient if global_ambient is None else global_ambient
+        return compiled(normal, view, points, material, lights, ga)
+
+    return Shader(gbuffer=gb, plan=plan, dtype=dt, fn=fn)
+
+
+def render(scene: Scene, dtype="float32", material: Material | None = None,
+           gbuffer: GBuffer | None = None) -> jnp.ndarray:
+    """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4)."""
+    shader = make_shader(scene, dtype, gbuffer)
+    mat = as_dtype(scene.material if material is None else material, shader.dtype)
+    values = shader(mat)
+    return shader.gbuffer.composite(values.T, scene.image.background)
