@@ -465,7 +465,12 @@ def read_image(path: str | os.PathLike, *, encoding: str | None = None) -> Image
         fmt_name = inp.format_name()
         if spec.deep or spec.depth > 1:
             raise InputError(f"{p}: cannot read image: deep and volume images are not supported")
-        raw = inp.read_image(format="double")
+        base = spec.format.basetype
+        is_float = base in (oiio.BASETYPE.HALF, oiio.BASETYPE.FLOAT, oiio.BASETYPE.DOUBLE)
+        unsigned = base in (oiio.BASETYPE.UCHAR, oiio.BASETYPE.UINT16, oiio.BASETYPE.UINT)
+        # Unsigned ints are read natively and scaled here in float64 (exact codes / (2^n - 1));
+        # OpenImageIO's own conversion goes through float32.
+        raw = inp.read_image(format=spec.format if unsigned else "double")
         if raw is None:
             raise InputError(f"{p}: cannot read image: "
                              f"{_first_line(inp.geterror(), 'corrupt or truncated file')}")
@@ -473,9 +478,10 @@ def read_image(path: str | os.PathLike, *, encoding: str | None = None) -> Image
     finally:
         inp.close()
 
-    raw = np.asarray(raw, dtype=np.float64).reshape(spec.height, spec.width, spec.nchannels)
-    base = spec.format.basetype
-    is_float = base in (oiio.BASETYPE.HALF, oiio.BASETYPE.FLOAT, oiio.BASETYPE.DOUBLE)
+    raw = np.asarray(raw).reshape(spec.height, spec.width, spec.nchannels)
+    if unsigned:
+        raw = raw.astype(np.float64) / np.iinfo(raw.dtype).max
+    raw = raw.astype(np.float64, copy=False)
     bits = spec.format.size() * 8
     bps = spec.get_int_attribute("oiio:BitsPerSample", 0)
     if not is_float and 0 < bps < bits:
@@ -545,11 +551,15 @@ def _num(v: Any, what: str) -> float:
 
 
 def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
-              name: str = "phongfit") -> None:
-    """Write ``material`` (keys ambient/diffuse/specular (RGB or RGBA), shininess, optional
-    emission (RGB)) as a one-material Wavefront MTL, atomically. ``d`` is the diffuse alpha
-    (1 when absent); missing keys are left out.
+              name: str | None = "phongfit") -> None:
+    """Write ``material`` as a one-material Wavefront MTL, atomically.
+
+    ``material`` has :func:`read_mtl`'s keys: ambient/diffuse/specular (RGB or RGBA),
+    shininess, optional emission (RGB); missing keys are left out. ``d`` is the diffuse alpha
+    (1 when absent). ``name=None`` takes ``material["name"]``, else "phongfit".
     """
+    if name is None:
+        name = str(material.get("name") or "phongfit")
     if not name or any(c.isspace() for c in name):
         raise InputError(f"{path}: MTL material name must be one non-empty word, got {name!r}")
     unknown = set(material) - {"ambient", "diffuse", "specular", "emission", "shininess",
@@ -561,8 +571,8 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
     for key, field in _MTL_COLOURS:
         if field not in material or material[field] is None:
             continue
-        v = list(material[field])
-        if len(v) not in (3, 4):
+        v = list(np.ravel(np.asarray(material[field], dtype=object)))
+        if np.ndim(material[field]) != 1 or len(v) not in (3, 4):
             raise InputError(f"{path}: material.{field}: expected 3 or 4 numbers, got {len(v)}")
         vals = [_num(x, f"{path}: material.{field}[{i}]") for i, x in enumerate(v)]
         lines.append(f"{key} " + " ".join(repr(x) for x in vals[:3]))

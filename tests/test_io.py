@@ -64,7 +64,12 @@ def _leftovers(directory) -> list[str]:
 
 def test_srgb_decode_known_values():
     got = srgb_decode([0.0, 0.04045, 0.5, 1.0])
-    np.testing.assert_allclose(got, [0.0, 0.04045 / 12.92, 0.21404114, 1.0], rtol=1e-7, atol=1e-12)
+    # 0.21404114 is given to 8 decimals
+    np.testing.assert_allclose(got, [0.0, 0.04045 / 12.92, 0.21404114, 1.0], rtol=0, atol=5e-9)
+    # colour-science switches branches at 0.0031308 * 12.92 = 0.04044994 (IEC: 0.04045), so
+    # 0.04045 itself takes the power branch, 2.3e-9 away from the linear one: the seam.
+    assert got[1] == pytest.approx(0.04045 / 12.92, abs=5e-9)
+    assert srgb_decode(0.04) == pytest.approx(0.04 / 12.92, rel=1e-12)
 
 
 def test_srgb_encode_inverts_decode():
@@ -115,9 +120,10 @@ def test_integer_srgb_roundtrip(tmp_path, rgba, ext, bits):
     # ... so in linear units at most the curve's slope times that; alpha is unencoded.
     assert np.all(np.abs(d.pixels[..., :3] - rgba[..., :3]) <= SRGB_MAX_SLOPE * half_step + EPS)
     assert np.all(np.abs(d.pixels[..., 3] - rgba[..., 3]) <= half_step + EPS)
-    # the per-pixel bin width bounds each error too
+    # each true value lies in its code's bin, whose linear width the image reports
     width = d.quantization_step_linear()
-    assert np.all(np.abs(d.pixels - rgba) <= width / 2 + EPS)
+    assert np.all(np.abs(d.pixels - rgba) <= width + EPS)
+    assert np.all(width[..., :3] <= SRGB_MAX_SLOPE * 2 * half_step + EPS)
 
 
 def test_integer_clipped(tmp_path):
@@ -411,6 +417,8 @@ def test_mtl_roundtrip(tmp_path):
     assert read_mtl(p, name="gold") == got
     text = p.read_text()
     assert "newmtl gold" in text and "\nd 0.75\n" in text and "Ns 51.2" in text
+    write_mtl(p, {**got, "shininess": np.float32(8)}, name=None)  # keeps the dict's name
+    assert read_mtl(p) == {**got, "shininess": 8.0}
 
 
 def test_mtl_partial_and_emission(tmp_path):
@@ -467,6 +475,12 @@ def test_mtl_errors(tmp_path):
         write_mtl(tmp_path / "a.mtl", MATERIAL, name="two words")
     with pytest.raises(InputError, match="material.diffuse"):
         write_mtl(tmp_path / "a.mtl", {"diffuse": [1, 2]})
+    with pytest.raises(InputError, match="material.specular"):
+        write_mtl(tmp_path / "a.mtl", {"specular": 0.5})
+    with pytest.raises(InputError, match=r"material.ambient\[1\]"):
+        write_mtl(tmp_path / "a.mtl", {"ambient": [0.1, "x", 0.2]})
+    with pytest.raises(InputError, match="unknown material field"):
+        write_mtl(tmp_path / "a.mtl", {"diffuse": [1, 1, 1], "roughness": 0.5})
     with pytest.raises(InputError, match="cannot write file"):
         write_mtl(tmp_path / "no" / "a.mtl", MATERIAL)
     assert os.listdir(tmp_path) == []

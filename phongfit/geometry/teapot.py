@@ -249,31 +249,56 @@ def _patch_triangles(
 def _crossing_parity(origins: np.ndarray, direction: np.ndarray, tri: np.ndarray) -> np.ndarray:
     """Parity (0/1) of the number of triangles crossed by rays ``origins + t direction``.
 
-    Möller–Trumbore with a shared direction ``d`` is affine in the origin ``o``:
-    with ``p = d x e2``, ``det = e1 . p`` and ``q = (o - v0) x e1``,
-    ``det b1 = o . p - v0 . p``, ``det b2 = o . (e1 x d) - v0 . (e1 x d)`` and
-    ``det t = o . (e1 x e2) - v0 . (e1 x e2)``: three matrix products.
+    Triangles and origins are projected onto the plane orthogonal to ``direction``
+    and binned on a uniform grid (each triangle into the cells its projected
+    bounding box touches), so each ray is tested only against the triangles of its
+    own cell: Möller–Trumbore, counting hits with ``t > 0``.
     """
-    v0 = tri[:, 0]
-    e1 = tri[:, 1] - v0
-    e2 = tri[:, 2] - v0
-    p = np.cross(direction, e2)
+    d = direction / np.linalg.norm(direction)
+    a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(d, a)
+    basis = np.stack([a, b], axis=1)  # (3, 2)
+    t2 = np.einsum("fvk,kc->fvc", tri, basis)
+    q2 = np.einsum("mk,kc->mc", origins, basis)
+    lo = np.minimum(t2.min(axis=(0, 1)), q2.min(axis=0))
+    hi = np.maximum(t2.max(axis=(0, 1)), q2.max(axis=0))
+    g = int(np.clip(np.sqrt(len(tri)), 4, 256))
+    cell = np.maximum((hi - lo) / g, 1e-300)
+
+    def index(x: np.ndarray) -> np.ndarray:
+        return np.clip(((x - lo) / cell).astype(np.int64), 0, g - 1)
+
+    c_lo, c_hi = index(t2.min(axis=1)), index(t2.max(axis=1))  # (F, 2)
+    span = c_hi - c_lo + 1
+    counts = span[:, 0] * span[:, 1]
+    owner = np.repeat(np.arange(len(tri)), counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    dy, dx = np.divmod(offset, span[owner, 0])
+    cells = (c_lo[owner, 1] + dy) * g + (c_lo[owner, 0] + dx)
+    order = np.argsort(cells, kind="stable")
+    cells, owner = cells[order], owner[order]
+    qc = index(q2)
+    qcell = qc[:, 1] * g + qc[:, 0]
+    start = np.searchsorted(cells, qcell, side="left")
+    n_cand = np.searchsorted(cells, qcell, side="right") - start
+    qi = np.repeat(np.arange(len(origins)), n_cand)
+    within = np.arange(n_cand.sum()) - np.repeat(np.cumsum(n_cand) - n_cand, n_cand)
+    ti = owner[np.repeat(start, n_cand) + within]
+    v0 = tri[ti, 0]
+    e1 = tri[ti, 1] - v0
+    e2 = tri[ti, 2] - v0
+    p = np.cross(d, e2)
     det = np.einsum("ij,ij->i", e1, p)
     ok = np.abs(det) > 1e-15
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    a1 = p * inv[:, None]
-    a2 = np.cross(e1, direction) * inv[:, None]
-    a3 = np.cross(e1, e2) * inv[:, None]
-    c1, c2, c3 = (np.einsum("ij,ij->i", v0, a) for a in (a1, a2, a3))
-    parity = np.zeros(len(origins), dtype=np.int64)
-    for start in range(0, len(origins), 512):
-        o = origins[start : start + 512]
-        b1 = o @ a1.T - c1
-        b2 = o @ a2.T - c2
-        t = o @ a3.T - c3
-        hit = ok & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (t > 0)
-        parity[start : start + 512] = hit.sum(axis=1) % 2
-    return parity
+    tv = origins[qi] - v0
+    qv = np.cross(tv, e1)
+    b1 = np.einsum("ij,ij->i", tv, p) * inv
+    b2 = np.einsum("ij,j->i", qv, d) * inv
+    t = np.einsum("ij,ij->i", e2, qv) * inv
+    hit = ok & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (t > 0)
+    return np.bincount(qi[hit], minlength=len(origins)) % 2
 
 
 def patch_orientation(
@@ -281,12 +306,13 @@ def patch_orientation(
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Per-patch sign ``s`` (+1/-1) such that ``s · S_u x S_v`` points outward.
 
-    Ray-parity vote: for 5 interior grid points per patch (exact surface points of an
+    Ray-parity vote: for 9 interior grid points per patch (exact surface points of an
     8x8 tessellation, so the tessellated surface passes through them) the points
     ``q± = S ± eps N`` with ``eps = 1e-3 · diameter`` are classified inside/outside
-    by the parity of crossings along 7 fixed, generic directions.  ``N`` points
+    by the parity of crossings along 9 fixed, generic directions.  ``N`` points
     outward at a sample when ``q+`` is outside or ``q-`` inside; the majority of the
-    ``5 x 7 x 2`` votes decides.  With ``return_confidence`` the fraction of votes
+    ``9 x 9 x 2`` votes decides.  Openings (the lid's gap, the spout's mouth) and
+    the buried ends of handle and spout only spoil a minority of the votes.  With ``return_confidence`` the fraction of votes
     agreeing with the decision is returned as well (1.0: unanimous).
     """
     if patches is None:
@@ -311,12 +337,12 @@ def _orientation(patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     tri = pts[faces]
     diameter = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
     eps = 1e-3 * diameter
-    picks = [(2, 2), (2, 6), (6, 2), (6, 6), (4, 4)]
+    picks = [(i, j) for i in (2, 4, 6) for j in (2, 4, 6)]
     local = np.array([i * (tess + 1) + j for i, j in picks])
     idx = (np.arange(n)[:, None] * (tess + 1) ** 2 + local[None, :]).ravel()
     p = pts[idx]
     nrm = patch_normals(patches, pid[idx], uv[idx, 0], uv[idx, 1])
-    directions = np.random.default_rng(20240607).normal(size=(7, 3))
+    directions = np.random.default_rng(20240607).normal(size=(9, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     queries = np.concatenate([p + eps * nrm, p - eps * nrm])
     votes = np.zeros(len(idx))
