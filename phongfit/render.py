@@ -44,9 +44,12 @@ def _surface_hits(geometry, camera, width: int, height: int, spp: int):
     from .geometry.mesh import load_mesh, rasterize_mesh
 
     if isinstance(geometry, Teapot):
-        from .geometry.teapot import teapot_gbuffer_inputs
+        from .geometry.teapot import teapot_normal_fn, tessellate_teapot
 
-        mesh, normal_fn = teapot_gbuffer_inputs(geometry.size, geometry.tessellation, transform)
+        mesh = tessellate_teapot(geometry.size, geometry.tessellation)
+        if transform is not None:
+            mesh = mesh.transformed(transform)
+        normal_fn = teapot_normal_fn(mesh)  # exact Bézier normals at every hit
     elif isinstance(geometry, Mesh):
         mesh, normal_fn = load_mesh(geometry.path, transform), None
     else:
