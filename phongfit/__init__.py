@@ -9,3 +9,40 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
+
+from .camera import Camera  # noqa: E402
+from .errors import InputError, PhongfitError  # noqa: E402
+from .geometry.gbuffer import GBuffer  # noqa: E402
+from .materials import get_material, material_table  # noqa: E402
+from .render import compute_gbuffer, make_shader, render  # noqa: E402
+from .scene import (  # noqa: E402
+    DirectionalLight,
+    ImageSpec,
+    Material,
+    Mesh,
+    PointLight,
+    Scene,
+    Sphere,
+    SpotLight,
+    Teapot,
+    TubeLight,
+    default_scene,
+    load_scene,
+    save_scene,
+    scene_from_dict,
+    scene_to_dict,
+)
+from .shading import (  # noqa: E402
+    blinn_phong_specular,
+    phong_specular,
+    shade,
+    spot_factor,
+)
+
+__all__ = [
+    "Camera", "DirectionalLight", "GBuffer", "ImageSpec", "InputError", "Material", "Mesh",
+    "PhongfitError", "PointLight", "Scene", "Sphere", "SpotLight", "Teapot", "TubeLight",
+    "blinn_phong_specular", "compute_gbuffer", "default_scene", "get_material", "load_scene",
+    "make_shader", "material_table", "phong_specular", "render", "save_scene", "scene_from_dict",
+    "scene_to_dict", "shade", "spot_factor",
+]

@@ -59,7 +59,7 @@ class Material(eqx.Module):
 
 
 class DirectionalLight(eqx.Module):
-    """A light at infinity.  ``direction`` is where the light travels: L = −direction/|direction|."""
+    """A light at infinity; ``direction`` is where its light travels: L = −direction/|direction|."""
 
     direction: Any
     ambient: Any

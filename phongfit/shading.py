@@ -262,7 +262,8 @@ class ShadingTerms(eqx.Module):
         """S(n) = Σ_j w_j f_j b_j**n L_s,j: (3, n), or None."""
         if self.spec_weight is None:
             return None
-        powers = [w * safe_pow(b, shininess) for w, b in zip(self.spec_weight, self.spec_base)]
+        powers = [w * safe_pow(b, shininess)
+                  for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
         return _weighted_colour(powers, self.spec_colour)
 
     def specular_dlog(self, shininess):
@@ -271,7 +272,7 @@ class ShadingTerms(eqx.Module):
             b = jnp.clip(b, POW_FLOOR, 1.0)
             return w * safe_pow(b, shininess) * (shininess * jnp.log(b))
 
-        terms = [term(w, b) for w, b in zip(self.spec_weight, self.spec_base)]
+        terms = [term(w, b) for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
         return _weighted_colour(terms, self.spec_colour)
 
 

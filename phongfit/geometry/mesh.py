@@ -44,7 +44,7 @@ from ..errors import InputError
 
 NormalFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-_COVER_TOL = 1e-9  # inclusive barycentric tolerance of the coverage test
+_COVER_TOL = 1e-9  # spans are widened by this many pixels (closed, crack-free coverage)
 _CHUNK = 1 << 21  # candidate (sample, triangle) pairs processed at once
 
 
@@ -106,7 +106,7 @@ class TriangleMesh:
     def face_normals(self) -> np.ndarray:
         """``(F, 3)`` unit geometric normals ``(v1 - v0) x (v2 - v0)`` (zero if degenerate)."""
         tri = self.vertices[self.faces]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
@@ -217,17 +217,17 @@ def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> T
 def _clip_near(
     tri: np.ndarray, depth: np.ndarray, near: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Clip triangles ``(T, 3, 3)`` with vertex depths ``(T, 3)`` to ``depth >= near``.
+    """Clip triangles ``(T, 3, 3)`` that straddle the plane ``depth = near``.
 
-    Returns the clipped triangles and, for each, the index of its source triangle.
-    A triangle with one vertex in front becomes one triangle, with two a quad split
-    in two; the cut points are ``a + (near - z_a) / (z_b - z_a) (b - a)``.
+    ``depth`` ``(T, 3)`` are the vertex depths; every triangle must have one or two
+    vertices in front (``depth >= near``).  Returns the clipped triangles and, for
+    each, the index of its source row: one vertex in front leaves one triangle, two
+    leave a quad split in two; the cut points are
+    ``a + (near - z_a) / (z_b - z_a) (b - a)``.
     """
     front = depth >= near
     nfront = front.sum(axis=1)
-    keep = np.flatnonzero(nfront == 3)
-    out_tri = [tri[keep]]
-    out_src = [keep]
+    out_tri, out_src = [], []
     for count in (1, 2):
         idx = np.flatnonzero(nfront == count)
         if idx.size == 0:
@@ -240,10 +240,8 @@ def _clip_near(
         t = np.take_along_axis(tri[idx], order[:, :, None], axis=1)
         z = np.take_along_axis(depth[idx], order, axis=1)
         a, b, c = t[:, 0], t[:, 1], t[:, 2]
-        sab = ((near - z[:, 0]) / (z[:, 1] - z[:, 0]))[:, None]
-        sac = ((near - z[:, 0]) / (z[:, 2] - z[:, 0]))[:, None]
-        pab = a + sab * (b - a)
-        pac = a + sac * (c - a)
+        pab = a + ((near - z[:, 0]) / (z[:, 1] - z[:, 0]))[:, None] * (b - a)
+        pac = a + ((near - z[:, 0]) / (z[:, 2] - z[:, 0]))[:, None] * (c - a)
         if count == 1:
             out_tri.append(np.stack([a, pab, pac], axis=1))
             out_src.append(idx)
@@ -251,62 +249,97 @@ def _clip_near(
             out_tri.append(np.stack([pab, b, c], axis=1))
             out_tri.append(np.stack([pab, c, pac], axis=1))
             out_src.extend([idx, idx])
+    if not out_tri:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
     return np.concatenate(out_tri), np.concatenate(out_src)
 
 
-def _raster_coefficients(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, perspective: bool, width: int, height: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per-triangle screen bounding boxes and affine coverage/depth coefficients.
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of ``(n, 3)`` arrays (faster than ``np.cross``)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
 
-    With local coordinates ``(s, t) = (px - x0, py - y0)`` the barycentrics of
-    vertices 1 and 2 are ``b1 = (s (y2 - y0) - t (x2 - x0)) / A`` and
-    ``b2 = (t (x1 - x0) - s (y1 - y0)) / A`` (``A`` the doubled signed area) and the
-    depth key is ``k = k0 + b1 (k1 - k0) + b2 (k2 - k0)`` with ``k_i = -1/z_i``
-    (perspective: ``1/z`` is affine in screen space) or ``k_i = z_i`` (orthographic);
-    smaller keys are nearer.  Returns ``(keep, c0, r0, ncol, nrow, coef)`` with
-    ``coef`` rows ``(ox, oy, b1_s, b1_t, b2_s, b2_t, k0, k_s, k_t)`` where
-    ``ox = c0 + 0.5 - x0`` turns a column offset in the box into ``s``.
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of ``(n, 3)`` arrays."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _ranges(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(owner, offset)`` enumerating ``range(counts[i])`` for every ``i``."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    offset = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, offset
+
+
+def _triangle_setup(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, perspective: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Drop degenerate triangles; return ``(keep, key0, key_x, key_y)``.
+
+    The depth key ``k = -1/z`` (perspective, where ``1/z`` is affine in screen
+    space) or ``k = z`` (orthographic) is affine over a triangle's screen image:
+    ``k(px, py) = key0 + key_x (px - x0) + key_y (py - y0)``; smaller is nearer.
+    With ``A = (x1 - x0)(y2 - y0) - (x2 - x0)(y1 - y0)`` (twice the signed area),
+    ``key_x = ((k1 - k0)(y2 - y0) - (k2 - k0)(y1 - y0)) / A`` and
+    ``key_y = ((k2 - k0)(x1 - x0) - (k1 - k0)(x2 - x0)) / A``.
     """
-    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
-    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
-    ex1, ey1, ex2, ey2 = x1 - x0, y1 - y0, x2 - x0, y2 - y0
+    ex1, ey1 = x[:, 1] - x[:, 0], y[:, 1] - y[:, 0]
+    ex2, ey2 = x[:, 2] - x[:, 0], y[:, 2] - y[:, 0]
     area = ex1 * ey2 - ex2 * ey1
-    finite = np.isfinite(area) & np.all(np.isfinite(z), axis=1)
+    with np.errstate(all="ignore"):
+        k = -1.0 / z if perspective else z
+        finite = np.isfinite(area) & np.all(np.isfinite(k), axis=1)
     keep = np.flatnonzero(finite & (np.abs(area) > 1e-12))
-    x, y, z = x[keep], y[keep], z[keep]
-    x0, y0 = x0[keep], y0[keep]
-    ex1, ey1, ex2, ey2, area = ex1[keep], ey1[keep], ex2[keep], ey2[keep], area[keep]
-
-    def box(lo: np.ndarray, hi: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-        first = np.ceil(np.clip(lo, -1.0, size + 1.0) - 0.5)
-        last = np.floor(np.clip(hi, -1.0, size + 1.0) - 0.5)
-        first = np.maximum(first, 0).astype(np.int64)
-        last = np.minimum(last, size - 1).astype(np.int64)
-        return first, np.maximum(last - first + 1, 0)
-
-    c0, ncol = box(x.min(axis=1), x.max(axis=1), width)
-    r0, nrow = box(y.min(axis=1), y.max(axis=1), height)
-    inv = 1.0 / area
-    k = -1.0 / z if perspective else z
+    ex1, ey1, ex2, ey2, area, k = ex1[keep], ey1[keep], ex2[keep], ey2[keep], area[keep], k[keep]
     dk1, dk2 = k[:, 1] - k[:, 0], k[:, 2] - k[:, 0]
-    b1s, b1t = ey2 * inv, -ex2 * inv
-    b2s, b2t = -ey1 * inv, ex1 * inv
-    coef = np.stack(
-        [
-            c0 + 0.5 - x0,
-            r0 + 0.5 - y0,
-            b1s,
-            b1t,
-            b2s,
-            b2t,
-            k[:, 0],
-            b1s * dk1 + b2s * dk2,
-            b1t * dk1 + b2t * dk2,
-        ],
-        axis=1,
-    )
-    return keep, c0, r0, ncol, nrow, coef
+    key_x = (dk1 * ey2 - dk2 * ey1) / area
+    key_y = (dk2 * ex1 - dk1 * ex2) / area
+    return keep, k[:, 0], key_x, key_y
+
+
+def _spans(
+    x: np.ndarray, y: np.ndarray, height: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scanline spans of triangles: for each triangle and each pixel-centre row
+    ``py = row + 0.5`` it meets, the covered interval ``[xl, xr]``.
+
+    Each edge is put in a canonical order (lower endpoint first, ties by x) so
+    that two triangles sharing an edge compute bit-identical crossings
+    ``x(py) = xa + (py - ya)(xb - xa)/(yb - ya)``; spans are closed intervals, so a
+    sample centre on a shared edge is covered by both triangles (no cracks).
+    Returns ``(tri, row, xl, xr)`` per span.
+    """
+    ymin, ymax = y.min(axis=1), y.max(axis=1)
+    r0 = np.ceil(np.clip(ymin, -1.0, height + 1.0) - 0.5)
+    r1 = np.floor(np.clip(ymax, -1.0, height + 1.0) - 0.5)
+    r0 = np.maximum(r0, 0).astype(np.int64)
+    r1 = np.minimum(r1, height - 1).astype(np.int64)
+    tri, off = _ranges(np.maximum(r1 - r0 + 1, 0))
+    row = r0[tri] + off
+    py = row + 0.5
+    xl = np.full(py.shape, np.inf)
+    xr = np.full(py.shape, -np.inf)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        xa, ya, xb, yb = x[:, a], y[:, a], x[:, b], y[:, b]
+        swap = (ya > yb) | ((ya == yb) & (xa > xb))
+        xlo, xhi = np.where(swap, xb, xa), np.where(swap, xa, xb)
+        ylo, yhi = np.where(swap, yb, ya), np.where(swap, ya, yb)
+        flat = yhi <= ylo
+        with np.errstate(all="ignore"):
+            slope = np.where(flat, 0.0, (xhi - xlo) / np.where(flat, 1.0, yhi - ylo))
+        e_ylo, e_yhi = ylo[tri], yhi[tri]
+        e_xlo, e_xhi = xlo[tri], xhi[tri]
+        cross = (py >= e_ylo) & (py <= e_yhi)
+        xe = np.clip(e_xlo + (py - e_ylo) * slope[tri], np.minimum(e_xlo, e_xhi),
+                     np.maximum(e_xlo, e_xhi))
+        fl = flat[tri]
+        lo_e = np.where(fl, np.minimum(e_xlo, e_xhi), xe)
+        hi_e = np.where(fl, np.maximum(e_xlo, e_xhi), xe)
+        xl = np.where(cross, np.minimum(xl, lo_e), xl)
+        xr = np.where(cross, np.maximum(xr, hi_e), xr)
+    return tri, row, xl, xr
 
 
 def _zbuffer(
@@ -315,44 +348,41 @@ def _zbuffer(
     """Index of the nearest covering triangle for every pixel centre (-1: none).
 
     ``x, y, z`` are ``(T, 3)`` screen coordinates and depths of the triangles.
-    Returns ``(height * width,)`` int64 in row-major pixel order.
+    Sample centres ``(col + 0.5, row + 0.5)`` inside a triangle's closed scanline
+    span (widened by ``1e-9`` pixel) are covered; the z-buffer keeps the smallest
+    depth key.  Returns ``(height * width,)`` int64 in row-major pixel order.
     """
-    keep, c0, r0, ncol, nrow, coef = _raster_coefficients(x, y, z, perspective, width, height)
     npix = width * height
     zbuf = np.full(npix, np.inf)
     winner = np.full(npix, -1, dtype=np.int64)
-    counts = ncol * nrow
-    nz = np.flatnonzero(counts)
-    if nz.size == 0:
+    keep, key0, key_x, key_y = _triangle_setup(x, y, z, perspective)
+    if keep.size == 0:
         return winner
-    keep, c0, r0, ncol, counts, coef = keep[nz], c0[nz], r0[nz], ncol[nz], counts[nz], coef[nz]
-    ends = np.cumsum(counts)
-    # chunk boundaries: consecutive triangles with about _CHUNK candidates in all
+    x, y = x[keep], y[keep]
+    tri, row, xl, xr = _spans(x, y, height)
+    c0 = np.ceil(np.clip(xl, -1.0, width + 1.0) - 0.5 - _COVER_TOL).astype(np.int64)
+    c1 = np.floor(np.clip(xr, -1.0, width + 1.0) - 0.5 + _COVER_TOL).astype(np.int64)
+    c0, c1 = np.maximum(c0, 0), np.minimum(c1, width - 1)
+    ncols = np.maximum(c1 - c0 + 1, 0)
+    live = np.flatnonzero(ncols)
+    tri, row, c0, ncols = tri[live], row[live], c0[live], ncols[live]
+    # depth key at the span's first sample and its step per column
+    kx = key_x[tri]
+    base = key0[tri] + kx * (c0 + 0.5 - x[tri, 0]) + key_y[tri] * (row + 0.5 - y[tri, 0])
+    start = row * width + c0
+    ends = np.cumsum(ncols)
+    if ends.size == 0:
+        return winner
     cuts = np.searchsorted(ends, np.arange(_CHUNK, ends[-1], _CHUNK), side="left") + 1
-    bounds = np.unique(np.concatenate([[0], cuts, [len(counts)]]))
+    bounds = np.unique(np.concatenate([[0], cuts, [len(ncols)]]))
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
-        cnt = counts[lo:hi]
-        total = int(cnt.sum())
-        local_tri = np.repeat(np.arange(hi - lo), cnt)
-        start = np.cumsum(cnt) - cnt
-        offset = np.arange(total) - np.repeat(start, cnt)
-        nc = ncol[lo:hi][local_tri]
-        dr, dc = np.divmod(offset, nc)
-        cf = coef[lo:hi][local_tri]
-        s = dc + cf[:, 0]
-        t = dr + cf[:, 1]
-        b1 = s * cf[:, 2] + t * cf[:, 3]
-        b2 = s * cf[:, 4] + t * cf[:, 5]
-        inside = (b1 >= -_COVER_TOL) & (b2 >= -_COVER_TOL) & (b1 + b2 <= 1.0 + _COVER_TOL)
-        sel = np.flatnonzero(inside)
-        if sel.size == 0:
-            continue
-        key = cf[sel, 6] + s[sel] * cf[sel, 7] + t[sel] * cf[sel, 8]
-        tri = local_tri[sel] + lo
-        pix = (r0[tri] + dr[sel]) * width + (c0[tri] + dc[sel])
+        span, dc = _ranges(ncols[lo:hi])
+        span += lo
+        pix = start[span] + dc
+        key = base[span] + kx[span] * dc
         np.minimum.at(zbuf, pix, key)
-        best = key <= zbuf[pix]
-        winner[pix[best]] = keep[tri[best]]
+        best = np.flatnonzero(key <= zbuf[pix])
+        winner[pix[best]] = keep[tri[span[best]]]
     return winner
 
 
@@ -370,16 +400,16 @@ def _ray_triangle(
     v0 = tri[:, 0]
     e1 = tri[:, 1] - v0
     e2 = tri[:, 2] - v0
-    p = np.cross(directions, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+    p = _cross(directions, e2)
+    det = _dot(e1, p)
+    scale = np.sqrt(_dot(e1, e1) * _dot(e2, e2))
     ok = np.abs(det) > 1e-14 * scale
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    inv = 1.0 / np.where(ok, det, 1.0)
     tv = origins - v0
-    q = np.cross(tv, e1)
-    b1 = np.einsum("ij,ij->i", tv, p) * inv
-    b2 = np.einsum("ij,ij->i", directions, q) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
+    q = _cross(tv, e1)
+    b1 = _dot(tv, p) * inv
+    b2 = _dot(directions, q) * inv
+    t = _dot(e2, q) * inv
     bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
     return t, bary, ok
 
@@ -438,21 +468,24 @@ def rasterize_mesh(
         return empty
 
     perspective = camera.projection != "orthographic"
-    eye, forward = camera.basis[0], camera.basis[1]
-    tri = mesh.vertices[mesh.faces]  # (F, 3, 3)
-    depth = (tri - eye) @ forward
-    if perspective:
-        near = max(1e-6 * float(np.abs(depth).max()), 1e-12)
-    else:
-        near = 1e-9 * max(float(np.abs(depth).max()), 1.0)
-    if np.all(depth >= near):
-        src = np.arange(len(tri))
-    else:
-        tri, src = _clip_near(tri, depth, near)
-        if len(tri) == 0:
-            return empty
-    x, y, z = camera.project(tri.reshape(-1, 3), width, height)
-    x, y, z = (a.reshape(-1, 3) for a in (x, y, z))
+    # Project each vertex once, so that triangles sharing an edge see identical
+    # screen coordinates.
+    xv, yv, zv = camera.project(mesh.vertices, width, height)
+    depth = zv[mesh.faces]
+    scale = max(float(np.abs(zv).max()), 1e-300)
+    near = max(1e-6 * scale, 1e-12) if perspective else 1e-9 * max(scale, 1.0)
+    nfront = (depth >= near).sum(axis=1)
+    whole = np.flatnonzero(nfront == 3)
+    x, y, z = xv[mesh.faces[whole]], yv[mesh.faces[whole]], zv[mesh.faces[whole]]
+    src = whole
+    part = np.flatnonzero((nfront > 0) & (nfront < 3))
+    if part.size:
+        ctri, csrc = _clip_near(mesh.vertices[mesh.faces[part]], depth[part], near)
+        cx, cy, cz = (a.reshape(-1, 3) for a in camera.project(ctri.reshape(-1, 3), width, height))
+        x, y, z = np.concatenate([x, cx]), np.concatenate([y, cy]), np.concatenate([z, cz])
+        src = np.concatenate([whole, part[csrc]])
+    if src.size == 0:
+        return empty
     winner = _zbuffer(x * k, y * k, z, perspective, width * k, height * k)
 
     # super-pixel (R, C) = (row k + b, col k + a)  ->  ray (row W + col) k^2 + b k + a

@@ -312,8 +312,9 @@ def patch_orientation(
     by the parity of crossings along 9 fixed, generic directions.  ``N`` points
     outward at a sample when ``q+`` is outside or ``q-`` inside; the majority of the
     ``9 x 9 x 2`` votes decides.  Openings (the lid's gap, the spout's mouth) and
-    the buried ends of handle and spout only spoil a minority of the votes.  With ``return_confidence`` the fraction of votes
-    agreeing with the decision is returned as well (1.0: unanimous).
+    the buried ends of handle and spout only spoil a minority of the votes.  With
+    ``return_confidence`` the fraction of votes agreeing with the decision is
+    returned as well (1.0: unanimous).
     """
     if patches is None:
         key = None
