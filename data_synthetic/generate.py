@@ -43,7 +43,7 @@ GEOMETRIES = {
                {"eye": [0, 1.5, 4], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y_deg": 35}),
 }
 MODELS = ("blinn-phong", "phong")
-NOISY = ("gold", "jade", "pearl", "silver", "pewter", "cyan_rubber")
+NOISY = ("gold", "jade", "pearl", "silver", "stenseth/pewter", "cyan_rubber")
 NOISE_SIGMA = 0.01
 
 

@@ -358,6 +358,7 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
     in_header = fmt in _HEADER_METADATA
     h, w, nch = data.shape
     spec = oiio.ImageSpec(w, h, nch, pix_type)
+    spec.attribute("DateTime", "")  # no timestamp: the same pixels give the same file
     if nch == 4:
         spec.attribute("oiio:UnassociatedAlpha", 1)  # straight alpha: no (un)premultiplying
     if not is_float:
