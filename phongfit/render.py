@@ -33,11 +33,11 @@ def as_dtype(tree, dtype):
 
 def _surface_hits(geometry, camera, width: int, height: int, spp: int):
     """(pixel_index, points, normals) of the visible samples of one geometry."""
-    origins, directions, pixel_index = camera.rays(width, height, spp)
     transform = None if geometry.transform is None else np.array(geometry.transform, float)
     if isinstance(geometry, Sphere):
         from .geometry.sphere import intersect_sphere
 
+        origins, directions, pixel_index = camera.rays(width, height, spp)
         hit, points, normals = intersect_sphere(origins, directions, geometry.center,
                                                 geometry.radius, transform)
         return pixel_index[hit], points, normals

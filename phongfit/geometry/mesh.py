@@ -4,20 +4,21 @@ The rasterizer resolves visibility once per mesh and camera (it is not part of t
 differentiable path).  It works in two stages:
 
 1. **Coverage** (screen space).  Vertices are projected with :meth:`Camera.project`
-   to continuous pixel coordinates ``(x, y)`` and view depth ``z``.  For every
-   triangle the sample centres inside its screen bounding box are enumerated
-   (vectorised over all triangles at once, in chunks), and a sample ``p`` is covered
-   when its barycentrics, the normalised edge functions
-
-   ``b_i(p) = E_i(p) / E(v0, v1, v2)``,  ``E_0(p) = (v1 - p) x (v2 - p)`` (2-D cross)
-
-   (and cyclically), are all ``>= -1e-9``; the test is inclusive and
-   winding-independent, so there is no back-face culling and shared edges leave no
-   cracks.  Depth is interpolated exactly: ``1/z`` is affine in screen space for a
-   perspective camera, ``z`` for an orthographic one.  A z-buffer keeps the nearest
-   triangle per sample.  Triangles that cross the near plane are clipped there (a
-   perspective camera sees nothing behind it; an orthographic camera's rays start on
-   its eye plane), triangles wholly behind it are dropped.
+   to continuous pixel coordinates ``(x, y)`` and view depth ``z`` (each vertex once,
+   so triangles sharing an edge see bit-identical coordinates).  Every triangle is
+   scan-converted: for each row of sample centres ``py = row + 0.5`` it meets, the
+   crossings ``x(py) = xa + (py - ya)(xb - xa)/(yb - ya)`` of its edges bound a
+   closed span ``[xl, xr]``, and the sample centres ``px = col + 0.5`` inside it are
+   covered (vectorised over all triangles and rows at once, in chunks).  Edges are
+   evaluated in a canonical endpoint order, so a centre on a shared edge is covered
+   by both neighbours and shared edges leave no cracks; spans are widened by
+   ``1e-9`` pixel against rounding.  The test is winding-independent: no back-face
+   culling.  Depth is interpolated exactly: ``1/z`` is affine in screen space for a
+   perspective camera, ``z`` for an orthographic one, and a z-buffer keeps the
+   nearest triangle per sample.  Triangles that cross the near plane are clipped
+   there (a perspective camera sees nothing behind it; an orthographic camera's
+   rays start on its eye plane), triangles wholly behind it are dropped, and
+   triangles with no screen area (edge-on) are skipped.
 
 2. **Exact hit** (world space).  For each sample's winning triangle the sample's own
    ray (:meth:`Camera.rays`) is intersected with it (Möller–Trumbore):
@@ -159,12 +160,14 @@ def _normalize(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
 def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> TriangleMesh:
     """Load a triangle mesh with trimesh (OBJ, PLY, GLB/GLTF, STL, ...).
 
-    Scenes are flattened with their node transforms and concatenated.  Vertices
-    that coincide are merged (trimesh's processing), so vertex normals are smooth:
-    the file's own vertex normals where it has them, otherwise trimesh's
-    area-weighted average of the face normals.  A closed mesh wound inside-out
-    (negative signed volume) is inverted so that its normals point outward.
-    ``transform`` (4x4) is then applied (:meth:`TriangleMesh.transformed`).
+    Scenes are flattened: every geometry node is placed by its node transform
+    (normals by the inverse transpose) and the parts are concatenated.  A part
+    whose file carries vertex normals keeps them (and its vertices as the file
+    splits them); any other part has coincident vertices merged and gets smooth
+    normals, trimesh's angle-weighted average of the face normals, after a closed
+    part wound inside-out (negative signed volume) has been inverted so that its
+    normals point outward.  ``transform`` (4x4) is then applied
+    (:meth:`TriangleMesh.transformed`).
 
     Raises:
         InputError: ``geometry.path: cannot read mesh '<path>': <reason>``.
@@ -179,44 +182,66 @@ def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> T
     if not os.path.isfile(name):
         raise fail("no such file" if not os.path.exists(name) else "not a regular file")
     try:
-        loaded = trimesh.load(name, force="mesh", process=True)
+        loaded = trimesh.load(name, process=False)
     except Exception as exc:  # trimesh raises many kinds of errors
         raise fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
-    if isinstance(loaded, list | tuple):
-        loaded = trimesh.util.concatenate(list(loaded)) if loaded else None
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise fail("the file holds no triangles")
-    if not np.all(np.isfinite(loaded.vertices)):
-        raise fail("non-finite vertex coordinates")
-
-    cache = getattr(getattr(loaded, "_cache", None), "cache", {})
-    file_normals = cache.get("vertex_normals") if isinstance(cache, dict) else None
-    if file_normals is not None and np.shape(file_normals) == loaded.vertices.shape:
-        normals = np.asarray(file_normals, float)
-        # zero or non-finite file normals fall back to the computed ones
-        computed = np.asarray(
-            trimesh.Trimesh(loaded.vertices, loaded.faces, process=False).vertex_normals
-        )
-        bad = ~np.all(np.isfinite(normals), axis=1) | (np.linalg.norm(normals, axis=1) < 1e-12)
-        normals = np.where(bad[:, None], computed, normals)
+    if isinstance(loaded, trimesh.Scene):
+        placed = []
+        for node in loaded.graph.nodes_geometry:
+            matrix, geometry_name = loaded.graph[node]
+            geometry = loaded.geometry.get(geometry_name)
+            if isinstance(geometry, trimesh.Trimesh):
+                placed.append((geometry, np.asarray(matrix, float)))
+    elif isinstance(loaded, trimesh.Trimesh):
+        placed = [(loaded, np.eye(4))]
     else:
-        if loaded.is_watertight and loaded.is_winding_consistent and loaded.volume < 0:
-            loaded.invert()
-        normals = np.asarray(loaded.vertex_normals, float)
+        placed = []
+    parts = [_mesh_part(trimesh, geometry, matrix) for geometry, matrix in placed]
+    parts = [part for part in parts if len(part[1])]
+    if not parts:
+        raise fail("the file holds no triangles")
+    offsets = np.cumsum([0] + [len(v) for v, _, _ in parts[:-1]])
+    vertices = np.concatenate([v for v, _, _ in parts])
+    if not np.all(np.isfinite(vertices)):
+        raise fail("non-finite vertex coordinates")
     mesh = TriangleMesh(
-        vertices=np.asarray(loaded.vertices, float),
-        faces=np.asarray(loaded.faces, np.int64),
-        normals=_normalize(np.nan_to_num(normals)),
+        vertices=vertices,
+        faces=np.concatenate([f + o for (_, f, _), o in zip(parts, offsets, strict=True)]),
+        normals=np.concatenate([n for _, _, n in parts]),
     )
     return mesh if transform is None else mesh.transformed(transform)
+
+
+def _mesh_part(trimesh, geometry, matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One placed scene part as ``(vertices, faces, unit normals)`` (see :func:`load_mesh`)."""
+    vertices = np.asarray(geometry.vertices, float) @ matrix[:3, :3].T + matrix[:3, 3]
+    faces = np.asarray(geometry.faces, np.int64).reshape(-1, 3)
+    cache = getattr(getattr(geometry, "_cache", None), "cache", {})  # normals read from file
+    normals = cache.get("vertex_normals") if isinstance(cache, dict) else None
+    if np.linalg.det(matrix[:3, :3]) < 0:
+        faces = faces[:, ::-1]
+    if normals is not None and np.shape(normals) == vertices.shape:
+        normals = np.asarray(normals, float) @ np.linalg.inv(matrix[:3, :3])
+        bad = ~np.all(np.isfinite(normals), axis=1) | (np.linalg.norm(normals, axis=1) < 1e-12)
+        if np.any(bad):  # unusable file normals: computed ones there
+            computed = trimesh.Trimesh(vertices, faces, process=False).vertex_normals
+            normals[bad] = np.asarray(computed)[bad]
+        return vertices, faces, _normalize(normals)
+    merged = trimesh.Trimesh(vertices, faces, process=True)
+    if merged.is_watertight and merged.is_winding_consistent and merged.volume < 0:
+        merged.invert()
+    normals = np.nan_to_num(np.asarray(merged.vertex_normals, float))
+    return (
+        np.asarray(merged.vertices, float),
+        np.asarray(merged.faces, np.int64),
+        _normalize(normals),
+    )
 
 
 # ----------------------------------------------------------------------- rasterizing
 
 
-def _clip_near(
-    tri: np.ndarray, depth: np.ndarray, near: float
-) -> tuple[np.ndarray, np.ndarray]:
+def _clip_near(tri: np.ndarray, depth: np.ndarray, near: float) -> tuple[np.ndarray, np.ndarray]:
     """Clip triangles ``(T, 3, 3)`` that straddle the plane ``depth = near``.
 
     ``depth`` ``(T, 3)`` are the vertex depths; every triangle must have one or two
@@ -332,8 +357,9 @@ def _spans(
         e_ylo, e_yhi = ylo[tri], yhi[tri]
         e_xlo, e_xhi = xlo[tri], xhi[tri]
         cross = (py >= e_ylo) & (py <= e_yhi)
-        xe = np.clip(e_xlo + (py - e_ylo) * slope[tri], np.minimum(e_xlo, e_xhi),
-                     np.maximum(e_xlo, e_xhi))
+        xe = np.clip(
+            e_xlo + (py - e_ylo) * slope[tri], np.minimum(e_xlo, e_xhi), np.maximum(e_xlo, e_xhi)
+        )
         fl = flat[tri]
         lo_e = np.where(fl, np.minimum(e_xlo, e_xhi), xe)
         hi_e = np.where(fl, np.maximum(e_xlo, e_xhi), xe)
@@ -420,15 +446,16 @@ def interpolate_normals(mesh: TriangleMesh, face_ids: np.ndarray, bary: np.ndarr
     Where the blend vanishes (opposing vertex normals) the geometric face normal,
     turned to agree with the vertex normals, is used; the result is always unit.
     """
-    corner = mesh.normals[mesh.faces[face_ids]]  # (n, 3, 3)
-    blend = np.einsum("ij,ijk->ik", bary, corner)
-    norm = np.linalg.norm(blend, axis=1)
-    bad = norm < 1e-8
+    corner = mesh.faces[face_ids]
+    n0, n1, n2 = (mesh.normals[corner[:, i]] for i in range(3))
+    blend = bary[:, 0:1] * n0 + bary[:, 1:2] * n1 + bary[:, 2:3] * n2
+    bad = _dot(blend, blend) < 1e-16
     if np.any(bad):
-        fn = mesh.face_normals[face_ids[bad]]
-        sign = np.sign(np.einsum("ij,ij->i", fn, corner[bad].sum(axis=1)))
+        tri = mesh.vertices[corner[bad]]
+        fn = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        sign = np.sign(_dot(fn, n0[bad] + n1[bad] + n2[bad]))
         fn = fn * np.where(sign == 0, 1.0, sign)[:, None]
-        blend[bad] = np.where(np.linalg.norm(fn, axis=1, keepdims=True) > 0, fn, corner[bad, 0])
+        blend[bad] = np.where(_dot(fn, fn)[:, None] > 0, fn, n0[bad])
     return _normalize(blend)
 
 
@@ -490,13 +517,16 @@ def rasterize_mesh(
 
     # super-pixel (R, C) = (row k + b, col k + a)  ->  ray (row W + col) k^2 + b k + a
     hit_sp = np.flatnonzero(winner >= 0)
-    R, C = np.divmod(hit_sp, width * k)
-    row, b = np.divmod(R, k)
-    col, a = np.divmod(C, k)
-    ray = (row * width + col) * (k * k) + b * k + a
-    order = np.argsort(ray, kind="stable")
-    ray = ray[order]
-    face = src[winner[hit_sp[order]]]
+    if k == 1:
+        ray = hit_sp
+    else:
+        R, C = np.divmod(hit_sp, width * k)
+        row, b = np.divmod(R, k)
+        col, a = np.divmod(C, k)
+        ray = (row * width + col) * (k * k) + b * k + a
+        order = np.argsort(ray)
+        ray, hit_sp = ray[order], hit_sp[order]
+    face = src[winner[hit_sp]]
 
     o, d = origins[ray], directions[ray]
     t, bary, ok = _ray_triangle(o, d, mesh.vertices[mesh.faces[face]])

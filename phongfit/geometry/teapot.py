@@ -16,15 +16,17 @@ edge ``S_v = 0`` and the cross product vanishes.  Near the edge ``u = u0``,
 collapsed column); for the teapot it is exactly ``±z``.  Normals are finite and unit
 everywhere.
 
-Orientation: the patches' (u, v) orientation is not consistent (and the teapot is
-neither closed nor free of self-intersections: the lid floats above the rim, handle
-and spout pierce the body, the spout is open).  :func:`patch_orientation` decides,
-per patch, whether ``S_u x S_v`` points outward by ray parity: from sample points
-pushed a little along ``±N`` it casts rays in several fixed directions and counts
-crossings with the (unoriented) tessellated surface; an odd count means inside.
-The majority over points, directions and both offsets decides the patch's sign.
-This is right for handle and spout as well, where "outward" means away from the
-tube's core.
+Orientation: nothing is assumed about the patches' (u, v) orientation (and the
+teapot is neither closed nor free of self-intersections: the lid floats above the
+rim, handle and spout pierce the body, the spout is open).  :func:`patch_orientation`
+decides, per patch, whether ``S_u x S_v`` points outward by ray parity: from sample
+points pushed a little along ``±N`` it casts rays in several fixed directions and
+counts crossings with the (unoriented) tessellated surface; an odd count means
+inside.  The majority over points, directions and both offsets decides the patch's
+sign.  This is right for handle and spout as well, where "outward" means away from
+the tube's core.  (For the shipped ``teapot.bpt`` the vote finds ``S_u x S_v``
+pointing inward on all 32 patches, i.e. with this (u, v) convention the file's
+orientation is consistent.)
 
 Placement (freeglut ``glutSolidTeapot(size)``): ``p' = Rx(270°) · (size / 2) ·
 (p - (0, 0, 1.5))`` with ``Rx(270°): (x, y, z) -> (x, z, -y)``; y is up, the spout
@@ -43,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .mesh import TriangleMesh, _normalize
+from .mesh import TriangleMesh, _cross, _dot, _normalize
 
 #: Rx(270°): (x, y, z) -> (x, z, -y), the rotation of glutSolidTeapot.
 RX270 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -57,8 +59,6 @@ PARTS = {
     "lid": range(20, 28),
     "bottom": range(28, 32),
 }
-
-_BINOM = np.array([1.0, 3.0, 3.0, 1.0])
 
 
 # ----------------------------------------------------------------------------- data
@@ -122,47 +122,90 @@ def _default_patches() -> np.ndarray:
 def bernstein(t: np.ndarray, derivative: int = 0) -> np.ndarray:
     """Cubic Bernstein basis ``B_i(t)`` (or its 1st/2nd derivative), shape ``t.shape + (4,)``.
 
-    ``B_i(t) = C(3, i) t^i (1 - t)^(3 - i)``;
-    ``B_i' = 3 (B^2_{i-1} - B^2_i)``, ``B_i'' = 6 (B^1_{i-2} - 2 B^1_{i-1} + B^1_i)``
-    with the quadratic/linear bases ``B^2``, ``B^1`` (zero out of range).
+    With ``s = 1 - t``: ``B = (s^3, 3 t s^2, 3 t^2 s, t^3)``,
+    ``B' = 3 (-s^2, s^2 - 2 t s, 2 t s - t^2, t^2)`` and
+    ``B'' = 6 (s, t - 2 s, s - 2 t, t)``.
     """
-    t = np.asarray(t, dtype=np.float64)[..., None]
+    t = np.asarray(t, dtype=np.float64)
     s = 1.0 - t
     if derivative == 0:
-        i = np.arange(4)
-        return _BINOM * t**i * s ** (3 - i)
+        return np.stack([s * s * s, 3.0 * t * s * s, 3.0 * t * t * s, t * t * t], axis=-1)
     if derivative == 1:
-        b2 = np.concatenate([s * s, 2 * s * t, t * t], axis=-1)
-        z = np.zeros_like(t)
-        return 3.0 * (np.concatenate([z, b2], axis=-1) - np.concatenate([b2, z], axis=-1))
+        ss, ts, tt = s * s, t * s, t * t
+        return 3.0 * np.stack([-ss, ss - 2.0 * ts, 2.0 * ts - tt, tt], axis=-1)
     if derivative == 2:
-        b1 = np.concatenate([s, t], axis=-1)
-        z = np.zeros_like(t)
-        return 6.0 * (
-            np.concatenate([z, z, b1], axis=-1)
-            - 2.0 * np.concatenate([z, b1, z], axis=-1)
-            + np.concatenate([b1, z, z], axis=-1)
-        )
+        return 6.0 * np.stack([s, t - 2.0 * s, s - 2.0 * t, t], axis=-1)
     raise ValueError("bernstein: derivative must be 0, 1 or 2")
 
 
+def _contract(
+    patches: np.ndarray, bounds: list[tuple[int, int, int]], wu: np.ndarray, wv: np.ndarray
+) -> np.ndarray:
+    """``sum_ij wu[n, i] wv[n, j] P[p_n, i, j]`` for samples sorted by patch.
+
+    ``bounds`` lists ``(patch, start, stop)`` of the contiguous runs of one patch.
+    Per run, ``G = wv @ P^T`` (the ``j`` sum, one small matrix product over
+    ``(i, xyz)``), then the ``i`` sum as four scaled additions.  Runs are cut into
+    blocks of at most 4096 samples (small products stay single-threaded in BLAS).
+    """
+    out = np.empty((len(wu), 3))
+    for p, lo, hi in bounds:
+        pj = np.ascontiguousarray(patches[p].transpose(1, 0, 2).reshape(4, 12))
+        for a in range(lo, hi, 4096):
+            b = min(a + 4096, hi)
+            g = wv[a:b] @ pj  # (m, 12): g[:, 3i:3i+3] = sum_j wv_j P_ij
+            w = wu[a:b]
+            out[a:b] = (
+                w[:, 0:1] * g[:, 0:3]
+                + w[:, 1:2] * g[:, 3:6]
+                + w[:, 2:3] * g[:, 6:9]
+                + w[:, 3:4] * g[:, 9:12]
+            )
+    return out
+
+
+def _sorted_by_patch(patch_id: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """A stable order grouping samples by patch, and the runs ``(patch, start, stop)``."""
+    order = np.argsort(patch_id, kind="stable")
+    ids = patch_id[order]
+    cuts = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    starts = np.concatenate([[0], cuts])
+    stops = np.concatenate([cuts, [len(ids)]])
+    runs = [(int(ids[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True) if b > a]
+    return order, runs
+
+
 def evaluate_patches(
-    patches: np.ndarray, patch_id: np.ndarray, u: np.ndarray, v: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    patches: np.ndarray,
+    patch_id: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    which: str = "p,u,v,uv",
+) -> tuple[np.ndarray, ...]:
     """Points and derivatives of patches ``patch_id`` at ``(u, v)`` (all ``(n,)``).
 
-    Returns ``(S, S_u, S_v, S_uv)``, each ``(n, 3)``:
-    ``S = sum B_i(u) B_j(v) P_ij``, ``S_u = sum B_i'(u) B_j(v) P_ij``,
-    ``S_v = sum B_i(u) B_j'(v) P_ij``, ``S_uv = sum B_i'(u) B_j'(v) P_ij``.
+    ``which`` selects, in order, from ``S = sum B_i(u) B_j(v) P_ij`` (``p``),
+    ``S_u = sum B_i'(u) B_j(v) P_ij`` (``u``), ``S_v = sum B_i(u) B_j'(v) P_ij``
+    (``v``) and ``S_uv = sum B_i'(u) B_j'(v) P_ij`` (``uv``); each is ``(n, 3)``.
     """
-    net = np.asarray(patches)[np.asarray(patch_id)]  # (n, 4, 4, 3)
-    bu, bv = bernstein(u), bernstein(v)
-    du, dv = bernstein(u, 1), bernstein(v, 1)
-    s = np.einsum("ni,nj,nijk->nk", bu, bv, net)
-    su = np.einsum("ni,nj,nijk->nk", du, bv, net)
-    sv = np.einsum("ni,nj,nijk->nk", bu, dv, net)
-    suv = np.einsum("ni,nj,nijk->nk", du, dv, net)
-    return s, su, sv, suv
+    patches = np.asarray(patches, dtype=np.float64)
+    patch_id = np.asarray(patch_id, dtype=np.int64).reshape(-1)
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
+    v = np.asarray(v, dtype=np.float64).reshape(-1)
+    if patch_id.size and (patch_id.min() < 0 or patch_id.max() >= len(patches)):
+        raise ValueError("evaluate_patches: patch index out of range")
+    order, runs = _sorted_by_patch(patch_id)
+    us, vs = u[order], v[order]
+    basis = {"u": (bernstein(us), bernstein(us, 1)), "v": (bernstein(vs), bernstein(vs, 1))}
+    pick = {"p": (0, 0), "u": (1, 0), "v": (0, 1), "uv": (1, 1)}
+    results = []
+    for name in which.split(","):
+        du, dv = pick[name.strip()]
+        sorted_out = _contract(patches, runs, basis["u"][du], basis["v"][dv])
+        out = np.empty_like(sorted_out)
+        out[order] = sorted_out
+        results.append(out)
+    return tuple(results)
 
 
 def patch_normals(
@@ -175,24 +218,26 @@ def patch_normals(
     ``sign(0.5 - v) S_uv x S_v`` when ``S_u = 0`` on an edge ``v in {0, 1}``; if
     that vanishes too, the normal a small step inside the patch.  Never NaN.
     """
-    patch_id = np.asarray(patch_id)
-    u = np.asarray(u, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    _, su, sv, suv = evaluate_patches(patches, patch_id, u, v)
-    n = np.cross(su, sv)
-    scale = np.einsum("ij,ij->i", su, su) + np.einsum("ij,ij->i", sv, sv) + 1e-300
-    bad = np.linalg.norm(n, axis=1) <= 1e-9 * scale
+    patch_id = np.asarray(patch_id, dtype=np.int64).reshape(-1)
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
+    v = np.asarray(v, dtype=np.float64).reshape(-1)
+    su, sv = evaluate_patches(patches, patch_id, u, v, which="u,v")
+    n = _cross(su, sv)
+    scale = _dot(su, su) + _dot(sv, sv) + 1e-300
+    bad = np.sqrt(_dot(n, n)) <= 1e-9 * scale
     if np.any(bad):
-        lim = np.where(u[bad] < 0.5, 1.0, -1.0)[:, None] * np.cross(su[bad], suv[bad])
-        lim += np.where(v[bad] < 0.5, 1.0, -1.0)[:, None] * np.cross(suv[bad], sv[bad])
-        still = np.linalg.norm(lim, axis=1) <= 1e-12 * scale[bad]
+        ub, vb, sub, svb = u[bad], v[bad], su[bad], sv[bad]
+        (suv,) = evaluate_patches(patches, patch_id[bad], ub, vb, which="uv")
+        lim = np.where(ub < 0.5, 1.0, -1.0)[:, None] * _cross(sub, suv)
+        lim += np.where(vb < 0.5, 1.0, -1.0)[:, None] * _cross(suv, svb)
+        still = np.sqrt(_dot(lim, lim)) <= 1e-12 * scale[bad]
         if np.any(still):
             idx = np.flatnonzero(bad)[still]
             step = 1e-4
             ui = u[idx] + step * np.sign(0.5 - u[idx])
             vi = v[idx] + step * np.sign(0.5 - v[idx])
-            _, a, b, _ = evaluate_patches(patches, patch_id[idx], ui, vi)
-            lim[still] = np.cross(a, b)
+            a, b = evaluate_patches(patches, patch_id[idx], ui, vi, which="u,v")
+            lim[still] = _cross(a, b)
         n[bad] = lim
     return _normalize(n)
 
@@ -228,7 +273,7 @@ def _patch_triangles(
     per = len(u)
     pid = np.repeat(np.arange(n), per)
     uu, vv = np.tile(u, n), np.tile(v, n)
-    pts, _, _, _ = evaluate_patches(patches, pid, uu, vv)
+    (pts,) = evaluate_patches(patches, pid, uu, vv, which="p")
     tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
     faces = (tris[None, :, :] + (per * np.arange(n))[:, None, None]).reshape(-1, 3)
     face_patch = np.repeat(np.arange(n), len(tris))
@@ -288,15 +333,15 @@ def _crossing_parity(origins: np.ndarray, direction: np.ndarray, tri: np.ndarray
     v0 = tri[ti, 0]
     e1 = tri[ti, 1] - v0
     e2 = tri[ti, 2] - v0
-    p = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, p)
+    p = _cross(np.broadcast_to(d, e2.shape), e2)
+    det = _dot(e1, p)
     ok = np.abs(det) > 1e-15
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     tv = origins[qi] - v0
-    qv = np.cross(tv, e1)
-    b1 = np.einsum("ij,ij->i", tv, p) * inv
-    b2 = np.einsum("ij,j->i", qv, d) * inv
-    t = np.einsum("ij,ij->i", e2, qv) * inv
+    qv = _cross(tv, e1)
+    b1 = _dot(tv, p) * inv
+    b2 = (qv[:, 0] * d[0] + qv[:, 1] * d[1] + qv[:, 2] * d[2]) * inv
+    t = _dot(e2, qv) * inv
     hit = ok & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (t > 0)
     return np.bincount(qi[hit], minlength=len(origins)) % 2
 
@@ -317,17 +362,14 @@ def patch_orientation(
     returned as well (1.0: unanimous).
     """
     if patches is None:
-        key = None
-        patches = _default_patches()
+        signs, conf = _default_orientation()  # computed once per process
     else:
-        patches = np.asarray(patches, dtype=np.float64)
-        key = (patches.shape, patches.tobytes())
-    signs, conf = _orientation_cached(key) if key is None else _orientation(patches)
+        signs, conf = _orientation(np.asarray(patches, dtype=np.float64))
     return (signs.copy(), conf.copy()) if return_confidence else signs.copy()
 
 
 @lru_cache(maxsize=1)
-def _orientation_cached(_key: None) -> tuple[np.ndarray, np.ndarray]:
+def _default_orientation() -> tuple[np.ndarray, np.ndarray]:
     return _orientation(_default_patches())
 
 
@@ -373,9 +415,7 @@ def _check_size(size: float, tessellation: int) -> None:
     if not np.isfinite(size) or size <= 0:
         raise InputError(f"geometry.size: must be a positive number, got {size!r}")
     if int(tessellation) != tessellation or tessellation < 1:
-        raise InputError(
-            f"geometry.tessellation: must be a positive integer, got {tessellation!r}"
-        )
+        raise InputError(f"geometry.tessellation: must be a positive integer, got {tessellation!r}")
 
 
 def teapot_normals(
@@ -397,7 +437,8 @@ def tessellate_teapot(size: float = 1.0, tessellation: int = 10) -> TriangleMesh
 
     Each of the 32 patches is sampled on ``(tessellation + 1)^2`` parameter points
     (vertices are not shared between patches) and split into ``2 tessellation^2``
-    triangles, less those collapsed on the lid's and bottom's degenerate rows.
+    triangles, less those collapsed on the lid's and bottom's degenerate rows (and
+    the apex copies no remaining face uses).
     Faces are counter-clockwise seen from outside; vertex normals are the exact
     outward Bézier normals.  The mesh carries ``patch_id``, ``uv`` and
     ``normal_matrix = Rx(270°)`` so that :func:`teapot_normal_fn` can evaluate the
@@ -407,6 +448,10 @@ def tessellate_teapot(size: float = 1.0, tessellation: int = 10) -> TriangleMesh
     patches = _default_patches()
     signs = patch_orientation()
     pts, pid, uv, faces, _ = _patch_triangles(patches, int(tessellation), signs)
+    used = np.unique(faces)  # drop the apex copies no face references any more
+    remap = np.zeros(len(pts), np.int64)
+    remap[used] = np.arange(len(used))
+    pts, pid, uv, faces = pts[used], pid[used], uv[used], remap[faces]
     normals = teapot_normals(pid, uv[:, 0], uv[:, 1])
     m = teapot_placement(size)
     return TriangleMesh(
@@ -431,14 +476,19 @@ def teapot_normal_fn(mesh: TriangleMesh) -> Callable[[np.ndarray, np.ndarray], n
         raise ValueError("teapot_normal_fn: the mesh has no patch parameters")
     patches = _default_patches()
     signs = patch_orientation()
+    # patch space -> mesh space (for tessellate_teapot's mesh: Rx(270°), then any
+    # transforms applied with TriangleMesh.transformed)
     matrix = np.eye(3) if mesh.normal_matrix is None else mesh.normal_matrix
-    # patch space -> mesh space: the mesh's normal_matrix already includes Rx(270°)
     faces, pid_v, uv_v = mesh.faces, mesh.patch_id, mesh.uv
 
     def normal_fn(face_ids: np.ndarray, bary: np.ndarray) -> np.ndarray:
         corners = faces[face_ids]
         pid = pid_v[corners[:, 0]]
-        uv = np.einsum("ij,ijk->ik", bary, uv_v[corners])
+        uv = (
+            bary[:, 0:1] * uv_v[corners[:, 0]]
+            + bary[:, 1:2] * uv_v[corners[:, 1]]
+            + bary[:, 2:3] * uv_v[corners[:, 2]]
+        )
         uv = np.clip(uv, 0.0, 1.0)
         n = patch_normals(patches, pid, uv[:, 0], uv[:, 1]) * signs[pid][:, None]
         return _normalize(n @ matrix.T)
@@ -467,6 +517,7 @@ def export_teapot(path: str | os.PathLike, size: float = 1.0, tessellation: int 
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; give the usual file mode
         os.replace(tmp, target)
     except OSError as exc:
         if tmp is not None and os.path.exists(tmp):
