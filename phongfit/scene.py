@@ -257,7 +257,10 @@ def material_from_dict(d: dict | None, path: str = "material") -> tuple[Material
     if name is not None:
         if not isinstance(name, str):
             raise InputError(f"{path}.name: expected a string")
-        base = get_material(name)
+        try:
+            base = get_material(name)
+        except InputError as e:
+            raise InputError(f"{path}.name: {e}") from None
     else:
         base = Material()
     kw = {}

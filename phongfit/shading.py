@@ -31,6 +31,7 @@ N·L = 0, for L = −V (H falls back to N there) and at d → 0 (d ≥ 1e-6).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import equinox as eqx
@@ -79,16 +80,20 @@ def safe_normalize(v, fallback):
 
 
 def safe_pow(base, exponent):
-    r"""``base ** exponent`` for ``base`` in [0, 1] and ``exponent`` >= 0.
+    r"""``base ** exponent`` for ``base`` in [0, 1] and ``exponent`` >= 0, with OpenGL's
+    :math:`0^0 = 1` and :math:`0^n = 0` for n > 0.
 
-    Evaluated as :math:`\exp(n \log \max(b, \epsilon))` with :math:`\epsilon` =
-    ``POW_FLOOR``, so :math:`0^0 = 1`, :math:`0^n \approx 0` for :math:`n \gtrsim 0.1`,
-    the gradient in *n* is :math:`b^n \log b` (finite at b = 0) and the gradient in
-    *b* is at most :math:`n\,\epsilon^{n-1}` (finite).  ``exp`` of a non-positive
-    number never overflows, so exponents of 10⁶ and beyond are safe in float32.
+    Positive bases are evaluated as :math:`\exp(n \log \max(b, \epsilon))` with
+    :math:`\epsilon` = ``POW_FLOOR``; ``exp`` of a non-positive number never overflows, so
+    exponents of 10⁶ and beyond are safe in float32.  The gradient in *n* is
+    :math:`b^n \log b` (0 at b = 0) and in *b* at most :math:`n\,\epsilon^{n-1}`: finite
+    everywhere (the double ``where`` keeps the unused branch's gradient out).
     """
-    b = jnp.clip(base, POW_FLOOR, 1.0)
-    return jnp.exp(exponent * jnp.log(b))
+    b = jnp.clip(base, 0.0, 1.0)
+    positive = b > 0.0
+    power = jnp.exp(exponent * jnp.log(jnp.where(positive, jnp.maximum(b, POW_FLOOR), 1.0)))
+    zero_power = jnp.where(exponent == 0, 1.0, 0.0).astype(power.dtype)
+    return jnp.where(positive, power, zero_power)
 
 
 # --------------------------------------------------------------------------- one function per term
@@ -112,7 +117,8 @@ def spot_factor(to_light, axis, cutoff_deg: float, exponent):
     if cutoff_deg == 180.0:
         return None
     c = jnp.maximum(-dot(to_light, axis[:, None, None]), 0.0)
-    cos_cut = jnp.cos(jnp.deg2rad(jnp.asarray(cutoff_deg, c.dtype)))
+    # cos 90° must be exactly 0 (OpenGL admits the half-space behind a 90° spot with 0**e)
+    cos_cut = 0.0 if cutoff_deg == 90.0 else math.cos(math.radians(cutoff_deg))
     return jnp.where(c >= cos_cut, safe_pow(c, exponent), 0.0)
 
 
@@ -269,8 +275,8 @@ class ShadingTerms(eqx.Module):
     def specular_dlog(self, shininess):
         """∂S/∂(log n) = Σ_j w_j f_j b_j**n · n·log b_j · L_s,j (analytic, for Jacobians)."""
         def term(w, b):
-            b = jnp.clip(b, POW_FLOOR, 1.0)
-            return w * safe_pow(b, shininess) * (shininess * jnp.log(b))
+            log_b = jnp.log(jnp.clip(b, POW_FLOOR, 1.0))  # b**n log b -> 0 as b -> 0
+            return w * safe_pow(b, shininess) * (shininess * log_b)
 
         terms = [term(w, b) for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
         return _weighted_colour(terms, self.spec_colour)
