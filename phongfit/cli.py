@@ -138,6 +138,71 @@ def cmd_plate(args) -> int:
     return EXIT_OK
 
 
+def _load_view(target: str, scene_path: str | None, sigma: float | None, encoding: str | None):
+    """A fit view from an image and its scene (the file given, else the image's own record)."""
+    from .fit import View
+    from .io import read_image
+    from .scene import Material, load_scene, scene_from_dict
+
+    image = read_image(target, encoding=encoding)
+    if scene_path is not None:
+        scene = load_scene(scene_path)
+    else:
+        meta = image.metadata or {}
+        recorded = meta.get("scene", meta if "geometry" in meta else None)
+        if recorded is None:
+            raise InputError(f"{target}: no scene recorded in the image; pass --scene SCENE")
+        # The recorded material is the answer, not a starting guess: start neutral instead.
+        scene = scene_from_dict(recorded).replace(material=Material(), material_name=None)
+    return View.from_image(image, scene, sigma=sigma)
+
+
+def _start_material(spec: str | None):
+    """--start: a table name or an MTL file (None: the scene's material / the default)."""
+    if spec is None:
+        return None
+    from .scene import material_from_dict
+
+    if spec.lower().endswith(".mtl"):
+        from .io import read_mtl
+
+        d = read_mtl(spec)
+        d.pop("name", None)
+        return material_from_dict(d, path=f"--start {spec}")[0]
+    return material_from_dict({"name": spec})[0]
+
+
+def cmd_fit(args) -> int:
+    from .fit import fit
+    from .io import atomic_write_text, write_mtl
+
+    out = _check_output(args.output)
+    mtl = _check_output(args.mtl) if args.mtl else None
+    views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
+    for target, scene in args.view or []:
+        views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
+    free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
+    with Progress("fitting", quiet=args.quiet):
+        result = fit(views, model=args.model, solver=args.solver, free=free, dtype=args.dtype,
+                     start=_start_material(args.start), multistart=args.multistart,
+                     max_steps=args.max_steps, tol=args.tol)
+    d = result.to_dict()
+    text = json.dumps(d, indent=2) + "\n"
+    atomic_write_text(out, text)
+    if mtl is not None:
+        write_mtl(mtl, d["material"], name=args.mtl_name)
+    if args.json:
+        sys.stdout.write(text)
+    if not args.quiet:
+        m = d["material"]
+        note(f"wrote {out}: shininess {m['shininess']:.6g}, converged {d['converged']}, "
+             f"residual rms {d['residual_rms']:.3g}", args.quiet)
+        fixed = [k for k, v in d.get("reasons", {}).items() if v]
+        if fixed:
+            note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
+    return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
+
+
 # --------------------------------------------------------------------------- parser & main
 
 
@@ -181,12 +246,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_plate)
 
-    try:
-        from .fit.cli import add_fit_commands
-    except ImportError:  # fitting not installed in this build
-        add_fit_commands = None
-    if add_fit_commands is not None:
-        add_fit_commands(sub, _add_common)
+    p = sub.add_parser("fit", help="recover a material from one or more images")
+    p.add_argument("target", help="target image (EXR/HDR/TIFF linear; PNG/JPG sRGB)")
+    p.add_argument("--scene", help="scene file of the target (default: the image's record)")
+    p.add_argument("--view", nargs=2, action="append", metavar=("TARGET2", "SCENE2"),
+                   help="another view sharing the material (repeatable)")
+    p.add_argument("-o", "--output", default="fit.json", help="result JSON (default fit.json)")
+    p.add_argument("--mtl", help="also write the fitted material as a Wavefront MTL")
+    p.add_argument("--mtl-name", default="phongfit", help="material name inside the MTL")
+    p.add_argument("--model", choices=["blinn-phong", "phong"], help="default: the scene's")
+    p.add_argument("--solver", default="varpro", help="varpro (default), lm, gauss-newton, "
+                   "dogleg, bfgs, jaxopt-lm, jaxopt-lbfgs, adam")
+    p.add_argument("--free", help="comma-separated parameters to fit, overriding the "
+                   "identifiability analysis (e.g. kd,ks,shininess or kd.r)")
+    p.add_argument("--start", help="starting material: a table name or an .mtl file")
+    p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    p.add_argument("--noise-sigma", type=float, help="known noise σ of the targets (linear)")
+    p.add_argument("--encoding", choices=["srgb", "linear"], help="override the targets' "
+                   "encoding (8/16-bit images are sRGB by default)")
+    p.add_argument("--multistart", type=int, default=0, help="starts run in one vmapped call")
+    p.add_argument("--max-steps", type=int, help="solver step budget (default per solver)")
+    p.add_argument("--tol", type=float, help="relative tolerance (default per dtype)")
+    p.add_argument("--json", action="store_true", help="also print the result JSON on stdout")
+    _add_common(p)
+    p.set_defaults(func=cmd_fit)
     return parser
 
 
