@@ -11,6 +11,11 @@ _jax.config.update("jax_enable_x64", True)
 __version__ = "0.1.0"
 
 from .camera import Camera  # noqa: E402
+from .convert import (  # noqa: E402
+    blinn_to_phong_exponent,
+    convert_material,
+    phong_to_blinn_exponent,
+)
 from .errors import InputError, PhongfitError  # noqa: E402
 from .geometry.gbuffer import GBuffer  # noqa: E402
 from .materials import get_material, material_table  # noqa: E402
@@ -42,7 +47,7 @@ from .shading import (  # noqa: E402
 __all__ = [
     "Camera", "DirectionalLight", "GBuffer", "ImageSpec", "InputError", "Material", "Mesh",
     "PhongfitError", "PointLight", "Scene", "Sphere", "SpotLight", "Teapot", "TubeLight",
-    "blinn_phong_specular", "compute_gbuffer", "default_scene", "get_material", "load_scene",
-    "make_shader", "material_table", "phong_specular", "render", "save_scene", "scene_from_dict",
+    "blinn_phong_specular", "blinn_to_phong_exponent", "compute_gbuffer", "convert_material", "default_scene", "get_material", "load_scene",
+    "make_shader", "material_table", "phong_specular", "phong_to_blinn_exponent", "render", "save_scene", "scene_from_dict",
     "scene_to_dict", "shade", "spot_factor",
 ]

@@ -203,6 +203,42 @@ def cmd_fit(args) -> int:
     return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
 
 
+def cmd_convert(args) -> int:
+    """Convert a material's shininess between Phong (α) and Blinn-Phong (β)."""
+    from .convert import convert_material, half_angle_deg
+    from .io import atomic_write_text, write_mtl
+    from .scene import DirectionalLight, load_scene, material_from_dict
+
+    if args.to_model == args.from_model:
+        raise InputError("convert: --from and --to name the same model")
+    theta = args.theta_d
+    material = _start_material(args.material)
+    if args.scene is not None:
+        scene = load_scene(args.scene)
+        material = material if material is not None else scene.material
+        if theta is None:
+            suns = [x for x in scene.lights if isinstance(x, DirectionalLight)]
+            if suns:  # θd of the first directional light against the camera's view axis
+                theta = half_angle_deg(-suns[0].direction, scene.camera.backward)
+    if material is None:
+        raise InputError("convert: give a material (--material NAME or .mtl) or --scene")
+    converted = convert_material(material, args.from_model, args.to_model, theta,
+                                 method=args.method)
+    d = converted.to_dict()
+    d.pop("emission", None)
+    if args.output:
+        out = _check_output(args.output)
+        if out.suffix.lower() == ".mtl":
+            write_mtl(out, d, name="phongfit")
+        else:
+            atomic_write_text(out, json.dumps({"material": d}, indent=2) + "\n")
+    print(json.dumps({"from": args.from_model, "to": args.to_model,
+                      "theta_d_deg": theta, "method": args.method,
+                      "shininess_in": float(material.shininess),
+                      "shininess_out": d["shininess"]}))
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser & main
 
 
@@ -245,6 +281,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bits", type=int, choices=[8, 16, 32])
     _add_common(p)
     p.set_defaults(func=cmd_plate)
+
+    p = sub.add_parser("convert", help="convert shininess between Phong and Blinn-Phong")
+    p.add_argument("--material", help="table name or .mtl file (default: the scene's)")
+    p.add_argument("--scene", help="scene file: its material, and θd from its first "
+                   "directional light and camera")
+    p.add_argument("--from", dest="from_model", choices=["phong", "blinn-phong"],
+                   default="phong")
+    p.add_argument("--to", dest="to_model", choices=["phong", "blinn-phong"],
+                   default="blinn-phong")
+    p.add_argument("--theta-d", type=float, help="half the angle between L and V, degrees "
+                   "(default 0, or from --scene)")
+    p.add_argument("--method", choices=["least-squares", "classic", "half-maximum"],
+                   default="least-squares", help="least-squares (default: β = 4α·cosθd + "
+                   "2cos²θd), classic (β = 4α) or half-maximum")
+    p.add_argument("-o", "--output", help="write the converted material (.mtl or .json)")
+    p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("fit", help="recover a material from one or more images")
     p.add_argument("target", help="target image (EXR/HDR/TIFF linear; PNG/JPG sRGB)")

@@ -146,3 +146,20 @@ def test_python_dash_m_entry_point(tmp_path):
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "phongfit: error:" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_convert_command(tmp_path, capsys):
+    from phongfit.convert import phong_to_blinn_exponent
+
+    out = tmp_path / "gold.mtl"
+    assert main(["convert", "--material", "gold", "--theta-d", "22.5", "-o", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    expected = float(phong_to_blinn_exponent(51.2, 22.5))
+    assert printed["shininess_out"] == pytest.approx(expected)
+    # the derived mapping: β = 4α·cos θd + 2 cos² θd
+    c = np.cos(np.radians(22.5))
+    assert expected == pytest.approx(4 * 51.2 * c + 2 * c * c, rel=1e-9)
+    from phongfit.io import read_mtl
+
+    assert read_mtl(out)["shininess"] == pytest.approx(expected)
+    assert main(["convert", "--material", "gold", "--from", "phong", "--to", "phong"]) == 2

@@ -1,0 +1,195 @@
+r"""Converting specular exponents between Phong and Blinn-Phong.
+
+Phong's highlight is :math:`(R\cdot V)^\alpha`, Blinn-Phong's :math:`(N\cdot H)^\beta`
+(DESIGN.md).  Which β reproduces a Phong highlight of exponent α depends on the half
+angle :math:`\theta_d` between L and V (:math:`\cos 2\theta_d = L\cdot V`) and, for
+small exponents, on how the match is measured.  The recommended mapping
+(``method="least-squares"``) is
+
+.. math::
+
+    \beta = 4\alpha\cos\theta_d + 2\cos^2\theta_d \qquad (\alpha \ge 1),
+
+continued linearly to :math:`\beta(0) = 0` below α = 1 (at α = β = 0 both models give
+the same constant highlight).
+
+Derivation.  Write the normal near the highlight's centre H as tangent offsets
+:math:`(x, y)` from H, x in the plane of L and V, y across it.  To second order
+
+.. math::
+
+    R\cdot V = 1 - 2x^2 - 2\cos^2\theta_d\,y^2, \qquad
+    N\cdot H = 1 - (x^2 + y^2)/2,
+
+so :math:`(R\cdot V)^\alpha \approx e^{-2\alpha(x^2 + \cos^2\theta_d\,y^2)}` is an
+anisotropic Gaussian with precisions :math:`a = 4\alpha` (in the plane: the exact
+:math:`\angle(R, V) = 2\angle(N, H)` gives the classic β = 4α) and
+:math:`b = 4\alpha\cos^2\theta_d` (across it), while :math:`(N\cdot H)^\beta \approx
+e^{-\beta(x^2+y^2)/2}` is isotropic.  The least-squares fit of
+:math:`k\,e^{-\beta r^2/2}` with k free to the anisotropic lobe, with any smooth
+weighting of the normals (an image of a smooth surface), maximises
+:math:`\langle T, M\rangle^2/\langle M, M\rangle \propto \beta/((a+\beta)(b+\beta))`,
+whose maximum is the geometric mean :math:`\beta = \sqrt{ab} = 4\alpha\cos\theta_d`.
+The next order at θd = 0, for the orthographic sphere (where the image is uniform in
+:math:`u = \sin^2\angle(N, V)`, :math:`T = (1-2u)^\alpha`, :math:`M = (1-u)^{\beta/2}`),
+gives :math:`\beta = 4\alpha + 2 + O(1/\alpha)`; the measured offset follows
+:math:`2\cos^2\theta_d` to within 0.1 for θd <= 40° (it is smaller beyond, where it
+matters only at small α, outside the range of validity below).
+
+Measured accuracy (``experiments/phong_vs_blinn.py``: least-squares fits with ks free
+on float64 renders, 1 <= α <= 1000, 0 <= θd <= 80°; details and tables in
+``experiments/results/phong_vs_blinn/summary.md``).  Against the fitted β on the unit
+sphere (orthographic and perspective) the mapping is within 3.0% wherever
+:math:`\alpha\cos^3\theta_d \ge 1.5` (median 0.04%; within 1.1% where
+:math:`\alpha\cos^3\theta_d \ge 3`), and :func:`blinn_to_phong_exponent` is within 1.8%
+of the reverse fits (α fitted to Blinn renders).  At α = 1000 the fitted β/α equals
+4cos θd to 0.1% for every θd up to 80°.  Below :math:`\alpha\cos^3\theta_d \approx 1`
+(e.g. α < 10 at θd = 60°, α < 300 at θd = 80°) the lobe is cut by the terminator and the
+limb and the fitted β falls far below any closed form.  On the teapot the mapping holds
+for θd <= 22.5° (within 5% for α >= 3.16; the teapots.c light is θd = 22.5°); at larger
+θd its highlights sit on small features and the whole-object fit is object-dependent
+(between 4α·cos²θd and 4α).  The fitted ks stays within [0.97, 1.04] for α >= 10,
+θd <= 50°, so :func:`convert_material` keeps ks.  The classic β = 4α is within 5% only
+for θd <~ 18° and α >= 10.
+
+Other methods: ``"classic"`` (β = 4α, θd ignored) and ``"half-maximum"`` (the Blinn
+lobe has its half maximum where the Phong lobe has, in the plane of incidence:
+:math:`\beta = \ln 2 / (-\ln\cos\delta)` with :math:`\cos 2\delta = 2^{-1/\alpha}`,
+times cos θd; β = 4.82 at α = 1, θd = 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .scene import MODELS, Material
+
+#: β/α of the classic rule and the large-α, θd = 0 limit of every method.
+LARGE_ALPHA_SLOPE = 4.0
+#: The O(1) term of the least-squares mapping at θd = 0 (β = 4α + 2).
+SMALL_ALPHA_OFFSET = 2.0
+METHODS = ("least-squares", "classic", "half-maximum")
+
+
+def _cos_theta(theta_d_deg: float | None) -> float:
+    """cos θd; ``None`` means θd = 0 (light along the view direction)."""
+    theta = 0.0 if theta_d_deg is None else float(theta_d_deg)
+    if not 0.0 <= theta < 90.0:
+        raise ValueError(f"theta_d_deg: expected 0 <= θd < 90 degrees, got {theta_d_deg!r}")
+    return math.cos(math.radians(theta))
+
+
+def _check(values: ArrayLike, name: str) -> np.ndarray:
+    x = np.asarray(values, dtype=float)
+    if np.any(~np.isfinite(x)) or np.any(x < 0):
+        raise ValueError(f"{name}: exponents must be finite and >= 0")
+    return x
+
+
+def _out(x: np.ndarray):
+    return float(x) if x.ndim == 0 else x
+
+
+def half_angle_deg(to_light: ArrayLike, to_viewer: ArrayLike) -> float:
+    """θd = ½·∠(L, V) in degrees, from (not necessarily unit) vectors towards the light
+    and the viewer.  teapots.c: L ∝ (0, 3, 3), V = +z gives 22.5°."""
+    light = np.asarray(to_light, float)
+    view = np.asarray(to_viewer, float)
+    c = float(light @ view / (np.linalg.norm(light) * np.linalg.norm(view)))
+    return 0.5 * math.degrees(math.acos(min(1.0, max(-1.0, c))))
+
+
+def half_maximum_blinn_exponent(alpha: ArrayLike, theta_d_deg: float | None = None):
+    r"""β whose half-maximum angle matches Phong's in the plane of incidence, times cos θd.
+
+    :math:`(R\cdot V)^\alpha = 1/2` at :math:`\cos 2\delta = 2^{-1/\alpha}`, and
+    :math:`(\cos\delta)^\beta = 1/2` gives
+    :math:`\beta = 2\ln 2/\ln\bigl(2/(1 + 2^{-1/\alpha})\bigr)` → 4α + ln 2 for large α
+    and → 2 as α → 0 (β(0) is set to 0).
+    """
+    a = _check(alpha, "alpha")
+    c = _cos_theta(theta_d_deg)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta = 2.0 * math.log(2.0) / np.log(2.0 / (1.0 + np.exp2(-1.0 / a)))
+    return _out(np.where(a > 0, c * beta, 0.0))
+
+
+def _half_maximum_phong_exponent(beta: np.ndarray, c: float) -> np.ndarray:
+    """Inverse of :func:`half_maximum_blinn_exponent`.  Its range is β > 2cos θd (as
+    α → 0 Phong's half-maximum angle ∠(R, V) tends to 90°, i.e. ∠(N, H) to 45°, where
+    Blinn's half maximum needs β = 2); smaller β map to α = 0."""
+    b = beta / c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = -math.log(2.0) / np.log(2.0 * np.exp2(-2.0 / b) - 1.0)
+    return np.where(b > 2.0, alpha, 0.0)
+
+
+def phong_to_blinn_exponent(alpha: ArrayLike, theta_d_deg: float | None = None, *,
+                            method: str = "least-squares"):
+    r"""The Blinn-Phong exponent β equivalent to the Phong exponent α.
+
+    Args:
+        alpha: Phong exponent(s) α >= 0 (scalar or array).
+        theta_d_deg: half the angle between L and V, in degrees (0 <= θd < 90);
+            ``None`` means 0 (headlight).  See :func:`half_angle_deg`.
+        method: ``"least-squares"`` (recommended):
+            :math:`\beta = 4\alpha\cos\theta_d + 2\cos^2\theta_d` for α >= 1 and
+            :math:`\alpha(4\cos\theta_d + 2\cos^2\theta_d)` below;
+            ``"classic"``: β = 4α; ``"half-maximum"``: see
+            :func:`half_maximum_blinn_exponent`.
+
+    Returns:
+        β, a float for scalar input, else an array.  Strictly increasing in α.
+    """
+    a = _check(alpha, "alpha")
+    c = _cos_theta(theta_d_deg)
+    if method == "least-squares":
+        return _out(LARGE_ALPHA_SLOPE * c * a + SMALL_ALPHA_OFFSET * c * c * np.minimum(a, 1.0))
+    if method == "classic":
+        return _out(LARGE_ALPHA_SLOPE * a)
+    if method == "half-maximum":
+        return half_maximum_blinn_exponent(a, theta_d_deg)
+    raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+
+
+def blinn_to_phong_exponent(beta: ArrayLike, theta_d_deg: float | None = None, *,
+                            method: str = "least-squares"):
+    r"""The Phong exponent α equivalent to the Blinn-Phong exponent β: the exact inverse
+    of :func:`phong_to_blinn_exponent` (same arguments).
+
+    For ``"least-squares"``: :math:`\alpha = (\beta - 2\cos^2\theta_d)/(4\cos\theta_d)`
+    when :math:`\beta \ge 4\cos\theta_d + 2\cos^2\theta_d` (α >= 1), else
+    :math:`\beta/(4\cos\theta_d + 2\cos^2\theta_d)`.
+    """
+    b = _check(beta, "beta")
+    c = _cos_theta(theta_d_deg)
+    if method == "least-squares":
+        knee = LARGE_ALPHA_SLOPE * c + SMALL_ALPHA_OFFSET * c * c  # β at α = 1
+        return _out(np.where(b >= knee, (b - SMALL_ALPHA_OFFSET * c * c) / (LARGE_ALPHA_SLOPE * c),
+                             b / knee))
+    if method == "classic":
+        return _out(b / LARGE_ALPHA_SLOPE)
+    if method == "half-maximum":
+        return _out(_half_maximum_phong_exponent(b, c))
+    raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+
+
+def convert_material(material: Material, from_model: str, to_model: str,
+                     theta_d_deg: float | None = None, *,
+                     method: str = "least-squares") -> Material:
+    """``material`` with its shininess converted from ``from_model`` to ``to_model``
+    (``"phong"`` or ``"blinn-phong"``); every colour, ks included, is kept (the fitted
+    ks stays within ~1% for α >= 10).  The same model returns ``material`` itself."""
+    for name, model in (("from_model", from_model), ("to_model", to_model)):
+        if model not in MODELS:
+            raise ValueError(f"{name}: expected one of {', '.join(MODELS)}, got {model!r}")
+    if from_model == to_model:
+        return material
+    n = float(np.asarray(material.shininess))
+    convert = phong_to_blinn_exponent if from_model == "phong" else blinn_to_phong_exponent
+    new = convert(n, theta_d_deg, method=method)
+    return eqx.tree_at(lambda m: m.shininess, material, np.array(new))
