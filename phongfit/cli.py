@@ -207,7 +207,7 @@ def cmd_convert(args) -> int:
     """Convert a material's shininess between Phong (α) and Blinn-Phong (β)."""
     from .convert import convert_material, half_angle_deg
     from .io import atomic_write_text, write_mtl
-    from .scene import DirectionalLight, load_scene, material_from_dict
+    from .scene import DirectionalLight, load_scene
 
     if args.to_model == args.from_model:
         raise InputError("convert: --from and --to name the same model")

@@ -1,4 +1,4 @@
-"""The ``phongfit`` command: outputs, exit codes, and bad input (exit 2, one line, nothing written)."""
+"""The ``phongfit`` command: outputs, exit codes, bad input (exit 2, one line, nothing written)."""
 
 from __future__ import annotations
 
