@@ -239,6 +239,13 @@ def cmd_convert(args) -> int:
     return EXIT_OK
 
 
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    run_demo(args.output, material=args.material, geometry=args.geometry, quiet=args.quiet)
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser & main
 
 
@@ -322,6 +329,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="also print the result JSON on stdout")
     _add_common(p)
     p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("demo", help="write the teaching demo: a static web page on fitting")
+    p.add_argument("-o", "--output", default="phongfit-demo",
+                   help="output folder (default phongfit-demo); gets index.html and assets/")
+    p.add_argument("--material", default="gold", help="table material (default gold)")
+    p.add_argument("--geometry", choices=["teapot", "sphere"], default="teapot")
+    _add_common(p)
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

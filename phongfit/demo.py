@@ -1,0 +1,1184 @@
+r"""``phongfit demo``: a self-contained teaching web page about ADS shading and fitting.
+
+:func:`run_demo` renders a built-in scene (the default scene's gold Utah teapot, or a
+sphere, under its global ambient, directional, spot and tube lights), fits the material
+back from a noisy render and writes ``DIR/index.html`` with its images in ``DIR/assets/``
+(PNG figures and the fit animation ``fit.gif``).  The page opens offline: no scripts,
+no external files, relative links only.  Its sections:
+
+1. the scene (a 3-D schematic with the lights) and the target image;
+2. the fit converging (animation: estimate, target, signed residual);
+3. loss and every parameter against iteration, true values dashed;
+4. table: true, recovered, standard error, relative error;
+5. the loss landscape over (ks, shininess) with the optimiser's path;
+6. identifiability: the lights moved so that no highlight is visible;
+7. Phong against Blinn-Phong at α and 4α;
+8. the ADS decomposition, with the measured error of ambient + diffuse + specular.
+
+Every number comes from the library: renders from :func:`phongfit.render.make_shader`,
+the ADS terms from :func:`phongfit.shading.shading_terms` / :func:`~phongfit.shading.combine`,
+the fit, standard errors and identifiability from :func:`phongfit.fit.fit`.  The fit API
+has no iteration history, so the animation runs the library's solver one step at a time:
+``fit(..., solver="gauss-newton", max_steps=2, start=<previous estimate>)`` takes exactly
+one Gauss-Newton step per call (Gauss-Newton keeps no state between steps, so restarting
+it from the previous estimate is the same iteration, and the compiled solver is reused;
+Levenberg-Marquardt restarted this way can stall on a rejected step).  Section 6 runs the
+damped solver, ``fit(..., solver="lm")``, to convergence: on a flat landscape an undamped
+Gauss-Newton step is undefined.
+
+Each section is one small function returning a :class:`Fragment` (HTML + the files it
+wrote).  The page is built in a temporary folder beside ``DIR`` and moved into place
+at the end (:func:`_publish`), so a failure never leaves a half-written page.
+"""
+
+from __future__ import annotations
+
+import functools
+import html
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+DEFAULT_DIR = "phongfit-demo"
+DEFAULT_MATERIAL = "gold"
+GEOMETRIES = ("teapot", "sphere")
+DEFAULT_SIZE = 160  # image height in pixels (width 4/3 of it, as the default scene)
+NOISE_SIGMA = 0.005  # Gaussian noise added to the target (linear units)
+SEED = 0
+FIT_SOLVER = "gauss-newton"  # one step per call (see the module docstring)
+LESSON_SOLVER = "lm"
+MAX_FRAMES = 24  # solver steps shown at most (Gauss-Newton usually converges in 4-6)
+STEP_RTOL, STEP_ATOL = 1e-3, 1e-4  # a step changing no parameter by more is "converged"
+FREE = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
+# The start: a dull grey plastic with a broad highlight, far from gold.
+START = {"ambient": [0.05, 0.05, 0.05, 1.0], "diffuse": [0.3, 0.3, 0.3, 1.0],
+         "specular": [0.9, 0.9, 0.9, 1.0], "shininess": 3.0}
+LANDSCAPE_GRID = 36  # points per axis of the loss landscape
+ASSETS = "assets"
+BACKGROUND = (0.13, 0.13, 0.14)  # display background of renders (sRGB)
+
+# Section 6: on a smooth convex surface every directional or point light makes a
+# highlight where N = H, so the "moved" light is a spotlight whose cone misses that
+# point.  (position, aim) per geometry, cutoff 30° as the default scene's spot.
+LESSON_SPOT = {
+    "teapot": ((0.4, 1.39, 0.69), (1.0, 0.4, 1.0)),
+    "sphere": ((0.41, 0.86, 2.31), (-1.5, 0.8, 1.0)),
+}
+
+
+# --------------------------------------------------------------------------- small types
+
+
+@dataclass
+class Fragment:
+    """One section of the page: its id, title, HTML body and the files it wrote."""
+
+    id: str
+    title: str
+    html: str
+    files: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Assets:
+    """The asset folder being written; names are relative to the page."""
+
+    root: Path
+    written: list[str] = field(default_factory=list)
+
+    def path(self, name: str) -> tuple[Path, str]:
+        rel = f"{ASSETS}/{name}"
+        self.written.append(rel)
+        return self.root / rel, rel
+
+    def figure(self, name: str, fig, dpi: int = 100) -> str:
+        p, rel = self.path(name)
+        fig.savefig(p, dpi=dpi, facecolor="white")
+        return rel
+
+    def rgb(self, name: str, image: np.ndarray) -> str:
+        from PIL import Image
+
+        p, rel = self.path(name)
+        Image.fromarray(_to_uint8(image)).save(p, optimize=True)
+        return rel
+
+    def gif(self, name: str, frames: list[np.ndarray], durations: list[int]) -> str:
+        from PIL import Image
+
+        p, rel = self.path(name)
+        imgs = [Image.fromarray(_to_uint8(f)).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+                for f in frames]
+        imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=durations, loop=0,
+                     disposal=1, optimize=False)
+        return rel
+
+
+@dataclass
+class FitRun:
+    """A fit shown frame by frame: the estimate after each solver step and the final result."""
+
+    xs: list[np.ndarray]  # (16,) physical vectors, xs[0] the start
+    losses: list[float]  # the page's loss (MSE over the object's pixels) of each
+    result: object  # the last FitResult
+    converged_at: int | None  # index of the frame whose step changed nothing noticeably
+
+
+@dataclass
+class Demo:
+    """What the sections share: the scene, its compiled shader, the target and the fit."""
+
+    scene: object
+    material_name: str
+    geometry: str
+    truth: object  # Material
+    x_true: np.ndarray
+    shader: object
+    target: np.ndarray  # (H, W, 4) linear RGBA, noisy
+    y: np.ndarray  # (4, n) target at the G-buffer's samples
+    quiet: bool
+    frames: int
+    main: FitRun | None = None
+    lesson: dict = field(default_factory=dict)
+    notes: dict = field(default_factory=dict)  # numbers one section passes to a later one
+
+
+# --------------------------------------------------------------------------- display helpers
+
+
+def _to_uint8(image: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(np.asarray(image, float) * 255.0), 0, 255).astype(np.uint8)
+
+
+def _display(image: np.ndarray, background=BACKGROUND) -> np.ndarray:
+    """Linear straight RGBA (H, W, 4) → sRGB RGB in [0, 1] over ``background``."""
+    from .io import srgb_encode
+
+    rgb = srgb_encode(np.clip(np.asarray(image[..., :3], float), 0.0, 1.0))
+    a = np.clip(np.asarray(image[..., 3:4], float), 0.0, 1.0)
+    return rgb * a + np.asarray(background, float) * (1.0 - a)
+
+
+def _heat(signed: np.ndarray, scale: float, mask: np.ndarray) -> np.ndarray:
+    """A signed field (H, W) as RGB (red positive, blue negative) on a grey background."""
+    from matplotlib import colormaps
+
+    t = np.clip(0.5 + 0.5 * signed / max(scale, 1e-12), 0.0, 1.0)
+    rgb = colormaps["RdBu_r"](t)[..., :3]
+    return np.where(mask[..., None], rgb, np.asarray(BACKGROUND))
+
+
+def _figure(w: float, h: float):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(w, h), layout="constrained")
+
+
+def _fmt(v: float | None, digits: int = 4) -> str:
+    if v is None or not math.isfinite(v):
+        return "—"
+    return f"{v:.{digits}g}"
+
+
+def _esc(s: str) -> str:
+    return html.escape(str(s), quote=True)
+
+
+def _img(src: str, alt: str, cls: str = "") -> str:
+    c = f' class="{cls}"' if cls else ""
+    return f'<img src="{_esc(src)}" alt="{_esc(alt)}"{c}>'
+
+
+def _para(*sentences: str) -> str:
+    return "<p>" + " ".join(sentences) + "</p>"
+
+
+# --------------------------------------------------------------------------- library glue
+
+
+def _image_spec(scene, size: int):
+    width = max(8, int(round(size * 4 / 3)))
+    return replace(scene.image, width=width, height=max(6, int(size)))
+
+
+def demo_scene(geometry: str = "teapot", material: str = DEFAULT_MATERIAL,
+               size: int = DEFAULT_SIZE):
+    """The demo's scene: the built-in default scene (teapot or a unit sphere), resized."""
+    from .materials import get_material
+    from .scene import Sphere, default_scene
+
+    if geometry not in GEOMETRIES:
+        raise InputError(f"--geometry: expected one of {', '.join(GEOMETRIES)}, got {geometry!r}")
+    mat = get_material(material)
+    scene = default_scene()
+    changes = {"material": mat, "material_name": material, "image": _image_spec(scene, size)}
+    if geometry == "sphere":
+        changes["geometry"] = Sphere(center=(0.0, 0.0, 0.0), radius=1.0)
+    return scene.replace(**changes)
+
+
+def lesson_scene(scene, geometry: str):
+    """Section 6's scene: the same object and camera under one moved spotlight (no visible
+    highlight) and the global ambient."""
+    from .scene import SpotLight
+
+    pos, aim = LESSON_SPOT[geometry]
+    pos = np.asarray(pos, float)
+    spot = SpotLight(position=pos, direction=np.asarray(aim, float) - pos, exponent=np.array(0.0),
+                     attenuation=np.array([1.0, 0.0, 0.0]), ambient=np.zeros(3),
+                     diffuse=np.ones(3), specular=np.ones(3), cutoff_deg=30.0)
+    return scene.replace(lights=(spot,))
+
+
+def _material(x):
+    from .fit import to_material
+
+    return to_material(np.asarray(x, float))
+
+
+def _values(shader, x) -> np.ndarray:
+    """The shader's RGBA (4, n) at the samples for the parameter vector x."""
+    from .render import as_dtype
+
+    return np.asarray(shader(as_dtype(_material(x), shader.dtype)), float)
+
+
+def _image(shader, values: np.ndarray, background=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    return np.asarray(shader.gbuffer.composite(np.asarray(values, np.float32).T, background),
+                      float)
+
+
+def _loss(values: np.ndarray, y: np.ndarray) -> float:
+    """The page's loss: mean squared RGB difference over the object's pixels."""
+    return float(np.mean((np.asarray(values)[:3] - np.asarray(y)[:3]) ** 2))
+
+
+@functools.cache
+def _jitted():
+    """The demo's jitted helpers (built once; each compiles once per scene structure)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from .shading import combine, shading_terms
+
+    terms = jax.jit(shading_terms, static_argnums=0)
+
+    def landscape(terms_, material, y, ks_scale, log_n):
+        """MSE over a grid of (ks scale, log n), vmapped in batches (lax.map)."""
+        def one(p):
+            m = eqx.tree_at(lambda m: (m.specular, m.shininess), material,
+                            (material.specular * p[0], jnp.exp(p[1])))
+            v = combine(terms_, m)
+            return jnp.mean((v[:3] - y[:3]) ** 2)
+
+        return jax.lax.map(one, jnp.stack([ks_scale, log_n], axis=1), batch_size=64)
+
+    def specular(terms_, n):
+        return terms_.specular(n)
+
+    return {"terms": terms, "landscape": jax.jit(landscape), "specular": jax.jit(specular)}
+
+
+def _terms(shader, scene):
+    """The material-independent shading terms of ``shader``'s samples."""
+    import jax.numpy as jnp
+
+    from .render import as_dtype
+
+    gb, dt = shader.gbuffer, shader.dtype
+    fields = [jnp.asarray(a.T, dt) for a in (gb.normal, gb.view, gb.position)]
+    return _jitted()["terms"](shader.plan, *fields, as_dtype(scene.lights, dt),
+                              jnp.asarray(scene.global_ambient, dt))
+
+
+def _noisy_target(shader, x_true, sigma: float, seed: int) -> np.ndarray:
+    clean = _image(shader, _values(shader, x_true))
+    rng = np.random.default_rng(seed)
+    covered = clean[..., 3:4] > 0
+    noisy = clean.copy()
+    noisy[..., :3] += np.where(covered, rng.normal(0.0, sigma, clean[..., :3].shape), 0.0)
+    return noisy
+
+
+def start_material():
+    """The fit's start, :data:`START` as a Material."""
+    from .scene import material_from_dict
+
+    return material_from_dict(START)[0]
+
+
+def _fit_steps(shader, scene, target, y, frames: int, on_step: Callable[[], None]) -> FitRun:
+    """Run the library's solver one step per call from :data:`START` (see the module doc)."""
+    from .fit import fit, to_vector
+
+    xs = [to_vector(start_material())]
+    losses = [_loss(_values(shader, xs[0]), y)]
+    result, converged_at = None, None
+    for _ in range(frames):
+        try:
+            step = fit(target, scene, solver=FIT_SOLVER, free=list(FREE),
+                       start=_material(xs[-1]), max_steps=2, noise_sigma=NOISE_SIGMA, seed=SEED)
+        except np.linalg.LinAlgError:  # a diverging step: keep the path so far
+            if result is None:
+                raise
+            break
+        on_step()
+        x = np.asarray(step.x, float)
+        if not np.all(np.isfinite(x)):
+            break
+        result = step
+        done = np.allclose(x, xs[-1], rtol=STEP_RTOL, atol=STEP_ATOL)
+        xs.append(x)
+        losses.append(_loss(_values(shader, x), y))
+        if done:
+            converged_at = len(xs) - 1
+            break
+    if result is None:
+        raise RuntimeError("demo: the first solver step did not give a finite estimate")
+    return FitRun(xs=xs, losses=losses, result=result, converged_at=converged_at)
+
+
+def _free_names(result) -> list[str]:
+    from .fit import NAMES
+
+    flat = _flat(result.free)
+    return [n for n, f in zip(NAMES, flat, strict=True) if f]
+
+
+def _flat(per_field: dict) -> list:
+    out: list = []
+    for key in ("ambient", "diffuse", "specular"):
+        out += list(per_field[key])
+    out.append(per_field["shininess"])
+    out += list(per_field["emission"])
+    return out
+
+
+def _index(name: str) -> int:
+    from .fit import NAMES
+
+    return NAMES.index(name)
+
+
+# --------------------------------------------------------------------------- section 1: scene
+
+
+def _schematic(ax, scene) -> None:
+    """A 3-D schematic of the scene on ``ax``: the object, the lights and the camera.
+
+    Plot axes: (x, −z, y) of the scene, so that the scene's up (y) is up on the plot."""
+    from .scene import DirectionalLight, PointLight, Sphere, SpotLight, Teapot, TubeLight
+
+    def P(p):
+        p = np.asarray(p, float)
+        return p[..., 0], -p[..., 2], p[..., 1]
+
+    g = scene.geometry
+    if isinstance(g, Teapot):
+        from .geometry.teapot import tessellate_teapot
+
+        mesh = tessellate_teapot(g.size, 4)
+        X, Y, Z = P(mesh.vertices)
+        ax.plot_trisurf(X, Y, Z, triangles=mesh.faces, color="#d4af37", alpha=0.85,
+                        linewidth=0.1, edgecolor="#8a6d1d", shade=True)
+    elif isinstance(g, Sphere):
+        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 30), np.linspace(0, np.pi, 16))
+        pts = np.stack([np.cos(u) * np.sin(v), np.cos(v), np.sin(u) * np.sin(v)], -1)
+        X, Y, Z = P(np.asarray(g.center) + g.radius * pts)
+        ax.plot_surface(X, Y, Z, color="#d4af37", alpha=0.85, linewidth=0, shade=True)
+    target = np.asarray(scene.camera.target, float)
+    for i, light in enumerate(scene.lights):
+        c = f"C{i}"
+        if isinstance(light, DirectionalLight):
+            d = np.asarray(light.direction, float)
+            d = d / np.linalg.norm(d)
+            tail = target - 3.0 * d
+            ax.quiver(*P(tail), *P(1.8 * d), color=c, linewidth=3, arrow_length_ratio=0.25)
+            ax.text(*P(tail), " directional", color=c, fontsize=9)
+        elif isinstance(light, SpotLight):
+            p = np.asarray(light.position, float)
+            d = np.asarray(light.direction, float)
+            d = d / np.linalg.norm(d)
+            ax.scatter(*P(p), color=c, s=50, marker="o")
+            ax.quiver(*P(p), *P(1.2 * d), color=c, linewidth=2, arrow_length_ratio=0.25)
+            if light.cutoff_deg < 180:  # two lines of the cone in a plane through the axis
+                side = np.cross(d, [0.0, 1.0, 0.0])
+                side = side / max(np.linalg.norm(side), 1e-9)
+                t = math.radians(light.cutoff_deg)
+                for s in (-1, 1):
+                    e = math.cos(t) * d + s * math.sin(t) * side
+                    seg = np.stack([p, p + 1.6 * e])
+                    ax.plot(*P(seg), color=c, linewidth=0.8, linestyle="--")
+            ax.text(*P(p), f" spot ({light.cutoff_deg:g}°)", color=c, fontsize=9)
+        elif isinstance(light, TubeLight):
+            seg = np.stack([np.asarray(light.start, float), np.asarray(light.end, float)])
+            ax.plot(*P(seg), color=c, linewidth=4)
+            ax.text(*P(seg[1]), f" tube ({light.samples} samples)", color=c, fontsize=9)
+        elif isinstance(light, PointLight):
+            ax.scatter(*P(light.position), color=c, s=50, marker="*")
+            ax.text(*P(light.position), " point", color=c, fontsize=9)
+    eye = np.asarray(scene.camera.eye, float)
+    ax.scatter(*P(eye), color="k", s=60, marker="s")
+    ax.plot(*P(np.stack([eye, target])), color="k", linewidth=0.8, linestyle=":")
+    ax.text(*P(eye), " camera (viewer)", color="k", fontsize=9)
+    ax.set_xlim(-3, 3)
+    ax.set_ylim(-5, 3)
+    ax.set_zlim(-1.5, 3.5)
+    ax.set_box_aspect((6, 8, 5))
+    ax.view_init(elev=22, azim=-35)
+    ax.set_xlabel("x")
+    ax.set_ylabel("−z")
+    ax.set_zlabel("y (up)")
+    ax.tick_params(labelsize=7)
+
+
+def section_scene(demo: Demo, assets: _Assets) -> Fragment:
+    scene = demo.scene
+    fig = _figure(6.0, 4.3)
+    ax = fig.add_subplot(projection="3d")
+    _schematic(ax, scene)
+    ga = scene.global_ambient
+    ax.set_title(f"global ambient {ga[0]:g}, {ga[1]:g}, {ga[2]:g} (reaches everywhere)",
+                 fontsize=10)
+    schematic = assets.figure("scene.png", fig)
+    target = assets.rgb("target.png", _display(demo.target))
+    m = demo.truth
+    kinds = ", ".join(sorted({type(x).__name__.replace("Light", "").lower()
+                              for x in scene.lights}))
+    text = _para(
+        f"A lighting model needs the light sources, the material, the location of the viewer "
+        f"and the surface orientation. Here a {_esc(demo.material_name)} {demo.geometry} is lit "
+        f"by the global ambient light and by {len(scene.lights)} light sources ({kinds}): "
+        "arrows show where the directional light travels and the spotlight points, the bar "
+        "is the distributed (tube) light, and the camera is a local viewer.",
+        f"The target image is what the renderer computes with the true material "
+        f"(shininess {float(m.shininess):g}, model {scene.model}), plus Gaussian noise of "
+        f"σ = {NOISE_SIGMA:g} like a real photograph; the fit must recover the material from "
+        "it alone.")
+    body = (text + '<div class="row">'
+            + _img(schematic, "3-D schematic of the scene: the object at the origin, the "
+                   "directional light as an arrow, the spotlight with its cone, the tube light "
+                   "as a bar and the camera as a square") +
+            _img(target, f"target image: the {demo.material_name} {demo.geometry} rendered "
+                 "with the true material plus noise", "render") + "</div>")
+    return Fragment("scene", "1. The scene and the target", body, [schematic, target])
+
+
+# --------------------------------------------------------------------------- section 2: animation
+
+
+def _residual_scale(demo: Demo) -> float:
+    first = _values(demo.shader, demo.main.xs[0])
+    r = np.mean(first[:3] - demo.y[:3], axis=0)
+    return float(max(np.quantile(np.abs(r), 0.98), 0.02))
+
+
+def _frame(demo: Demo, x, step: int, loss: float, scale: float, upscale: int) -> np.ndarray:
+    from PIL import Image, ImageDraw, ImageFont
+
+    values = _values(demo.shader, x)
+    est = _display(_image(demo.shader, values))
+    tgt = _display(demo.target)
+    mask = demo.shader.gbuffer.coverage > 0
+    resid_samples = np.mean(values[:3] - demo.y[:3], axis=0)
+    resid = np.zeros(mask.shape)
+    resid.reshape(-1)[demo.shader.gbuffer.pixel_index] = resid_samples
+    heat = _heat(resid, scale, mask)
+    gap = np.ones((est.shape[0], 4, 3))
+    row = np.concatenate([est, gap, tgt, gap, heat], axis=1)
+    if upscale > 1:
+        row = np.repeat(np.repeat(row, upscale, axis=0), upscale, axis=1)
+    header = 22
+    canvas = np.ones((row.shape[0] + header, row.shape[1], 3))
+    canvas[header:] = row
+    img = Image.fromarray(_to_uint8(canvas))
+    draw = ImageDraw.Draw(img)
+    try:
+        font = ImageFont.load_default(size=12)
+    except TypeError:  # old Pillow
+        font = ImageFont.load_default()
+    w = (row.shape[1] - 8 * upscale) // 3
+    labels = [f"estimate, step {step}", "target", f"residual (±{scale:.2g})"]
+    for i, label in enumerate(labels):
+        draw.text((i * (w + 4 * upscale) + 3, 4), label, fill=(0, 0, 0), font=font)
+    if img.width > 450:
+        draw.text((img.width - 3, 4), f"loss {loss:.2e}", fill=(90, 90, 90), font=font,
+                  anchor="ra")
+    return np.asarray(img, float) / 255.0
+
+
+def section_animation(demo: Demo, assets: _Assets) -> Fragment:
+    run = demo.main
+    scale = _residual_scale(demo)
+    h = demo.target.shape[0]
+    upscale = 2 if h < 150 else 1
+    frames = [_frame(demo, x, k, loss, scale, upscale)
+              for k, (x, loss) in enumerate(zip(run.xs, run.losses, strict=True))]
+    durations = ([1500] + [1000] * (len(frames) - 2) + [3000]) if len(frames) > 1 else [3000]
+    gif = assets.gif("fit.gif", frames, durations[:len(frames)])
+    last = assets.rgb("fit_final.png", frames[-1])
+    steps = len(run.xs) - 1
+    conv = (f"After {steps} steps the last step changed no parameter by more than "
+            f"{STEP_RTOL:.1%} (or {STEP_ATOL:g}): the fit has converged."
+            if run.converged_at is not None else
+            f"The animation stops after {steps} steps (the solver was still moving).")
+    text = _para(
+        "The fitter starts from a dull grey plastic with a broad highlight and changes the "
+        "ambient, diffuse and specular coefficients and the shininess until the render matches "
+        "the target.",
+        "Each frame is one step of the library's Gauss-Newton solver: the current estimate, the "
+        "target, and the signed residual (red where the estimate is too bright, blue where it "
+        "is too dark).", conv)
+    body = (text + '<div class="row">' + _img(gif, "animation of the fit: estimate, target and "
+            "signed residual heat map, one frame per solver step", "anim") + "</div>"
+            + f'<p class="small">The animation is also a file for slides: <a href="{gif}">'
+            f'fit.gif</a> ({len(frames)} frames); last frame: <a href="{last}">fit_final.png'
+            "</a>.</p>")
+    return Fragment("animation", "2. The fit converging", body, [gif, last])
+
+
+# --------------------------------------------------------------------------- section 3: traces
+
+
+def section_traces(demo: Demo, assets: _Assets) -> Fragment:
+    run = demo.main
+    xs = np.asarray(run.xs)
+    it = np.arange(len(xs))
+    fig = _figure(10, 5.6)
+    axes = fig.subplots(2, 3)
+    ax = axes[0, 0]
+    ax.semilogy(it, run.losses, "o-", color="k")
+    ax.axhline(NOISE_SIGMA ** 2, color="k", linestyle="--", linewidth=1)
+    ax.set_title("loss (MSE); dashed: noise σ²", fontsize=10)
+    groups = [("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")]
+    for ax, (g, title) in zip([axes[0, 1], axes[0, 2], axes[1, 0]], groups, strict=True):
+        for c, col in zip("rgb", ("tab:red", "tab:green", "tab:blue"), strict=True):
+            j = _index(f"{g}.{c}")
+            ax.plot(it, xs[:, j], "o-", color=col, markersize=3, label=f"{g}.{c}")
+            ax.axhline(demo.x_true[j], color=col, linestyle="--", linewidth=1)
+        ax.set_title(title + " (R, G, B)", fontsize=10)
+        ax.legend(fontsize=7, loc="best")
+    ax = axes[1, 1]
+    j = _index("shininess")
+    ax.semilogy(it, xs[:, j], "o-", color="tab:purple", markersize=3)
+    ax.axhline(demo.x_true[j], color="tab:purple", linestyle="--", linewidth=1)
+    ax.set_title("shininess n (log scale)", fontsize=10)
+    ax = axes[1, 2]
+    rel = _relative_errors(xs, demo.x_true)
+    ax.semilogy(it, np.maximum(np.max(rel, axis=1), 1e-6), "o-", color="tab:gray")
+    ax.set_title("largest relative error", fontsize=10)
+    for ax in axes.flat:
+        ax.set_xlabel("iteration", fontsize=9)
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+    src = assets.figure("traces.png", fig)
+    within = _iterations_to_within(run, demo.x_true, 0.01)
+    text = _para(
+        "The loss and every fitted parameter against the solver's iteration; dashed lines are "
+        "the true values.",
+        f"The loss falls to the noise floor σ² = {NOISE_SIGMA ** 2:.1e}: below it the "
+        "remaining difference is the noise, which no material can explain.",
+        within)
+    body = text + _img(src, "plots of the loss and of every parameter against iteration, with "
+                       "the true values as dashed lines", "wide")
+    return Fragment("traces", "3. Loss and parameters against iteration", body, [src])
+
+
+def _free_idx() -> list[int]:
+    return [_index(n) for n in FREE]
+
+
+REL_FLOOR = 0.01  # errors of parameters whose true value is (near) 0 are relative to this
+
+
+def _relative_errors(xs, x_true) -> np.ndarray:
+    """|x − truth| / max(|truth|, REL_FLOOR) of the free parameters, per row of ``xs``."""
+    idx = _free_idx()
+    xs = np.atleast_2d(np.asarray(xs, float))
+    return np.abs(xs[:, idx] - x_true[idx]) / np.maximum(np.abs(x_true[idx]), REL_FLOOR)
+
+
+def _iterations_to_within(run: FitRun, x_true, tol: float) -> str:
+    rel = _relative_errors(run.xs, x_true)
+    ok = np.all(rel <= tol, axis=1)
+    if ok.any():
+        k = int(np.argmax(ok))
+        return (f"Every parameter is within {tol:.0%} of its true value from iteration {k} "
+                "on.")
+    names = [n for n, r in zip(FREE, rel[-1], strict=True) if r > tol]
+    rest = np.all(np.delete(rel, [FREE.index(n) for n in names], axis=1) <= tol, axis=1)
+    k = int(np.argmax(rest)) if rest.any() else None
+    worst = ", ".join(f"{n} ({r:.1%})" for n, r in zip(FREE, rel[-1], strict=True) if r > tol)
+    head = (f"From iteration {k} on every parameter is within {tol:.0%} of its true value "
+            "except " if k is not None else f"Not within {tol:.0%} at the end: ")
+    return (head + worst + ": the noise moves a small coefficient by about its standard "
+            "error (section 4).")
+
+
+# --------------------------------------------------------------------------- section 4: table
+
+
+def _table(result, x_true, names) -> str:
+    flat_se = _flat(result.stderr)
+    flat_id = _flat(result.identifiable)
+    flat_free = _flat(result.free)
+    rows = []
+    for name in names:
+        j = _index(name)
+        true, rec = float(x_true[j]), float(result.x[j])
+        se = flat_se[j]
+        fitted = bool(flat_free[j])
+        rel = abs(rec - true) / max(abs(true), REL_FLOOR) if fitted else float("nan")
+        ident = "yes" if flat_id[j] else "<b>no</b>"
+        shown = f"{rec:.5g}" if fitted else f"held at {rec:.5g} (start)"
+        rows.append(f"<tr><td>{_esc(name)}</td><td>{true:.5g}</td><td>{shown}</td>"
+                    f"<td>{'±' + _fmt(se, 2) if se is not None else 'none'}</td>"
+                    f"<td>{_fmt(rel * 100, 2) + ' %' if math.isfinite(rel) else '—'}</td>"
+                    f"<td>{ident}</td></tr>")
+    return ("<table><thead><tr><th>parameter</th><th>true</th><th>recovered</th>"
+            "<th>standard error</th><th>relative error*</th><th>identifiable</th></tr></thead>"
+            "<tbody>" + "".join(rows) + "</tbody></table>"
+            f'<p class="small">* |recovered − true| / max(|true|, {REL_FLOOR:g}); the floor '
+            "keeps coefficients that are truly 0 from dividing by zero.</p>")
+
+
+def section_table(demo: Demo, assets: _Assets) -> Fragment:
+    result = demo.main.result
+    held = [f"{_esc(k)}" for k in result.reasons]
+    recovered = ", ".join(_free_names(result))
+    text = _para(
+        f"The material recovered from the target with its standard errors, from the fitter's "
+        f"Gauss-Newton covariance (noise σ = {NOISE_SIGMA:g} given), and the relative error "
+        "of each parameter.",
+        f"Recovered: {_esc(recovered)}.",
+        "The other entries of the material are held at their start value, each with the "
+        f"fitter's reason: {', '.join(held)} (e.g. {_esc(next(iter(result.reasons.values()), ''))}"
+        ").")
+    return Fragment("table", "4. True and recovered material",
+                    text + _table(result, demo.x_true, FREE), [])
+
+
+# --------------------------------------------------------------------------- section 5: landscape
+
+
+def _landscape(shader, scene, y, base_x, ks_range, logn_range, grid: int):
+    """Loss on a (ks scale, log n) grid around ``base_x`` (its ks scaled, n replaced)."""
+    import jax.numpy as jnp
+
+    from .render import as_dtype
+
+    terms = _terms(shader, scene)
+    s = np.linspace(*ks_range, grid)
+    t = np.linspace(*logn_range, grid)
+    S, T = np.meshgrid(s, t)  # rows: log n, columns: ks scale
+    dt = shader.dtype
+    loss = _jitted()["landscape"](terms, as_dtype(_material(base_x), dt), jnp.asarray(y, dt),
+                                  jnp.asarray(S.ravel(), dt), jnp.asarray(T.ravel(), dt))
+    return s, t, np.asarray(loss, float).reshape(S.shape), terms
+
+
+def _ks_mean(x) -> float:
+    return float(np.mean(np.asarray(x)[[_index("ks.r"), _index("ks.g"), _index("ks.b")]]))
+
+
+def _plot_landscape(ax, s, t, loss, ks_ref: float, path_xs, x_true, title: str, levels=None):
+    """Filled contours of log10 loss over (mean ks, n), the path and the truth.  ``levels``
+    (log10 values) lets two landscapes share one colour scale."""
+    mean_ks = s * ks_ref
+    n = np.exp(t)
+    z = np.log10(np.maximum(loss, 1e-12))
+    if levels is None:
+        levels = np.linspace(z.min(), z.max(), 25)
+    cs = ax.contourf(mean_ks, n, np.clip(z, levels[0], levels[-1]), levels=levels,
+                     cmap="viridis")
+    ax.contour(mean_ks, n, z, levels=levels[::2], colors="white", linewidths=0.4, alpha=0.5)
+    ax.set_yscale("log")
+    if path_xs is not None and len(path_xs):
+        px = [_ks_mean(x) for x in path_xs]
+        py = [float(np.asarray(x)[_index("shininess")]) for x in path_xs]
+        ax.plot(px, py, "-o", color="white", markersize=4, linewidth=1.5, label="optimiser path")
+        ax.plot(px[0], py[0], "o", color="orange", markersize=8, label="start")
+        ax.plot(px[-1], py[-1], "x", color="red", markersize=9, mew=2, label="end")
+    ax.plot(_ks_mean(x_true), float(x_true[_index("shininess")]), "*", color="gold",
+            markersize=14, markeredgecolor="k", label="truth")
+    ax.set_xlim(mean_ks[0], mean_ks[-1])
+    ax.set_ylim(n[0], n[-1])
+    ax.set_xlabel("ks (mean of R, G, B; colour as the truth's)")
+    ax.set_ylabel("shininess n")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="upper left")
+    return cs
+
+
+def _ranges(x_true, xs):
+    ks_t = _ks_mean(x_true)
+    n_t = float(x_true[_index("shininess")])
+    ks_all = [ks_t] + [_ks_mean(x) for x in xs]
+    n_all = [n_t] + [float(np.asarray(x)[_index("shininess")]) for x in xs]
+    hi = max(2.0, 1.15 * max(ks_all) / max(ks_t, 1e-9))
+    lo_n = max(0.3, 0.7 * min(n_all))
+    hi_n = max(4 * n_t, 1.4 * max(n_all))
+    return (0.0, hi), (math.log(lo_n), math.log(hi_n))
+
+
+def section_landscape(demo: Demo, assets: _Assets) -> Fragment:
+    run = demo.main
+    ks_range, n_range = _ranges(demo.x_true, run.xs)
+    s, t, loss, _ = _landscape(demo.shader, demo.scene, demo.y, demo.x_true, ks_range, n_range,
+                               LANDSCAPE_GRID)
+    fig = _figure(7.2, 5.0)
+    ax = fig.add_subplot()
+    ks_ref = _ks_mean(demo.x_true)
+    cs = _plot_landscape(ax, s, t, loss, ks_ref, run.xs, demo.x_true,
+                         "log10 loss over (ks, shininess), other parameters at the truth")
+    demo.notes["landscape_levels"] = cs.levels
+    demo.notes["landscape_ranges"] = ((s[0], s[-1]), (t[0], t[-1]))
+    fig.colorbar(cs, ax=ax, label="log10 MSE")
+    src = assets.figure("landscape.png", fig)
+    corr = _correlation(run.result, "ks.r", "shininess")
+    i, j = np.unravel_index(np.argmin(loss), loss.shape)
+    n_true = float(demo.x_true[_index("shininess")])
+    demo.notes["variation_along_n"] = _variation_along_n(s, t, loss, 1.0, n_true / 2, 4 * n_true)
+    text = _para(
+        "The loss as a function of the specular coefficient ks and the shininess n, with the "
+        f"other parameters at their true values, evaluated on a {LANDSCAPE_GRID}×"
+        f"{LANDSCAPE_GRID} grid with the library's shader (vmapped); white: the optimiser's "
+        "path (through all ten parameters, projected).",
+        "ks sets how bright the highlight is and n how fast it falls off as the angle between "
+        "the halfway vector and the normal grows, and both are read from the same highlight "
+        "pixels, so they trade against each other along the valley"
+        + (f" (the fitter's correlation of ks.r and n: {corr:+.2f})." if corr is not None
+           else "."),
+        f"The grid's lowest point is at ks ≈ {s[j] * ks_ref:.3g}, n ≈ {math.exp(t[i]):.3g}; "
+        f"the truth is ks = {ks_ref:.3g}, n = {float(demo.x_true[_index('shininess')]):g}.")
+    body = text + _img(src, "contour map of the loss over ks and shininess with the optimiser's "
+                       "path drawn on it, from the start to the minimum near the true value",
+                       "wide")
+    return Fragment("landscape", "5. The loss landscape", body, [src])
+
+
+def _correlation(result, a: str, b: str) -> float | None:
+    names = result.correlation.get("names", [])
+    if a in names and b in names:
+        return float(np.asarray(result.correlation["matrix"])[names.index(a), names.index(b)])
+    return None
+
+
+# --------------------------------------------------------------------------- section 6: lesson
+
+
+def _lesson_compute(demo: Demo) -> dict:
+    """Section 6's numbers: the moved light's target, the fit from the recovered material,
+    the largest specular contribution, and n's standard error if it were forced free."""
+    from .fit import View, build_problem, fit, to_vector
+    from .fit.jacobian import information
+    from .fit.uncertainty import gauss_newton
+    from .render import make_shader
+
+    scene = lesson_scene(demo.scene, demo.geometry)
+    shader = make_shader(scene)
+    target = _noisy_target(shader, demo.x_true, NOISE_SIGMA, SEED + 1)
+    y = shader.gbuffer.select(target).T
+    start = demo.main.result.material
+    result = fit(target, scene, solver=LESSON_SOLVER, free=list(FREE), start=start,
+                 noise_sigma=NOISE_SIGMA, seed=SEED)
+    xs = [to_vector(start), np.asarray(result.x, float)]
+    run = FitRun(xs=xs, losses=[_loss(_values(shader, x), y) for x in xs], result=result,
+                 converged_at=1 if result.converged else None)
+    terms = _terms(shader, scene)
+    j = _index("shininess")
+    ks = demo.x_true[[_index("ks.r"), _index("ks.g"), _index("ks.b")]]
+    spec = np.asarray(_jitted()["specular"](terms, np.float32(demo.x_true[j]))) \
+        if terms.spec_weight is not None else np.zeros((3, 1))
+    max_spec = float(np.max(ks[:, None] * spec))
+    lit = float(np.mean(np.asarray(terms.diffuse).max(axis=0) > 0.05)) \
+        if terms.diffuse is not None else 0.0
+    # The standard error n would have if it were forced free at the solution (the library's
+    # information matrix and Gauss-Newton covariance, as the fitter computes them).
+    problem, _ = build_problem([View(target, scene, sigma=NOISE_SIGMA)])
+    x = np.asarray(result.x, float)
+    info = information(problem, x)
+    forced = np.zeros(len(x), bool)
+    forced[[_index(n) for n in FREE]] = True
+    unc = gauss_newton(np.asarray(info.F), forced, x, rss=float(info.rss),
+                       entries=int(info.entries), inv_w2=float(info.inv_w2), sigma_known=True)
+    return {"scene": scene, "shader": shader, "target": target, "y": y, "run": run,
+            "max_spec": max_spec, "lit": lit, "forced_se": unc.stderr}
+
+
+def _variation_along_n(s, t, loss, ks_scale: float, n_lo: float, n_hi: float) -> float:
+    """Range of the loss along n in [n_lo, n_hi] at the grid column nearest ``ks_scale``."""
+    col = int(np.argmin(np.abs(s - ks_scale)))
+    rows = (t >= math.log(n_lo)) & (t <= math.log(n_hi))
+    return float(np.ptp(loss[rows, col])) if rows.any() else float("nan")
+
+
+def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
+    L = demo.lesson
+    run, result = L["run"], L["run"].result
+    ident = _flat(result.identifiable)
+    not_ident = [n for n in FREE if not ident[_index(n)]]
+    recovered = [n for n in FREE if ident[_index(n)]]
+    j = _index("shininess")
+    n_true = float(demo.x_true[j])
+    ks_range, n_range = demo.notes.get("landscape_ranges") or _ranges(demo.x_true, run.xs)
+    n_range = (n_range[0], max(n_range[1], math.log(20 * n_true)))
+    s, t, loss, _ = _landscape(L["shader"], L["scene"], L["y"], demo.x_true, ks_range, n_range,
+                               LANDSCAPE_GRID)
+    levels = demo.notes.get("landscape_levels")
+    if levels is not None:  # the same colours as section 5, widened to this grid's values
+        z = np.log10(np.maximum(loss, 1e-12))
+        step = levels[1] - levels[0]
+        lo_l = min(levels[0], step * math.floor(z.min() / step))
+        hi_l = max(levels[-1], step * math.ceil(z.max() / step))
+        levels = np.arange(lo_l, hi_l + 0.5 * step, step)
+    fig = _figure(11, 4.4)
+    a1, a2 = fig.subplots(1, 2, width_ratios=[1, 1.35])
+    a1.imshow(_display(L["target"]), interpolation="nearest")
+    a1.set_axis_off()
+    a1.set_title("target: one spotlight, no highlight visible", fontsize=10)
+    cs = _plot_landscape(a2, s, t, loss, _ks_mean(demo.x_true), run.xs, demo.x_true,
+                         "log10 loss over (ks, shininess) without a highlight", levels)
+    fig.colorbar(cs, ax=a2, label="log10 MSE")
+    src = assets.figure("identifiability.png", fig)
+    forced = float(L["forced_se"][j])
+    main_se = _flat(demo.main.result.stderr)[j]
+    reasons = {n: result.reasons[n] for n in not_ident if n in result.reasons}
+    lo, hi = n_true / 2, 4 * n_true
+    here = _variation_along_n(s, t, loss, 1.0, lo, hi)
+    before = demo.notes.get("variation_along_n")
+    flags = (f"the fitter flags <b>{_esc(', '.join(not_ident))}</b> as <b>not identifiable</b>: "
+             "held at the start value, with no standard error"
+             if not_ident else "the fitter still reports every parameter as identifiable")
+    why = ""
+    if "shininess" in reasons:
+        why = f" (its reason for the shininess: “{_esc(reasons['shininess'])}”)"
+    elif reasons:
+        name, r = next(iter(reasons.items()))
+        why = f" (its reason for {_esc(name)}: “{_esc(r)}”)"
+    hidden = L["max_spec"] < 0.1 * NOISE_SIGMA
+    seen = (f"The brightest specular contribution anywhere in this target is {L['max_spec']:.1e} "
+            f"(the noise is σ = {NOISE_SIGMA:g}; the spot lights {L['lit']:.0%} of the object)")
+    flat = (f"between n = {lo:g} and {hi:g} the loss changes by {here:.1e}"
+            + (f", against {before:.1e} in section 5 with the highlight" if before is not None
+               else ""))
+    if hidden:
+        evidence = (seen + ": nothing in the image says how sharp the highlight would be, and "
+                    f"the loss is flat along n: {flat}.")
+    else:
+        evidence = (seen + f": with this material's shininess ({n_true:g}) the highlight is "
+                    "so broad that some of it still reaches the lit part of the surface, so the "
+                    f"loss is not flat: {flat}. The lesson needs a sharper highlight, e.g. "
+                    "gold or chrome.")
+    text = _para(
+        "On a smooth convex surface every directional or positional light makes a highlight "
+        "somewhere (where N = H), so here the three lights are replaced by one spotlight, moved "
+        "and aimed so that its cone lights only a part of the surface whose mirror direction "
+        "points away from the eye; the global ambient light still shows the rest.",
+        evidence,
+        "The same fit (the same free parameters and noise, started from the material "
+        "recovered in section 4, with the damped Levenberg-Marquardt solver) "
+        + ("cannot recover the shininess: " if not_ident else "gives: ")
+        + f"{flags}{why}."
+        + ((f" Forced to fit n anyway, its Gauss-Newton standard error would be ±{forced:.2g}, "
+            f"against ±{_fmt(main_se, 2)} with the highlight." if "shininess" in not_ident else
+            f" The standard error of n grows from ±{_fmt(main_se, 2)} with the highlight to "
+            f"±{_fmt(_flat(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
+        f"Recovered here: {_esc(', '.join(recovered)) or 'nothing'}.")
+    table = _table(result, demo.x_true, FREE)
+    body = text + _img(src, "left: the target lit by one spotlight with no visible highlight; "
+                       "right: the loss over ks and shininess, flat along the shininess axis, "
+                       "with the fit's start and end", "wide") + table
+    return Fragment("identifiability", "6. Identifiability: no highlight, no shininess", body,
+                    [src])
+
+
+# --------------------------------------------------------------------------- section 7: Phong
+
+
+def section_phong(demo: Demo, assets: _Assets) -> Fragment:
+    from .render import make_shader
+
+    phong = make_shader(demo.scene.replace(model="phong"))
+    blinn = demo.shader
+    j = _index("shininess")
+    alpha = float(demo.x_true[j])
+    renders = {}
+    for k, mult in (("1", 1.0), ("4", 4.0)):
+        x = demo.x_true.copy()
+        x[j] = alpha * mult
+        renders[("phong", k)] = _values(phong, x)
+        renders[("blinn", k)] = _values(blinn, x)
+    mask = blinn.gbuffer.coverage > 0
+
+    def diff_image(a, b):
+        d = np.zeros(mask.shape)
+        d.reshape(-1)[blinn.gbuffer.pixel_index] = np.mean(a[:3] - b[:3], axis=0)
+        return d
+
+    diffs = {k: diff_image(renders[("phong", k)], renders[("blinn", k)]) for k in ("1", "4")}
+    scale = max(float(max(np.abs(d).max() for d in diffs.values())), 1e-6)
+    fig = _figure(10, 5.6)
+    axes = fig.subplots(2, 3)
+    for r, k in enumerate(("1", "4")):
+        label = "α" if k == "1" else "4α"
+        n = alpha * float(k)
+        axes[r, 0].imshow(_display(_image(phong, renders[("phong", k)])), interpolation="nearest")
+        axes[r, 0].set_title(f"Phong, (R·V)^n, n = {label} = {n:g}", fontsize=10)
+        axes[r, 1].imshow(_display(_image(blinn, renders[("blinn", k)])), interpolation="nearest")
+        axes[r, 1].set_title(f"Blinn-Phong, (N·H)^n, n = {label} = {n:g}", fontsize=10)
+        axes[r, 2].imshow(_heat(diffs[k], scale, mask), interpolation="nearest")
+        axes[r, 2].set_title(f"Phong − Blinn-Phong (±{scale:.2g})", fontsize=10)
+    for ax in axes.flat:
+        ax.set_axis_off()
+    src = assets.figure("phong_vs_blinn.png", fig)
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean((a[:3] - b[:3]) ** 2)))
+
+    same = rms(renders[("phong", "1")], renders[("blinn", "1")])
+    matched = rms(renders[("phong", "1")], renders[("blinn", "4")])
+    text = _para(
+        "Phong's specular term uses the angle between the perfect reflector R and the viewer, "
+        "(R·V)^α; Blinn-Phong uses the halfway vector H between L and V, (N·H)^β, which is "
+        "cheaper because R is not needed.",
+        "The angle between N and H is about half the angle between R and V, so with the same "
+        "exponent the Blinn-Phong highlight is wider, and β ≈ 4α gives about the same size.",
+        f"Measured here: the RMS difference between Phong at α = {alpha:g} and Blinn-Phong at "
+        f"the same exponent is {same:.2e}; against Blinn-Phong at 4α = {4 * alpha:g} it is "
+        f"{matched:.2e}.")
+    body = text + _img(src, "Phong and Blinn-Phong renders side by side at exponents α and 4α, "
+                       "with their signed difference as a heat map", "wide")
+    return Fragment("phong", "7. Phong against Blinn-Phong", body, [src])
+
+
+# --------------------------------------------------------------------------- section 8: ADS
+
+
+def section_ads(demo: Demo, assets: _Assets) -> Fragment:
+    shader, x = demo.shader, demo.x_true
+    terms = _terms(shader, demo.scene)
+    m = _material(x)
+    col = lambda v: np.asarray(v, float)[:3, None]  # noqa: E731
+    n = terms.num_samples
+    zero = np.zeros((3, n))
+    emission = np.broadcast_to(col(m.emission), (3, n))
+    ambient = col(m.ambient) * np.asarray(terms.ambient) if terms.ambient is not None else zero
+    diffuse = col(m.diffuse) * np.asarray(terms.diffuse) if terms.diffuse is not None else zero
+    spec = np.asarray(_jitted()["specular"](terms, np.float32(m.shininess))) \
+        if terms.spec_weight is not None else zero
+    specular = col(m.specular) * spec
+    render = _values(shader, x)
+    total = emission + ambient + diffuse + specular
+    err = float(np.max(np.abs(total - render[:3])))
+    alpha = render[3:4]
+    parts = [("ambient  ka ⊙ A", emission + ambient), ("diffuse  kd ⊙ Σ max(N·L, 0) Ld", diffuse),
+             ("specular  ks ⊙ Σ (N·H)^n Ls", specular), ("render = sum", render[:3])]
+    fig = _figure(12, 3.3)
+    axes = fig.subplots(1, 4)
+    for ax, (title, v) in zip(axes, parts, strict=True):
+        ax.imshow(_display(_image(shader, np.concatenate([v, alpha]))), interpolation="nearest")
+        ax.set_title(title, fontsize=10)
+        ax.set_axis_off()
+    src = assets.figure("ads.png", fig)
+    emits = bool(np.any(np.asarray(m.emission) != 0))
+    text = _para(
+        "The ADS model adds three reflections per colour channel and per light: I = I_ambient "
+        "+ I_diffuse + I_specular.",
+        "Ambient is light ambient × material ambient, equal everywhere; diffuse follows "
+        "Lambert's cosine law, max(N·L, 0); specular is the highlight, placed where light is "
+        "reflected most directly towards the eye and sized by the shininess.",
+        "The three images below come straight from the renderer's shading terms and add up to "
+        "the render" + (" (with the emission, here in the ambient image)" if emits else "")
+        + f": the largest absolute difference of the sum from the render is <b>{err:.2e}</b> "
+        "(computed).")
+    body = text + _img(src, "the ambient, diffuse and specular images of the object and the "
+                       "render they add up to", "wide")
+    return Fragment("ads", "8. The ADS decomposition", body, [src])
+
+
+# --------------------------------------------------------------------------- page
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;
+margin:0 auto;padding:1em 1.5em;color:#222;line-height:1.5;background:#fafafa}
+h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;border-bottom:1px solid #ccc;
+padding-bottom:.2em;margin-top:2em}section p{max-width:60em}
+img{max-width:100%;height:auto;border:1px solid #ddd;background:#fff}
+img.render,img.anim{image-rendering:pixelated}img.render{width:400px}
+img.anim{width:min(100%,960px)}
+.row{display:flex;flex-wrap:wrap;gap:1em;align-items:center}
+table{border-collapse:collapse;margin:.8em 0;font-size:.92em}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
+th{background:#eee}td:first-child{text-align:left;font-family:monospace}
+.small{font-size:.88em;color:#555}nav a{margin-right:.8em}footer{margin-top:3em;color:#777;
+font-size:.85em}
+"""
+
+
+def render_page(title: str, intro: str, sections: list[Fragment], footer: str) -> str:
+    """The whole page: a simple template with inline CSS, no scripts, relative links only."""
+    nav = " ".join(f'<a href="#{s.id}">{_esc(s.title)}</a>' for s in sections)
+    body = "\n".join(f'<section id="{s.id}">\n<h2>{_esc(s.title)}</h2>\n{s.html}\n</section>'
+                     for s in sections)
+    return (f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+            f'<meta name="viewport" content="width=device-width, initial-scale=1">\n'
+            f"<title>{_esc(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
+            f"<h1>{_esc(title)}</h1>\n<p>{intro}</p>\n<nav>{nav}</nav>\n{body}\n"
+            f"<footer>{footer}</footer>\n</body>\n</html>\n")
+
+
+# --------------------------------------------------------------------------- output folder
+
+
+def _prepare_output(out_dir) -> tuple[Path, Path]:
+    """Check the output folder (exit 2 before any work) and create the staging folder."""
+    out = Path(out_dir)
+    parent = out.absolute().parent
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder")
+    if not parent.is_dir():
+        raise InputError(f"{out_dir}: output folder's parent {parent} does not exist")
+    if out.exists() and not os.access(out, os.W_OK | os.X_OK):
+        raise InputError(f"{out_dir}: cannot write the demo: permission denied")
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.absolute().name}.tmp", dir=parent))
+        (staging / ASSETS).mkdir()
+    except OSError as e:
+        raise InputError(f"{out_dir}: cannot write the demo: {e.strerror or e}") from None
+    return out, staging
+
+
+def _publish(staging: Path, out: Path) -> None:
+    """Move the built page into place: a new folder is one rename; an existing one gets
+    its ``index.html`` and ``assets/`` swapped (new assets renamed in, then the page)."""
+    if not out.exists():
+        os.rename(staging, out)
+        return
+    token = staging.name
+    new_assets = out / f".{ASSETS}.new{token}"
+    old_assets = out / f".{ASSETS}.old{token}"
+    os.rename(staging / ASSETS, new_assets)
+    had_old = (out / ASSETS).exists()
+    if had_old:
+        os.rename(out / ASSETS, old_assets)
+    try:
+        os.rename(new_assets, out / ASSETS)
+    except OSError:
+        if had_old:
+            os.rename(old_assets, out / ASSETS)
+        raise
+    os.replace(staging / "index.html", out / "index.html")
+    if had_old:
+        shutil.rmtree(old_assets, ignore_errors=True)
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------- driver
+
+
+SECTIONS: tuple[tuple[str, Callable[[Demo, _Assets], Fragment]], ...] = (
+    ("scene", section_scene),
+    ("animation", section_animation),
+    ("traces", section_traces),
+    ("table", section_table),
+    ("landscape", section_landscape),
+    ("identifiability", section_identifiability),
+    ("phong", section_phong),
+    ("ads", section_ads),
+)
+
+
+def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_MATERIAL,
+             geometry: str = "teapot", *, quiet: bool = False, size: int = DEFAULT_SIZE,
+             frames: int = MAX_FRAMES) -> Path:
+    """Write the demo page to ``out_dir/index.html`` (with ``out_dir/assets/``).
+
+    ``size`` is the render height in pixels (width 4/3 of it) and ``frames`` the most
+    solver steps shown; both exist to make tests fast.  Raises
+    :class:`~phongfit.errors.InputError` (nothing written) for an unknown material or
+    geometry or an unwritable folder.  Returns the page's path.
+    """
+    from .progress import Progress, note
+
+    t0 = time.perf_counter()
+    if int(size) != size or size < 16 or int(frames) != frames or frames < 1:
+        raise InputError(f"demo: size must be a whole number >= 16 and frames >= 1, got "
+                         f"{size!r}, {frames!r}")
+    scene = demo_scene(geometry, material, int(size))  # validates material and geometry
+    out, staging = _prepare_output(out_dir)
+    try:
+        steps = 3 + len(SECTIONS) + frames
+        with Progress("phongfit demo", total=steps, quiet=quiet) as progress:
+            demo = _build(scene, material, geometry, quiet, frames, progress)
+            assets = _Assets(staging)
+            fragments = []
+            for name, fn in SECTIONS:
+                fragments.append(fn(demo, assets))
+                progress.advance(note=name)
+            _check_files(staging, fragments, assets)
+            elapsed = time.perf_counter() - t0
+            page = render_page(
+                f"phongfit demo: fitting a {material} {geometry}",
+                "A differentiable Blinn-Phong renderer (phongfit) renders a scene, then recovers "
+                "the material from the image alone. Each section shows one idea of the ADS "
+                "(Phong) lighting model and of fitting it; every number on the page is computed "
+                "by the library.",
+                fragments,
+                f"Generated by phongfit {_esc(_version())} in {elapsed:.1f} s; renders "
+                f"{scene.image.width}×{scene.image.height}, {demo.main.result.pixels} fitted "
+                f"pixels, solver {FIT_SOLVER}. Open this file offline; it uses no scripts.")
+            (staging / "index.html").write_text(page, encoding="utf-8")
+            progress.advance(note="page")
+        _publish(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    note(f"wrote {Path(out_dir) / 'index.html'} ({len(assets.written)} images) in "
+         f"{time.perf_counter() - t0:.1f} s", quiet)
+    return Path(out_dir) / "index.html"
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _build(scene, material: str, geometry: str, quiet: bool, frames: int, progress) -> Demo:
+    """Render the target and run the two fits (the heavy part)."""
+    from .fit import to_vector
+    from .render import make_shader
+
+    shader = make_shader(scene)
+    x_true = to_vector(scene.material)
+    target = _noisy_target(shader, x_true, NOISE_SIGMA, SEED)
+    y = shader.gbuffer.select(target).T
+    progress.advance(note="target")
+    demo = Demo(scene=scene, material_name=material, geometry=geometry, truth=scene.material,
+                x_true=x_true, shader=shader, target=target, y=y, quiet=quiet, frames=frames)
+    demo.main = _fit_steps(shader, scene, target, y, frames,
+                           lambda: progress.advance(note="fit (one solver step)"))
+    if progress.total:  # the fit converged in fewer steps than allowed
+        progress.total -= frames - (len(demo.main.xs) - 1)
+    demo.lesson = _lesson_compute(demo)
+    progress.advance(note="fit without highlight")
+    return demo
+
+
+def _check_files(root: Path, fragments: list[Fragment], assets: _Assets) -> None:
+    for f in fragments:
+        for rel in f.files:
+            if not (root / rel).is_file():
+                raise RuntimeError(f"demo: section {f.id} lost its file {rel}")
