@@ -1,1 +1,22 @@
-"""Fitting."""
+"""Fitting: recover a material (and its uncertainty) from images of known scenes.
+
+>>> from phongfit.fit import fit, View
+>>> result = fit(target_image, scene)            # doctest: +SKIP
+>>> result.material, result.stderr, result.to_dict()  # doctest: +SKIP
+
+Modules: :mod:`.params` (the parameter vector and transforms), :mod:`.objective` (views,
+residuals, saturation and noise weights), :mod:`.jacobian` (the information matrix),
+:mod:`.identify` (free vs held), :mod:`.solvers` (variable projection and the generic
+solvers), :mod:`.uncertainty` (standard errors, Cramér–Rao), :mod:`.result`, :mod:`.api`.
+"""
+
+from .api import NEUTRAL_START, fit
+from .objective import Design, View, build_design, build_problem
+from .params import NAMES, expand_names, to_material, to_vector
+from .result import FitResult
+from .solvers import DEFAULT_SOLVER, SOLVERS
+from .uncertainty import cramer_rao
+
+__all__ = ["fit", "FitResult", "View", "SOLVERS", "DEFAULT_SOLVER", "NAMES", "NEUTRAL_START",
+           "cramer_rao", "expand_names", "to_material", "to_vector", "Design", "build_design",
+           "build_problem"]

@@ -1,0 +1,52 @@
+"""Ahead-of-time compilation with the compile time measured (``FitResult.compile_s``).
+
+``jax.jit`` compiles on the first call and hides how long that took; :func:`compiled`
+lowers and compiles explicitly, keeps the executable per abstract signature (pytree
+structure, shapes and dtypes of the arguments) and adds the seconds spent to
+:data:`COMPILE_SECONDS`, so a fit can report its time after compilation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+
+_CACHE: OrderedDict = OrderedDict()
+_MAX_ENTRIES = 128
+COMPILE_SECONDS = [0.0]  # running total (a list so that importers see updates)
+
+
+def _signature(key: Any, args: tuple) -> tuple:
+    leaves, tree = jax.tree.flatten(args)
+    return (key, tree, tuple((np.shape(x), _dtype(x)) for x in leaves))
+
+
+def _dtype(x) -> str:
+    dt = getattr(x, "dtype", None)
+    return np.dtype(dt).str if dt is not None else np.result_type(x).str
+
+
+def compiled(key: Any, jitted: Callable, *args) -> Callable:
+    """The compiled executable of ``jitted`` for ``args`` (compiling it if new)."""
+    sig = _signature(key, args)
+    hit = _CACHE.get(sig)
+    if hit is not None:
+        _CACHE.move_to_end(sig)
+        return hit
+    t = time.perf_counter()
+    exe = jitted.lower(*args).compile()
+    COMPILE_SECONDS[0] += time.perf_counter() - t
+    _CACHE[sig] = exe
+    if len(_CACHE) > _MAX_ENTRIES:
+        _CACHE.popitem(last=False)
+    return exe
+
+
+def call(key: Any, jitted: Callable, *args):
+    """``jitted(*args)`` through :func:`compiled`."""
+    return compiled(key, jitted, *args)(*args)

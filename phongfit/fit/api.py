@@ -1,0 +1,241 @@
+r"""``fit()``: recover a material from one or several images of known scenes.
+
+Pipeline (each step its own module):
+
+1. :mod:`~phongfit.fit.objective` — views → per-view designs: fitted pixels, weights
+   (noise, saturation), the material-independent shading terms, computed once;
+2. :mod:`~phongfit.fit.identify` — at a probe of the start, which parameters the images
+   can constrain (the candidates are ``free`` or all);
+3. :mod:`~phongfit.fit.solvers` — one compiled solve (all starts vmapped);
+4. identification again at the solution (a parameter that lost its influence there —
+   ks → 0 makes n irrelevant, a fitted n that hides every highlight makes ks irrelevant —
+   is held at its start and the fit repeated until nothing more is lost);
+5. :mod:`~phongfit.fit.uncertainty` — standard errors, correlations, condition number.
+
+Start: ``start`` (a Material or a table name); by default the first view's scene
+material when the scene names or sets one, else :data:`NEUTRAL_START` (OpenGL's own
+defaults have ks = 0 and n = 0, a degenerate start for the shininess).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import __version__
+from ..errors import InputError
+from ..scene import Material, Scene
+from . import _aot
+from . import params as P
+from .identify import Identification, identify
+from .jacobian import information
+from .objective import View, build_problem
+from .result import FitResult, per_field_bool, per_field_optional
+from .solvers import check_solver, default_options, solve
+from .uncertainty import gauss_newton
+
+NEUTRAL_START = Material(
+    ambient=np.array([0.1, 0.1, 0.1, 1.0]), diffuse=np.array([0.5, 0.5, 0.5, 1.0]),
+    specular=np.array([0.5, 0.5, 0.5, 1.0]), shininess=np.array(10.0), emission=np.zeros(3))
+"""The default start when no material is given: mid-grey diffuse and specular, n = 10."""
+
+MULTISTART_SPREAD = 0.5  # generic solvers: extra starts are start·(1 + 0.5u), u ~ U(−1, 1)
+
+
+def _as_views(target, scene) -> list[View]:
+    if scene is not None:
+        return [View(target, scene)]
+    if isinstance(target, View):
+        return [target]
+    if (isinstance(target, tuple) and len(target) == 2 and isinstance(target[1], Scene)):
+        return [View(*target)]
+    if isinstance(target, Sequence) and not isinstance(target, (str, bytes)):
+        views = []
+        for item in target:
+            views.extend(_as_views(item, None))
+        if views:
+            return views
+    raise InputError("fit: expected a View, a list of Views or (target, scene)")
+
+
+def _start_vector(start, views: list[View]) -> np.ndarray:
+    if start is None:
+        scene = views[0].scene
+        default = P.to_vector(Material())
+        mat = scene.material
+        if scene.material_name is None and np.allclose(P.to_vector(mat), default):
+            mat = NEUTRAL_START
+    elif isinstance(start, str):
+        from ..materials import get_material
+
+        mat = get_material(start)
+    elif isinstance(start, Material):
+        mat = start
+    else:
+        raise InputError(f"start: expected a Material or a material name, got "
+                         f"{type(start).__name__}")
+    x0 = P.to_vector(mat)
+    if not np.all(np.isfinite(x0)) or np.any(x0 < 0):
+        raise InputError("start: material values must be finite and non-negative")
+    return x0
+
+
+def _probe(x0: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """The start, with what would hide a parameter's influence there made generic: a free
+    n is probed at 1 (b¹: every lit pixel shows specular light), ks = 0 at 0.5."""
+    x = x0.copy()
+    ks = list(P.KS)
+    x[ks] = np.where(x[ks] > 0, x[ks], 0.5)
+    if cand[P.SHININESS]:
+        x[P.SHININESS] = 1.0
+    return x
+
+
+def _starts(x0: np.ndarray, free_idx: tuple[int, ...], count: int, seed: int) -> np.ndarray:
+    """count starts: x0 and x0·(1 + 0.5u) perturbations of the free parameters."""
+    xs = np.repeat(x0[None], count, axis=0)
+    if count > 1:
+        rng = np.random.default_rng(seed)
+        idx = np.asarray(free_idx, int)
+        u = rng.uniform(-1.0, 1.0, (count - 1, idx.size))
+        base = np.where(x0[idx] > 0, x0[idx], 0.1)
+        xs[1:, idx] = base * (1.0 + MULTISTART_SPREAD * u)
+    return xs
+
+
+def _multistart_record(out, best: int, free_idx, dtype) -> dict:
+    x = np.asarray(out.x, float)
+    conv = np.asarray(out.converged, bool)
+    idx = np.asarray(free_idx, int)
+    ref = x[best, idx]
+    tol = 1e-4 if dtype == "float32" else 1e-6
+    diff = np.abs(x[:, idx] - ref) / np.maximum(np.abs(ref), 1e-6)
+    same = np.all(diff <= tol, axis=1)
+    return {
+        "starts": int(x.shape[0]),
+        "converged": [bool(c) for c in conv],
+        "cost": [float(c) for c in np.asarray(out.cost)],
+        "same_solution": [bool(s) for s in same],
+        "agree": bool(np.all(same[conv])) if conv.any() else False,
+        "max_relative_spread": float(diff[conv].max()) if conv.any() else float("nan"),
+    }
+
+
+def fit(target, scene: Scene | None = None, *, model: str | None = None,
+        solver: str = "varpro", free: Sequence[str] | str | None = None,
+        dtype: str = "float32", start: Material | str | None = None,
+        noise_sigma: float | None = None, multistart: int = 0,
+        max_steps: int | None = None, tol: float | None = None, seed: int = 0,
+        polish: bool = True) -> FitResult:
+    """Fit one material to one or several views.
+
+    Args:
+        target: a :class:`View`, a list of them, a ``(target, scene)`` pair, or the target
+            image itself with ``scene``.
+        scene: the scene of a single target image.
+        model: "blinn-phong" or "phong" for every view (default: each scene's).
+        solver: one of :data:`~phongfit.fit.solvers.SOLVERS` (default "varpro").
+        free: parameter names or groups that may be fitted (default all); the
+            unidentifiable ones among them are held anyway (see ``FitResult.reasons``).
+        dtype: "float32" (default) or "float64".
+        start: the starting material (a Material or a table name).
+        noise_sigma: the targets' noise σ (linear units) for views without their own
+            ``sigma``; by default it is estimated from the residual (or, for quantised
+            targets, is the quantisation noise).
+        multistart: number of starts (0 or 1: one).  Generic solvers start from
+            ``start·(1 + 0.5u)``; varpro refines from that many of its grid's best local
+            minima.  All starts run in one vmapped call; the best is returned.
+        max_steps, tol: solver budget and relative tolerance (default per dtype).
+        seed: of the multi-start perturbations.
+        polish: generic solvers only: finish with the exact bounded linear solve of the
+            colours at the solver's shininess (see :mod:`~phongfit.fit.solvers`); False
+            returns the raw solver result (for solver comparisons).
+
+    Raises:
+        InputError: bad image (size, NaN/Inf, no visible pixel), scene without lights,
+            unknown solver, model or parameter name, bad dtype or start.
+    """
+    t_begin = time.perf_counter()
+    compile_before = _aot.COMPILE_SECONDS[0]
+    name = check_solver(solver)
+    if dtype not in ("float32", "float64"):
+        raise InputError(f"dtype: expected 'float32' or 'float64', got {dtype!r}")
+    views = _as_views(target, scene)
+    if noise_sigma is not None:
+        if not (np.isfinite(noise_sigma) and noise_sigma > 0):
+            raise InputError(f"noise_sigma: must be a positive number, got {noise_sigma!r}")
+        views = [v if v.sigma is not None else dataclasses.replace(v, sigma=noise_sigma)
+                 for v in views]
+    cand = np.ones(P.NUM_PARAMS, bool) if free is None else P.mask_of(
+        [free] if isinstance(free, str) else free)
+    x0 = _start_vector(start, views)
+    problem, infos = build_problem(views, model, dtype)
+    opts = default_options(jnp.dtype(dtype), max_steps, tol, name, polish)
+    count = max(1, int(multistart))
+
+    # identification before the fit, at a probe of the start
+    probe_info = information(problem, _probe(x0, cand))
+    ident = identify(np.asarray(probe_info.F), _probe(x0, cand), infos, candidates=cand,
+                     max_specular=float(np.max(np.asarray(probe_info.max_specular))))
+    rounds = 0
+    while True:
+        free_idx = ident.free_idx
+        out = solve(name, problem, _starts(x0, free_idx, count, seed), free_idx, opts)
+        cost = np.asarray(out.cost, float)
+        conv = np.asarray(out.converged, bool)
+        best = int(np.argmin(np.where(conv, cost, np.inf))) if conv.any() else int(
+            np.argmin(cost))
+        x = np.asarray(out.x[best], float)
+        info = information(problem, x)
+        post = identify(np.asarray(info.F), x, infos, candidates=ident.free,
+                        max_specular=float(np.max(np.asarray(info.max_specular))))
+        lost = ident.free & ~post.free
+        if not lost.any() or rounds >= P.NUM_PARAMS:  # the free set shrinks every round
+            break
+        rounds += 1
+        ident = _merge(ident, post)
+    final = _merge(ident, post)
+    sigma_known = all(i.sigma_known for i in infos)
+    unc = gauss_newton(np.asarray(info.F), final.free, x, rss=float(info.rss),
+                       entries=int(info.entries), inv_w2=float(info.inv_w2),
+                       sigma_known=sigma_known)
+    source = ("estimated" if not sigma_known
+              else "given" if any(v.sigma is not None for v in views) else "quantisation")
+    rms = float(np.sqrt(float(info.rss_unweighted) / max(int(info.entries), 1)))
+    jax.block_until_ready(out)
+    compile_s = _aot.COMPILE_SECONDS[0] - compile_before
+    elapsed = time.perf_counter() - t_begin
+    return FitResult(
+        material=P.to_material(x), x=x,
+        stderr=per_field_optional(unc.stderr, final.free),
+        identifiable=per_field_bool(final.identifiable),
+        free=per_field_bool(final.free),
+        reasons=final.reasons_dict(),
+        correlation={"names": list(unc.names), "matrix": unc.correlation.tolist()},
+        condition_number=unc.condition_number,
+        model=model or views[0].scene.model, solver=name,
+        converged=bool(conv[best]), iterations=int(np.asarray(out.iterations)[best]),
+        evaluations=int(np.asarray(out.evaluations)[best]),
+        residual_rms=rms, noise_sigma=unc.noise_sigma, noise_sigma_source=source,
+        time_s=elapsed - compile_s, compile_s=compile_s,
+        pixels=sum(i.num_pixels for i in infos), saturated=sum(i.saturated for i in infos),
+        multistart=_multistart_record(out, best, final.free_idx, dtype) if count > 1 else None,
+        phongfit_version=__version__,
+        extra={"post_fit_rounds": rounds, "column_norm": final.column_norm.tolist()},
+    )
+
+
+def _merge(pre: Identification, post: Identification) -> Identification:
+    """Pre-fit decisions, updated with what the solution showed (held stays held)."""
+    ident = pre.identifiable & post.identifiable
+    free = pre.free & post.free
+    reasons = tuple(a if a is not None else b for a, b in zip(pre.reasons, post.reasons,
+                                                              strict=True))
+    reasons = tuple(None if f else r for f, r in zip(free, reasons, strict=True))
+    return Identification(identifiable=ident, free=free, reasons=reasons,
+                          column_norm=post.column_norm, sine=post.sine)

@@ -1,0 +1,104 @@
+r"""The analytic Jacobian of the model in the physical parameters, as an information matrix.
+
+Per view, fitted pixel p and channel c, the weighted model derivatives are
+
+.. math::
+
+    \frac{\partial y_{pc}}{\partial k_{e,c}} = 1,\quad
+    \frac{\partial y_{pc}}{\partial k_{a,c}} = A_{pc},\quad
+    \frac{\partial y_{pc}}{\partial k_{d,c}} = D_{pc},\quad
+    \frac{\partial y_{pc}}{\partial k_{s,c}} = S_{pc}(n),\quad
+    \frac{\partial y_{pc}}{\partial n} = k_{s,c}\,\partial_n S_{pc}(n),\quad
+    \frac{\partial y_{p\alpha}}{\partial k_{d,\alpha}} = 1
+
+(times the weights w), and zero for ka.a and ks.a: their columns are identically 0.
+:func:`information` returns :math:`F = J^T W^2 J` (16 × 16) without forming J: the
+channels are independent apart from the shared n, so F is assembled from one 5 × 5 Gram
+matrix per channel.  F is accumulated in **float64** whatever the fit dtype (the inputs
+are the fit-dtype shading terms; only the sums are wider), so rank tests and standard
+errors are not limited by float32 summation over 10⁵ entries.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _aot
+from . import params as P
+from .objective import Problem
+
+
+class Information(NamedTuple):
+    """F (16, 16) float64 in physical units (∂/∂n for the shininess); ``rss`` the weighted
+    residual sum of squares (``rss_unweighted``: of model − target, linear units);
+    ``entries`` the number of fitted entries (w > 0);
+    ``inv_w2`` Σ 1/w² over them (for the RMS per-entry noise of weighted fits);
+    ``max_specular`` the largest specular weight·base^n over all pixels (per view)."""
+
+    F: jax.Array
+    rss: jax.Array
+    rss_unweighted: jax.Array
+    entries: jax.Array
+    inv_w2: jax.Array
+    max_specular: jax.Array
+
+
+def _information(problem: Problem, x) -> Information:
+    f64 = jnp.float64
+    x = jnp.asarray(x)
+    F = jnp.zeros((P.NUM_PARAMS, P.NUM_PARAMS), f64)
+    rss = jnp.zeros((), f64)
+    rss_u = jnp.zeros((), f64)
+    entries = jnp.zeros((), f64)
+    inv_w2 = jnp.zeros((), f64)
+    max_spec = []
+    n = x[P.SHININESS].astype(problem[0].dtype)
+    for d in problem:
+        w = d.w[:3]
+        z = jnp.zeros_like(w)
+        s = d.specular(n)
+        ds = d.specular_dn(n)
+        ks = x[8:11].astype(d.dtype)[:, None]
+        cols = jnp.stack([jnp.ones_like(w), z if d.ambient is None else d.ambient,
+                          z if d.diffuse is None else d.diffuse, s, ks * ds], axis=1)
+        cw = (cols * w[:, None, :]).astype(f64)  # (3, 5, P)
+        gram = jnp.einsum("cip,cjp->cij", cw, cw)
+        for c in range(3):
+            idx = jnp.asarray([P.KE[c], P.KA[c], P.KD[c], P.KS[c], P.SHININESS])
+            F = F.at[idx[:, None], idx[None, :]].add(gram[c])
+        wa = d.w[3].astype(f64)
+        F = F.at[P.KD_ALPHA, P.KD_ALPHA].add(jnp.einsum("p,p->", wa, wa))
+        r = d.residual(x).astype(f64)
+        rss = rss + jnp.einsum("cp,cp->", r, r)
+        used = d.w > 0
+        ru = jnp.where(used, (d.rgba(x) - d.y).astype(f64), 0.0)
+        rss_u = rss_u + jnp.einsum("cp,cp->", ru, ru)
+        entries = entries + jnp.sum(used)
+        inv_w2 = inv_w2 + jnp.sum(jnp.where(used, 1.0 / jnp.where(used, d.w, 1.0) ** 2, 0.0))
+        if d.has_specular:
+            _, q = d._powers(n)
+            max_spec.append(jnp.max(q))
+        else:
+            max_spec.append(jnp.zeros((), d.dtype))
+    return Information(F, rss, rss_u, entries, inv_w2, jnp.stack(max_spec).astype(f64))
+
+
+_information_jit = jax.jit(_information)
+
+
+def information(problem: Problem, x) -> Information:
+    """:class:`Information` of ``problem`` at the physical vector ``x`` (16,) (one jitted
+    call; compiled once per problem structure)."""
+    return _aot.call("information", _information_jit, problem, jnp.asarray(x, problem[0].dtype))
+
+
+def identification_scale(x) -> np.ndarray:
+    """Column scales used by the identifiability tests: 1 for the colours, max(n, 1) for
+    the shininess (so its column is ∂y/∂log n for n ≥ 1: scale-free)."""
+    s = np.ones(P.NUM_PARAMS)
+    s[P.SHININESS] = max(float(np.asarray(x)[P.SHININESS]), 1.0)
+    return s

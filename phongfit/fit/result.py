@@ -1,0 +1,134 @@
+"""The outcome of a fit: :class:`FitResult` and its FIT.json form (DESIGN.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..scene import Material
+from . import params as P
+
+
+def _num(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """A fitted material with its uncertainty, identifiability and convergence record.
+
+    Per-field dictionaries use FIT.json's layout (``ambient``/``diffuse``/``specular``: 4
+    values RGBA, ``shininess``: one, ``emission``: 3 RGB).
+
+    Attributes:
+        material: the fitted material; parameters that were not fitted keep their start.
+        x: the same as the (16,) vector of :data:`~phongfit.fit.params.NAMES`.
+        stderr: per field, the standard error, None where not fitted.
+        identifiable: per field, whether the images constrain the parameter.
+        free: per field, whether it was fitted.
+        reasons: parameter name → why it was not fitted (only those).
+        correlation: ``{"names": [...], "matrix": [[...]]}`` over the fitted parameters.
+        condition_number: of the weighted Jacobian (shininess per unit of log n).
+        model, solver: as used.
+        converged, iterations, evaluations: the solver's record (the best start).
+        residual_rms: RMS of model − target over the fitted entries (linear units).
+        noise_sigma: the per-entry noise σ used for the standard errors (RMS, linear).
+        noise_sigma_source: "given", "estimated" or "quantisation".
+        time_s: wall time of the fit after compilation; compile_s: compilation time.
+        multistart: the multi-start record, or None.
+        pixels, saturated: fitted pixels and RGB entries excluded as saturated (all views).
+        phongfit_version: the package version.
+    """
+
+    material: Material
+    x: np.ndarray
+    stderr: dict
+    identifiable: dict
+    free: dict
+    reasons: dict
+    correlation: dict
+    condition_number: float
+    model: str
+    solver: str
+    converged: bool
+    iterations: int
+    evaluations: int
+    residual_rms: float
+    noise_sigma: float
+    noise_sigma_source: str
+    time_s: float
+    compile_s: float
+    pixels: int
+    saturated: int
+    multistart: dict | None = None
+    phongfit_version: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def value(self, name: str) -> float:
+        """The fitted value of one parameter (``"kd.r"``, ``"shininess"``)."""
+        return float(self.x[P.INDEX[P.expand_names(name)[0]]])
+
+    def to_dict(self) -> dict[str, Any]:
+        """FIT.json (DESIGN.md's keys, plus ``emission``, ``free``, ``reasons``,
+        ``condition_number``, ``evaluations``, ``compile_s``, ``noise_sigma_source``,
+        ``pixels``, ``saturated_entries`` and ``multistart``)."""
+        mat = {k: v for k, v in P.per_field([float(v) for v in self.x]).items()}
+        return {
+            "material": mat,
+            "stderr": self.stderr,
+            "identifiable": self.identifiable,
+            "correlation": self.correlation,
+            "model": self.model,
+            "solver": self.solver,
+            "converged": bool(self.converged),
+            "iterations": int(self.iterations),
+            "residual_rms": _num(self.residual_rms),
+            "noise_sigma": _num(self.noise_sigma),
+            "time_s": float(self.time_s),
+            "phongfit_version": self.phongfit_version,
+            "free": self.free,
+            "reasons": dict(self.reasons),
+            "condition_number": _num(self.condition_number),
+            "evaluations": int(self.evaluations),
+            "compile_s": float(self.compile_s),
+            "noise_sigma_source": self.noise_sigma_source,
+            "pixels": int(self.pixels),
+            "saturated_entries": int(self.saturated),
+            "multistart": self.multistart,
+        }
+
+    def summary(self) -> str:
+        """A few human-readable lines."""
+        lines = [f"{self.solver} ({self.model}): converged={self.converged}, "
+                 f"{self.iterations} iterations, residual RMS {self.residual_rms:.3g}, "
+                 f"{self.time_s * 1e3:.1f} ms (+{self.compile_s:.1f} s compile)"]
+        se = [v for v in _flat(self.stderr)]
+        for name, v, s in zip(P.NAMES, self.x, se, strict=True):
+            if s is not None:
+                lines.append(f"  {name:10s} {v:12.6g} ± {s:.2g}")
+            else:
+                lines.append(f"  {name:10s} {v:12.6g}   (held: {self.reasons.get(name, '')})")
+        return "\n".join(lines)
+
+
+def _flat(per_field: dict) -> list:
+    out: list = []
+    for key in ("ambient", "diffuse", "specular"):
+        out += list(per_field[key])
+    out.append(per_field["shininess"])
+    out += list(per_field["emission"])
+    return out
+
+
+def per_field_optional(values: np.ndarray, mask: np.ndarray) -> dict:
+    """Per-field layout of ``values`` with None where ``mask`` is False or not finite."""
+    vals = [(_num(v) if m else None) for v, m in zip(values, mask, strict=True)]
+    return P.per_field(vals)
+
+
+def per_field_bool(mask: np.ndarray) -> dict:
+    return P.per_field([bool(v) for v in mask])
