@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .fit.result import flat_fields
 
 DEFAULT_DIR = "phongfit-demo"
 DEFAULT_MATERIAL = "gold"
@@ -351,17 +352,8 @@ def _fit_steps(shader, scene, target, y, frames: int, on_step: Callable[[], None
 def _free_names(result) -> list[str]:
     from .fit import NAMES
 
-    flat = _flat(result.free)
+    flat = flat_fields(result.free)
     return [n for n, f in zip(NAMES, flat, strict=True) if f]
-
-
-def _flat(per_field: dict) -> list:
-    out: list = []
-    for key in ("ambient", "diffuse", "specular"):
-        out += list(per_field[key])
-    out.append(per_field["shininess"])
-    out += list(per_field["emission"])
-    return out
 
 
 def _index(name: str) -> int:
@@ -629,9 +621,9 @@ def _iterations_to_within(run: FitRun, x_true, tol: float) -> str:
 
 
 def _table(result, x_true, names) -> str:
-    flat_se = _flat(result.stderr)
-    flat_id = _flat(result.identifiable)
-    flat_free = _flat(result.free)
+    flat_se = flat_fields(result.stderr)
+    flat_id = flat_fields(result.identifiable)
+    flat_free = flat_fields(result.free)
     rows = []
     for name in names:
         j = _index(name)
@@ -826,7 +818,7 @@ def _variation_along_n(s, t, loss, ks_scale: float, n_lo: float, n_hi: float) ->
 def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
     L = demo.lesson
     run, result = L["run"], L["run"].result
-    ident = _flat(result.identifiable)
+    ident = flat_fields(result.identifiable)
     not_ident = [n for n in FREE if not ident[_index(n)]]
     recovered = [n for n in FREE if ident[_index(n)]]
     j = _index("shininess")
@@ -852,7 +844,7 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
     fig.colorbar(cs, ax=a2, label="log10 MSE")
     src = assets.figure("identifiability.png", fig)
     forced = float(L["forced_se"][j])
-    main_se = _flat(demo.main.result.stderr)[j]
+    main_se = flat_fields(demo.main.result.stderr)[j]
     reasons = {n: result.reasons[n] for n in not_ident if n in result.reasons}
     lo, hi = n_true / 2, 4 * n_true
     here = _variation_along_n(s, t, loss, 1.0, lo, hi)
@@ -893,7 +885,7 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
         + ((f" Forced to fit n anyway, its Gauss-Newton standard error would be ±{forced:.2g}, "
             f"against ±{_fmt(main_se, 2)} with the highlight." if "shininess" in not_ident else
             f" The standard error of n grows from ±{_fmt(main_se, 2)} with the highlight to "
-            f"±{_fmt(_flat(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
+            f"±{_fmt(flat_fields(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
         f"Recovered here: {_esc(', '.join(recovered)) or 'nothing'}.")
     table = _table(result, demo.x_true, FREE)
     body = text + _img(src, "left: the target lit by one spotlight with no visible highlight; "

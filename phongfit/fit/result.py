@@ -106,7 +106,7 @@ class FitResult:
         lines = [f"{self.solver} ({self.model}): converged={self.converged}, "
                  f"{self.iterations} iterations, residual RMS {self.residual_rms:.3g}, "
                  f"{self.time_s * 1e3:.1f} ms (+{self.compile_s:.1f} s compile)"]
-        se = [v for v in _flat(self.stderr)]
+        se = [v for v in flat_fields(self.stderr)]
         for name, v, s in zip(P.NAMES, self.x, se, strict=True):
             if s is not None:
                 lines.append(f"  {name:10s} {v:12.6g} ± {s:.2g}")
@@ -115,7 +115,8 @@ class FitResult:
         return "\n".join(lines)
 
 
-def _flat(per_field: dict) -> list:
+def flat_fields(per_field: dict) -> list:
+    """Per-field values (ambient, diffuse, specular, shininess, emission) in parameter order."""
     out: list = []
     for key in ("ambient", "diffuse", "specular"):
         out += list(per_field[key])
