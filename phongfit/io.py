@@ -38,7 +38,7 @@ Conventions
   After :func:`write_image`, ``<image path>.json`` exists exactly when metadata was given and
   the format cannot hold it in its header: a stale sidecar from an earlier write is removed.
   :func:`read_metadata` looks in the header first, then for the sidecar.
-* Every file is written atomically: to a temporary file beside the target (``.name.tmp<random>.ext``,
+* Every file is written atomically: to a temporary file beside the target (``.name.tmp*.ext``,
   keeping the extension so OpenImageIO picks the format), fsync'ed, then ``os.replace``d onto the
   target (through a symlink to its target). On any failure the temporary file is removed and
   :class:`~phongfit.errors.InputError` is raised; the target is left untouched.
