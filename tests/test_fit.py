@@ -251,10 +251,13 @@ def test_identifiable_layout_and_to_dict(w1):
 # --------------------------------------------------------------------------- model consistency
 
 
+@pytest.mark.parametrize("shininess", [17.0, 0.5, 0.01, 0.0])
 @pytest.mark.parametrize("model", ["blinn-phong", "phong"])
-def test_design_matches_render(model):
+def test_design_matches_render(model, shininess):
     """The fitter's precomputed linear model reproduces render() on every fitted pixel
-    (spot, tube and positional lights, emission, light ambient)."""
+    (spot, tube and positional lights, emission, light ambient), also at shininess → 0
+    where OpenGL's 0^n (0 for n > 0, 1 at n = 0) decides the zero-base pixels (R·V ≤ 0
+    on most of a Phong sphere)."""
     lights = [
         {"type": "directional", "direction": [-1, -1, -1], "diffuse": [0.8, 0.7, 0.6],
          "specular": [0.8] * 3, "ambient": [0.05, 0.05, 0.05]},
@@ -264,7 +267,8 @@ def test_design_matches_render(model):
          "diffuse": [0.4] * 3, "specular": [0.3, 0.4, 0.5]},
     ]
     mat = {"ambient": [0.2, 0.1, 0.1, 1], "diffuse": [0.5, 0.6, 0.7, 0.8],
-           "specular": [0.5, 0.4, 0.3, 1], "shininess": 17, "emission": [0.01, 0.02, 0.03]}
+           "specular": [0.5, 0.4, 0.3, 1], "shininess": shininess,
+           "emission": [0.01, 0.02, 0.03]}
     scene = sphere_scene(mat, size=40, model=model, lights=lights)
     design, info = build_design(View(target_of(scene), scene), dtype="float64")
     model_rgba = np.asarray(design.rgba(P.to_vector(scene.material)))

@@ -13,7 +13,9 @@ depend on the material, computed **once** (:func:`phongfit.shading.shading_terms
 
 for every fitted pixel *p* and channel *c*, with :math:`\ell = \log\max(b, 10^{-20})`
 the log of the specular base (precomputed, so one evaluation costs one ``exp`` per
-light node and pixel) — exactly :func:`phongfit.shading.combine` without clamping.
+light node and pixel; :math:`\ell = -\infty` marks b = 0, where OpenGL's
+:math:`0^n` is 1 at n = 0 and 0 for n > 0) — exactly :func:`phongfit.shading.combine`
+without clamping.
 
 Residual: :math:`r = w \odot (\text{model} - y)` over the fitted entries, with
 :math:`w = 1/\sigma` (the per-entry noise; 1 when it is unknown) and :math:`w = 0` on
@@ -153,12 +155,23 @@ class Design(eqx.Module):
             out = out.reshape(*out.shape[:-1], self.num_pixels, self.spp).mean(-1)
         return out
 
+    def _logb(self, ndim: int):
+        """(ℓ with 0 at the zero bases, the mask of positive bases), (K, 1…, S)."""
+        extra = (slice(None),) + (None,) * ndim + (slice(None),)
+        logb = self.spec_logb[extra]
+        positive = logb > -jnp.inf
+        return jnp.where(positive, logb, 0.0), positive
+
     def _powers(self, shininess):
-        """(n ℓ, w e^{nℓ}) per node: (K, ..., S) for n of shape (...)."""
+        r"""(n ℓ, w b^n) per node: (K, ..., S) for n of shape (...).  b^n is
+        :math:`e^{n\ell}` where b > 0 and OpenGL's 0^n (1 at n = 0, else 0) where b = 0
+        (ℓ = −∞), as :func:`phongfit.shading.safe_pow`; ``nℓ`` is 0 at the zero bases, so
+        the derivatives b^n·nℓ and b^n·ℓ stay finite."""
         n = jnp.asarray(shininess, self.dtype)
-        extra = (slice(None),) + (None,) * n.ndim + (slice(None),)
-        nl = n[..., None] * self.spec_logb[extra]
-        return nl, self.spec_weight[extra] * jnp.exp(nl)
+        logb, positive = self._logb(n.ndim)
+        nl = n[..., None] * logb
+        power = jnp.where(positive, jnp.exp(nl), (n == 0)[..., None].astype(self.dtype))
+        return nl, self.spec_weight[(slice(None),) + (None,) * n.ndim + (slice(None),)] * power
 
     def _zeros(self, shininess):
         return jnp.zeros((3, *jnp.shape(shininess), self.num_pixels), self.dtype)
@@ -182,9 +195,8 @@ class Design(eqx.Module):
         r"""∂S/∂n = :math:`\sum_j w_j e^{n\ell_j}\ell_j L_{s,j}` (finite at n = 0)."""
         if not self.has_specular:
             return self._zeros(shininess)
-        nl, q = self._powers(shininess)
-        n = jnp.asarray(shininess, self.dtype)
-        logb = self.spec_logb[(slice(None),) + (None,) * n.ndim + (slice(None),)]
+        _, q = self._powers(shininess)
+        logb, _ = self._logb(jnp.ndim(shininess))
         return self._node_sum(q * logb)
 
     def rgba(self, x):
@@ -248,7 +260,9 @@ def _terms_fn(plan: ShadingPlan, spp: int):
         if t.spec_weight is None:
             return amb, dif, None, None, None
         weight = jnp.concatenate(t.spec_weight, axis=0)
-        logb = jnp.log(jnp.clip(jnp.concatenate(t.spec_base, axis=0), POW_FLOOR, 1.0))
+        base = jnp.concatenate(t.spec_base, axis=0)
+        # ℓ = log max(b, ε) where b > 0 (as safe_pow), −∞ marks b = 0 (0^n = [n = 0])
+        logb = jnp.where(base > 0, jnp.log(jnp.clip(base, POW_FLOOR, 1.0)), -jnp.inf)
         colour = jnp.concatenate([jnp.broadcast_to(c, (w.shape[0], 3))
                                   for c, w in zip(t.spec_colour, t.spec_weight, strict=True)])
         return amb, dif, weight, logb, colour
