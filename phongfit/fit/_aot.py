@@ -23,7 +23,9 @@ COMPILE_SECONDS = [0.0]  # running total (a list so that importers see updates)
 
 def _signature(key: Any, args: tuple) -> tuple:
     leaves, tree = jax.tree.flatten(args)
-    return (key, tree, tuple((np.shape(x), _dtype(x)) for x in leaves))
+    # the sharding is part of the signature: an executable is compiled for its layout
+    return (key, tree, tuple((np.shape(x), _dtype(x), getattr(x, "sharding", None))
+                             for x in leaves))
 
 
 def _dtype(x) -> str:

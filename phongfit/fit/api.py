@@ -20,6 +20,7 @@ defaults have ks = 0 and n = 0, a degenerate start for the shininess).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Sequence
 
@@ -33,10 +34,10 @@ from ..scene import Material, Scene
 from . import _aot
 from . import params as P
 from .identify import Identification, identify
-from .jacobian import information
+from .jacobian import Information, information
 from .objective import View, build_problem
 from .result import FitResult, per_field_bool, per_field_optional
-from .solvers import check_solver, default_options, solve
+from .solvers import Options, SolveOutput, check_solver, default_options, solve
 from .uncertainty import gauss_newton
 
 NEUTRAL_START = Material(
@@ -63,12 +64,17 @@ def _as_views(target, scene) -> list[View]:
     raise InputError("fit: expected a View, a list of Views or (target, scene)")
 
 
+@functools.cache
+def _opengl_default() -> np.ndarray:
+    """The vector of ``Material()`` (OpenGL's default material)."""
+    return P.to_vector(Material())
+
+
 def _start_vector(start, views: list[View]) -> np.ndarray:
     if start is None:
         scene = views[0].scene
-        default = P.to_vector(Material())
         mat = scene.material
-        if scene.material_name is None and np.allclose(P.to_vector(mat), default):
+        if scene.material_name is None and np.allclose(P.to_vector(mat), _opengl_default()):
             mat = NEUTRAL_START
     elif isinstance(start, str):
         from ..materials import get_material
@@ -162,54 +168,102 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     """
     t_begin = time.perf_counter()
     compile_before = _aot.COMPILE_SECONDS[0]
-    name = check_solver(solver)
-    if dtype not in ("float32", "float64"):
-        raise InputError(f"dtype: expected 'float32' or 'float64', got {dtype!r}")
-    views = _as_views(target, scene)
-    if noise_sigma is not None:
-        if not (np.isfinite(noise_sigma) and noise_sigma > 0):
-            raise InputError(f"noise_sigma: must be a positive number, got {noise_sigma!r}")
-        views = [v if v.sigma is not None else dataclasses.replace(v, sigma=noise_sigma)
-                 for v in views]
-    cand = np.ones(P.NUM_PARAMS, bool) if free is None else P.mask_of(
-        [free] if isinstance(free, str) else free)
+    settings = FitSettings.make(solver, free, dtype, noise_sigma, multistart, max_steps, tol,
+                                seed, polish, model)
+    views = settings.with_sigma(_as_views(target, scene))
     x0 = _start_vector(start, views)
     problem, infos = build_problem(views, model, dtype)
-    opts = default_options(jnp.dtype(dtype), max_steps, tol, name, polish)
-    count = max(1, int(multistart))
+    cand = settings.candidates
 
     # identification before the fit, at a probe of the start
-    probe_info = information(problem, _probe(x0, cand))
-    ident = identify(np.asarray(probe_info.F), _probe(x0, cand), infos, candidates=cand,
-                     max_specular=float(np.max(np.asarray(probe_info.max_specular))))
+    probe = _probe(x0, cand)
+    ident = identify_at(information(problem, probe), probe, infos, cand)
     rounds = 0
     while True:
-        free_idx = ident.free_idx
-        out = solve(name, problem, _starts(x0, free_idx, count, seed), free_idx, opts)
-        cost = np.asarray(out.cost, float)
-        conv = np.asarray(out.converged, bool)
-        best = int(np.argmin(np.where(conv, cost, np.inf))) if conv.any() else int(
-            np.argmin(cost))
+        out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
+                    ident.free_idx, settings.options)
+        best = best_start(out)
         x = np.asarray(out.x[best], float)
         info = information(problem, x)
-        post = identify(np.asarray(info.F), x, infos, candidates=ident.free,
-                        max_specular=float(np.max(np.asarray(info.max_specular))))
-        lost = ident.free & ~post.free
-        if not lost.any() or rounds >= P.NUM_PARAMS:  # the free set shrinks every round
-            break
+        post = identify_at(info, x, infos, ident.free)
+        if not (ident.free & ~post.free).any() or rounds >= P.NUM_PARAMS:
+            break  # nothing lost (the free set shrinks every round, so this ends)
         rounds += 1
-        ident = _merge(ident, post)
-    final = _merge(ident, post)
-    sigma_known = all(i.sigma_known for i in infos)
-    unc = gauss_newton(np.asarray(info.F), final.free, x, rss=float(info.rss),
-                       entries=int(info.entries), inv_w2=float(info.inv_w2),
-                       sigma_known=sigma_known)
-    source = ("estimated" if not sigma_known
-              else "given" if any(v.sigma is not None for v in views) else "quantisation")
-    rms = float(np.sqrt(float(info.rss_unweighted) / max(int(info.entries), 1)))
+        ident = merge_identification(ident, post)
     jax.block_until_ready(out)
     compile_s = _aot.COMPILE_SECONDS[0] - compile_before
     elapsed = time.perf_counter() - t_begin
+    return make_result(settings, views, infos, jax.tree.map(lambda a: np.asarray(a)[best], out),
+                       out if settings.count > 1 else None, best, x, info,
+                       merge_identification(ident, post), rounds,
+                       time_s=elapsed - compile_s, compile_s=compile_s)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSettings:
+    """The validated options of a fit (shared by :func:`fit` and
+    :func:`~phongfit.fit.batch.fit_batch`)."""
+
+    solver: str
+    candidates: np.ndarray  # (16,) bool: the parameters that may be fitted
+    dtype: str
+    noise_sigma: float | None
+    count: int  # starts
+    seed: int
+    options: Options
+    model: str | None
+
+    @classmethod
+    def make(cls, solver, free, dtype, noise_sigma, multistart, max_steps, tol, seed, polish,
+             model) -> FitSettings:
+        name = check_solver(solver)
+        if dtype not in ("float32", "float64"):
+            raise InputError(f"dtype: expected 'float32' or 'float64', got {dtype!r}")
+        if noise_sigma is not None and not (np.isfinite(noise_sigma) and noise_sigma > 0):
+            raise InputError(f"noise_sigma: must be a positive number, got {noise_sigma!r}")
+        cand = np.ones(P.NUM_PARAMS, bool) if free is None else P.mask_of(
+            [free] if isinstance(free, str) else free)
+        opts = default_options(jnp.dtype(dtype), max_steps, tol, name, polish)
+        return cls(name, cand, dtype, noise_sigma, max(1, int(multistart)), int(seed), opts,
+                   model)
+
+    def with_sigma(self, views: list[View]) -> list[View]:
+        """``views`` with the default noise σ given to those without their own."""
+        if self.noise_sigma is None:
+            return views
+        return [v if v.sigma is not None else dataclasses.replace(v, sigma=self.noise_sigma)
+                for v in views]
+
+    def starts(self, x0: np.ndarray, free_idx: tuple[int, ...]) -> np.ndarray:
+        return _starts(x0, free_idx, self.count, self.seed)
+
+
+def identify_at(info: Information, x: np.ndarray, infos, candidates) -> Identification:
+    """:func:`identify` from an :class:`Information` (one item's, NumPy or device)."""
+    return identify(np.asarray(info.F), x, infos, candidates=candidates,
+                    max_specular=float(np.max(np.asarray(info.max_specular))))
+
+
+def best_start(out: SolveOutput) -> int:
+    """The converged start of lowest cost (the lowest cost when none converged)."""
+    cost = np.asarray(out.cost, float)
+    conv = np.asarray(out.converged, bool)
+    return int(np.argmin(np.where(conv, cost, np.inf))) if conv.any() else int(np.argmin(cost))
+
+
+def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutput,
+                starts: SolveOutput | None, best: int, x: np.ndarray, info: Information,
+                final: Identification, rounds: int, *, time_s: float, compile_s: float,
+                extra: dict | None = None) -> FitResult:
+    """The :class:`FitResult` of a solved fit: ``row`` is the best start's output,
+    ``starts`` every start's (multi-start only), ``info`` the information at ``x``."""
+    sigma_known = all(i.sigma_known for i in infos)
+    F = np.asarray(info.F)
+    unc = gauss_newton(F, final.free, x, rss=float(info.rss), entries=int(info.entries),
+                       inv_w2=float(info.inv_w2), sigma_known=sigma_known)
+    source = ("estimated" if not sigma_known
+              else "given" if any(v.sigma is not None for v in views) else "quantisation")
+    rms = float(np.sqrt(float(info.rss_unweighted) / max(int(info.entries), 1)))
     return FitResult(
         material=P.to_material(x), x=x,
         stderr=per_field_optional(unc.stderr, final.free),
@@ -218,19 +272,21 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         reasons=final.reasons_dict(),
         correlation={"names": list(unc.names), "matrix": unc.correlation.tolist()},
         condition_number=unc.condition_number,
-        model=model or views[0].scene.model, solver=name,
-        converged=bool(conv[best]), iterations=int(np.asarray(out.iterations)[best]),
-        evaluations=int(np.asarray(out.evaluations)[best]),
+        model=settings.model or views[0].scene.model, solver=settings.solver,
+        converged=bool(row.converged), iterations=int(row.iterations),
+        evaluations=int(row.evaluations),
         residual_rms=rms, noise_sigma=unc.noise_sigma, noise_sigma_source=source,
-        time_s=elapsed - compile_s, compile_s=compile_s,
+        time_s=time_s, compile_s=compile_s,
         pixels=sum(i.num_pixels for i in infos), saturated=sum(i.saturated for i in infos),
-        multistart=_multistart_record(out, best, final.free_idx, dtype) if count > 1 else None,
+        multistart=(None if starts is None else
+                    _multistart_record(starts, best, final.free_idx, settings.dtype)),
         phongfit_version=__version__,
-        extra={"post_fit_rounds": rounds, "column_norm": final.column_norm.tolist()},
+        extra={"post_fit_rounds": rounds, "column_norm": final.column_norm.tolist(),
+               **(extra or {})},
     )
 
 
-def _merge(pre: Identification, post: Identification) -> Identification:
+def merge_identification(pre: Identification, post: Identification) -> Identification:
     """Pre-fit decisions, updated with what the solution showed (held stays held)."""
     ident = pre.identifiable & post.identifiable
     free = pre.free & post.free

@@ -120,54 +120,83 @@ def identify(F: np.ndarray, x: np.ndarray, infos: Sequence[ViewInfo], *,
     alongside the free ones.  ``max_specular``: the largest specular weight·base^n over
     the fitted pixels (for the "no highlight" reason).
     """
+    return identify_batch(np.asarray(F, float)[None], np.asarray(x, float)[None], [infos],
+                          candidates=candidates, max_specular=[max_specular],
+                          column_tol=column_tol, rank_tol=rank_tol)[0]
+
+
+def identify_batch(F: np.ndarray, x: np.ndarray, infos: Sequence[Sequence[ViewInfo]], *,
+                   candidates: np.ndarray | None = None,
+                   max_specular: Sequence[float] | np.ndarray = (1.0,),
+                   column_tol: float = COLUMN_TOL, rank_tol: float = RANK_TOL
+                   ) -> list[Identification]:
+    """:func:`identify` for a batch: F (B, 16, 16), x (B, 16), one ``infos`` and
+    ``max_specular`` per item, one candidate set for all.  The tests run vectorised over
+    the batch (a batch of fits identifies its items in one pass); only the reasons are
+    written per item."""
     F = np.asarray(F, float)
     x = np.asarray(x, float)
+    B = F.shape[0]
     cand = np.ones(P.NUM_PARAMS, bool) if candidates is None else np.asarray(candidates, bool)
     scale = identification_scale(x)
-    Fs = F * scale[:, None] * scale[None, :]
-    norms = np.sqrt(np.maximum(np.diag(Fs), 0.0))
-    rel = norms / max(norms.max(), 1e-300)
-    ident = np.ones(P.NUM_PARAMS, bool)
-    reasons: list[str | None] = [None] * P.NUM_PARAMS
-    sine = np.ones(P.NUM_PARAMS)
+    Fs = F * scale[:, :, None] * scale[:, None, :]
+    norms = np.sqrt(np.maximum(np.diagonal(Fs, axis1=1, axis2=2), 0.0))
+    rel = norms / np.maximum(norms.max(axis=1, keepdims=True), 1e-300)
+    ident = np.ones((B, P.NUM_PARAMS), bool)
+    ident[:, [P.KA_ALPHA, P.KS_ALPHA]] = False
+    no_alpha = F[:, P.KD_ALPHA, P.KD_ALPHA] <= 0
+    ident[no_alpha, P.KD_ALPHA] = False
+    no_influence = ident & (rel < column_tol)
+    ident &= ~no_influence
 
-    for j in (P.KA_ALPHA, P.KS_ALPHA):
-        ident[j] = False
-        reasons[j] = ALPHA_REASON.format(name=P.NAMES[j])
-    if F[P.KD_ALPHA, P.KD_ALPHA] <= 0:
-        ident[P.KD_ALPHA] = False
-        reasons[P.KD_ALPHA] = "kd.a has no influence: no target has an alpha channel"
-    for j in range(P.NUM_PARAMS):
-        if ident[j] and rel[j] < column_tol:
-            ident[j] = False
-            reasons[j] = _no_influence_reason(j, x, infos, max_specular, rel[j])
-
-    # ordered Gram–Schmidt on the normalised information matrix: candidates first
+    # ordered Gram–Schmidt on the normalised information matrix, candidates first: the
+    # sine of each column's angle to the span of the accepted ones (a masked solve per
+    # column, batched over the items)
     with np.errstate(invalid="ignore", divide="ignore"):
-        C = Fs / np.outer(norms, norms)
-    accepted: list[int] = []
+        C = np.nan_to_num(Fs / (norms[:, :, None] * norms[:, None, :]))
+    eye = np.eye(P.NUM_PARAMS)
+    accepted = np.zeros((B, P.NUM_PARAMS), bool)
+    sine = np.ones((B, P.NUM_PARAMS))
+    partners: dict[tuple[int, int], np.ndarray] = {}
     order = [j for j in PRIORITY if cand[j]] + [j for j in PRIORITY if not cand[j]]
     for j in order:
-        if not ident[j]:
+        active = ident[:, j]
+        if not active.any():
             continue
-        if accepted:
-            S = np.array(accepted)
-            css = C[np.ix_(S, S)]
-            csj = C[S, j]
-            coef = np.linalg.solve(css, csj)
-            resid = max(C[j, j] - csj @ coef, 0.0)
-        else:
-            coef, resid = np.zeros(0), 1.0
-        sine[j] = np.sqrt(resid)
-        if sine[j] < rank_tol:
-            ident[j] = False
-            big = np.abs(coef) >= 0.1 * np.abs(coef).max()
-            reasons[j] = _confounded_reason(j, [accepted[k] for k in np.flatnonzero(big)],
-                                            infos)
-        elif cand[j]:
-            accepted.append(j)
-    free = ident & cand
-    for j in np.flatnonzero(ident & ~cand):
-        reasons[j] = f"{P.NAMES[j]} is held at its start value (not among the free parameters)"
-    return Identification(identifiable=ident, free=free, reasons=tuple(reasons),
-                          column_norm=rel, sine=sine)
+        both = accepted[:, :, None] & accepted[:, None, :]
+        css = np.where(both, C, eye)
+        csj = np.where(accepted, C[:, :, j], 0.0)
+        coef = np.linalg.solve(css, csj[..., None])[..., 0]
+        resid = np.maximum(C[:, j, j] - np.sum(csj * coef, axis=1), 0.0)
+        s_j = np.where(accepted.any(axis=1), np.sqrt(resid), 1.0)
+        sine[active, j] = s_j[active]
+        confounded = active & (s_j < rank_tol)
+        for b in np.flatnonzero(confounded):
+            partners[b, j] = coef[b]
+        ident[confounded, j] = False
+        if cand[j]:
+            accepted[:, j] |= active & ~confounded
+
+    rank = {j: k for k, j in enumerate(order)}
+    out = []
+    for b in range(B):
+        reasons: list[str | None] = [None] * P.NUM_PARAMS
+        for j in (P.KA_ALPHA, P.KS_ALPHA):
+            reasons[j] = ALPHA_REASON.format(name=P.NAMES[j])
+        if no_alpha[b]:
+            reasons[P.KD_ALPHA] = "kd.a has no influence: no target has an alpha channel"
+        for j in np.flatnonzero(no_influence[b]):
+            reasons[j] = _no_influence_reason(j, x[b], infos[b], float(max_specular[b]),
+                                              rel[b, j])
+        for (bb, j), coef in partners.items():
+            if bb == b:
+                big = np.flatnonzero(np.abs(coef) >= 0.1 * np.abs(coef).max())
+                reasons[j] = _confounded_reason(j, sorted(big, key=rank.get), infos[b])
+        free = ident[b] & cand
+        for j in np.flatnonzero(ident[b] & ~cand):
+            reasons[j] = (f"{P.NAMES[j]} is held at its start value (not among the free "
+                          "parameters)")
+        out.append(Identification(identifiable=ident[b].copy(), free=free,
+                                  reasons=tuple(reasons), column_norm=rel[b].copy(),
+                                  sine=sine[b].copy()))
+    return out

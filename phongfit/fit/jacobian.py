@@ -47,6 +47,14 @@ class Information(NamedTuple):
     max_specular: jax.Array
 
 
+# _PLACE[c, k, j] = 1 where column k of channel c's Gram matrix (ke, ka, kd, ks, n) is
+# parameter j
+_PLACE = np.zeros((3, 5, P.NUM_PARAMS))
+for _c in range(3):
+    for _k, _j in enumerate((P.KE[_c], P.KA[_c], P.KD[_c], P.KS[_c], P.SHININESS)):
+        _PLACE[_c, _k, _j] = 1.0
+
+
 def _information(problem: Problem, x) -> Information:
     f64 = jnp.float64
     x = jnp.asarray(x)
@@ -60,16 +68,16 @@ def _information(problem: Problem, x) -> Information:
     for d in problem:
         w = d.w[:3]
         z = jnp.zeros_like(w)
-        s = d.specular(n)
-        ds = d.specular_dn(n)
+        s, ds = d.specular_and_dn(n)
         ks = x[8:11].astype(d.dtype)[:, None]
-        cols = jnp.stack([jnp.ones_like(w), z if d.ambient is None else d.ambient,
-                          z if d.diffuse is None else d.diffuse, s, ks * ds], axis=1)
-        cw = (cols * w[:, None, :]).astype(f64)  # (3, 5, P)
-        gram = jnp.einsum("cip,cjp->cij", cw, cw)
-        for c in range(3):
-            idx = jnp.asarray([P.KE[c], P.KA[c], P.KD[c], P.KS[c], P.SHININESS])
-            F = F.at[idx[:, None], idx[None, :]].add(gram[c])
+        cols = [jnp.ones_like(w), z if d.ambient is None else d.ambient,
+                z if d.diffuse is None else d.diffuse, s, ks * ds]
+        cw = [(c * w).astype(f64) for c in cols]  # 5 × (3, P)
+        # the 5 × 5 Gram matrix per channel as fused multiply-sums (cache-friendly when
+        # vmapped over a batch of fits, unlike a batched contraction), then placed in F
+        gram = jnp.stack([jnp.stack([jnp.sum(cw[i] * cw[j], axis=-1) for j in range(5)],
+                                    axis=-1) for i in range(5)], axis=-2)  # (3, 5, 5)
+        F = F + jnp.einsum("cia,cij,cjb->ab", _PLACE, gram, _PLACE)
         wa = d.w[3].astype(f64)
         F = F.at[P.KD_ALPHA, P.KD_ALPHA].add(jnp.einsum("p,p->", wa, wa))
         r = d.residual(x).astype(f64)
@@ -80,8 +88,7 @@ def _information(problem: Problem, x) -> Information:
         entries = entries + jnp.sum(used)
         inv_w2 = inv_w2 + jnp.sum(jnp.where(used, 1.0 / jnp.where(used, d.w, 1.0) ** 2, 0.0))
         if d.has_specular:
-            _, q = d._powers(n)
-            max_spec.append(jnp.max(q))
+            max_spec.append(d.max_specular(n))
         else:
             max_spec.append(jnp.zeros((), d.dtype))
     return Information(F, rss, rss_u, entries, inv_w2, jnp.stack(max_spec).astype(f64))
@@ -97,8 +104,9 @@ def information(problem: Problem, x) -> Information:
 
 
 def identification_scale(x) -> np.ndarray:
-    """Column scales used by the identifiability tests: 1 for the colours, max(n, 1) for
+    """(…, 16) column scales used by the identifiability tests: 1 for the colours, max(n, 1) for
     the shininess (so its column is ∂y/∂log n for n ≥ 1: scale-free)."""
-    s = np.ones(P.NUM_PARAMS)
-    s[P.SHININESS] = max(float(np.asarray(x)[P.SHININESS]), 1.0)
+    x = np.asarray(x, float)
+    s = np.ones(x.shape)
+    s[..., P.SHININESS] = np.maximum(x[..., P.SHININESS], 1.0)
     return s

@@ -191,13 +191,20 @@ class Design(eqx.Module):
         nl, q = self._powers(shininess)
         return self._node_sum(q), self._node_sum(q * nl)
 
-    def specular_dn(self, shininess):
-        r"""∂S/∂n = :math:`\sum_j w_j e^{n\ell_j}\ell_j L_{s,j}` (finite at n = 0)."""
+    def specular_and_dn(self, shininess):
+        r"""(S(n), ∂S/∂n), one power per node and sample."""
         if not self.has_specular:
-            return self._zeros(shininess)
+            z = self._zeros(shininess)
+            return z, z
         _, q = self._powers(shininess)
         logb, _ = self._logb(jnp.ndim(shininess))
-        return self._node_sum(q * logb)
+        return self._node_sum(q), self._node_sum(q * logb)
+
+    def max_specular(self, shininess):
+        """The largest specular weight·base^n over all nodes and samples (0 without)."""
+        if not self.has_specular:
+            return jnp.zeros((), self.dtype)
+        return jnp.max(self._powers(shininess)[1])
 
     def rgba(self, x):
         """The model (4, P) for the physical parameter vector x (16,), unclamped."""
@@ -311,6 +318,24 @@ def _geometry(gb: GBuffer, npdt: np.dtype, mask, label: str) -> _Geometry:
     return geo
 
 
+def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *,
+           cache: bool):
+    """The plan and shading terms of a view, computed once per G-buffer, lights and dtype
+    (many targets of one scene — a batch, a noise study — share them)."""
+    leaves, tree = jax.tree.flatten(lights)
+    key = ("terms", model, spp, tree, ambient.dtype.str, ambient.tobytes(),
+           tuple(a.tobytes() for a in leaves))
+    per_gb = _GEOMETRY_CACHE.setdefault(gb, {}) if cache else {}
+    if key not in per_gb:
+        stale = [k for k in per_gb if isinstance(k, tuple) and k[0] == "terms"]
+        for k in stale[:-15]:  # keep the 16 most recent light settings per G-buffer
+            del per_gb[k]
+        plan = make_plan(model, ambient, lights, clamp=False)
+        args = (*geo.fields, lights, ambient)
+        per_gb[key] = plan, _aot.call(("terms", plan, spp), _terms_fn(plan, spp), *args)
+    return per_gb[key]
+
+
 @functools.lru_cache(maxsize=32)
 def _ones(rows: int, cols: int, npdt: np.dtype):
     """A device array of ones (cached: designs share it; arrays are immutable)."""
@@ -373,10 +398,13 @@ def check_view(view: View) -> tuple[np.ndarray, bool]:
     return target, has_alpha
 
 
-def build_design(view: View, model: str | None = None, dtype="float32") -> tuple[Design, ViewInfo]:
+def build_design(view: View, model: str | None = None, dtype="float32", *,
+                 host: bool = False) -> tuple[Design, ViewInfo]:
     """Precompute the material-independent data of ``view`` (see the module docstring).
 
-    ``model`` overrides the scene's ("blinn-phong" or "phong").  Raises
+    ``model`` overrides the scene's ("blinn-phong" or "phong").  ``host``: keep the
+    target and weights (``y``, ``w``) as NumPy arrays (a batch stacks them on the host
+    and transfers them once).  Raises
     :class:`~phongfit.errors.InputError` for a wrong size, non-finite pixels, a scene
     without lights or no usable pixel.
     """
@@ -432,19 +460,21 @@ def build_design(view: View, model: str | None = None, dtype="float32") -> tuple
         weight[:, 3] = 0.0
 
     # shading terms, once
-    plan = make_plan(scene.model, scene.global_ambient, scene.lights, clamp=False)
     spp = gb.samples_per_pixel
     lights = jax.tree.map(lambda a: np.asarray(a, npdt), scene.lights)
-    args = (*geo.fields, lights, np.asarray(scene.global_ambient, npdt))
-    amb, dif, sw, slogb, scol = _aot.call(("terms", plan, spp), _terms_fn(plan, spp), *args)
+    ambient = np.asarray(scene.global_ambient, npdt)
+    plan, (amb, dif, sw, slogb, scol) = _terms(gb, geo, scene.model, spp, lights, ambient,
+                                               cache=view.mask is None)
+    put = (lambda a: np.ascontiguousarray(a.T, npdt)) if host else (
+        lambda a: jax.device_put(np.ascontiguousarray(a.T, npdt)))
     if weight is None:
         w_dev = _ones(4, int(pixels.size), npdt)
         entries = 4 * int(pixels.size)
     else:
-        w_dev = jax.device_put(np.ascontiguousarray(weight.T, npdt))
+        w_dev = put(weight)
         entries = int(np.sum(weight > 0))
     design = Design(
-        y=jax.device_put(np.ascontiguousarray(y.T, npdt)), w=w_dev, ambient=amb, diffuse=dif,
+        y=put(y), w=w_dev, ambient=amb, diffuse=dif,
         spec_weight=sw, spec_logb=slogb, spec_colour=scol,
         num_pixels=int(pixels.size), spp=spp)
     info = ViewInfo(label=label, plan=plan, num_pixels=int(pixels.size), pixel_index=pixels,
@@ -454,10 +484,10 @@ def build_design(view: View, model: str | None = None, dtype="float32") -> tuple
     return design, info
 
 
-def build_problem(views, model: str | None = None, dtype="float32"
+def build_problem(views, model: str | None = None, dtype="float32", *, host: bool = False
                   ) -> tuple[Problem, tuple[ViewInfo, ...]]:
     """:func:`build_design` for every view."""
-    built = [build_design(v, model, dtype) for v in views]
+    built = [build_design(v, model, dtype, host=host) for v in views]
     return tuple(d for d, _ in built), tuple(i for _, i in built)
 
 
