@@ -1,7 +1,8 @@
 """The ``phongfit`` command (DESIGN.md, CLI contract).
 
 Exit codes: 0 done (and converged); 3 finished without converging (results still
-written); 2 invalid input (one line on stderr, nothing written); 1 unexpected failure.
+written; for ``fit-batch``: some item of the manifest failed or did not converge); 2
+invalid input (one line on stderr, nothing written); 1 unexpected failure.
 """
 
 from __future__ import annotations
@@ -140,21 +141,9 @@ def cmd_plate(args) -> int:
 
 def _load_view(target: str, scene_path: str | None, sigma: float | None, encoding: str | None):
     """A fit view from an image and its scene (the file given, else the image's own record)."""
-    from .fit import View
-    from .io import read_image
-    from .scene import Material, load_scene, scene_from_dict
+    from .fit.manifest import load_view
 
-    image = read_image(target, encoding=encoding)
-    if scene_path is not None:
-        scene = load_scene(scene_path)
-    else:
-        meta = image.metadata or {}
-        recorded = meta.get("scene", meta if "geometry" in meta else None)
-        if recorded is None:
-            raise InputError(f"{target}: no scene recorded in the image; pass --scene SCENE")
-        # The recorded material is the answer, not a starting guess: start neutral instead.
-        scene = scene_from_dict(recorded).replace(material=Material(), material_name=None)
-    return View.from_image(image, scene, sigma=sigma)
+    return load_view(target, scene_path, sigma=sigma, encoding=encoding)
 
 
 def _start_material(spec: str | None):
@@ -201,6 +190,59 @@ def cmd_fit(args) -> int:
         if fixed:
             note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
     return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
+
+
+def cmd_fit_batch(args) -> int:
+    """Fit every item of a manifest; results appended to a JSONL file, resumable."""
+    import time
+
+    from .fit.batch import BatchError, fit_batch
+    from .fit.manifest import ResultsFile, read_manifest
+
+    items = read_manifest(args.manifest)
+    out = Path(args.output)
+    free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
+    start = _start_material(args.start)
+    if args.chunk_size < 1:
+        raise InputError(f"--chunk-size: must be at least 1, got {args.chunk_size}")
+    with ResultsFile(out, overwrite=args.overwrite) as results:
+        done = results.done(retry_errors=args.retry_errors)
+        todo = [it for it in items if it.id not in done]
+        skipped = len(items) - len(todo)
+        if skipped:
+            note(f"{out}: {skipped} of {len(items)} items already done, skipped", args.quiet)
+        counts = {"ok": 0, "error": 0, "not_converged": 0}
+        t0 = time.perf_counter()
+        with Progress("fit-batch", total=len(todo), quiet=args.quiet, unit="items") as bar:
+            def record(index: int, result) -> None:
+                item = todo[index]
+                rec = {"id": item.id, "image": str(item.image)}
+                if isinstance(result, BatchError):
+                    rec.update(status="error", error=result.error)
+                    counts["error"] += 1
+                else:
+                    rec.update(status="ok", result=result.to_dict(),
+                               batch=result.extra.get("batch"))
+                    counts["ok"] += 1
+                    counts["not_converged"] += not result.converged
+                results.append(rec)
+                bar.advance(1)
+
+            fit_batch(todo, model=args.model, solver=args.solver,
+                      free=free, dtype=args.dtype, start=start, noise_sigma=args.noise_sigma,
+                      max_steps=args.max_steps, tol=args.tol, chunk_size=args.chunk_size,
+                      on_result=record, on_chunk=results.sync)
+        elapsed = time.perf_counter() - t0
+        # the exit status describes the whole file: every item fitted and converged?
+        recs = [results.records.get(it.id, {}) for it in items]
+        bad = sum(r.get("status") != "ok" or not r.get("result", {}).get("converged")
+                  for r in recs)
+    rate = len(todo) / elapsed if elapsed > 0 else float("nan")
+    note(f"wrote {out}: {counts['ok']} fitted ({counts['not_converged']} not converged), "
+         f"{counts['error']} failed, {skipped} skipped; {len(todo)} items in {elapsed:.1f} s "
+         f"({rate:.1f} items/s)" + (f"; {bad} of {len(items)} items failed or did not "
+                                    "converge" if bad else ""), args.quiet)
+    return EXIT_OK if bad == 0 else EXIT_NOT_CONVERGED
 
 
 def cmd_convert(args) -> int:
@@ -329,6 +371,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="also print the result JSON on stdout")
     _add_common(p)
     p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("fit-batch", help="fit every image of a manifest (vmapped, sharded, "
+                       "resumable)")
+    p.add_argument("manifest", help="JSON or CSV manifest of items: image, scene (file or "
+                   "inline), id, noise_sigma, encoding (e.g. data_synthetic/manifest.json)")
+    p.add_argument("-o", "--output", required=True, help="results file (JSON Lines, one "
+                   "record per item, appended as chunks finish; a rerun skips done items)")
+    p.add_argument("--model", choices=["blinn-phong", "phong"], help="default: each scene's")
+    p.add_argument("--solver", default="varpro", help="as for fit (default varpro)")
+    p.add_argument("--free", help="comma-separated parameters to fit (as for fit)")
+    p.add_argument("--start", help="starting material for every item: a table name or .mtl "
+                   "(the manifest's materials are ignored: they are the answers)")
+    p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    p.add_argument("--noise-sigma", type=float, help="noise σ of items without their own")
+    p.add_argument("--max-steps", type=int, help="solver step budget (default per solver)")
+    p.add_argument("--tol", type=float, help="relative tolerance (default per dtype)")
+    p.add_argument("--chunk-size", type=int, default=64, help="most items per compiled call "
+                   "(default 64; bounds memory and the work lost to an interruption)")
+    p.add_argument("--retry-errors", action="store_true", help="refit items recorded as "
+                   "failed")
+    p.add_argument("--overwrite", action="store_true", help="start a new results file "
+                   "instead of resuming")
+    _add_common(p)
+    p.set_defaults(func=cmd_fit_batch)
 
     p = sub.add_parser("demo", help="write the teaching demo: a static web page on fitting")
     p.add_argument("-o", "--output", default="phongfit-demo",

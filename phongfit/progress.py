@@ -7,14 +7,16 @@ import time
 
 
 class Progress:
-    """``with Progress("rendering", total=24) as p: ... p.advance()``.
+    """``with Progress("rendering", total=24) as p: ... p.advance()``: a bar, the count,
+    the rate (when ``unit`` names what is counted), the elapsed time and the time left.
 
     Writes nothing when ``quiet`` or when stderr is not a terminal (pipes, CI), so
     machine-readable output on stdout is never mixed with it.
     """
 
-    def __init__(self, label: str, total: int | None = None, quiet: bool = False):
-        self.label, self.total, self.done = label, total, 0
+    def __init__(self, label: str, total: int | None = None, quiet: bool = False,
+                 unit: str | None = None):
+        self.label, self.total, self.done, self.unit = label, total, 0, unit
         self.enabled = not quiet and sys.stderr.isatty()
         self.start = time.perf_counter()
 
@@ -33,7 +35,11 @@ class Progress:
         if self.total:
             rate = self.done / elapsed if elapsed > 0 else 0.0
             eta = (self.total - self.done) / rate if rate > 0 else float("nan")
-            text = (f"{self.label}: {self.done}/{self.total} [{elapsed:5.1f}s, "
+            speed = f"{rate:.1f} {self.unit}/s, " if self.unit else ""
+            width = 24
+            filled = int(width * min(self.done / self.total, 1.0))
+            bar = "#" * filled + "-" * (width - filled)
+            text = (f"{self.label}: [{bar}] {self.done}/{self.total} [{speed}{elapsed:5.1f}s, "
                     f"eta {eta:4.1f}s] {note}")
         else:
             text = f"{self.label}: {elapsed:5.1f}s {note}"

@@ -311,6 +311,7 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None =
               max_chunk_bytes: int = DEFAULT_CHUNK_BYTES,
               devices: Sequence[jax.Device] | None = None,
               on_result: Callable[[int, FitResult | BatchError], None] | None = None,
+              on_chunk: Callable[[], None] | None = None,
               ) -> list[FitResult | BatchError]:
     """Fit one material per item, many items per compiled call.
 
@@ -325,6 +326,7 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None =
             smaller chunks).
         devices: the devices to shard over (default :func:`jax.devices`).
         on_result: called with ``(index, result)`` as each chunk completes, in chunk order.
+        on_chunk: called after each chunk's results (e.g. to make them durable).
 
     Returns:
         One :class:`FitResult` or :class:`BatchError` per item, in input order.
@@ -352,10 +354,11 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None =
     for index, entry in enumerate(items):
         window.append((index, entry))
         if len(window) >= WINDOW_CHUNKS * chunk_size:
-            _fit_window(window, settings, start, runner, chunk_size, max_chunk_bytes, emit)
+            _fit_window(window, settings, start, runner, chunk_size, max_chunk_bytes, emit,
+                        on_chunk)
             window = []
     if window:
-        _fit_window(window, settings, start, runner, chunk_size, max_chunk_bytes, emit)
+        _fit_window(window, settings, start, runner, chunk_size, max_chunk_bytes, emit, on_chunk)
     return [results[i] for i in sorted(results)]
 
 
@@ -373,7 +376,7 @@ def _build(index: int, entry, settings: FitSettings, start) -> _Item | BatchErro
 
 
 def _fit_window(window, settings, start, runner: _Runner, chunk_size: int, max_bytes: int,
-                emit) -> None:
+                emit, on_chunk) -> None:
     groups: dict[tuple, list[_Item]] = {}
     for index, entry in window:
         item = _build(index, entry, settings, start)
@@ -387,3 +390,5 @@ def _fit_window(window, settings, start, runner: _Runner, chunk_size: int, max_b
             chunk = members[k:k + limit]
             for item, result in zip(chunk, _fit_chunk(chunk, settings, runner), strict=True):
                 emit(item.index, result)
+            if on_chunk is not None:
+                on_chunk()
