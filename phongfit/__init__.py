@@ -77,3 +77,12 @@ __all__ = [
     "shade",
     "spot_factor",
 ]
+
+
+def __getattr__(name: str):
+    # phongfit.fit_batch without importing the fitter on `import phongfit`
+    if name == "fit_batch":
+        from .fit.batch import fit_batch
+
+        return fit_batch
+    raise AttributeError(f"module 'phongfit' has no attribute {name!r}")

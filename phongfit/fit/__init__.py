@@ -7,16 +7,19 @@
 Modules: :mod:`.params` (the parameter vector and transforms), :mod:`.objective` (views,
 residuals, saturation and noise weights), :mod:`.jacobian` (the information matrix),
 :mod:`.identify` (free vs held), :mod:`.solvers` (variable projection and the generic
-solvers), :mod:`.uncertainty` (standard errors, Cramér–Rao), :mod:`.result`, :mod:`.api`.
+solvers), :mod:`.uncertainty` (standard errors, Cramér–Rao), :mod:`.result`, :mod:`.api`;
+:mod:`.batch` (many fits per compiled call, sharded) and :mod:`.manifest` (batch inputs
+and the resumable results file).
 """
 
 from .api import NEUTRAL_START, fit
+from .batch import BatchError, fit_batch
 from .objective import Design, View, build_design, build_problem
 from .params import NAMES, expand_names, to_material, to_vector
 from .result import FitResult
 from .solvers import DEFAULT_SOLVER, SOLVERS
 from .uncertainty import cramer_rao
 
-__all__ = ["fit", "FitResult", "View", "SOLVERS", "DEFAULT_SOLVER", "NAMES", "NEUTRAL_START",
-           "cramer_rao", "expand_names", "to_material", "to_vector", "Design", "build_design",
-           "build_problem"]
+__all__ = ["fit", "fit_batch", "BatchError", "FitResult", "View", "SOLVERS", "DEFAULT_SOLVER",
+           "NAMES", "NEUTRAL_START", "cramer_rao", "expand_names", "to_material", "to_vector",
+           "Design", "build_design", "build_problem"]
