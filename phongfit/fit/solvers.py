@@ -21,12 +21,13 @@ is a function of :math:`t = \log n` alone (the variable-projection functional).
 1. *Bounded linear least squares.*  With at most four columns per channel the
    non-negative least-squares problem is solved exactly by enumerating the
    :math:`2^4 = 16` active sets: the unconstrained minimiser on each face (normal
-   equations, Jacobi-scaled, inverted by a Newton–Schulz iteration: batched 4×4 products
-   only), keeping the feasible one of lowest cost — the optimum lies in the relative
-   interior of some face, where it is that face's unconstrained minimiser.  Exact zeros
-   are the active bounds.  One step of iterative refinement with the directly computed
-   residual (not the Gram-based one) removes the :math:`\kappa(M)^2\epsilon` error of
-   the normal equations, so float32 reaches ~3·10⁻⁷ on W1.
+   equations, Jacobi-scaled, inverted through an unrolled 4×4 Cholesky factorisation:
+   elementwise arithmetic only), keeping the feasible one of lowest cost — the optimum
+   lies in the relative interior of some face, where it is that face's unconstrained
+   minimiser.  Exact zeros are the active bounds.  One step of iterative refinement with
+   the directly computed residual (not the Gram-based one) removes the
+   :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches ~3·10⁻⁷
+   on W1.
 2. *Global bracket.*  :math:`\phi` (Gram-based) at n = 0 and on a log grid of
    ``GRID_SIZE`` = 32 points for n in [0.1, 10⁴], all at once, on at most
    ``GRID_PIXELS`` pixels (an even stride plus the highlight cores).
@@ -172,8 +173,6 @@ _SUBSETS = np.array([[(s >> j) & 1 for j in range(4)] for s in range(16)], bool)
 # fraction of a second of LLVM time.
 
 
-NEWTON_SCHULZ_STEPS = 32
-
 # Tiny (4×4) linear algebra is written as unrolled elementwise arithmetic: batched
 # 4×4 ``dot``s run orders of magnitude slower than fused elementwise loops on XLA:CPU.
 
@@ -195,25 +194,36 @@ def mv4(A, v):
 
 
 def spd_inverse(G):
-    r"""Inverses of a batch of symmetric positive-definite matrices (..., k, k) by the
-    Newton–Schulz iteration :math:`X \leftarrow 2X - XGX` from :math:`X_0 = I/\|G\|_\infty`
-    (every eigenvalue of :math:`X_0 G` is in :math:`[1/(4\kappa), 1]` for a unit-diagonal
-    G, so ``NEWTON_SCHULZ_STEPS`` = 32 steps reach machine precision for
-    :math:`\kappa \lesssim 10^6`).  Only products: one small loop, fast to compile and
-    branch-free on every backend.  Matrices where it has not converged (singular or too
-    ill-conditioned) come back as NaN.
+    r"""Inverses of a batch of symmetric positive-definite matrices (..., k, k), k ≤ 4,
+    by a Cholesky factorisation :math:`G = LL^T` unrolled into elementwise arithmetic,
+    then :math:`G^{-1} = L^{-T}L^{-1}` (about 100 flops per 4 × 4 matrix; branch-free on
+    every backend, fast to compile, and no batched small ``dot``).  Matrices with a
+    pivot below ``16·eps`` (singular, or too ill-conditioned for the dtype: these are
+    Jacobi-scaled, unit-diagonal Gram matrices, so the pivots are bounded by the
+    eigenvalues) come back as NaN, and the caller treats their face as infeasible.
     """
     k = G.shape[-1]
-    eye = jnp.eye(k, dtype=G.dtype)
-    norm = jnp.max(jnp.sum(jnp.abs(G), axis=-1), axis=-1)[..., None, None]
-    X0 = eye / jnp.where(norm > 0, norm, 1.0)
-
-    def body(_, X):
-        return 2.0 * X - mm4(X, mm4(G, X))
-
-    X = jax.lax.fori_loop(0, NEWTON_SCHULZ_STEPS, body, X0 * jnp.ones_like(G))
-    err = jnp.max(jnp.abs(mm4(X, G) - eye), axis=(-1, -2))
-    return jnp.where((err < 1e-2)[..., None, None], X, jnp.nan)
+    thresh = 16.0 * jnp.finfo(G.dtype).eps
+    a = [[G[..., i, j] for j in range(k)] for i in range(k)]
+    L = [[None] * k for _ in range(k)]
+    ok = jnp.ones(G.shape[:-2], bool)
+    for j in range(k):
+        pivot = a[j][j] - sum((L[j][m] ** 2 for m in range(j)), jnp.zeros_like(a[j][j]))
+        good = pivot > thresh
+        ok = ok & good
+        L[j][j] = jnp.sqrt(jnp.where(good, pivot, 1.0))
+        for i in range(j + 1, k):
+            off = a[i][j] - sum((L[i][m] * L[j][m] for m in range(j)), jnp.zeros_like(a[i][j]))
+            L[i][j] = off / L[j][j]
+    M = [[None] * k for _ in range(k)]  # M = L⁻¹ (lower triangular)
+    for i in range(k):
+        M[i][i] = 1.0 / L[i][i]
+        for j in range(i):
+            M[i][j] = -sum(L[i][m] * M[m][j] for m in range(j, i)) * M[i][i]
+    inv = [[sum(M[m][i] * M[m][j] for m in range(max(i, j), k)) for j in range(k)]
+           for i in range(k)]
+    out = jnp.stack([jnp.stack(row, axis=-1) for row in inv], axis=-2)
+    return jnp.where(ok[..., None, None], out, jnp.nan)
 
 
 def _masked_inverse(Gs, mask):
