@@ -396,6 +396,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_fit_batch)
 
+    from .benchmark import add_arguments as add_bench_arguments
+    from .benchmark import run_from_args as run_bench
+
+    p = sub.add_parser("bench", help="run the benchmark suite (W1-W3, baselines, scaling)")
+    add_bench_arguments(p)
+    p.set_defaults(func=run_bench)
+
     p = sub.add_parser("demo", help="write the teaching demo: a static web page on fitting")
     p.add_argument("-o", "--output", default="phongfit-demo",
                    help="output folder (default phongfit-demo); gets index.html and assets/")

@@ -5,103 +5,46 @@ Prints, per solver, the whole ``fit()`` time after compilation (median of ``--re
 the compilation time of the first call, the largest relative error of the ten W1
 parameters (ka, kd, ks RGB and shininess), iterations and evaluations
 (``benchmarks/README.md``, W1: target rendered in float64 with gold, the published start).
+
+A thin front end of :mod:`phongfit.benchmark` (the whole suite, ``phongfit bench``): the
+W1 scene, start and error live in :mod:`phongfit.benchmark.workloads`, the fit timing in
+:func:`phongfit.benchmark.suite.time_fit`; they are re-exported here.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
-from pathlib import Path
 
-import numpy as np
-
-W1_START = {
-    "ambient": [0.281114, 0.153572, 0.040303, 1.0],
-    "diffuse": [0.388243, 0.796472, 0.319961, 1.0],
-    "specular": [0.695278, 0.683357, 0.382035, 1.0],
-    "shininess": 73.475708,
-}
-W1_SCENE = {
-    "image": {"width": 256, "height": 256, "background": [0, 0, 0, 0]},
-    "camera": {"eye": [0, 0, 3], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y_deg": 45},
-    "geometry": {"type": "sphere", "center": [0, 0, 0], "radius": 1},
-    "model": "blinn-phong",
-    "global_ambient": [0.2, 0.2, 0.2],
-    "lights": [
-        {"type": "directional", "direction": [-1, -1, -1], "ambient": [0, 0, 0],
-         "diffuse": [0.8, 0.8, 0.8], "specular": [0.8, 0.8, 0.8]},
-        {"type": "point", "position": [-2, 1, 2], "attenuation": [1, 0, 0.1],
-         "ambient": [0, 0, 0], "diffuse": [0.6, 0.6, 0.6], "specular": [0.6, 0.6, 0.6]},
-    ],
-    "material": {"name": "gold"},
-}
-W1_PARAMS = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b",
-             "shininess")
-
-
-def w1_scene(size: int = 256):
-    """W1's scene (``shared/benchmarks/standard_sphere.json`` when found, else the same
-    scene inline), optionally at another image size."""
-    from ..scene import load_scene, scene_from_dict
-
-    for base in (Path(__file__).resolve().parents[3], Path.cwd().parent, Path.cwd()):
-        path = base / "shared" / "benchmarks" / "standard_sphere.json"
-        if path.is_file():
-            scene = load_scene(path)
-            break
-    else:
-        scene = scene_from_dict(json.loads(json.dumps(W1_SCENE)))
-    if size != scene.image.width:
-        from dataclasses import replace
-
-        scene = scene.replace(image=replace(scene.image, width=size, height=size))
-    return scene
-
-
-def w1_start():
-    from ..scene import material_from_dict
-
-    return material_from_dict(W1_START)[0]
-
-
-def w1_target(scene):
-    from ..render import render
-
-    return np.asarray(render(scene, "float64"))
-
-
-def max_relative_error(result, truth) -> float:
-    from . import params as P
-
-    t = P.to_vector(truth)
-    idx = [P.INDEX[n] for n in W1_PARAMS]
-    return float(np.max(np.abs(result.x[idx] - t[idx]) / np.abs(t[idx])))
+from ..benchmark.workloads import (  # noqa: F401  (re-exported)
+    W1_PARAMS,
+    W1_SCENE,
+    W1_START,
+    max_relative_error,
+    w1_scene,
+    w1_start,
+    w1_target,
+)
 
 
 def run(solvers, dtype: str = "float32", repeat: int = 5, size: int = 256, polish=True):
-    from .api import fit
+    """One row per solver: median wall / min / CPU time (ms) of the whole fit after
+    compilation, compile time, first-call time, max rel. error, iterations, evaluations."""
+    from ..benchmark.suite import time_fit
 
     scene = w1_scene(size)
     target = w1_target(scene)
     start = w1_start()
     rows = []
     for name in solvers:
-        t = time.perf_counter()
-        first = fit(target, scene, solver=name, dtype=dtype, start=start, polish=polish)
-        first_wall = time.perf_counter() - t
-        times, cpu = [], []
-        for _ in range(repeat):
-            c = time.process_time()
-            r = fit(target, scene, solver=name, dtype=dtype, start=start, polish=polish)
-            cpu.append(time.process_time() - c)
-            times.append(r.time_s)
-        rows.append({"solver": name, "dtype": dtype, "time_ms": 1e3 * float(np.median(times)),
-                     "min_ms": 1e3 * float(np.min(times)), "cpu_ms": 1e3 * float(np.median(cpu)),
-                     "compile_s": first.compile_s,
-                     "first_call_s": first_wall, "max_rel_error": max_relative_error(
-                         r, scene.material), "iterations": r.iterations,
-                     "evaluations": r.evaluations, "converged": r.converged})
+        r = time_fit(target, scene, scene.material, dtype=dtype, repeats=repeat, start=start,
+                     solver=name, polish=polish)
+        rows.append({"solver": name, "dtype": dtype,
+                     "time_ms": 1e3 * r["fit_s"]["median"], "min_ms": 1e3 * r["fit_s"]["min"],
+                     "cpu_ms": 1e3 * r["cpu_s"]["median"], "compile_s": r["compile_s"],
+                     "first_call_s": r["first_call_s"], "max_rel_error": r["max_rel_error"],
+                     "iterations": r["iterations"], "evaluations": r["evaluations"],
+                     "converged": r["converged"]})
     return rows
 
 
