@@ -51,6 +51,7 @@ colour-science is imported lazily (it takes seconds), only when sRGB is actually
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -398,6 +399,25 @@ def _first_line(msg: str, fallback: str) -> str:
     return lines[0] if lines else fallback
 
 
+@contextlib.contextmanager
+def _native_stderr_muted():
+    """Mute file descriptor 2 while a file is decoded: libpng and other codecs print their
+    own messages there, and the reader's one-line ``InputError`` already says it."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 def _open_input(path: str | Path) -> oiio.ImageInput:
     p = Path(path)
     if not p.exists():
@@ -460,6 +480,11 @@ def read_image(path: str | os.PathLike, *, encoding: str | None = None) -> Image
     """
     p = Path(path)
     enc_req = _check_encoding(p, encoding)
+    with _native_stderr_muted():
+        return _read_image(p, enc_req)
+
+
+def _read_image(p: Path, enc_req: str | None) -> ImageData:
     inp = _open_input(p)
     try:
         spec = inp.spec()

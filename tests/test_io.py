@@ -311,6 +311,22 @@ def test_missing_and_corrupt_files(tmp_path, rgba):
         read_metadata(tmp_path / "none.exr")
 
 
+def test_truncated_png_error_is_one_line(tmp_path, rgba):
+    """libpng prints its own complaint on stderr; the command's error stays one line."""
+    import subprocess
+    import sys
+
+    write_image(tmp_path / "a.png", rgba)
+    b = (tmp_path / "a.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(b[: len(b) // 2])
+    proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(tmp_path / "cut.png"),
+                           "-o", str(tmp_path / "fit.json")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cut.png" in lines[0], proc.stderr
+    assert not (tmp_path / "fit.json").exists()
+
+
 def test_bad_read_encoding(tmp_path, rgba):
     write_image(tmp_path / "a.exr", rgba)
     with pytest.raises(InputError, match="encoding"):
