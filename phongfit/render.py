@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import InputError
 from .geometry.gbuffer import GBuffer, view_vectors
 from .scene import Material, Mesh, Scene, Sphere, Teapot
 from .shading import ShadingPlan, make_plan, shade
@@ -104,9 +105,34 @@ def _compiled(plan: ShadingPlan):
     return jax.jit(fn)
 
 
+def _check_plan(plan: ShadingPlan, lights, global_ambient) -> None:
+    """Lights given to a pruned shader must not light a term it was compiled without
+    (checked when the colours are concrete; under a trace the caller owns the plan)."""
+    if len(lights) != len(plan.lights):
+        raise InputError(f"shader: compiled for {len(plan.lights)} light(s), given "
+                         f"{len(lights)}")
+    try:
+        given = make_plan(plan.model, global_ambient, lights, plan.clamp, prune=True)
+    except jax.errors.JAXTypeError:  # traced values: nothing to check here
+        return
+    if given.global_ambient and not plan.global_ambient:
+        raise InputError("shader: the global ambient is non-zero but the shader was compiled "
+                         "without it (make_shader(..., prune=False) keeps every term)")
+    for k, (new, old) in enumerate(zip(given.lights, plan.lights, strict=True)):
+        for term, n, o in zip(("ambient", "diffuse", "specular"), new, old, strict=True):
+            if n and not o:
+                raise InputError(f"shader: light {k}'s {term} colour is non-zero but the "
+                                 "shader was compiled without that term (its scene colour is "
+                                 "0); make_shader(..., prune=False) keeps every term")
+
+
 def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
                 prune: bool = True) -> Shader:
-    """Compile the shading of ``scene`` for its G-buffer; lights default to the scene's."""
+    """Compile the shading of ``scene`` for its G-buffer; lights default to the scene's.
+
+    With ``prune`` (the default) terms whose colour is zero in the scene are not traced;
+    calling the shader with lights that light such a term raises ``InputError`` (use
+    ``prune=False`` to vary them)."""
     gb = compute_gbuffer(scene) if gbuffer is None else gbuffer
     dt = DTYPES[dtype] if isinstance(dtype, str) else dtype
     plan = scene_plan(scene, prune)
@@ -116,6 +142,9 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
     compiled = _compiled(plan)
 
     def fn(material, lights=None, global_ambient=None):
+        if lights is not None or global_ambient is not None:
+            _check_plan(plan, lights if lights is not None else scene.lights,
+                        global_ambient if global_ambient is not None else scene.global_ambient)
         lights = default_lights if lights is None else lights
         ga = default_ambient if global_ambient is None else global_ambient
         return compiled(normal, view, points, material, lights, ga)

@@ -692,3 +692,26 @@ def test_values_and_gradients_finite_at_degenerate_points(dtype, model):
             assert np.isfinite(float(value)), (n, exponent, "values")
             flat = np.asarray(ravel_pytree(grads)[0])
             assert np.all(np.isfinite(flat)), (n, exponent, "gradients")
+
+
+def test_pruned_shader_refuses_lights_it_cannot_show():
+    """A shader compiled without a zero-coloured term says so instead of ignoring the
+    light it is given; prune=False keeps the term (and then shows it)."""
+    import equinox as eqx
+
+    from phongfit.errors import InputError
+    from phongfit.render import make_shader
+    from phongfit.scene import default_scene
+
+    scene = default_scene()
+    lights = list(scene.lights)
+    lit = [eqx.tree_at(lambda x: x.ambient, lights[0], np.array([0.1, 0.1, 0.1]))] + lights[1:]
+    with pytest.raises(InputError, match="light 0's ambient colour is non-zero"):
+        make_shader(scene)(scene.material, lit)
+    with pytest.raises(InputError, match="compiled for 3 light"):
+        make_shader(scene)(scene.material, lights[:1])
+    full = make_shader(scene, "float64", prune=False)
+    brighter = np.asarray(full(scene.material, lit)) - np.asarray(full(scene.material))
+    ka = np.asarray(scene.material.ambient)[:3]
+    np.testing.assert_allclose(brighter[:3], np.repeat(0.1 * ka[:, None], brighter.shape[1], 1),
+                               rtol=1e-9)
