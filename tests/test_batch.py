@@ -48,8 +48,8 @@ def view_of(material, **kw) -> View:
     return View(target, scene.replace(material=NEUTRAL_START), name=f"{material}-{kw}")
 
 
-def max_rel(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3)))
+def max_rel(a: np.ndarray, b: np.ndarray, floor: float = 1e-3) -> float:
+    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
 
 
 def test_bucket_sizes():
@@ -64,8 +64,12 @@ def test_bucket_sizes():
 def test_batch_equals_single_fits():
     """Two structure groups (Blinn-Phong, Phong), a broken item in the middle: every
     result equals fit() on that item alone."""
-    views = [view_of(m) for m in ("gold", "jade", "ruby", "pearl")]
-    views += [view_of(m, model="phong") for m in ("silver", "black_plastic")]
+    views = [view_of(m) for m in ("gold", "jade", "ruby")]
+    noisy = view_of("pearl")  # known noise: per-item weights, and comparable stderrs
+    rng = np.random.default_rng(3)
+    noisy = View(noisy.target + rng.normal(0, 0.01, noisy.target.shape), noisy.scene,
+                 sigma=0.01, name="noisy pearl")
+    views += [noisy] + [view_of(m, model="phong") for m in ("silver", "black_plastic")]
     bad = View(np.zeros((5, 5, 4)), views[0].scene, name="wrong-size")
     items = views[:2] + [bad] + views[2:]
     seen = []
@@ -80,6 +84,15 @@ def test_batch_equals_single_fits():
         assert max_rel(res.x, single.x) < 1e-9
         assert res.reasons == single.reasons and res.free == single.free
         assert res.stderr.keys() == single.stderr.keys()
+        if view.sigma is not None:
+            se = [(a, b) for a, b in zip(phongfit.fit.result.flat_fields(res.stderr),
+                                         phongfit.fit.result.flat_fields(single.stderr),
+                                         strict=True) if b is not None]
+            assert len(se) >= 10
+            assert max(abs(a / b - 1) for a, b in se) < 1e-9
+            np.testing.assert_allclose(res.correlation["matrix"], single.correlation["matrix"],
+                                       atol=1e-9)
+            assert abs(res.condition_number / single.condition_number - 1) < 1e-9
         assert res.extra["batch"]["items"] == (4 if view.scene.model == "blinn-phong" else 2)
     truth = phongfit.fit.to_vector(get_material("ruby"))
     fitted = out[3].x
@@ -243,7 +256,9 @@ def test_killed_run_resumes_without_duplicates(tmp_path):
 @pytest.mark.slow
 def test_data_synthetic_batch_equals_single_fits(tmp_path):
     """Issue 7's acceptance: the whole data_synthetic/ set by fit-batch gives the same
-    materials as fitting each image alone, to 1e-6 relative, in float64."""
+    materials as fitting each image alone, to 1e-6 relative, in float64.  Values below
+    0.01 are compared absolutely: a coefficient whose truth is 0 comes out at 0 or at
+    ~1e-9 (the float32 rounding of the EXR pixels), as the order of the sums decides."""
     manifest = ROOT / "data_synthetic" / "manifest.json"
     out = tmp_path / "r.jsonl"
     assert main(["fit-batch", str(manifest), "-o", str(out), "--quiet", "--dtype",

@@ -38,7 +38,7 @@ from .jacobian import Information, information
 from .objective import View, build_problem
 from .result import FitResult, per_field_bool, per_field_optional
 from .solvers import Options, SolveOutput, check_solver, default_options, solve
-from .uncertainty import gauss_newton
+from .uncertainty import Uncertainty, gauss_newton
 
 NEUTRAL_START = Material(
     ambient=np.array([0.1, 0.1, 0.1, 1.0]), diffuse=np.array([0.5, 0.5, 0.5, 1.0]),
@@ -254,13 +254,15 @@ def best_start(out: SolveOutput) -> int:
 def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutput,
                 starts: SolveOutput | None, best: int, x: np.ndarray, info: Information,
                 final: Identification, rounds: int, *, time_s: float, compile_s: float,
-                extra: dict | None = None) -> FitResult:
+                extra: dict | None = None, unc: Uncertainty | None = None) -> FitResult:
     """The :class:`FitResult` of a solved fit: ``row`` is the best start's output,
-    ``starts`` every start's (multi-start only), ``info`` the information at ``x``."""
+    ``starts`` every start's (multi-start only), ``info`` the information at ``x``,
+    ``unc`` its uncertainty when already computed (a batch computes them together)."""
     sigma_known = all(i.sigma_known for i in infos)
-    F = np.asarray(info.F)
-    unc = gauss_newton(F, final.free, x, rss=float(info.rss), entries=int(info.entries),
-                       inv_w2=float(info.inv_w2), sigma_known=sigma_known)
+    if unc is None:
+        unc = gauss_newton(np.asarray(info.F), final.free, x, rss=float(info.rss),
+                           entries=int(info.entries), inv_w2=float(info.inv_w2),
+                           sigma_known=sigma_known)
     source = ("estimated" if not sigma_known
               else "given" if any(v.sigma is not None for v in views) else "quantisation")
     rms = float(np.sqrt(float(info.rss_unweighted) / max(int(info.entries), 1)))

@@ -62,6 +62,7 @@ from .jacobian import Information, _information
 from .objective import Problem, View, build_problem
 from .result import FitResult
 from .solvers import SolveOutput, check_solver, compiled_solver
+from .uncertainty import gauss_newton_batch
 
 DEFAULT_CHUNK_SIZE = 64
 DEFAULT_CHUNK_BYTES = 512 * 2**20
@@ -268,16 +269,36 @@ def _fit_chunk(items: list[_Item], settings: FitSettings, runner: _Runner) -> li
     per_item = (time.perf_counter() - t_begin) / len(items)
     compile_s = (_aot.COMPILE_SECONDS[0] - compile_before) / len(items)
     batch = {"items": len(items), "buckets": sorted(buckets), "devices": runner.ndev}
+    finals = [merge_identification(idents[i], done[i][4]) for i in range(len(items))]
+    uncs = _uncertainties(items, finals, [done[i][2] for i in range(len(items))],
+                          [done[i][3] for i in range(len(items))])
     results = []
     for i, it in enumerate(items):
-        out, best, x, info, post = done[i]
+        out, best, x, info, _ = done[i]
         row = jax.tree.map(lambda a, b=best: a[b], out)
         results.append(make_result(
             settings, [it.view], it.infos, row, out if settings.count > 1 else None, best, x,
-            info, merge_identification(idents[i], post), rounds[i],
-            time_s=max(per_item - compile_s, 0.0), compile_s=compile_s,
-            extra={"batch": batch}))
+            info, finals[i], rounds[i], time_s=max(per_item - compile_s, 0.0),
+            compile_s=compile_s, extra={"batch": batch}, unc=uncs[i]))
     return results
+
+
+def _uncertainties(items: list[_Item], finals: list[Identification], xs, infos) -> list:
+    """The Gauss-Newton uncertainty of every item, batched over items with one free set."""
+    out: list = [None] * len(items)
+    groups: dict[tuple, list[int]] = {}
+    for i, (item, final) in enumerate(zip(items, finals, strict=True)):
+        known = all(v.sigma_known for v in item.infos)
+        groups.setdefault((final.free_idx, known), []).append(i)
+    for (_, known), members in groups.items():
+        uncs = gauss_newton_batch(
+            np.stack([infos[i].F for i in members]), finals[members[0]].free,
+            np.stack([xs[i] for i in members]), rss=[infos[i].rss for i in members],
+            entries=[infos[i].entries for i in members],
+            inv_w2=[infos[i].inv_w2 for i in members], sigma_known=known)
+        for i, u in zip(members, uncs, strict=True):
+            out[i] = u
+    return out
 
 
 def _row(tree, j: int):

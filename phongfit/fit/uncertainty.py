@@ -51,23 +51,30 @@ class Uncertainty:
 
 
 def _log_scale(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Column scales: 1 for colours, n for the shininess (its column per unit of log n)."""
-    scale = np.ones(idx.size)
-    scale[idx == P.SHININESS] = max(float(x[P.SHININESS]), 1e-12)
+    """Column scales (…, p): 1 for colours, n for the shininess (its column per unit of
+    log n), for x (…, 16)."""
+    x = np.asarray(x, float)
+    scale = np.ones((*x.shape[:-1], idx.size))
+    scale[..., idx == P.SHININESS] = np.maximum(x[..., P.SHININESS], 1e-12)[..., None]
     return scale
 
 
-def _inverse_and_condition(F: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, float]:
+def _inverse_and_condition(F: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """F⁻¹ (pseudo-inverse on a numerically null space) and κ of the scaled Jacobian,
-    √(λmax/λmin) of diag(scale) F diag(scale)."""
-    Fs = F * np.outer(scale, scale)
-    d = np.sqrt(np.maximum(np.diag(Fs), 1e-300))
-    lam, V = np.linalg.eigh(Fs / np.outer(d, d))
-    ok = lam > lam[-1] * 1e-15
-    inv = (V[:, ok] / lam[ok]) @ V[:, ok].T
-    inv = inv * np.outer(scale / d, scale / d)  # F⁻¹ = S (S F S)⁻¹ S
+    √(λmax/λmin) of diag(scale) F diag(scale); batched over leading axes of F (…, p, p)
+    and scale (…, p)."""
+    outer = scale[..., :, None] * scale[..., None, :]
+    Fs = F * outer
+    d = np.sqrt(np.maximum(np.diagonal(Fs, axis1=-2, axis2=-1), 1e-300))
+    lam, V = np.linalg.eigh(Fs / (d[..., :, None] * d[..., None, :]))
+    ok = lam > lam[..., -1:] * 1e-15
+    inv = np.einsum("...ik,...k,...jk->...ij", V, np.where(ok, 1.0 / np.where(ok, lam, 1.0),
+                                                            0.0), V)
+    sd = scale / d
+    inv = inv * (sd[..., :, None] * sd[..., None, :])  # F⁻¹ = S (S F S)⁻¹ S
     ev = np.linalg.eigvalsh(Fs)
-    cond = float(np.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else float("inf")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cond = np.where(ev[..., 0] > 0, np.sqrt(ev[..., -1] / ev[..., 0]), np.inf)
     return inv, cond
 
 
@@ -76,36 +83,52 @@ def condition_number(F: np.ndarray, free: np.ndarray, x: np.ndarray) -> float:
     idx = np.flatnonzero(free)
     if idx.size == 0:
         return float("nan")
-    return _inverse_and_condition(F[np.ix_(idx, idx)], _log_scale(x, idx))[1]
+    return float(_inverse_and_condition(F[np.ix_(idx, idx)], _log_scale(x, idx))[1])
 
 
 def gauss_newton(F: np.ndarray, free: np.ndarray, x: np.ndarray, *, rss: float,
                  entries: int, inv_w2: float, sigma_known: bool) -> Uncertainty:
     """The Gauss-Newton covariance at the solution x (see the module docstring)."""
-    F = np.asarray(F, float)
+    return gauss_newton_batch(np.asarray(F, float)[None], free, np.asarray(x, float)[None],
+                              rss=np.array([rss]), entries=np.array([entries]),
+                              inv_w2=np.array([inv_w2]), sigma_known=sigma_known)[0]
+
+
+def gauss_newton_batch(F: np.ndarray, free: np.ndarray, x: np.ndarray, *, rss, entries,
+                       inv_w2, sigma_known: bool) -> list[Uncertainty]:
+    """:func:`gauss_newton` for a batch of fits with one free set: F (B, 16, 16),
+    x (B, 16), rss, entries, inv_w2 (B,); the linear algebra batched."""
     free = np.asarray(free, bool)
     idx = np.flatnonzero(free)
     p = idx.size
-    dof = int(entries) - p
+    rss, entries, inv_w2 = (np.asarray(a, float) for a in (rss, entries, inv_w2))
+    dof = entries.astype(int) - p
     if sigma_known:
-        s2 = 1.0
-        sigma = float(np.sqrt(inv_w2 / max(entries, 1)))
+        s2 = np.ones_like(rss)
+        sigma = np.sqrt(inv_w2 / np.maximum(entries, 1))
     else:
-        s2 = float(rss) / dof if dof > 0 else float("nan")
-        sigma = float(np.sqrt(s2 * inv_w2 / max(entries, 1)))
-    stderr = np.full(P.NUM_PARAMS, np.nan)
+        s2 = np.where(dof > 0, rss / np.where(dof > 0, dof, 1), np.nan)
+        sigma = np.sqrt(s2 * inv_w2 / np.maximum(entries, 1))
+    B = F.shape[0]
     if p == 0:
-        return Uncertainty((), stderr, np.zeros((0, 0)), np.zeros((0, 0)), float("nan"),
-                           sigma, dof)
-    inv, cond = _inverse_and_condition(F[np.ix_(idx, idx)], _log_scale(x, idx))
-    cov = s2 * inv
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    stderr[idx] = se
+        return [Uncertainty((), np.full(P.NUM_PARAMS, np.nan), np.zeros((0, 0)),
+                            np.zeros((0, 0)), float("nan"), float(sigma[b]), int(dof[b]))
+                for b in range(B)]
+    inv, cond = _inverse_and_condition(F[:, idx[:, None], idx[None, :]], _log_scale(x, idx))
+    cov = s2[:, None, None] * inv
+    se = np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(se, se)
+        corr = cov / (se[:, :, None] * se[:, None, :])
     corr = np.clip(np.nan_to_num(corr), -1.0, 1.0)
-    np.fill_diagonal(corr, 1.0)
-    return Uncertainty(tuple(P.NAMES[i] for i in idx), stderr, cov, corr, cond, sigma, dof)
+    corr[:, np.arange(p), np.arange(p)] = 1.0
+    names = tuple(P.NAMES[i] for i in idx)
+    out = []
+    for b in range(B):
+        stderr = np.full(P.NUM_PARAMS, np.nan)
+        stderr[idx] = se[b]
+        out.append(Uncertainty(names, stderr, cov[b], corr[b], float(cond[b]), float(sigma[b]),
+                               int(dof[b])))
+    return out
 
 
 def cramer_rao(views, material, noise_sigma: float, *, free=None, model: str | None = None,
