@@ -84,7 +84,8 @@ def load_view(image: str | os.PathLike, scene: str | os.PathLike | dict | None =
         meta = data.metadata or {}
         recorded = meta.get("scene", meta if "geometry" in meta else None)
         if recorded is None:
-            raise InputError(f"{image}: no scene recorded in the image; give its scene")
+            raise InputError(f"{image}: no scene recorded in the image; pass --scene SCENE "
+                             "(or give the item a 'scene' in a manifest)")
         sc = scene_from_dict(recorded)
         keep_material = False
     elif isinstance(scene, dict):
