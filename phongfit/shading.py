@@ -26,7 +26,8 @@ linear part in closed form).  A :class:`ShadingPlan` says statically which terms
 scene has, so a term that is zero by construction is never traced.
 
 Numerics: every value and gradient is finite for shininess in [0, ∞), at
-N·L = 0, for L = −V (H falls back to N there) and at d → 0 (d ≥ 1e-6).
+N·L = 0, for L = −V (H falls back to N there) and at d → 0 (the attenuation's d ≥ 1e-6;
+L stays a unit vector, and is 0 where the light is on the point).
 """
 
 from __future__ import annotations
@@ -168,10 +169,18 @@ class LightNodes(NamedTuple):
 
 
 def _positional(positions, attenuation, points) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """(L, att) for light positions (3, k) seen from points (3, n)."""
+    """(L, att) for light positions (3, k) seen from points (3, n).
+
+    L is the unit vector towards the light also for d < ``MIN_DISTANCE`` (only the
+    attenuation sees d clamped); where the light sits on the point itself (|Δ| ≤ 1e-12)
+    L is 0: no diffuse or specular term, only the attenuated ambient one.
+    """
     delta = positions[:, :, None] - points[:, None, :]  # (3, k, n)
-    dist = jnp.sqrt(jnp.maximum(dot(delta, delta), MIN_DISTANCE**2))
-    return delta / dist, attenuation_factor(dist, attenuation)
+    sq = dot(delta, delta)
+    ok = sq > 1e-24
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    dist = jnp.maximum(sq * inv, MIN_DISTANCE)  # |Δ| (0 where not ok), clamped for att
+    return delta * inv, attenuation_factor(dist, attenuation)
 
 
 def light_nodes(light: Light, points) -> LightNodes:

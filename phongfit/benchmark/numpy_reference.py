@@ -114,11 +114,14 @@ def _cos_deg(angle_deg: float) -> float:
 
 def _positional_terms(P: np.ndarray, position: np.ndarray,
                       attenuation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit vectors L (n, 3) from the points towards ``position`` and att (n,)."""
+    """Unit vectors L (n, 3) from the points towards ``position`` and att (n,) (DESIGN.md:
+    d ≥ 1e-6 in the attenuation)."""
     to_light = position[None, :] - P
     d = np.linalg.norm(to_light, axis=1)
+    # L is the unit vector for any d > 0 (0 when the light sits on the point); only the
+    # attenuation sees d clamped at MIN_DISTANCE
+    L = np.divide(to_light, d[:, None], out=np.zeros_like(to_light), where=d[:, None] > 1e-12)
     d = np.maximum(d, MIN_DISTANCE)
-    L = to_light / d[:, None]
     kc, kl, kq = attenuation
     att = 1.0 / (kc + kl * d + kq * d * d)
     return L, att
