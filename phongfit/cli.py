@@ -171,10 +171,20 @@ def cmd_fit(args) -> int:
     for target, scene in args.view or []:
         views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
     free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
+    if args.preset is not None:
+        given = [flag for flag, v in (("--solver", args.solver), ("--dtype", args.dtype),
+                                      ("--tol", args.tol), ("--max-steps", args.max_steps))
+                 if v is not None]
+        if given:
+            raise InputError(f"fit: --preset sets the solver, dtype, tolerance and step "
+                             f"budget; drop {', '.join(given)}")
+        options = {"preset": args.preset}
+    else:
+        options = {"solver": args.solver or "varpro", "dtype": args.dtype or "float32",
+                   "max_steps": args.max_steps, "tol": args.tol}
     with Progress("fitting", quiet=args.quiet):
-        result = fit(views, model=args.model, solver=args.solver, free=free, dtype=args.dtype,
-                     start=_start_material(args.start), multistart=args.multistart,
-                     max_steps=args.max_steps, tol=args.tol)
+        result = fit(views, model=args.model, free=free, start=_start_material(args.start),
+                     multistart=args.multistart, **options)
     d = result.to_dict()
     text = json.dumps(d, indent=2) + "\n"
     atomic_write_text(out, text)
@@ -356,12 +366,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mtl", help="also write the fitted material as a Wavefront MTL")
     p.add_argument("--mtl-name", default="phongfit", help="material name inside the MTL")
     p.add_argument("--model", choices=["blinn-phong", "phong"], help="default: the scene's")
-    p.add_argument("--solver", default="varpro", help="varpro (default), lm, gauss-newton, "
+    p.add_argument("--preset", choices=["fast", "balanced", "accurate"],
+                   help="a measured speed/accuracy setting (solver, dtype, tolerance, share "
+                   "of pixels; see the README); not with --solver/--dtype/--tol/--max-steps")
+    p.add_argument("--solver", help="varpro (default), lm, gauss-newton, "
                    "dogleg, bfgs, jaxopt-lm, jaxopt-lbfgs, adam")
     p.add_argument("--free", help="comma-separated parameters to fit, overriding the "
                    "identifiability analysis (e.g. kd,ks,shininess or kd.r)")
     p.add_argument("--start", help="starting material: a table name or an .mtl file")
-    p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    p.add_argument("--dtype", choices=["float32", "float64"], help="default float32")
     p.add_argument("--noise-sigma", type=float, help="known noise σ of the targets (linear)")
     p.add_argument("--encoding", choices=["srgb", "linear"], help="override the targets' "
                    "encoding (8/16-bit images are sRGB by default)")

@@ -64,6 +64,22 @@ def test_fit_json_on_stdout(target, tmp_path, capsys):
     assert printed["model"] == "blinn-phong" and "phongfit_version" in printed
 
 
+def test_fit_preset(target, tmp_path, capsys):
+    """--preset picks a measured setting (accurate: float64) and refuses explicit
+    solver/dtype flags beside it."""
+    t, _ = target
+    out = tmp_path / "p.json"
+    assert main(["fit", str(t), "-o", str(out), "--quiet", "--preset", "accurate"]) == 0
+    d = json.loads(out.read_text())
+    np.testing.assert_allclose(d["material"]["shininess"], get_entry("jade").shininess,
+                               rtol=1e-6)  # float32 EXR pixels: exact to their rounding
+    assert main(["fit", str(t), "-o", str(tmp_path / "q.json"), "--preset", "fast",
+                 "--solver", "lm"]) == 2
+    assert "drop --solver" in capsys.readouterr().err
+    assert not (tmp_path / "q.json").exists()
+    assert main(["fit", str(t), "-o", str(tmp_path / "q.json"), "--preset", "slow"]) == 2
+
+
 def test_not_converged_exits_3_and_still_writes(target, tmp_path):
     t, s = target
     out = tmp_path / "f.json"

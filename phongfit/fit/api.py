@@ -137,7 +137,7 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         dtype: str = "float32", start: Material | str | None = None,
         noise_sigma: float | None = None, multistart: int = 0,
         max_steps: int | None = None, tol: float | None = None, seed: int = 0,
-        polish: bool = True) -> FitResult:
+        polish: bool = True, preset: str | None = None) -> FitResult:
     """Fit one material to one or several views.
 
     Args:
@@ -161,6 +161,9 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         polish: generic solvers only: finish with the exact bounded linear solve of the
             colours at the solver's shininess (see :mod:`~phongfit.fit.solvers`); False
             returns the raw solver result (for solver comparisons).
+        preset: "fast", "balanced" or "accurate" (:mod:`~phongfit.fit.presets`, measured
+            in ``experiments/speed_accuracy.py``): sets the solver, dtype, tolerance, step
+            budget and the share of pixels fitted; do not combine with those arguments.
 
     Raises:
         InputError: bad image (size, NaN/Inf, no visible pixel), scene without lights,
@@ -168,6 +171,18 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     """
     t_begin = time.perf_counter()
     compile_before = _aot.COMPILE_SECONDS[0]
+    if preset is not None:
+        from .presets import apply_preset
+
+        given = [name for name, value, default in (
+            ("solver", solver, "varpro"), ("dtype", dtype, "float32"), ("tol", tol, None),
+            ("max_steps", max_steps, None)) if value != default]
+        if given:
+            raise InputError(f"preset {preset!r} sets the solver, dtype, tol and max_steps; "
+                             f"do not also give {', '.join(given)}")
+        target, kw = apply_preset(_as_views(target, scene), preset, seed=seed, model=model)
+        scene = None
+        solver, dtype, tol, max_steps = kw["solver"], kw["dtype"], kw["tol"], kw["max_steps"]
     settings = FitSettings.make(solver, free, dtype, noise_sigma, multistart, max_steps, tol,
                                 seed, polish, model)
     views = settings.with_sigma(_as_views(target, scene))
