@@ -27,13 +27,16 @@ tessellation 12 in target and fit), σ = 0.01, Blinn-Phong.  Free: ka, kd, ks, s
 Measured per setting (:func:`measure`), all from :func:`phongfit.fit.fit`:
 
 * ``compile_s`` — ``FitResult.compile_s`` of the first fit, with the compiled-program
-  cache emptied first (what a fresh process pays; settings that share every compiled
-  program with an earlier one — the noise rows — reuse its figure);
+  caches emptied first (``jax.clear_caches`` and the fit's own; what a fresh process
+  pays; settings that share every compiled program with an earlier one — the noise rows
+  — reuse its figure);
 * ``time_s`` — the median of ``repeats`` noise-free fits' ``FitResult.time_s`` (whole
   ``fit()`` after compilation), ``cpu_s`` their median process CPU time, ``sample_s``
   the median time of building the sampling mask again (0 without sampling; the
   highlight bases are cached per scene, as the fit caches a full view's shading terms):
-  the Pareto plots and the preset times use ``time_s + sample_s``;
+  the preset tables use ``time_s + sample_s``, the Pareto fronts and :func:`recommend`
+  ``cpu_s + sample_s`` (the same work spread 17–70 ms in wall time but 22–34 ms in CPU
+  time between the settings of the run, whose load varied from 0.4 to 5);
   ``sample_uncached_s`` the mask of a new scene of the same shapes (compiled, not
   cached), ``sample_first_s`` the first mask (with the compilation of its bases);
 * ``error`` — noise-free target (rendered in float64): the largest relative error
@@ -56,21 +59,25 @@ Measured per setting (:func:`measure`), all from :func:`phongfit.fit.fit`:
 
 Presets (:mod:`phongfit.fit.presets`): :func:`recommend` picks, on the sphere, the
 fastest setting a preset can express (base resolution, exact model) within each
-preset's target — accurate: error ≤ 1e-12 and rmse_crb_base ≤ 1.25; balanced: error ≤
-1e-5 and rmse_crb_base ≤ 1.25; fast: error ≤ 1e-4 and rmse_crb_base ≤ 4 (pooled) — and
+preset's target (:data:`TARGETS`: noise-free error; RMSE/CRB(base) pooled, and for the
+shininess alone) — accurate: 1e-12, 1.25, 1.5; balanced: 1e-5, 1.25, 1.5; fast: 1e-4, 4,
+4 — by CPU time, preferring the fewest changes from ``fit()``'s defaults among settings
+within 1.6× of the fastest (:func:`recommend`), and
 :func:`check_presets` measures the library's ``PRESETS`` through
 :func:`~phongfit.fit.presets.apply_preset` on the sphere and on the teapot (also at
 1024²), against each preset's ``promised_error``.
 
 Usage::
 
-    python experiments/speed_accuracy.py [--quick] [--presets-only] [--resume] [--out DIR]
+    python experiments/speed_accuracy.py [--quick] [--presets-only | --report-only] [--resume]
+                                         [--keep-presets] [--out DIR]
 
 writes ``results.csv`` (one row per setting), ``presets.csv`` (the preset checks),
 ``pareto_sphere.png``, ``pareto_teapot.png``, ``presets.md`` and ``timing.txt`` (run
 time and load) to DIR (default ``experiments/results/speed_accuracy``).
 ``--presets-only`` re-measures the presets and rewrites ``presets.md`` from the existing
-``results.csv``; ``--resume`` continues an interrupted run from ``results.partial.csv``.
+``results.csv``, ``--report-only`` rewrites ``presets.md`` and the figures from the CSV
+files; ``--resume`` continues an interrupted run from ``results.partial.csv``.
 Slow settings (adam, jaxopt-lbfgs, 1024² float64) time at least 3 repeats and draw at
 least 3 noise samples, then stop after ``budget_s`` (columns ``repeats``, ``seeds``).
 Timings are from a shared 2-core CPU: medians, noisy to ±30 %; the ratios within one run
@@ -97,6 +104,7 @@ if __name__ == "__main__":
     if _root not in sys.path:
         sys.path.insert(0, _root)
 
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import phongfit  # noqa: E402,F401  (enables float64 in JAX)
@@ -137,9 +145,12 @@ TEAPOT_LIGHTS = [
 ]
 """The lights of :func:`phongfit.scene.default_scene` (its tube: ``samples`` varies)."""
 
-# recommendation targets: (noise-free error, rmse / CRB of the full base image)
-TARGETS = {"accurate": (1e-12, 1.25), "balanced": (1e-5, 1.25), "fast": (1e-4, 4.0)}
-TIME_MARGIN = 1.25  # recommend: settings this close to the fastest count as equally fast
+# recommendation targets: (noise-free error, RMSE / CRB of the full base image, pooled over
+# the ten parameters and for the shininess alone)
+TARGETS = {"accurate": (1e-12, 1.25, 1.5), "balanced": (1e-5, 1.25, 1.5),
+           "fast": (1e-4, 4.0, 4.0)}
+TIME_MARGIN = 1.6  # recommend: CPU times this close count as equal (the same work spread
+# 22–34 ms CPU, 17–70 ms wall, between the settings of one run at load 2–5)
 
 
 # --------------------------------------------------------------------------- settings
@@ -426,7 +437,10 @@ class Measurer:
         tvec = to_vector(truth)
         key = eff.compile_key()
         if self.fresh_compile and key not in self.compile_memo:
-            _aot._CACHE.clear()  # the first fit then compiles what a fresh process would
+            # the first fit then compiles what a fresh process would (JAX also memoises
+            # identical programs: jax.clear_caches)
+            _aot._CACHE.clear()
+            jax.clear_caches()
         views, kw, sample_first = self.views(s, clean, fit_scene)
         sample_times, sample_uncached = [0.0], 0.0
         if eff.fraction < 1:
@@ -598,7 +612,7 @@ def pareto_rows(rows: list[dict], problem: str, err_key: str) -> tuple[list[dict
     sel = [r for r in rows if _ok(r) and r["problem"] == problem and not r.get("preset")
            and float(r["sigma"]) == SIGMA and _true(r["complete"]) and _own_truth(r)
            and math.isfinite(float(r[err_key]))]
-    pts = [(total_time(r), max(float(r[err_key]), ERROR_FLOOR)) for r in sel]
+    pts = [(cpu_time(r), max(float(r[err_key]), ERROR_FLOOR)) for r in sel]
     return sel, pareto_front(pts)
 
 
@@ -614,23 +628,31 @@ def _true(v) -> bool:
 def recommend(rows: list[dict], problem: str = "sphere", base_size: int = BASE_SIZE
               ) -> dict[str, dict | None]:
     """Per preset, the simplest of the fastest expressible settings (base resolution,
-    exact model, Blinn-Phong, σ = 0.01, complete) within its :data:`TARGETS`: among those
-    within :data:`TIME_MARGIN` of the fastest one (timings are noisy), the one with the
-    fewest changes from the defaults (:func:`changes`), then the lowest noisy error."""
+    exact model, Blinn-Phong, σ = 0.01, complete) within its :data:`TARGETS` (noise-free
+    error, RMSE/CRB(base) pooled, the same for the shininess): among those within
+    :data:`TIME_MARGIN` of the fastest CPU time (:func:`cpu_time`; timings are noisy), the
+    one with the fewest changes from the defaults (:func:`changes`), then the fastest."""
     pool = [r for r in rows if _ok(r) and r["problem"] == problem and not r.get("preset")
             and int(r["size"]) == base_size and _true(r["exact"])
             and r["model"] == "blinn-phong" and float(r["sigma"]) == SIGMA
             and _true(r["complete"]) and _own_truth(r)]
     out = {}
-    for name, (err, ratio) in TARGETS.items():
-        ok = [r for r in pool if float(r["error"]) <= err and float(r["rmse_crb_base"]) <= ratio]
+    for name, (err, pooled, shininess) in TARGETS.items():
+        ok = [r for r in pool if float(r["error"]) <= err
+              and float(r["rmse_crb_base"]) <= pooled
+              and float(r["n_rmse_crb_base"]) <= shininess]
         if not ok:
             out[name] = None
             continue
-        fastest = min(total_time(r) for r in ok)
-        near = [r for r in ok if total_time(r) <= TIME_MARGIN * fastest]
-        out[name] = min(near, key=lambda r: (changes(r), float(r["error_noisy"])))
+        fastest = min(cpu_time(r) for r in ok)
+        near = [r for r in ok if cpu_time(r) <= TIME_MARGIN * fastest]
+        out[name] = min(near, key=lambda r: (changes(r), cpu_time(r)))
     return out
+
+
+def cpu_time(r: dict) -> float:
+    """The fit's median process CPU time plus its mask (the steadier figure under load)."""
+    return float(r["cpu_s"]) + float(r["sample_s"] or 0.0)
 
 
 def changes(r: dict) -> int:
@@ -693,8 +715,9 @@ def _style(r: dict) -> tuple[str, str, str]:
 
 
 def pareto_figure(rows: list[dict], problem: str, path: Path) -> None:
-    """Time (fit + mask, after compilation) against the noise-free error (left) and the
-    σ = 0.01 error (right), log axes; the front joined and labelled."""
+    """CPU time (fit + mask, after compilation: steadier than wall time on the shared
+    machine) against the noise-free error (left) and the σ = 0.01 error (right), log
+    axes; the front joined and labelled."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -708,21 +731,21 @@ def pareto_figure(rows: list[dict], problem: str, path: Path) -> None:
         seen = set()
         for r in sel:
             knob, colour, marker = _style(r)
-            ax.scatter(total_time(r) * 1e3, max(float(r[key]), ERROR_FLOOR), c=colour,
+            ax.scatter(cpu_time(r) * 1e3, max(float(r[key]), ERROR_FLOOR), c=colour,
                        marker=marker, s=60 if knob == "base" else 28,
                        label=None if knob in seen else knob, alpha=0.85, zorder=3)
             seen.add(knob)
-        fx = [total_time(sel[i]) * 1e3 for i in front]
+        fx = [cpu_time(sel[i]) * 1e3 for i in front]
         fy = [max(float(sel[i][key]), ERROR_FLOOR) for i in front]
         ax.step(fx, fy, where="post", c="crimson", lw=1.2, zorder=2, label="Pareto front")
         ax.scatter(fx, fy, facecolors="none", edgecolors="crimson", s=110, zorder=4)
         for i in front:
-            ax.annotate(sel[i]["label"], (total_time(sel[i]) * 1e3,
+            ax.annotate(sel[i]["label"], (cpu_time(sel[i]) * 1e3,
                                           max(float(sel[i][key]), ERROR_FLOOR)),
                         fontsize=6.5, xytext=(4, 3), textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("fit time after compilation, incl. the mask (ms, median)")
+        ax.set_xlabel("CPU time of the fit after compilation, incl. the mask (ms, median)")
         ax.set_ylabel("max relative parameter error")
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="both", alpha=0.25)
@@ -788,35 +811,46 @@ def _table_row(r: dict) -> str:
 
 
 def preset_lines(checks: list[dict], rows: list[dict], cfg: Config) -> list[str]:
-    rec = recommend(rows, base_size=cfg.base_size) if rows else {}
-    lines = ["## Recommended by the data (sphere, tuned)", "",
+    lines = ["## Recommended by the data", "",
              f"The fastest setting a preset can express (base resolution {cfg.base_size}², "
-             "exact model) within each target, from `results.csv`:", "",
-             "| preset | target: error ≤, RMSE/CRB(base) ≤ | recommended setting | time | "
-             "compile | error | error σ | RMSE/CRB(base) |", "|---|---|---|---|---|---|---|---|"]
-    for name, (err, ratio) in TARGETS.items():
-        r = rec.get(name)
-        if r is None:
-            lines.append(f"| {name} | {err:g}, {ratio:g} | none measured | | | | | |")
-            continue
-        lines.append(f"| {name} | {err:g}, {ratio:g} | {r['label']} | {_ms(total_time(r))} | "
-                     f"{float(r['compile_s']):.1f} s | {_e(r['error'])} | "
-                     f"{_e(r['error_noisy'])} | {_rr(r, 'rmse_crb_base')} |")
+             "exact model) within each target, by CPU time (fit + mask; the steadier figure "
+             f"under load), the simplest among those within {TIME_MARGIN:g}× of the fastest "
+             "(fewest changes from `fit()`'s defaults), from `results.csv`. The presets are "
+             "tuned on the sphere; the teapot's own pick is shown for comparison.", "",
+             "| problem | preset | target: error ≤; RMSE/CRB(base) ≤ pooled, shininess | "
+             "recommended setting | CPU | wall | compile | error | error σ | RMSE/CRB(base) | "
+             "n: RMSE/CRB(base) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for problem in PROBLEMS:
+        rec = recommend(rows, problem, base_size=cfg.base_size) if rows else {}
+        for name, (err, pooled, shininess) in TARGETS.items():
+            r = rec.get(name)
+            target = f"{err:g}; {pooled:g}, {shininess:g}"
+            if r is None:
+                lines.append(f"| {problem} | {name} | {target} | none measured "
+                             "| | | | | | | |")
+                continue
+            lines.append(f"| {problem} | {name} | {target} | {r['label']} | "
+                         f"{_ms(cpu_time(r))} | {_ms(total_time(r))} | "
+                         f"{float(r['compile_s']):.1f} s | {_e(r['error'])} | "
+                         f"{_e(r['error_noisy'])} | {_rr(r, 'rmse_crb_base')} | "
+                         f"{_r(r.get('n_rmse_crb_base'))} |")
     lines += ["", "## The library's presets (`phongfit.fit.presets.PRESETS`), checked", "",
               "Each measured through `apply_preset` (time = the fit after compilation plus "
               "the mask, median; *interleaved* = the wall time of `apply_preset` + `fit`, the "
               "three presets timed in turn so that they share the load: compare these), "
               "noise-free and at σ = 0.01; the promise is the noise-free error bound.", "",
               "| preset | settings | problem | pixels | compile | time | time, interleaved | "
-              "error | promised | kept | error σ | RMSE/CRB | RMSE/CRB(base) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "error | promised | kept | error σ | RMSE/CRB | RMSE/CRB(base) | "
+              "n: RMSE/CRB(base) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in checks:
         p = get_preset(c["preset"])
         desc = (f"{p.dtype}, {p.solver}, tol {p.tol if p.tol is not None else 'default'}, "
                 f"{p.pixel_fraction:g} {p.sampling}")
         if not _ok(c):
             lines.append(f"| {c['preset']} | {desc} | {c['problem']} {c.get('size', '')} | "
-                         f"{c['status']} | | | | | | | | | |")
+                         f"{c['status']} | | | | | | | | | | |")
             continue
         kept = float(c["error"]) <= p.promised_error and _true(c["complete"])
         lines.append(f"| {c['preset']} | {desc} | {c['problem']} {c['size']}² | {c['pixels']} | "
@@ -825,7 +859,7 @@ def preset_lines(checks: list[dict], rows: list[dict], cfg: Config) -> list[str]
                      f"{_e(c['error'])} | "
                      f"{p.promised_error:g} | {'yes' if kept else '**no**'} | "
                      f"{_e(c['error_noisy'])} | {_rr(c, 'rmse_crb')} | "
-                     f"{_rr(c, 'rmse_crb_base')} |")
+                     f"{_rr(c, 'rmse_crb_base')} | {_r(c.get('n_rmse_crb_base'))} |")
     return lines
 
 
@@ -836,7 +870,7 @@ def pareto_lines(rows: list[dict]) -> list[str]:
             sel, front = pareto_rows(rows, p, key)
             if not sel:
                 continue
-            pts = ", ".join(f"{sel[i]['label']} ({_ms(total_time(sel[i]))}, "
+            pts = ", ".join(f"{sel[i]['label']} ({_ms(cpu_time(sel[i]))} CPU, "
                             f"{_e(sel[i][key])})" for i in front)
             lines.append(f"- {p}, {what}: {pts}")
     return lines
@@ -847,8 +881,8 @@ def write_markdown(path: Path, cfg: Config, rows: list[dict], checks: list[dict]
     cmd = COMMAND + (" --quick" if cfg.mode == "quick" else "") + out_label
     lines = [
         "# Speed against accuracy of fitting, and the presets (issue 5, part 1)", "",
-        f"Mode **{cfg.mode}**; `{cmd}`; {runtime}. Method, knobs and metrics: the script's "
-        "docstring. Base: "
+        f"Mode **{cfg.mode}**: `{cmd}`. Run time: {runtime}. Method, knobs and metrics: the "
+        "script's docstring. Base: "
         f"{cfg.base_size}², every covered pixel, float32, varpro, default tolerance, exact "
         f"model, Blinn-Phong; noise σ = {SIGMA}; {cfg.repeats} timed repeats, {cfg.seeds} "
         "noise draws per setting. Sphere = W1 (gold; presets tuned here), teapot = the "
@@ -914,12 +948,24 @@ def check_presets(meas: Measurer, cfg: Config, log: Callable[[str], None],
     return rows
 
 
+def _timing_text(out: Path) -> str:
+    """The run times recorded in ``timing.txt`` (the settings) and ``timing_presets.txt``
+    (a later presets-only run), for the report."""
+    parts = [(out / n).read_text().strip() for n in ("timing.txt", "timing_presets.txt")
+             if (out / n).is_file()]
+    return "; ".join(parts) or "run time not recorded"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a small run (~2-3 minutes)")
     parser.add_argument("--presets-only", action="store_true",
                         help="re-measure the presets; reuse results.csv")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
+    parser.add_argument("--report-only", action="store_true",
+                        help="rewrite presets.md and the figures from the CSV files")
+    parser.add_argument("--keep-presets", action="store_true",
+                        help="do not re-measure the presets (reuse presets.csv)")
     parser.add_argument("--resume", action="store_true",
                         help="reuse the rows of an interrupted run (results.partial.csv)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
@@ -935,6 +981,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     meas = Measurer(cfg)
+    done: list[dict] = []
+    if args.report_only:
+        rows, checks = read_csv(out / "results.csv"), read_csv(out / "presets.csv")
+        for p in PROBLEMS:
+            pareto_figure(rows, p, out / f"pareto_{p}.png")
+        write_markdown(out / "presets.md", cfg, rows, checks, _timing_text(out), out_label)
+        return 0
     if args.presets_only:
         rows = read_csv(out / "results.csv")
     else:
@@ -946,18 +999,23 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_text(out / "results.csv", csv_text(rows, COLUMNS))
         partial.unlink()
     t_rows = time.perf_counter() - t0
-    log("presets")
-    checks = check_presets(meas, cfg, log, args.quiet)
-    atomic_write_text(out / "presets.csv", csv_text(checks, COLUMNS))
+    if args.keep_presets:
+        checks = read_csv(out / "presets.csv")
+    else:
+        log("presets")
+        checks = check_presets(meas, cfg, log, args.quiet)
+        atomic_write_text(out / "presets.csv", csv_text(checks, COLUMNS))
     for p in PROBLEMS:
         pareto_figure(rows, p, out / f"pareto_{p}.png")
     total = time.perf_counter() - t0
     part = "presets only" if args.presets_only else f"settings {t_rows / 60:.1f} min"
+    if not args.presets_only and done:
+        part += f"; {len(done)} settings reused from the interrupted run (results.partial.csv)"
     runtime = (f"run time {total / 60:.1f} min ({part}, load {load0:.1f} → "
                f"{os.getloadavg()[0]:.1f})")
-    write_markdown(out / "presets.md", cfg, rows, checks, runtime, out_label)
     atomic_write_text(out / ("timing.txt" if not args.presets_only else "timing_presets.txt"),
                       f"mode {cfg.mode}: {runtime} (this machine; not deterministic)\n")
+    write_markdown(out / "presets.md", cfg, rows, checks, _timing_text(out), out_label)
     log(f"done in {total:.1f} s -> {out}")
     return 0
 

@@ -15,8 +15,12 @@ teapot of the default scene's lights, jade, 256²).  ``promised_error`` is the b
 the largest relative error of the free, identifiable parameters for noise-free targets
 of an exact model (what the test suite checks); with noise the error is the noise's
 (the Cramér–Rao bound of the pixels used), quoted in each description as a multiple of
-the full image's bound.  Times are the whole ``fit()`` after compilation plus the
-sampling, on a shared 2-core CPU (medians; ±30 %).
+the full image's bound.  Times: the wall time of ``apply_preset`` + ``fit()`` after
+compilation (about 5–10 s for each preset's first call), the three presets timed in turn
+so that they share the load, medians, on a shared 2-core CPU (±30 %).  A fit of a subset
+of the pixels has a fixed cost of ~8–10 ms CPU (measured at 0.3 % of the pixels: masked
+views' designs are not cached), so at 256² ``fast`` is only 1.2× (sphere) – 2.2× (teapot)
+faster than ``balanced``; the saving grows with the image (2.9–3.8× at 1024²).
 """
 
 from __future__ import annotations
@@ -71,23 +75,25 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     "fast": Preset(
-        name="fast", dtype="float32", solver="varpro", tol=1e-4, max_steps=None,
-        pixel_fraction=0.05, sampling="highlight", promised_error=1e-4,
-        description="5 % of the pixels (highlight cores + uniform), float32, varpro, tol "
-                    "1e-4. Measured: sphere 256² 21 ms, teapot 256² 45 ms; noise-free "
-                    "error 4.6e-7 / 9.4e-7; at σ = 0.01 efficient on its pixels "
-                    "(RMSE/CRB 1.12 / 1.01) but 5.8× / 4.7× the full image's bound."),
+        name="fast", dtype="float32", solver="varpro", tol=None, max_steps=None,
+        pixel_fraction=0.1, sampling="highlight", promised_error=1e-4,
+        description="10 % of the pixels (highlight cores + uniform), float32, varpro. "
+                    "Measured (apply_preset + fit): sphere 256² 19 ms, teapot 256² 21 ms "
+                    "(1024²: 108 / 100 ms, 3.8× / 2.9× faster than balanced); noise-free "
+                    "error 2.4e-7 / 8.1e-7; at σ = 0.01 efficient on its pixels but "
+                    "3.5× / 3.3× the full image's Cramér–Rao bound (shininess 3.0× / 3.6×)."),
     "balanced": Preset(
         name="balanced", dtype="float32", solver="varpro", tol=None, max_steps=None,
         pixel_fraction=1.0, sampling="uniform", promised_error=1e-5,
         description="fit()'s defaults: every pixel, float32, varpro. Measured: sphere 256² "
-                    "63 ms, teapot 256² 105 ms; noise-free error 2.8e-7 / 7.3e-7; "
-                    "efficient at σ = 0.01 (RMSE/CRB 1.11 / 1.00)."),
+                    "24 ms, teapot 256² 45 ms (1024²: 409 / 285 ms); noise-free error "
+                    "2.8e-7 / 7.3e-7; efficient at σ = 0.01 (RMSE/CRB 1.11 / 1.00)."),
     "accurate": Preset(
         name="accurate", dtype="float64", solver="varpro", tol=None, max_steps=None,
         pixel_fraction=1.0, sampling="uniform", promised_error=1e-12,
-        description="every pixel, float64, varpro. Measured: sphere 256² 83 ms, teapot 256² "
-                    "149 ms; noise-free error 8.3e-16 / 1.4e-15."),
+        description="every pixel, float64, varpro. Measured: sphere 256² 34 ms, teapot "
+                    "256² 76 ms (1024²: 657 / 512 ms); noise-free error 8.3e-16 / 1.4e-15; "
+                    "with noise no better than balanced (for near noise-free data)."),
 }
 """The presets, fastest first (see the module docstring for how they were measured)."""
 

@@ -22,10 +22,16 @@ Strategies
     (default :data:`~phongfit.fit.solvers.GRID_TOP_BASE` = 0.99, the cores varpro's
     grid already favours).  Cores are ranked by their largest base and at most
     ``core_share`` of the k pixels (default ½) go to them; the rest of the budget is
-    drawn uniformly from the remaining pixels.  The cores decide large shininess
-    (there :math:`\partial b^n/\partial n = b^n \log b` is largest relative to the
-    noise-limited flanks), so n and ks stay identifiable at fractions where a uniform
-    subset would catch few or no highlight pixels.
+    drawn uniformly from the remaining pixels.  The cores hold the top of every
+    highlight, :math:`b^n \ge 0.99^n`: for n ≈ 50 the region where the sensitivity
+    :math:`b^n\, n\log b` to log n is near its maximum 1/e, for large n the whole lobe,
+    which a uniform subset of a few percent mostly misses.  Measured
+    (``experiments/speed_accuracy.py``, W1 sphere 256², σ = 0.01, RMSE of n over the
+    Cramér–Rao bound of the *full* image): gold (n = 51.2) at 10 % of the pixels 3.0
+    (uniform 4.2); gold with n = 1000 at 10 %, 1 %, 0.3 %: 0.95, 2.2, 5.8 (uniform
+    3.8, 15, 25).  The price: the colours get half the budget, so their error is ≈ √2
+    larger than with uniform sampling (pooled over the ten parameters 3.5 against 3.1
+    at 10 %).
 
 Both are deterministic for a given ``seed``.  The bases depend only on geometry and
 lights (not on the material), so the mask can be computed before any fit.  Caveat: for
@@ -96,18 +102,22 @@ def max_specular_base(scene: Scene) -> np.ndarray:
     :func:`phongfit.shading.shading_terms`, in one jitted float32 call (resolution 6e-8
     near 1: enough to rank pixels and to compare with a threshold), cached per G-buffer
     and lights (the mask of a scene can then be drawn again for ~nothing)."""
+    return _cached_base(scene).copy()
+
+
+def _cached_base(scene: Scene) -> np.ndarray:
+    """:func:`max_specular_base` without the defensive copy (callers must not write)."""
     gb = compute_gbuffer(scene)
     plan = make_plan(scene.model, scene.global_ambient, scene.lights, clamp=False)
-    leaves = jax.tree.leaves(scene.lights)
     key = (plan, jax.tree.structure(scene.lights),
-           tuple(np.asarray(a, np.float64).tobytes() for a in leaves),
+           tuple(np.asarray(a, np.float64).tobytes() for a in jax.tree.leaves(scene.lights)),
            np.asarray(scene.global_ambient, np.float64).tobytes())
     per_gb = _BASE_CACHE.setdefault(gb, {})
     if key not in per_gb:
         per_gb[key] = _max_base(gb, plan, scene)
         while len(per_gb) > _CACHE_PER_GBUFFER:
             del per_gb[next(iter(per_gb))]
-    return per_gb[key].copy()
+    return per_gb[key]
 
 
 def clear_cache() -> None:
@@ -177,14 +187,16 @@ def sample_mask(scene: Scene, fraction: float, strategy: str = "uniform", seed: 
         return chosen.reshape(usable.shape)
     rest = flat
     if strategy == "highlight":
-        base = max_specular_base(scene).reshape(-1)[flat]
+        base = _cached_base(scene).reshape(-1)[flat]
         core = np.flatnonzero(base >= threshold)
         take = min(core.size, int(np.floor(core_share * k)))
         if take:
             # the largest bases first (stable: ties in raster order)
             top = core[np.argsort(-base[core], kind="stable")[:take]]
             chosen[flat[top]] = True
-            rest = np.setdiff1d(flat, flat[top], assume_unique=True)
+            keep = np.ones(flat.size, bool)
+            keep[top] = False
+            rest = flat[keep]  # ascending, as _stratified expects
             k -= take
     chosen[_stratified(rest, k, rng)] = True
     return chosen.reshape(usable.shape)
