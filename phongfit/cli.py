@@ -113,6 +113,19 @@ def cmd_materials(args) -> int:
     return EXIT_OK
 
 
+def cmd_schema(args) -> int:
+    from .schema import scene_schema
+
+    text = json.dumps(scene_schema(), indent=2, ensure_ascii=False) + "\n"
+    if args.output is None:
+        sys.stdout.write(text)
+    else:
+        from .io import atomic_write_text
+
+        atomic_write_text(_check_output(args.output), text)
+    return EXIT_OK
+
+
 def cmd_mesh(args) -> int:
     from .geometry.teapot import export_teapot
 
@@ -323,6 +336,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("materials", help="list the built-in material table")
     p.add_argument("--format", choices=["table", "json", "csv"], default="table")
     p.set_defaults(func=cmd_materials)
+
+    p = sub.add_parser("schema", help="print the scene file's JSON Schema")
+    p.add_argument("-o", "--output", help="write it to a file instead of stdout")
+    p.set_defaults(func=cmd_schema)
 
     p = sub.add_parser("mesh", help="export a built-in mesh (the Utah teapot) as OBJ")
     p.add_argument("name", help="'teapot'")

@@ -295,7 +295,7 @@ def light_from_dict(d: dict, path: str) -> Light:
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected an object")
     kind = d.get("type")
-    if kind not in LIGHT_TYPES:
+    if not isinstance(kind, str) or kind not in LIGHT_TYPES:
         raise InputError(f"{path}.type: expected one of {', '.join(LIGHT_TYPES)}, got {kind!r}")
     colours = {"ambient": [0.0, 0.0, 0.0], "diffuse": [1.0, 1.0, 1.0], "specular": [1.0, 1.0, 1.0]}
     common = {"type", "ambient", "diffuse", "specular"}
@@ -338,7 +338,7 @@ def geometry_from_dict(d: dict, base_dir: Path | None = None) -> Geometry:
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected an object")
     kind = d.get("type")
-    if kind not in GEOMETRY_TYPES:
+    if not isinstance(kind, str) or kind not in GEOMETRY_TYPES:
         raise InputError(f"{path}.type: expected one of {', '.join(GEOMETRY_TYPES)}, got {kind!r}")
     allowed = {"sphere": {"center", "radius"}, "teapot": {"size", "tessellation"},
                "mesh": {"path"}}[kind] | {"type", "transform"}
@@ -455,7 +455,25 @@ def load_scene(path: str | os.PathLike) -> Scene:
         raise InputError(f"{path}: malformed scene file: {e}") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: a scene file holds one object")
-    return scene_from_dict(data, base_dir=p.parent)
+    return scene_from_dict(unwrap_render_record(data), base_dir=p.parent)
+
+
+RECORD_FIELDS = frozenset({"phongfit_version", "scene", "material_name"})
+"""The keys of the record ``phongfit render`` stores with an image (header or sidecar)."""
+
+
+def unwrap_render_record(data: dict) -> dict:
+    """The scene of a render's record (``{"phongfit_version", "scene", ...}``), else ``data``.
+
+    So that a render's sidecar ``out.png.json`` is usable as a scene file as it is.  A
+    dict is taken as a record only when it has ``phongfit_version`` and ``scene`` and
+    nothing but record keys; anything else is validated as a scene (and an unknown
+    field is still an error).
+    """
+    if "phongfit_version" in data and isinstance(data.get("scene"), dict) \
+            and set(data) <= RECORD_FIELDS:
+        return data["scene"]
+    return data
 
 
 # --------------------------------------------------------------------------- serialising
