@@ -1178,9 +1178,12 @@ def run(cfg: Config, out: Path, log=print) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small grid (~20 s), for tests")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default "
+                        "experiments/results/phong_vs_blinn, its quick/ subfolder with --quick)")
     args = parser.parse_args(argv)
-    run(quick_config() if args.quick else full_config(), args.out)
+    # a --quick run never replaces a full run's committed results
+    out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
+    run(quick_config() if args.quick else full_config(), out)
     return 0
 
 

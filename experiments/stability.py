@@ -959,7 +959,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no progress")
     args = parser.parse_args(argv)
     cfg = quick_config() if args.quick else full_config()
-    out = args.out or DEFAULT_OUT
+    # a --quick run never replaces a full run's committed results
+    out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
     out.mkdir(parents=True, exist_ok=True)
     out_label = "" if args.out is None else f" --out {args.out}"
 
