@@ -104,7 +104,7 @@ import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
 import phongfit  # noqa: E402,F401  (enables float64 in JAX)
-from experiments.numpy_reference import reference_shade  # noqa: E402
+from phongfit.benchmark.numpy_reference import reference_shade  # noqa: E402
 from phongfit.geometry.gbuffer import GBuffer  # noqa: E402
 from phongfit.io import atomic_write_text  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402

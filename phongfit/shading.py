@@ -281,15 +281,6 @@ class ShadingTerms(eqx.Module):
                   for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
         return _weighted_colour(powers, self.spec_colour)
 
-    def specular_dlog(self, shininess):
-        """∂S/∂(log n) = Σ_j w_j f_j b_j**n · n·log b_j · L_s,j (analytic, for Jacobians)."""
-        def term(w, b):
-            log_b = jnp.log(jnp.clip(b, POW_FLOOR, 1.0))  # b**n log b -> 0 as b -> 0
-            return w * safe_pow(b, shininess) * (shininess * log_b)
-
-        terms = [term(w, b) for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
-        return _weighted_colour(terms, self.spec_colour)
-
 
 def shading_terms(plan: ShadingPlan, normal, view, points, lights, global_ambient) -> ShadingTerms:
     """Evaluate everything that does not depend on the material (see the module docstring).

@@ -1,5 +1,5 @@
 """Test configuration: put the repository root on ``sys.path`` (the package is not installed),
-so ``import phongfit`` and ``from experiments.numpy_reference import ...`` work."""
+so ``import phongfit`` and ``import experiments...`` work."""
 
 import sys
 from pathlib import Path

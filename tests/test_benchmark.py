@@ -185,11 +185,7 @@ def test_cli_arguments_and_presets():
     assert len(quick.scaling_pixels) < len(full.scaling_pixels)
 
 
-def test_w1_inline_matches_the_shared_file_and_shim():
+def test_w1_inline_matches_the_shared_file():
     path = find_shared_file("benchmarks/standard_sphere.json")
     if path is not None:
         assert json.loads(path.read_text()) == W1_SCENE
-    import experiments.numpy_reference as shim
-
-    assert shim.reference_shade is NR.reference_shade
-    assert shim.reference_render is NR.reference_render

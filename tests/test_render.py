@@ -1,7 +1,7 @@
 """Rendering tests: parity with an independent NumPy reference, hand-computed pixels,
 limits of the lighting equation, finite-difference gradients and degenerate cases.
 
-The reference is ``experiments/numpy_reference.py`` (written from DESIGN.md, not from
+The reference is ``phongfit/benchmark/numpy_reference.py`` (written from DESIGN.md, not from
 ``phongfit/shading.py``).  Images are small and compiled shaders are shared between
 tests where possible: the file takes about 50 s of CPU, most of it XLA compiling.
 """
@@ -20,7 +20,11 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 import phongfit  # noqa: F401  (enables float64)
-from experiments.numpy_reference import reference_gbuffer, reference_render, reference_shade
+from phongfit.benchmark.numpy_reference import (
+    reference_gbuffer,
+    reference_render,
+    reference_shade,
+)
 from phongfit.render import as_dtype, make_shader, render
 from phongfit.scene import scene_from_dict
 

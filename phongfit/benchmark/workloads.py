@@ -133,11 +133,6 @@ def w2_scene_dict(size: int | None = None) -> dict[str, Any]:
     return _resized(W2_SCENE, size)
 
 
-def w2_scene(size: int = 512) -> Scene:
-    """W2: the teapot at ``size``² under global ambient + directional, point, spot, tube."""
-    return scene_from_dict(w2_scene_dict(size))
-
-
 def w3_scene_dicts(size: int = 64, limit: int | None = None) -> list[dict[str, Any]]:
     """W3: one scene-file object per row of the material table (first ``limit`` rows),
     W1's sphere and lights at ``size``²."""
@@ -157,22 +152,6 @@ def without_material(scene: Scene) -> Scene:
     """``scene`` with OpenGL's default material and no name, so that a fit of it does not
     start from the answer (``fit`` then starts from its neutral material)."""
     return scene.replace(material=Material(), material_name=None)
-
-
-def w3_views(size: int = 64, limit: int | None = None):
-    """W3 as ``(views, truths)``: a :class:`~phongfit.fit.View` of each table row (target
-    rendered in float64, scene material removed) and the row's material."""
-    from ..fit import View
-
-    views, truths = [], []
-    for d in w3_scene_dicts(size, limit):
-        scene = scene_from_dict(d)
-        views.append(View(w1_target(scene), without_material(scene)))
-        truths.append(scene.material)
-    return views, truths
-
-
-# --------------------------------------------------------------------------- parameters
 
 
 def material_vector(material: Material) -> np.ndarray:

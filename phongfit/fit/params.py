@@ -143,10 +143,6 @@ def mask_of(names: Iterable[str]) -> np.ndarray:
     return m
 
 
-def names_of(mask: Sequence[bool]) -> tuple[str, ...]:
-    return tuple(name for name, on in zip(NAMES, mask, strict=True) if on)
-
-
 def to_vector(material: Material) -> np.ndarray:
     """The (16,) float64 physical vector of ``material``."""
     m = material
