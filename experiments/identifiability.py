@@ -95,42 +95,39 @@ not been started yet in the process (run the script as a program).
 from __future__ import annotations
 
 import argparse
-import csv
 import math
-import os
 import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import phongfit  # noqa: F401  (enables float64 in JAX)
-from phongfit.fit import NAMES, View, build_problem, cramer_rao, fit, to_vector
-from phongfit.fit.identify import identify
-from phongfit.fit.jacobian import information
-from phongfit.fit.params import mask_of
-from phongfit.io import srgb_decode, srgb_encode
-from phongfit.materials import get_entry, material_table
-from phongfit.plate import teapots_c_light
-from phongfit.render import compute_gbuffer, render
-from phongfit.scene import Material, Scene, scene_from_dict
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    output_folder,
+    write_csv,
+)
 
-FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+bootstrap(fast_compile=True)
 
+import numpy as np  # noqa: E402
 
-def _use_fast_compile() -> None:
-    """Append :data:`FAST_COMPILE_FLAGS` to ``XLA_FLAGS`` (before the backend starts)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if FAST_COMPILE_FLAGS not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAGS}".strip()
-
-
-_use_fast_compile()
+import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+from phongfit.fit import NAMES, View, build_problem, cramer_rao, fit, to_vector  # noqa: E402
+from phongfit.fit.identify import identify  # noqa: E402
+from phongfit.fit.jacobian import information  # noqa: E402
+from phongfit.fit.params import mask_of  # noqa: E402
+from phongfit.io import srgb_decode, srgb_encode  # noqa: E402
+from phongfit.materials import get_entry, material_table  # noqa: E402
+from phongfit.plate import teapots_c_light  # noqa: E402
+from phongfit.render import compute_gbuffer, render  # noqa: E402
+from phongfit.scene import Material, Scene, scene_from_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = ROOT / "experiments" / "results" / "identifiability"
 COMMAND = "python experiments/identifiability.py"
 
 NEUTRAL_START = Material(
@@ -617,24 +614,6 @@ RUN_COLUMNS = ("material", "list", "geometry", "scene", "variant", "parameter", 
 CLIFF_COLUMNS = ("shininess", "diameter_px", "halfwidth_pred_px", "predicted_cliff_px",
                  "clean_error", "clean_free", "clean_note", "noisy_median_error", "noisy_max_error",
                  "crb_rel", "cliff_noisy_px", "cliff_clean_px", "cliff_crb_px")
-
-
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "" if not math.isfinite(v) else f"{v:.6g}"
-    if v is None:
-        return ""
-    return str(v)
-
-
-def write_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_fmt(r.get(c)) for c in columns])
 
 
 def cliff_rows_with_summary(rows: list[dict], summary: list[dict]) -> list[dict]:
@@ -1338,13 +1317,10 @@ def write_summary(path: Path, cfg: Config, rows: list[dict], cases: list[dict],
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a small smoke-test run")
-    parser.add_argument("--out", type=Path, default=None, help="output folder")
+    add_output_options(parser, "a small smoke-test run")
     args = parser.parse_args(argv)
     cfg = quick_config() if args.quick else full_config()
-    # a --quick run never replaces a full run's committed results
-    out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args, "identifiability")
     out_label = "" if args.out is None else f" --out {args.out}"
 
     def log(msg: str) -> None:

@@ -33,7 +33,7 @@ left out of the summary's statistics.
 
 Usage (from the repository root)::
 
-    PYTHONPATH=. python experiments/phong_vs_blinn.py [--quick] [--out DIR]
+    python experiments/phong_vs_blinn.py [--quick] [--out DIR]
 
 writes ``runs.csv``, ``ratio_vs_alpha.png``, ``ratio_vs_theta.png``, ``lobes.png`` and
 ``summary.md`` to DIR (default ``experiments/results/phong_vs_blinn``).
@@ -45,30 +45,32 @@ import argparse
 import csv
 import functools
 import math
+import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-from scipy.optimize import brentq, minimize_scalar
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import phongfit  # noqa: F401  (enables float64 in JAX)
-from phongfit.convert import (
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.optimize import brentq, minimize_scalar  # noqa: E402
+
+import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+from experiments._common import add_output_options, output_folder  # noqa: E402
+from phongfit.convert import (  # noqa: E402
     LARGE_ALPHA_SLOPE,
     blinn_to_phong_exponent,
     half_maximum_blinn_exponent,
     phong_to_blinn_exponent,
 )
-from phongfit.render import compute_gbuffer, scene_plan
-from phongfit.scene import Scene, scene_from_dict
-from phongfit.shading import ShadingTerms, shading_terms
-
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = ROOT / "experiments" / "results" / "phong_vs_blinn"
+from phongfit.render import compute_gbuffer, scene_plan  # noqa: E402
+from phongfit.scene import Scene, scene_from_dict  # noqa: E402
+from phongfit.shading import ShadingTerms, shading_terms  # noqa: E402
 
 EPS = 1e-7  # pixels where target and every candidate are below EPS (peak 1) are dropped
 MIN_LOBE_PX = 2.5  # the stride keeps the narrowest lobe at least this wide (std, pixels)
@@ -1166,7 +1168,7 @@ def run(cfg: Config, out: Path, log=print) -> list[dict]:
     plot_ratio_vs_alpha(rows, cfg, out / "ratio_vs_alpha.png")
     plot_ratio_vs_theta(rows, cfg, out / "ratio_vs_theta.png")
     plot_lobes(rows, cfg, out / "lobes.png")
-    command = ". .venv/bin/activate && PYTHONPATH=. python experiments/phong_vs_blinn.py" + (
+    command = ". .venv/bin/activate && python experiments/phong_vs_blinn.py" + (
         " --quick" if cfg.mode == "quick" else "")
     runtime = time.perf_counter() - start
     cpu = time.process_time() - cpu_start
@@ -1177,13 +1179,9 @@ def run(cfg: Config, out: Path, log=print) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="small grid (~20 s), for tests")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default "
-                        "experiments/results/phong_vs_blinn, its quick/ subfolder with --quick)")
+    add_output_options(parser, "small grid (~20 s), for tests")
     args = parser.parse_args(argv)
-    # a --quick run never replaces a full run's committed results
-    out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
-    run(quick_config() if args.quick else full_config(), out)
+    run(quick_config() if args.quick else full_config(), output_folder(args, "phong_vs_blinn"))
     return 0
 
 

@@ -99,10 +99,17 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-if __name__ == "__main__":
-    _root = str(Path(__file__).resolve().parents[1])  # as a script: `phongfit` importable
-    if _root not in sys.path:
-        sys.path.insert(0, _root)
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    csv_text,
+    output_folder,
+)
+
+bootstrap()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -119,7 +126,6 @@ from phongfit.render import render  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = ROOT / "experiments" / "results" / "speed_accuracy"
 COMMAND = "python experiments/speed_accuracy.py"
 
 FREE = ("ka", "kd", "ks", "shininess")
@@ -665,23 +671,6 @@ def changes(r: dict) -> int:
 # --------------------------------------------------------------------------- outputs
 
 
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "" if math.isnan(v) else f"{v:.6g}"
-    return "" if v is None else str(v)
-
-
-def csv_text(rows: list[dict], columns: Sequence[str]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    for r in rows:
-        w.writerow([_fmt(r.get(c)) for c in columns])
-    return buf.getvalue()
-
-
 def read_csv(path: Path) -> list[dict]:
     with open(path, newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))
@@ -958,10 +947,9 @@ def _timing_text(out: Path) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a small run (~2-3 minutes)")
+    add_output_options(parser, "a small run (~2-3 minutes)")
     parser.add_argument("--presets-only", action="store_true",
                         help="re-measure the presets; reuse results.csv")
-    parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite presets.md and the figures from the CSV files")
     parser.add_argument("--keep-presets", action="store_true",
@@ -971,9 +959,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     cfg = quick_config() if args.quick else full_config()
-    # a --quick run never replaces a full run's committed results
-    out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args, "speed_accuracy")
     out_label = "" if args.out is None else f" --out {args.out}"
 
     def log(msg: str) -> None:

@@ -71,32 +71,26 @@ fits on the baseline scene (a smoke test).
 from __future__ import annotations
 
 import argparse
-import csv
 import functools
-import io
 import math
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-
-def _use_fast_compile() -> None:
-    """Ask XLA for its cheap backend optimisation (only before the JAX backend starts)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if FAST_COMPILE_FLAGS not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAGS}".strip()
-
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    csv_text,
+    output_folder,
+)
 
 if __name__ == "__main__":
-    _use_fast_compile()
-    _root = str(Path(__file__).resolve().parents[1])  # as a script: `experiments` importable
-    if _root not in sys.path:
-        sys.path.insert(0, _root)
+    bootstrap(fast_compile=True)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -113,7 +107,6 @@ from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict 
 from phongfit.shading import shade  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = ROOT / "experiments" / "results" / "stability"
 COMMAND = "python experiments/stability.py"
 
 SHININESS = (0.0, 1e-3, 0.5, 1.0, 128.0, 1e3, 1e4, 1e5, 1e6)
@@ -681,27 +674,6 @@ SUMMARY_COLUMNS = ("axis", "level", "points", "nonfinite_points", "median_f32_re
                                                      for o in OUTCOMES)
 
 
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        if math.isnan(v):
-            return ""
-        return "inf" if math.isinf(v) else f"{v:.6g}"
-    if v is None:
-        return ""
-    return str(v)
-
-
-def csv_text(rows: list[dict], columns: Sequence[str]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    for r in rows:
-        w.writerow([_fmt(r.get(c)) for c in columns])
-    return buf.getvalue()
-
-
 def _label(r: dict) -> str:
     return f"{r['case']}/{r['model']}/{r['material']}/n={r['shininess']:g}"
 
@@ -953,15 +925,12 @@ def fit_section(fits: list[dict]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a small smoke-test grid")
-    parser.add_argument("--out", type=Path, default=None, help="output folder")
+    add_output_options(parser, "a small smoke-test grid")
     parser.add_argument("--no-fits", action="store_true", help="render points only")
     parser.add_argument("--quiet", action="store_true", help="no progress")
     args = parser.parse_args(argv)
     cfg = quick_config() if args.quick else full_config()
-    # a --quick run never replaces a full run's committed results
-    out = args.out or (DEFAULT_OUT / "quick" if args.quick else DEFAULT_OUT)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args, "stability")
     out_label = "" if args.out is None else f" --out {args.out}"
 
     t0 = time.perf_counter()

@@ -1,0 +1,81 @@
+"""Glue shared by the experiment scripts: start-up, output folders, the common options.
+
+Each script starts with::
+
+    from _common import bootstrap            # as a script; `experiments._common` as a module
+    bootstrap(fast_compile=True)
+
+before it imports JAX, so that ``phongfit`` (the checkout) is importable when the script is
+run as ``python experiments/NAME.py`` and XLA's flags are set before the backend starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "results"
+
+FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+"""XLA flags for experiments: compile time dominates their many small programs."""
+
+
+def bootstrap(*, fast_compile: bool = False) -> None:
+    """Put the repository root on ``sys.path``; with ``fast_compile``, append
+    :data:`FAST_COMPILE_FLAGS` to ``XLA_FLAGS`` (only effective before JAX's backend starts)."""
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    if fast_compile:
+        flags = os.environ.get("XLA_FLAGS", "")
+        if FAST_COMPILE_FLAGS not in flags:
+            os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAGS}".strip()
+
+
+def add_output_options(parser: argparse.ArgumentParser, quick_help: str) -> None:
+    """``--quick`` and ``--out DIR``, the options every experiment has."""
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default "
+                        "experiments/results/<study>, its quick/ subfolder with --quick)")
+
+
+def output_folder(args: argparse.Namespace, study: str) -> Path:
+    """Where a run writes: ``--out``, else ``experiments/results/<study>``, or its
+    ``quick/`` subfolder for ``--quick`` runs (ignored by git), so that a smoke run never
+    replaces a full run's committed results.  Created if missing."""
+    out = args.out or (RESULTS / study / "quick" if args.quick else RESULTS / study)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def csv_cell(v) -> str:
+    """One CSV cell: booleans as true/false, NaN and None empty, other floats to 6 digits
+    (``inf`` spelled out)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.6g}"
+    return "" if v is None else str(v)
+
+
+def csv_text(rows: list[dict], columns: Sequence[str]) -> str:
+    """``rows`` (dicts; missing keys empty) as CSV text with a header of ``columns``."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([csv_cell(r.get(c)) for c in columns])
+    return buf.getvalue()
+
+
+def write_csv(path: Path, rows: list[dict], columns: Sequence[str]) -> None:
+    """:func:`csv_text` written atomically (nothing half-written if the run dies)."""
+    from phongfit.io import atomic_write_text
+
+    atomic_write_text(path, csv_text(rows, columns))
