@@ -1,88 +1,70 @@
 """phongfit: differentiable Blinn-Phong / Phong rendering and material fitting in JAX.
 
-Importing phongfit enables JAX's 64-bit mode so that ``dtype="float64"`` works on
-request; every phongfit computation casts explicitly, float32 by default.
+``import phongfit`` is cheap: the names below are loaded on first use (PEP 562 module
+``__getattr__``), so a script that only renders never imports the fitter, and nothing
+imports plotting or mesh libraries it does not use.  Importing phongfit changes no JAX
+setting: ``dtype="float64"`` works on request inside phongfit's own calls (see
+:mod:`phongfit._x64`), and every phongfit computation casts explicitly, float32 by default.
 """
 
-import jax as _jax
+from __future__ import annotations
 
-_jax.config.update("jax_enable_x64", True)
+import importlib
+import sys
+import types
 
-__version__ = "0.1.0"
+from ._version import __version__
 
-from .camera import Camera  # noqa: E402
-from .convert import (  # noqa: E402
-    blinn_to_phong_exponent,
-    convert_material,
-    phong_to_blinn_exponent,
-)
-from .errors import InputError, PhongfitError  # noqa: E402
-from .geometry.gbuffer import GBuffer  # noqa: E402
-from .materials import get_material, material_table  # noqa: E402
-from .render import compute_gbuffer, make_shader, render  # noqa: E402
-from .scene import (  # noqa: E402
-    DirectionalLight,
-    ImageSpec,
-    Material,
-    Mesh,
-    PointLight,
-    Scene,
-    Sphere,
-    SpotLight,
-    Teapot,
-    TubeLight,
-    default_scene,
-    load_scene,
-    save_scene,
-    scene_from_dict,
-    scene_to_dict,
-)
-from .shading import (  # noqa: E402
-    blinn_phong_specular,
-    phong_specular,
-    shade,
-    spot_factor,
-)
+# public name -> the submodule that defines it
+_LAZY = {
+    "Camera": "camera",
+    "blinn_to_phong_exponent": "convert",
+    "convert_material": "convert",
+    "phong_to_blinn_exponent": "convert",
+    "InputError": "errors",
+    "PhongfitError": "errors",
+    "GBuffer": "geometry.gbuffer",
+    "get_material": "materials",
+    "material_table": "materials",
+    "compute_gbuffer": "render",
+    "make_shader": "render",
+    "render": "render",
+    **{name: "scene" for name in (
+        "DirectionalLight", "ImageSpec", "Material", "Mesh", "PointLight", "Scene", "Sphere",
+        "SpotLight", "Teapot", "TubeLight", "default_scene", "load_scene", "save_scene",
+        "scene_from_dict", "scene_to_dict")},
+    **{name: "shading" for name in (
+        "blinn_phong_specular", "phong_specular", "shade", "spot_factor")},
+    "fit_batch": "fit.batch",
+    "enable_cache": "_cache",
+}
 
-__all__ = [
-    "Camera",
-    "DirectionalLight",
-    "GBuffer",
-    "ImageSpec",
-    "InputError",
-    "Material",
-    "Mesh",
-    "PhongfitError",
-    "PointLight",
-    "Scene",
-    "Sphere",
-    "SpotLight",
-    "Teapot",
-    "TubeLight",
-    "blinn_phong_specular",
-    "blinn_to_phong_exponent",
-    "compute_gbuffer",
-    "convert_material",
-    "default_scene",
-    "get_material",
-    "load_scene",
-    "make_shader",
-    "material_table",
-    "phong_specular",
-    "phong_to_blinn_exponent",
-    "render",
-    "save_scene",
-    "scene_from_dict",
-    "scene_to_dict",
-    "shade",
-    "spot_factor",
-]
+__all__ = sorted(n for n in _LAZY if n != "fit_batch") + ["__version__"]
 
 
 def __getattr__(name: str):
-    # phongfit.fit_batch without importing the fitter on `import phongfit`
-    if name == "fit_batch":
-        from .fit.batch import fit_batch
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'phongfit' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later look-ups skip this hook
+    return value
 
-        return fit_batch
-    raise AttributeError(f"module 'phongfit' has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
+
+class _Package(types.ModuleType):
+    """``phongfit.render`` is the function, as it was when this file imported it eagerly:
+    importing the submodule ``phongfit.render`` (which sets the package attribute of
+    that name) must not replace it.  The submodule stays in ``sys.modules``."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if name == "render" and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from . import __version__
+from ._version import __version__
 from .errors import InputError
 from .progress import Progress, note
 
@@ -304,6 +304,10 @@ def cmd_demo(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="phongfit", description="Render and fit Phong / Blinn-Phong materials.")
     parser.add_argument("--version", action="version", version=f"phongfit {__version__}")
+    parser.add_argument("--no-server", action="store_true",
+                        help="run in this process even when 'phongfit server' is running")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not use the persistent compilation cache; implies --no-server")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, required=True)
 
     p = sub.add_parser("render", help="render a scene file (or the built-in default scene)")
@@ -318,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="8/16-bit outputs: sRGB (default) or linear")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="bits per channel")
     _add_common(p)
+    _add_runtime(p, served=True)
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("materials", help="list the built-in material table")
@@ -330,6 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=float, default=1.0)
     p.add_argument("--tessellation", type=int, default=10, help="grid cells per patch side")
     _add_common(p)
+    _add_runtime(p, served=False)
     p.set_defaults(func=cmd_mesh)
 
     p = sub.add_parser("plate", help="the Red Book's Plate 17: 24 teapots.c materials")
@@ -339,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoding", choices=["srgb", "linear"])
     p.add_argument("--bits", type=int, choices=[8, 16, 32])
     _add_common(p)
+    _add_runtime(p, served=False)
     p.set_defaults(func=cmd_plate)
 
     p = sub.add_parser("convert", help="convert shininess between Phong and Blinn-Phong")
@@ -355,6 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
                    default="least-squares", help="least-squares (default: β = 4α·cosθd + "
                    "2cos²θd), classic (β = 4α) or half-maximum")
     p.add_argument("-o", "--output", help="write the converted material (.mtl or .json)")
+    _add_runtime(p, served=True)
     p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("fit", help="recover a material from one or more images")
@@ -383,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tol", type=float, help="relative tolerance (default per dtype)")
     p.add_argument("--json", action="store_true", help="also print the result JSON on stdout")
     _add_common(p)
+    _add_runtime(p, served=True)
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("fit-batch", help="fit every image of a manifest (vmapped, sharded, "
@@ -407,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="start a new results file "
                    "instead of resuming")
     _add_common(p)
+    _add_runtime(p, served=True)
     p.set_defaults(func=cmd_fit_batch)
 
     from .benchmark import add_arguments as add_bench_arguments
@@ -414,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run the benchmark suite (W1-W3, baselines, scaling)")
     add_bench_arguments(p)
+    _add_runtime(p, served=False)
     p.set_defaults(func=run_bench)
 
     p = sub.add_parser("demo", help="write the teaching demo: a static web page on fitting")
@@ -422,14 +433,89 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--material", default="gold", help="table material (default gold)")
     p.add_argument("--geometry", choices=["teapot", "sphere"], default="teapot")
     _add_common(p)
+    _add_runtime(p, served=False)
     p.set_defaults(func=cmd_demo)
+    _add_server_parser(sub)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+#: commands a running server takes over (the thin client forwards them)
+SERVED = frozenset({"fit", "render", "fit-batch", "convert"})
+#: commands that run JAX: in-process they use the compilation cache and JAX's 64-bit mode
+#: (scoped to the command: :mod:`phongfit._x64`)
+HEAVY = SERVED | {"plate", "bench", "demo", "mesh"}
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first word; the top-level options are flags)."""
+    for tok in argv:
+        if tok == "--":
+            return None
+        if not tok.startswith("-"):
+            return tok
+    return None
+
+
+def _flag(argv: list[str], name: str) -> bool:
+    return name in argv[:argv.index("--")] if "--" in argv else name in argv
+
+
+def _cmd_server(args) -> int:
+    from .server import manage
+
+    if args.action == "start":
+        return manage.start(idle_timeout=args.idle_timeout, quiet=args.quiet)
+    if args.action == "stop":
+        return manage.stop(quiet=args.quiet)
+    return manage.status(quiet=args.quiet)
+
+
+def _add_server_parser(sub) -> None:
+    p = sub.add_parser("server", help="a resident process that runs fit/render/fit-batch/"
+                       "convert without paying JAX's start-up (start|stop|status)")
+    p.add_argument("action", choices=["start", "stop", "status"])
+    p.add_argument("--idle-timeout", type=float, default=1800.0,
+                   help="seconds without a request before the server exits (default 1800)")
+    _add_common(p)
+    p.set_defaults(func=_cmd_server)
+
+
+def _add_runtime(p: argparse.ArgumentParser, served: bool) -> None:
+    """--no-cache (and, for the commands a server takes, --no-server); read by main()."""
+    p.add_argument("--no-cache", action="store_true", default=argparse.SUPPRESS,
+                   help="do not use the persistent compilation cache (also: "
+                   "PHONGFIT_CACHE_DIR=''); implies --no-server")
+    if served:
+        p.add_argument("--no-server", action="store_true", default=argparse.SUPPRESS,
+                       help="run in this process even when 'phongfit server' is running")
+
+
+def main(argv: list[str] | None = None, *, serve: bool = True) -> int:
+    """The ``phongfit`` command.  Decides before importing anything heavy: a command a
+    running server takes is forwarded to it (``serve``; unless --no-server/--no-cache),
+    so the client never imports JAX; otherwise it runs here, with the compilation cache
+    on for the commands that compile."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _command_of(argv)
+    no_cache = _flag(argv, "--no-cache")
+    if serve and command in SERVED and not no_cache and not _flag(argv, "--no-server") \
+            and not _flag(argv, "-h") and not _flag(argv, "--help"):
+        from .server.client import forward
+
+        code = forward(argv)
+        if code is not None:
+            return code
     try:
         args = build_parser().parse_args(argv)
-        return args.func(args)
+        if args.command not in HEAVY:
+            return args.func(args)
+        from . import _cache
+        from ._x64 import x64
+
+        if not no_cache:
+            _cache.enable_cache()
+        with x64():
+            return args.func(args)
     except InputError as e:
         print(f"phongfit: error: {e}", file=sys.stderr)
         return EXIT_INPUT
@@ -443,7 +529,6 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"phongfit: unexpected failure: {type(e).__name__}: {e}", file=sys.stderr)
         return EXIT_FAILURE
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._x64 import scoped
 from .errors import InputError
 from .fit.result import flat_fields
 
@@ -1092,6 +1093,7 @@ SECTIONS: tuple[tuple[str, Callable[[Demo, _Assets], Fragment]], ...] = (
 )
 
 
+@scoped
 def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_MATERIAL,
              geometry: str = "teapot", *, quiet: bool = False, size: int = DEFAULT_SIZE,
              frames: int = MAX_FRAMES) -> Path:
@@ -1143,7 +1145,7 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
 
 
 def _version() -> str:
-    from . import __version__
+    from ._version import __version__
 
     return __version__
 

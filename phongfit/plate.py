@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ._x64 import scoped
 from .materials import material_table
 from .render import compute_gbuffer, render
 from .scene import Camera, DirectionalLight, ImageSpec, Scene, Teapot
@@ -46,6 +47,7 @@ def plate_scenes(width: int = 500, tessellation: int = 8) -> list[tuple[str, Sce
     return scenes
 
 
+@scoped
 def render_plate(width: int = 500, tessellation: int = 8,
                  on_teapot: Callable[[str], None] | None = None) -> np.ndarray:
     """The plate as one linear RGBA image (1.2·width × width): each teapot's covered

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._x64 import scoped
 from .errors import InputError
 from .geometry.gbuffer import GBuffer, view_vectors
 from .scene import Material, Mesh, Scene, Sphere, Teapot
@@ -126,6 +127,7 @@ def _check_plan(plan: ShadingPlan, lights, global_ambient) -> None:
                                  "0); make_shader(..., prune=False) keeps every term")
 
 
+@scoped
 def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
                 prune: bool = True) -> Shader:
     """Compile the shading of ``scene`` for its G-buffer; lights default to the scene's.
@@ -152,6 +154,7 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
     return Shader(gbuffer=gb, plan=plan, dtype=dt, fn=fn)
 
 
+@scoped
 def render(scene: Scene, dtype="float32", material: Material | None = None,
            gbuffer: GBuffer | None = None) -> jnp.ndarray:
     """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4)."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import phongfit  # noqa: F401  (x64)
+import phongfit  # noqa: F401
 from phongfit.cli import main
 from phongfit.fit import NEUTRAL_START, View, fit
 from phongfit.fit.batch import BatchError, _bucket, fit_batch

@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import phongfit  # noqa: F401  (enables x64)
+import phongfit  # noqa: F401
 from phongfit.errors import InputError
 from phongfit.fit import NEUTRAL_START, SOLVERS, View, build_design, cramer_rao, fit
 from phongfit.fit import params as P

@@ -10,6 +10,6 @@
 ``python -m phongfit.benchmark [--quick] ...`` runs it without the main CLI.
 """
 
-from .cli import add_arguments, main, run_from_args
+from .cli import add_arguments, main, run_from_args  # (light: no JAX until run)
 
 __all__ = ["add_arguments", "run_from_args", "main"]

@@ -13,8 +13,12 @@ import json
 import sys
 from pathlib import Path
 
+from .._x64 import scoped
 from ..errors import InputError
-from .workloads import WORKLOADS
+
+#: the workload names (== workloads.WORKLOADS; spelled out so that building the CLI's
+#: parser imports no JAX)
+WORKLOAD_NAMES = ("W1", "W2", "W3")
 
 
 def default_out(quick: bool) -> Path:
@@ -30,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``phongfit bench``'s options to ``parser``."""
     parser.add_argument("--quick", action="store_true",
                         help="fewer repeats and a smaller scaling sweep (about 1-2 minutes)")
-    parser.add_argument("--workloads", default=",".join(WORKLOADS),
+    parser.add_argument("--workloads", default=",".join(WORKLOAD_NAMES),
                         help="comma-separated subset of W1,W2,W3 (default: all)")
     parser.add_argument("--repeats", type=int, default=None,
                         help="timed calls per forward/gradient/Jacobian measurement "
@@ -72,6 +76,7 @@ def config_from_args(args: argparse.Namespace):
     return SuiteConfig(**overrides)
 
 
+@scoped
 def run_from_args(args: argparse.Namespace) -> int:
     """Run the suite for parsed arguments, write the results, print the table (or JSON).
 

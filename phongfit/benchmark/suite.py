@@ -281,7 +281,7 @@ def machine_info() -> dict[str, Any]:
     import jax
     import numpy
 
-    from .. import __version__
+    from .._version import __version__
 
     try:
         usable = len(os.sched_getaffinity(0))

@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
+from .._x64 import scoped
 from ..errors import InputError
 from ..scene import Material, Scene
 from . import _aot
@@ -132,6 +133,7 @@ def _multistart_record(out, best: int, free_idx, dtype) -> dict:
     }
 
 
+@scoped
 def fit(target, scene: Scene | None = None, *, model: str | None = None,
         solver: str = "varpro", free: Sequence[str] | str | None = None,
         dtype: str = "float32", start: Material | str | None = None,

@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._x64 import scoped
 from ..errors import PhongfitError
 from ..scene import Material
 from . import _aot
@@ -323,6 +324,7 @@ def _label(entry, index: int) -> str:
     return getattr(entry, "label", None) or f"item {index}"
 
 
+@scoped
 def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None = None,
               solver: str = "varpro", free: Sequence[str] | str | None = None,
               dtype: str = "float32", start: Material | str | None = None,

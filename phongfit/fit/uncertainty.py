@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._x64 import scoped
 from . import params as P
 
 
@@ -131,6 +132,7 @@ def gauss_newton_batch(F: np.ndarray, free: np.ndarray, x: np.ndarray, *, rss, e
     return out
 
 
+@scoped
 def cramer_rao(views, material, noise_sigma: float, *, free=None, model: str | None = None,
                dtype="float64") -> dict[str, float]:
     """The Cramér–Rao bound on the standard deviation of each free parameter when the

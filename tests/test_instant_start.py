@@ -1,0 +1,292 @@
+"""Instant start (issue 11): light imports, no side effects on the user's JAX, the
+persistent compilation cache, and the resident server (same results with and without).
+
+Every check of a fresh process runs in a subprocess (``phongfit`` itself or
+``python -c``); they share the session's compilation cache (``tests/conftest.py``) and use
+the 40×40 scene of ``tests/test_cli_fit.py``, so their programs are mostly compiled once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+import subprocess
+import sys
+import textwrap
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phongfit.io import read_image, write_image
+from phongfit.materials import get_entry
+from phongfit.render import render
+from phongfit.scene import scene_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = {
+    "image": {"width": 40, "height": 40},
+    "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
+    "geometry": {"type": "sphere", "radius": 1},
+    "global_ambient": [0.2, 0.2, 0.2],
+    "lights": [{"type": "directional", "direction": [-1, -1, -1],
+                "diffuse": [0.8, 0.8, 0.8], "specular": [0.8, 0.8, 0.8]},
+               {"type": "point", "position": [-2, 1, 2], "attenuation": [1, 0, 0.1]}],
+    "material": {"name": "jade"},
+}
+JADE_SHININESS = get_entry("jade").shininess
+
+
+def env(**changes) -> dict:
+    e = {**os.environ, "PYTHONPATH": str(ROOT)}
+    for k, v in changes.items():
+        if v is None:
+            e.pop(k, None)
+        else:
+            e[k] = str(v)
+    return e
+
+
+def phongfit(args, cwd, **env_changes) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "phongfit", *args], cwd=cwd,
+                          env=env(**env_changes), capture_output=True, text=True, timeout=600)
+
+
+def python(code: str, **env_changes) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env(**env_changes),
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def target(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("instant")
+    (d / "scene.json").write_text(json.dumps(SCENE))
+    write_image(d / "target.exr", np.asarray(render(scene_from_dict(SCENE), dtype="float64")),
+                metadata={"scene": SCENE})
+    return d
+
+
+# --------------------------------------------------------------------------- imports
+
+
+def test_import_and_help_load_no_jax():
+    r = python("""
+        import sys
+        import phongfit
+        after_import = sorted(m for m in ("jax", "matplotlib", "colour", "trimesh")
+                              if m in sys.modules)
+        from phongfit.cli import main
+        try:
+            main(["--help"])
+        except SystemExit as e:
+            assert e.code == 0
+        print("LOADED", after_import, "jax" in sys.modules, phongfit.__version__)
+    """)
+    assert r.returncode == 0, r.stderr
+    line = [x for x in r.stdout.splitlines() if x.startswith("LOADED")][0]
+    assert line.startswith("LOADED [] False "), line
+    assert "server" in r.stdout and "--no-server" in r.stdout
+
+
+def test_user_float32_stays_float32_and_float64_fit_is_scoped(target):
+    """Importing phongfit flips no JAX flag; a float64 fit still reaches float64 accuracy
+    (so x64 was on inside it), and the user's arrays and defaults stay 32-bit after it;
+    fitting an EXR loads no plotting or mesh library."""
+    r = python(f"""
+        import sys
+        import jax, jax.numpy as jnp
+        x = jnp.ones(3)
+        import phongfit
+        assert not jax.config.jax_enable_x64
+        from phongfit.fit import fit, View
+        from phongfit.io import read_image
+        from phongfit.scene import scene_from_dict
+        import json
+        scene = scene_from_dict(json.loads(open({str(target / 'scene.json')!r}).read()))
+        img = read_image({str(target / 'target.exr')!r})
+        img32 = phongfit.render(scene)
+        img64 = phongfit.render(scene, dtype="float64")
+        fit(View.from_image(img, scene))  # an EXR's fit (float32 pixels)
+        res = fit(View(target=img64, scene=scene), dtype="float64")
+        err = abs(res.material.shininess - {JADE_SHININESS}) / {JADE_SHININESS}
+        print("RESULT", json.dumps({{
+            "x64_flag": bool(jax.config.jax_enable_x64), "x": str(x.dtype),
+            "x_plus": str((x + 1.5).dtype), "new": str(jnp.asarray([0.5]).dtype),
+            "arange": str(jnp.arange(3).dtype), "err": float(err),
+            "converged": bool(res.converged), "render32": str(img32.dtype),
+            "render64": str(img64.dtype),
+            "heavy": sorted(m for m in ("matplotlib", "colour", "trimesh") if m in sys.modules),
+        }}))
+    """)
+    assert r.returncode == 0, r.stderr
+    out = json.loads([x for x in r.stdout.splitlines() if x.startswith("RESULT")][0][7:])
+    assert out["x64_flag"] is False
+    assert out["x"] == out["x_plus"] == out["new"] == "float32" and out["arange"] == "int32"
+    assert out["converged"] and out["err"] < 1e-9  # float64 accuracy: x64 was on inside
+    assert out["render32"] == "float32" and out["render64"] == "float64"
+    assert out["heavy"] == []
+
+
+# --------------------------------------------------------------------------- the cache
+
+
+def test_second_process_reuses_the_cache(target, tmp_path):
+    cache = tmp_path / "cache"
+    args = ["render", "scene.json", "-o", str(tmp_path / "a.exr"), "--quiet"]
+    first = phongfit(args, target, PHONGFIT_CACHE_DIR=cache)
+    assert first.returncode == 0, first.stderr
+    entries = sorted(p.name for p in (cache / "xla").glob("*-cache"))
+    assert any(name.startswith("jit_fn-") for name in entries), entries  # the shader
+    second = phongfit(args, target, PHONGFIT_CACHE_DIR=cache, JAX_LOG_COMPILES=1)
+    assert second.returncode == 0, second.stderr
+    assert "Persistent compilation cache hit for 'jit_fn'" in second.stderr
+    # off: nothing read or written
+    off = phongfit(args + ["--no-cache"], target, PHONGFIT_CACHE_DIR=tmp_path / "c2",
+                   JAX_LOG_COMPILES=1)
+    assert off.returncode == 0 and "cache hit" not in off.stderr
+    assert not (tmp_path / "c2").exists()
+    empty = phongfit(args, target, PHONGFIT_CACHE_DIR="")
+    assert empty.returncode == 0 and empty.stderr == ""
+
+
+def test_corrupt_or_unwritable_cache_degrades_with_one_warning(target, tmp_path):
+    cache = tmp_path / "cache"
+    out = tmp_path / "a.exr"
+    args = ["render", "scene.json", "-o", str(out), "--quiet"]
+    assert phongfit(args, target, PHONGFIT_CACHE_DIR=cache).returncode == 0
+    good = read_image(out).pixels
+    entries = list((cache / "xla").glob("*-cache"))
+    assert entries
+    for p in entries:
+        p.write_bytes(b"not an executable")
+    out.unlink()
+    r = phongfit(args, target, PHONGFIT_CACHE_DIR=cache)
+    assert r.returncode == 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("phongfit: warning: compilation cache"), lines
+    np.testing.assert_array_equal(read_image(out).pixels, good)
+    # the corrupt entries are gone (rebuilt or removed): the next process is fine
+    assert all(p.read_bytes() != b"not an executable" for p in entries if p.exists())
+    # a cache folder that cannot be created: one warning, then uncached
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out.unlink()
+    r = phongfit(args, target, PHONGFIT_CACHE_DIR=blocker / "cache")
+    assert r.returncode == 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not usable" in lines[0], lines
+    np.testing.assert_array_equal(read_image(out).pixels, good)
+
+
+# --------------------------------------------------------------------------- the server
+
+
+def _strip_times(d: dict) -> dict:
+    return {k: v for k, v in d.items() if k not in ("time_s", "compile_s")}
+
+
+@pytest.fixture(scope="module")
+def server(target, tmp_path_factory):
+    run = tmp_path_factory.mktemp("xdg-run")
+    start = phongfit(["server", "start", "--idle-timeout", "600"], target, XDG_RUNTIME_DIR=run)
+    assert start.returncode == 0, start.stderr
+    yield run
+    phongfit(["server", "stop"], target, XDG_RUNTIME_DIR=run)
+
+
+def test_server_accepts_at_once_and_only_its_owner(server, target):
+    status = phongfit(["server", "status"], target, XDG_RUNTIME_DIR=server)
+    assert status.returncode == 0 and "running" in status.stdout
+    sock = server / "phongfit" / "server.sock"
+    assert stat.S_ISSOCK(sock.stat().st_mode)
+    assert stat.S_IMODE(sock.stat().st_mode) == 0o600  # only the owner may connect...
+    assert stat.S_IMODE(sock.parent.stat().st_mode) == 0o700  # ...or even reach it
+
+
+CASES = {  # relative paths: resolved in the client's working directory
+    "render": ["render", "scene.json", "-o", "out/r.exr", "--width", "24", "--height", "20"],
+    "fit": ["fit", "target.exr", "-o", "out/f.json", "--json"],
+    "not_converged": ["fit", "target.exr", "--scene", "scene.json", "-o", "out/n.json",
+                      "--solver", "lm", "--max-steps", "1", "--start", "stenseth/pewter"],
+    "bad_input": ["fit", "missing.exr", "-o", "out/b.json"],
+    "bad_usage": ["render", "--width", "-1", "-o", "out/x.exr"],
+    "convert": ["convert", "--material", "gold", "--theta-d", "20", "-o", "out/c.mtl"],
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_served_equals_in_process(server, target, tmp_path, case):
+    """Exit code, stdout, stderr and files are the same when the server runs the command
+    (relative paths resolved in the client's working directory) as in-process."""
+    before = _served_count(server, target)
+    results = {}
+    for mode in ("served", "local"):
+        cwd = tmp_path / mode
+        (cwd / "out").mkdir(parents=True)
+        for name in ("scene.json", "target.exr"):
+            (cwd / name).write_bytes((target / name).read_bytes())
+        extra = ["--no-server"] if mode == "local" else []
+        results[mode] = (phongfit(CASES[case] + extra, cwd, XDG_RUNTIME_DIR=server), cwd / "out")
+    (served, s_out), (local, l_out) = results["served"], results["local"]
+    assert served.returncode == local.returncode, (served.stderr, local.stderr)
+    assert served.returncode == {"render": 0, "fit": 0, "not_converged": 3, "bad_input": 2,
+                                 "bad_usage": 2, "convert": 0}[case]
+    assert sorted(p.name for p in s_out.iterdir()) == sorted(p.name for p in l_out.iterdir())
+    for p in s_out.iterdir():
+        q = l_out / p.name
+        if p.suffix == ".mtl":
+            assert p.read_text() == q.read_text()
+        elif p.suffix == ".json":
+            assert (_strip_times(json.loads(p.read_text()))
+                    == _strip_times(json.loads(q.read_text())))
+        else:
+            np.testing.assert_array_equal(read_image(p).pixels, read_image(q).pixels)
+    if case == "fit":
+        assert _strip_times(json.loads(served.stdout)) == _strip_times(json.loads(local.stdout))
+    else:
+        assert served.stdout == local.stdout
+    assert served.stderr == local.stderr
+    # the served run did run on the server (the --no-server one did not), which is still
+    # up after a failing request
+    assert _served_count(server, target) == before + 1
+
+
+def _served_count(server, target) -> int:
+    status = phongfit(["server", "status"], target, XDG_RUNTIME_DIR=server)
+    assert status.returncode == 0, status.stderr
+    return int(status.stdout.split(" requests served")[0].rsplit(" ", 1)[-1])
+
+
+def test_other_users_connection_is_refused(tmp_path):
+    """The peer-credential check: a server owned by another uid refuses this process."""
+    from phongfit.server import client
+    from phongfit.server import protocol as W
+    from phongfit.server.daemon import Server, peer_uid
+
+    path = tmp_path / "s" / "server.sock"
+    srv = Server(path, idle_s=5.0, owner_uid=os.getuid() + 1)
+    srv.bind()
+    thread = threading.Thread(target=srv.serve, daemon=True)
+    thread.start()
+    try:
+        conn = W.connect(path)
+        assert conn is not None
+        with conn:
+            W.send_json(conn, W.REQUEST, {"op": "ping"})
+            kind, payload = W.recv(conn)
+        assert kind == W.EXIT and "refused" in json.loads(payload)
+        a, b = socket.socketpair(socket.AF_UNIX)
+        with a, b:
+            assert peer_uid(a) in (os.getuid(), None)
+        os.environ["XDG_RUNTIME_DIR"], saved = str(tmp_path), os.environ["XDG_RUNTIME_DIR"]
+        (tmp_path / "phongfit").symlink_to(path.parent)
+        try:
+            assert client.ping() is None and client.forward(["convert"]) is None
+        finally:
+            os.environ["XDG_RUNTIME_DIR"] = saved
+    finally:
+        srv._stop = True
+        thread.join(10)
