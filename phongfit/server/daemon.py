@@ -258,8 +258,18 @@ class Server:
             if frame is None or frame[0] == W.CANCEL:
                 with self._lock:
                     if self.running:
-                        _thread.interrupt_main()
+                        _interrupt_main()
                 return
+
+
+def _interrupt_main() -> None:
+    """Ctrl-C for the main thread: a real SIGINT, so that a blocking call (a read of a
+    pipe, a sleep) returns with EINTR and Python raises ``KeyboardInterrupt``."""
+    main = threading.main_thread().ident
+    if threading.current_thread() is threading.main_thread() or main is None:
+        _thread.interrupt_main()
+    else:
+        signal.pthread_kill(main, signal.SIGINT)
 
 
 def warm_up() -> None:
@@ -279,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     path = args.socket or W.socket_path()
     warm_up()
     server = Server(path, idle_s=args.idle_timeout)
+    # Ctrl-C of a client arrives as SIGINT (see _interrupt_main), even if this process was
+    # started with SIGINT ignored (a background job)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, lambda *_: setattr(server, "_stop", True)
                   or _thread.interrupt_main())
     server.bind()
