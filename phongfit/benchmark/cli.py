@@ -52,6 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true",
                         help="print the results as JSON on stdout instead of the table")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--processes", action="store_true",
+                        help="instead of the suite: whole-process W1 fits (cold, warm, "
+                             "served) against a whole-process NumPy/SciPy script, and the "
+                             "import times, interleaved (writes processes.json/.md in --out)")
+    parser.add_argument("--rounds", type=int, default=None,
+                        help="rounds of --processes (default 5, --quick 3)")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -82,6 +88,8 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     Returns 0.  Raises ``InputError`` for a bad option or an unwritable ``--out``.
     """
+    if getattr(args, "processes", False):
+        return _run_processes(args)
     cfg = config_from_args(args)
     out = args.out if args.out is not None else default_out(cfg.quick)
     quiet = bool(getattr(args, "quiet", False))
@@ -99,6 +107,27 @@ def run_from_args(args: argparse.Namespace) -> int:
     else:
         print(format_report(public(result)))
     log("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def _run_processes(args: argparse.Namespace) -> int:
+    from .processes import measure, table
+
+    rounds = args.rounds if args.rounds is not None else (3 if args.quick else 5)
+    if rounds < 1:
+        raise InputError(f"--rounds: must be >= 1, got {rounds}")
+    out = Path(args.out if args.out is not None else default_out(args.quick))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {out}: {e.strerror}") from e
+    result = measure(rounds, quiet=bool(args.quiet))
+    text = table(result)
+    from ..io import atomic_write_text
+
+    atomic_write_text(out / "processes.json", json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out / "processes.md", text)
+    print(json.dumps(result, indent=2) if args.json else text)
     return 0
 
 

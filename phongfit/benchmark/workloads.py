@@ -20,11 +20,15 @@ import copy
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..scene import Material, Scene, load_scene, material_from_dict, scene_from_dict
+if TYPE_CHECKING:
+    from ..scene import Material, Scene
+
+# (phongfit.scene, and with it JAX, is imported inside the functions that build scenes:
+# the whole-process SciPy script of phongfit.benchmark.scipy_script imports no JAX)
 
 #: W1's start: gold·(1 + 0.5u), u ~ U(−1, 1) from NumPy's ``default_rng(0)``.
 W1_START: dict[str, Any] = {
@@ -110,6 +114,8 @@ def w1_scene_dict(size: int | None = None) -> tuple[dict[str, Any], str]:
 def w1_scene(size: int = 256) -> Scene:
     """W1's scene (``shared/benchmarks/standard_sphere.json`` when found, else the same
     scene inline), optionally at another image size."""
+    from ..scene import load_scene, scene_from_dict
+
     path = find_shared_file("benchmarks/standard_sphere.json")
     if path is not None and size == 256:
         return load_scene(path)
@@ -118,6 +124,8 @@ def w1_scene(size: int = 256) -> Scene:
 
 def w1_start() -> Material:
     """W1's published start as a :class:`Material` (alphas 1)."""
+    from ..scene import material_from_dict
+
     return material_from_dict(W1_START)[0]
 
 
@@ -135,6 +143,8 @@ def w2_scene_dict(size: int | None = None) -> dict[str, Any]:
 
 def w2_scene(size: int = 512) -> Scene:
     """W2: the teapot at ``size``² under global ambient + directional, point, spot, tube."""
+    from ..scene import scene_from_dict
+
     return scene_from_dict(w2_scene_dict(size))
 
 
@@ -156,6 +166,8 @@ def w3_scene_dicts(size: int = 64, limit: int | None = None) -> list[dict[str, A
 def without_material(scene: Scene) -> Scene:
     """``scene`` with OpenGL's default material and no name, so that a fit of it does not
     start from the answer (``fit`` then starts from its neutral material)."""
+    from ..scene import Material
+
     return scene.replace(material=Material(), material_name=None)
 
 
@@ -163,6 +175,7 @@ def w3_views(size: int = 64, limit: int | None = None):
     """W3 as ``(views, truths)``: a :class:`~phongfit.fit.View` of each table row (target
     rendered in float64, scene material removed) and the row's material."""
     from ..fit import View
+    from ..scene import scene_from_dict
 
     views, truths = [], []
     for d in w3_scene_dicts(size, limit):
