@@ -104,9 +104,10 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import numpy as np
 
-import phongfit  # noqa: F401  (enables float64 in JAX)
+import phongfit  # noqa: F401
 from phongfit.fit import NAMES, View, build_problem, cramer_rao, fit, to_vector
 from phongfit.fit.identify import identify
 from phongfit.fit.jacobian import information
@@ -116,6 +117,10 @@ from phongfit.materials import get_entry, material_table
 from phongfit.plate import teapots_c_light
 from phongfit.render import compute_gbuffer, render
 from phongfit.scene import Material, Scene, scene_from_dict
+
+# this program calls phongfit's internals in float64: 64-bit JAX for the whole process
+# (importing phongfit no longer switches it on; see phongfit._x64)
+jax.config.update("jax_enable_x64", True)
 
 FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 

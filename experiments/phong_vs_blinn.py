@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-import phongfit  # noqa: F401  (enables float64 in JAX)
+import phongfit  # noqa: F401
 from phongfit.convert import (
     LARGE_ALPHA_SLOPE,
     blinn_to_phong_exponent,
@@ -66,6 +66,10 @@ from phongfit.convert import (
 from phongfit.render import compute_gbuffer, scene_plan
 from phongfit.scene import Scene, scene_from_dict
 from phongfit.shading import ShadingTerms, shading_terms
+
+# this program calls phongfit's internals in float64: 64-bit JAX for the whole process
+# (importing phongfit no longer switches it on; see phongfit._x64)
+jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "experiments" / "results" / "phong_vs_blinn"

@@ -107,7 +107,7 @@ if __name__ == "__main__":
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+import phongfit  # noqa: E402,F401
 from phongfit.fit import NAMES, SOLVERS, View, _aot, cramer_rao, fit, to_vector  # noqa: E402
 from phongfit.fit.bench import w1_scene, w1_start  # noqa: E402
 from phongfit.fit.presets import PRESETS, apply_preset, get_preset  # noqa: E402
@@ -117,6 +117,10 @@ from phongfit.materials import get_material  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import render  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402
+
+# this program calls phongfit's internals in float64: 64-bit JAX for the whole process
+# (importing phongfit no longer switches it on; see phongfit._x64)
+jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "experiments" / "results" / "speed_accuracy"

@@ -103,7 +103,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
-import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+import phongfit  # noqa: E402,F401
 from experiments.numpy_reference import reference_shade  # noqa: E402
 from phongfit.geometry.gbuffer import GBuffer  # noqa: E402
 from phongfit.io import atomic_write_text  # noqa: E402
@@ -111,6 +111,10 @@ from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import as_dtype, compute_gbuffer, render, scene_plan  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402
 from phongfit.shading import shade  # noqa: E402
+
+# this program calls phongfit's internals in float64: 64-bit JAX for the whole process
+# (importing phongfit no longer switches it on; see phongfit._x64)
+jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "experiments" / "results" / "stability"

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from .._x64 import scoped
 from ..benchmark.workloads import (  # noqa: F401  (re-exported)
     W1_PARAMS,
     W1_SCENE,
@@ -27,6 +28,7 @@ from ..benchmark.workloads import (  # noqa: F401  (re-exported)
 )
 
 
+@scoped
 def run(solvers, dtype: str = "float32", repeat: int = 5, size: int = 256, polish=True):
     """One row per solver: median wall / min / CPU time (ms) of the whole fit after
     compilation, compile time, first-call time, max rel. error, iterations, evaluations."""
