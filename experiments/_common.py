@@ -5,8 +5,9 @@ Each script starts with::
     from _common import bootstrap            # as a script; `experiments._common` as a module
     bootstrap(fast_compile=True)
 
-before it imports JAX, so that ``phongfit`` (the checkout) is importable when the script is
-run as ``python experiments/NAME.py`` and XLA's flags are set before the backend starts.
+before it uses JAX, so that ``phongfit`` (the checkout) is importable when the script is
+run as ``python experiments/NAME.py``, XLA's flags are set before the backend starts and
+64-bit JAX is on.
 """
 
 from __future__ import annotations
@@ -27,15 +28,25 @@ FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expe
 """XLA flags for experiments: compile time dominates their many small programs."""
 
 
-def bootstrap(*, fast_compile: bool = False) -> None:
-    """Put the repository root on ``sys.path``; with ``fast_compile``, append
-    :data:`FAST_COMPILE_FLAGS` to ``XLA_FLAGS`` (only effective before JAX's backend starts)."""
+def bootstrap(*, fast_compile: bool = False, x64: bool = True) -> None:
+    """Prepare the process for an experiment.
+
+    Puts the repository root on ``sys.path``; with ``fast_compile``, appends
+    :data:`FAST_COMPILE_FLAGS` to ``XLA_FLAGS`` (only effective before JAX's backend
+    starts); with ``x64`` (the default), turns on JAX's 64-bit mode for the whole process:
+    the studies call phongfit's internals in float64, and importing phongfit no longer
+    switches it on (its public calls scope it, see ``phongfit._x64``).
+    """
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
     if fast_compile:
         flags = os.environ.get("XLA_FLAGS", "")
         if FAST_COMPILE_FLAGS not in flags:
             os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAGS}".strip()
+    if x64:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
 
 
 def add_output_options(parser: argparse.ArgumentParser, quick_help: str) -> None:

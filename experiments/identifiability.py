@@ -116,7 +116,7 @@ bootstrap(fast_compile=True)
 
 import numpy as np  # noqa: E402
 
-import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+import phongfit  # noqa: E402,F401
 from phongfit.fit import NAMES, View, build_problem, cramer_rao, fit, to_vector  # noqa: E402
 from phongfit.fit.identify import identify  # noqa: E402
 from phongfit.fit.jacobian import information  # noqa: E402

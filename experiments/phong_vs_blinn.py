@@ -60,8 +60,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import brentq, minimize_scalar  # noqa: E402
 
-import phongfit  # noqa: E402,F401  (enables float64 in JAX)
-from experiments._common import add_output_options, output_folder  # noqa: E402
+import phongfit  # noqa: E402,F401
+from experiments._common import add_output_options, bootstrap, output_folder  # noqa: E402
+
+bootstrap()
 from phongfit.convert import (  # noqa: E402
     LARGE_ALPHA_SLOPE,
     blinn_to_phong_exponent,

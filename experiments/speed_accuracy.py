@@ -114,7 +114,7 @@ bootstrap()
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+import phongfit  # noqa: E402,F401
 from phongfit.fit import NAMES, SOLVERS, View, _aot, cramer_rao, fit, to_vector  # noqa: E402
 from phongfit.fit.bench import w1_scene, w1_start  # noqa: E402
 from phongfit.fit.presets import PRESETS, apply_preset, get_preset  # noqa: E402

@@ -89,15 +89,14 @@ from experiments._common import (  # noqa: E402
     output_folder,
 )
 
-if __name__ == "__main__":
-    bootstrap(fast_compile=True)
+bootstrap(fast_compile=__name__ == "__main__")
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
-import phongfit  # noqa: E402,F401  (enables float64 in JAX)
+import phongfit  # noqa: E402,F401
 from phongfit.benchmark.numpy_reference import reference_shade  # noqa: E402
 from phongfit.geometry.gbuffer import GBuffer  # noqa: E402
 from phongfit.io import atomic_write_text  # noqa: E402
