@@ -66,7 +66,8 @@ import equinox as eqx
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .scene import MODELS, Material
+from .lobes import CONVERT_MODELS, LOBES
+from .scene import Material
 
 #: β/α of the classic rule and the large-α, θd = 0 limit of every method.
 LARGE_ALPHA_SLOPE = 4.0
@@ -178,18 +179,114 @@ def blinn_to_phong_exponent(beta: ArrayLike, theta_d_deg: float | None = None, *
     raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
 
 
+# --------------------------------------------------------------------------- other models
+
+
+def roughness_from_blinn_exponent(n: ArrayLike):
+    r"""Beckmann / GGX roughness equivalent to the Blinn-Phong exponent n:
+    :math:`\alpha = \sqrt{2/(n+2)}` (Walter et al. 2007, eq. 37 — the exponent whose
+    normalised lobe :math:`\frac{n+2}{2\pi}\cos^n\theta_h` has Beckmann's second-order
+    expansion about θh = 0).  n = 0 gives α = 1."""
+    x = _check(n, "shininess")
+    return _out(np.sqrt(2.0 / (x + 2.0)))
+
+
+def blinn_exponent_from_roughness(alpha: ArrayLike):
+    r"""The exact inverse of :func:`roughness_from_blinn_exponent`:
+    :math:`n = 2/\alpha^2 - 2`, for roughness 0 < α <= 1 (α > 1 has no exponent >= 0)."""
+    a = np.asarray(alpha, dtype=float)
+    if np.any(~np.isfinite(a)) or np.any(a <= 0) or np.any(a > 1):
+        raise ValueError(f"roughness: expected 0 < α <= 1, got {alpha!r}")
+    return _out(2.0 / (a * a) - 2.0)
+
+
+def least_squares_ks_scale(theta_d_deg: float | None = None) -> float:
+    r"""ks_Blinn / ks_Phong of the least-squares fit for large α:
+    :math:`2\sqrt{\cos\theta_d}/(1 + \cos\theta_d)`.
+
+    With the Gaussian lobes of the module docstring (precisions a = 4α, b = 4α·cos²θd,
+    β = √(ab)), :math:`k = \langle T, M\rangle/\langle M, M\rangle
+    = 2\beta/\sqrt{(a+\beta)(b+\beta)}`.
+    It is 1 at θd = 0, 0.9992 at 22.5°, 0.943 at 60°, 0.808 at 75°."""
+    c = _cos_theta(theta_d_deg)
+    return 2.0 * math.sqrt(c) / (1.0 + c)
+
+
+def _to_blinn(value: float, model: str, theta_d_deg, method: str) -> tuple[float, float]:
+    """(Blinn-Phong exponent, ks_Blinn / ks_model) of ``value`` in ``model``."""
+    if model == "blinn-phong" or model == "normalised-blinn-phong":
+        n = float(_check(value, "shininess"))
+        return n, (1.0 if model == "blinn-phong" else (n + 8.0) / (8.0 * math.pi))
+    if model == "phong":
+        n = float(phong_to_blinn_exponent(value, theta_d_deg, method=method))
+        return n, least_squares_ks_scale(theta_d_deg) if method == "least-squares" else 1.0
+    n = float(blinn_exponent_from_roughness(value))  # beckmann, ggx
+    return n, 1.0 / (math.pi * float(value) ** 2)
+
+
+def _from_blinn(n: float, model: str, theta_d_deg, method: str) -> tuple[float, float]:
+    """(value in ``model``, ks_model / ks_Blinn) of the Blinn-Phong exponent n."""
+    if model == "blinn-phong":
+        return n, 1.0
+    if model == "normalised-blinn-phong":
+        return n, 8.0 * math.pi / (n + 8.0)
+    if model == "phong":
+        a = float(blinn_to_phong_exponent(n, theta_d_deg, method=method))
+        return a, 1.0 / least_squares_ks_scale(theta_d_deg) if method == "least-squares" else 1.0
+    r = float(roughness_from_blinn_exponent(n))
+    return r, math.pi * r * r
+
+
+def convert_parameter(value: float, from_model: str, to_model: str,
+                      theta_d_deg: float | None = None, *,
+                      method: str = "least-squares") -> tuple[float, float]:
+    r"""Convert a lobe parameter between any two of ``phongfit.lobes.CONVERT_MODELS``.
+
+    Returns ``(value_out, ks_scale)``: the other model's shininess (``phong``,
+    ``blinn-phong``, ``normalised-blinn-phong``) or roughness (``beckmann``, ``ggx``), and
+    the factor by which the specular colour changes (ks_out = ks_scale · ks_in).  Blinn-Phong
+    is the hub:
+
+    * phong ↔ blinn-phong: :func:`phong_to_blinn_exponent` at ``theta_d_deg`` (``method``),
+      ks scale :func:`least_squares_ks_scale` (1 for the other methods, which match peaks);
+    * blinn-phong ↔ normalised-blinn-phong: the same n, ks scale :math:`8\pi/(n+8)` (exact:
+      the same lobe);
+    * blinn-phong ↔ beckmann / ggx: :func:`roughness_from_blinn_exponent`, ks scale
+      :math:`\pi\alpha^2` (the peaks match: :math:`D(\theta_h = 0) = 1/(\pi\alpha^2)`).
+
+    θd matters only for the Phong leg.
+    """
+    for name, model in (("from_model", from_model), ("to_model", to_model)):
+        if model not in CONVERT_MODELS:
+            raise ValueError(f"{name}: expected one of {', '.join(CONVERT_MODELS)}, got {model!r}")
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    _cos_theta(theta_d_deg)  # validate θd even where the conversion does not use it
+    if from_model == to_model:
+        return float(value), 1.0
+    n, s_in = _to_blinn(value, from_model, theta_d_deg, method)
+    out, s_out = _from_blinn(n, to_model, theta_d_deg, method)
+    return out, s_in * s_out
+
+
 def convert_material(material: Material, from_model: str, to_model: str,
                      theta_d_deg: float | None = None, *,
                      method: str = "least-squares") -> Material:
     """``material`` with its shininess converted from ``from_model`` to ``to_model``
-    (``"phong"`` or ``"blinn-phong"``); every colour, ks included, is kept (the fitted
-    ks stays within ~1% for α >= 10).  The same model returns ``material`` itself."""
+    (``"phong"``, ``"blinn-phong"`` or ``"normalised-blinn-phong"``) by
+    :func:`convert_parameter`, and its specular RGB multiplied by the least-squares ks
+    scale (the specular alpha, every other colour and the emission are kept).  The same
+    model returns ``material`` itself.  Roughness models have no shininess field: use
+    :func:`convert_parameter`."""
     for name, model in (("from_model", from_model), ("to_model", to_model)):
-        if model not in MODELS:
-            raise ValueError(f"{name}: expected one of {', '.join(MODELS)}, got {model!r}")
+        if model not in CONVERT_MODELS or LOBES[model].parameter != "shininess":
+            raise ValueError(f"{name}: expected one of phong, blinn-phong, "
+                             f"normalised-blinn-phong, got {model!r}")
     if from_model == to_model:
         return material
-    n = float(np.asarray(material.shininess))
-    convert = phong_to_blinn_exponent if from_model == "phong" else blinn_to_phong_exponent
-    new = convert(n, theta_d_deg, method=method)
-    return eqx.tree_at(lambda m: m.shininess, material, np.array(new))
+    value, scale = convert_parameter(float(np.asarray(material.shininess)), from_model,
+                                     to_model, theta_d_deg, method=method)
+    spec = np.asarray(material.specular, float).copy()
+    spec[:3] *= scale
+    return eqx.tree_at(lambda m: (m.shininess, m.specular), material,
+                       (np.array(value), spec))

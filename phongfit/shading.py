@@ -275,11 +275,15 @@ class ShadingTerms(eqx.Module):
 
     def specular(self, shininess):
         """S(n) = Σ_j w_j f_j b_j**n L_s,j: (3, n), or None."""
+        return self.specular_lobe(lambda b: safe_pow(b, shininess))
+
+    def specular_lobe(self, lobe):
+        """Σ_j w_j f_j lobe(b_j) L_s,j: (3, n), or None — the specular image with another
+        function of the base (a normalised or microfacet lobe, ``phongfit.lobes``)."""
         if self.spec_weight is None:
             return None
-        powers = [w * safe_pow(b, shininess)
-                  for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
-        return _weighted_colour(powers, self.spec_colour)
+        values = [w * lobe(b) for w, b in zip(self.spec_weight, self.spec_base, strict=True)]
+        return _weighted_colour(values, self.spec_colour)
 
     def specular_dlog(self, shininess):
         """∂S/∂(log n) = Σ_j w_j f_j b_j**n · n·log b_j · L_s,j (analytic, for Jacobians)."""

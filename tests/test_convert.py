@@ -105,10 +105,14 @@ def test_convert_material():
     mat = Material(specular=np.array([0.5, 0.4, 0.3, 1.0]), shininess=np.array(25.0))
     blinn = convert_material(mat, "phong", "blinn-phong", 22.5)
     assert float(blinn.shininess) == pytest.approx(phong_to_blinn_exponent(25.0, 22.5))
-    np.testing.assert_array_equal(blinn.specular, mat.specular)
+    # ks is multiplied by the least-squares scale 2√cosθd/(1 + cosθd); alpha and the rest kept
+    c = math.cos(math.radians(22.5))
+    np.testing.assert_allclose(blinn.specular[:3], mat.specular[:3] * 2 * math.sqrt(c) / (1 + c))
+    assert blinn.specular[3] == 1.0
     np.testing.assert_array_equal(blinn.diffuse, mat.diffuse)
     back = convert_material(blinn, "blinn-phong", "phong", 22.5)
     assert float(back.shininess) == pytest.approx(25.0)
+    np.testing.assert_allclose(back.specular, mat.specular)
     assert convert_material(mat, "phong", "phong") is mat
     classic = convert_material(mat, "phong", "blinn-phong", method="classic")
     assert float(classic.shininess) == pytest.approx(100.0)

@@ -1,0 +1,173 @@
+r"""Converting a scene's material: θd at every light's highlight, and the image-level fit.
+
+The Phong ↔ Blinn-Phong mapping (``phongfit.convert``) depends on the half angle θd
+between L and V *where the highlight is*: :math:`\cos 2\theta_d = L\cdot V` at the point
+of the visible surface where the light's lobe peaks.  Under a perspective camera with a
+local viewer V changes across the image and a positional light's L across the surface, so
+θd is found on the scene's own G-buffer, per light:
+
+* the highlight is the visible sample where the light's specular term
+  :math:`\sum_k w_k\,\mathrm{lobe}(b_k)` (source model, source exponent, attenuation and
+  spot factor included) is largest; a tube light's θd is that of its dominant node there;
+* θd = ½∠(L, V) with L and V at that sample (L from :func:`phongfit.shading.light_nodes`,
+  V from the G-buffer: the local viewer's, or the camera axis for a non-local viewer);
+* ``peak_base`` is the base (R·V or N·H) at that sample: 1 when the lobe's centre lies
+  on the visible, lit surface, less when it is cut off (then θd is the nearest point's and
+  the mapping's assumptions do not hold).
+
+:func:`image_fit` is the reference the mapping approximates: the scene's own specular
+image (specular colour × the source lobe, every light, every visible sample, unweighted)
+against the target model's, one lobe parameter and a free scale
+(:mod:`phongfit.lobe_fit`).  Everything here is float64 NumPy/JAX on whatever device
+JAX uses.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .convert import half_angle_deg
+from .lobe_fit import LobeFit, fit_parameter
+from .lobes import LOBES
+from .render import as_dtype, compute_gbuffer
+from .scene import LIGHT_TYPES, Material, Scene
+from .shading import ShadingPlan, ShadingTerms, light_nodes, shading_terms
+
+_LIGHT_NAMES = {cls: name for name, cls in LIGHT_TYPES.items()}
+#: A highlight whose peak base is below this has its centre off the visible, lit surface.
+CENTRE_VISIBLE_BASE = 0.99
+
+
+@dataclass(frozen=True)
+class LightHighlight:
+    """Where light ``index`` puts its highlight and the local half angle there.
+
+    ``theta_d_deg`` is None when the light lights no visible sample specularly;
+    ``share`` is its fraction of the image's specular energy (Σ over samples and channels)."""
+
+    index: int
+    type: str
+    theta_d_deg: float | None
+    point: tuple[float, float, float] | None
+    peak_base: float
+    share: float
+
+    @property
+    def centre_visible(self) -> bool:
+        return self.theta_d_deg is not None and self.peak_base >= CENTRE_VISIBLE_BASE
+
+    def to_dict(self) -> dict:
+        return {"light": self.index, "type": self.type, "theta_d_deg": self.theta_d_deg,
+                "point": None if self.point is None else list(self.point),
+                "peak_base": self.peak_base, "share": self.share,
+                "centre_visible": self.centre_visible}
+
+
+@functools.lru_cache(maxsize=16)
+def _terms_fn(plan: ShadingPlan):
+    return jax.jit(lambda n, v, p, lights, ga: shading_terms(plan, n, v, p, lights, ga))
+
+
+def _has_specular(light) -> bool:
+    return bool(np.any(np.asarray(light.specular) != 0))
+
+
+def specular_terms(scene: Scene, base_model: str) -> tuple[ShadingTerms, list[int], tuple]:
+    """The scene's specular-only shading terms in float64 with ``base_model``'s base
+    (``"phong"``: R·V, ``"blinn-phong"``: N·H); the light index of every term; the
+    G-buffer fields (normal, view, points) as (3, n) float64 device arrays."""
+    gb = compute_gbuffer(scene)
+    if gb.num_samples == 0:
+        raise ValueError("scene: the geometry covers no pixel")
+    flags = tuple((False, False, _has_specular(x)) for x in scene.lights)
+    plan = ShadingPlan(base_model, False, flags, False)
+    fields = tuple(jnp.asarray(np.ascontiguousarray(a.T), jnp.float64)
+                   for a in (gb.normal, gb.view, gb.position))
+    terms = _terms_fn(plan)(*fields, as_dtype(scene.lights, jnp.float64), jnp.zeros(3))
+    return terms, [i for i, f in enumerate(flags) if f[2]], fields
+
+
+def light_highlights(scene: Scene, model: str, value: float) -> list[LightHighlight]:
+    """θd at the highlight of every light of ``scene`` for a material of ``model`` with
+    lobe parameter ``value`` (see the module docstring)."""
+    lobe = LOBES[model]
+    terms, index, (_, view, points) = specular_terms(scene, lobe.base)
+    out = []
+    energies = []
+    for t, (w, b, colour) in enumerate(zip(terms.spec_weight, terms.spec_base,
+                                           terms.spec_colour, strict=True)):
+        per_node = np.asarray(w * lobe.fn(b, value))  # (k, n)
+        lum = float(np.sum(np.asarray(colour)))
+        energies.append(lum * float(np.sum(per_node)))
+        per_sample = per_node.sum(axis=0)
+        light = scene.lights[index[t]]
+        kind = _LIGHT_NAMES[type(light)]
+        if not np.any(per_sample > 0):
+            out.append(LightHighlight(index[t], kind, None, None, 0.0, 0.0))
+            continue
+        i = int(np.argmax(per_sample))
+        k = int(np.argmax(per_node[:, i]))
+        p = points[:, i:i + 1]
+        to_light = np.asarray(light_nodes(as_dtype(light, jnp.float64), p).to_light)
+        to_light = to_light[:, min(k, to_light.shape[1] - 1), 0]
+        theta = half_angle_deg(to_light, np.asarray(view[:, i]))
+        out.append(LightHighlight(index[t], kind, theta,
+                                  tuple(float(x) for x in np.asarray(p[:, 0])),
+                                  float(np.asarray(b)[k, i]), 0.0))
+    total = sum(energies)
+    return [h if total <= 0 else
+            LightHighlight(h.index, h.type, h.theta_d_deg, h.point, h.peak_base,
+                           energies[j] / total) for j, h in enumerate(out)]
+
+
+@functools.partial(jax.jit, static_argnames="model")
+def _lobe_image(terms: ShadingTerms, colour, value, model: str):
+    fn = LOBES[model].fn
+    return colour[:, None] * terms.specular_lobe(lambda b: fn(b, value))
+
+
+@functools.partial(jax.jit, static_argnames="model")
+def _residual(terms: ShadingTerms, colour, target, value, model: str):
+    """(relative RMS residual, best scale) of scale·candidate(value) against ``target``."""
+    c = _lobe_image(terms, colour, value, model)
+    cc = jnp.sum(c * c)
+    k = jnp.where(cc > 0, jnp.sum(target * c) / jnp.where(cc > 0, cc, 1.0), 0.0)
+    r = target - k * c
+    return jnp.sqrt(jnp.sum(r * r) / jnp.sum(target * target)), k
+
+
+def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start: float, *,
+              material: Material | None = None, span: float = 16.0) -> LobeFit:
+    """Fit ``to_model``'s lobe parameter and a free scale to the scene's own specular image
+    of ``from_model`` with parameter ``value`` (least squares over every visible sample,
+    unweighted; the specular colour of ``material``, default the scene's).
+
+    The search is over [start/span, start·span] for shininess, [start/√span,
+    min(1, start·√span)] for roughness (α ∝ 1/√n); ``scale`` of the result is
+    ks_out / ks_in."""
+    mat = scene.material if material is None else material
+    colour = jnp.asarray(np.asarray(mat.specular, float)[:3])
+    src, dst = LOBES[from_model], LOBES[to_model]
+    src_terms = specular_terms(scene, src.base)[0]
+    dst_terms = src_terms if dst.base == src.base else specular_terms(scene, dst.base)[0]
+    if src_terms.spec_weight is None:
+        raise ValueError("scene: no light has a specular colour")
+    target = _lobe_image(src_terms, colour, jnp.float64(value), from_model)
+    if not float(jnp.sum(target * target)) > 0:
+        raise ValueError("scene: the specular image is black (no highlight to fit)")
+
+    def residual(p: float) -> tuple[float, float]:
+        r, k = _residual(dst_terms, colour, target, jnp.float64(p), to_model)
+        return float(r), float(k)
+
+    if dst.parameter == "roughness":
+        low, high = start / math.sqrt(span), min(1.0, start * math.sqrt(span))
+    else:
+        low, high = start / span, start * span
+    return fit_parameter(residual, low, high)
