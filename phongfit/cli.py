@@ -255,39 +255,116 @@ def cmd_fit_batch(args) -> int:
     return EXIT_OK if bad == 0 else EXIT_NOT_CONVERGED
 
 
-def cmd_convert(args) -> int:
-    """Convert a material's shininess between Phong (α) and Blinn-Phong (β)."""
-    from .convert import convert_material, half_angle_deg
-    from .io import atomic_write_text, write_mtl
-    from .scene import DirectionalLight, load_scene
+def _convert_source(args, scene):
+    """(material, source model or None, where that came from, strong?) of ``convert``'s input:
+    an MTL's ``# phongfit model:`` line and a scene's ``model`` are declarations; a plain
+    MTL's Ns (Wavefront: (N·H)^Ns) and a table material (OpenGL) are Blinn-Phong by
+    convention."""
+    from .io import read_mtl_model
 
-    if args.to_model == args.from_model:
-        raise InputError("convert: --from and --to name the same model")
-    theta = args.theta_d
     material = _start_material(args.material)
-    if args.scene is not None:
-        scene = load_scene(args.scene)
-        material = material if material is not None else scene.material
-        if theta is None:
-            suns = [x for x in scene.lights if isinstance(x, DirectionalLight)]
-            if suns:  # θd of the first directional light against the camera's view axis
-                theta = half_angle_deg(-suns[0].direction, scene.camera.backward)
-    if material is None:
-        raise InputError("convert: give a material (--material NAME or .mtl) or --scene")
-    converted = convert_material(material, args.from_model, args.to_model, theta,
-                                 method=args.method)
-    d = converted.to_dict()
-    d.pop("emission", None)
-    if args.output:
-        out = _check_output(args.output)
+    if args.material is not None and args.material.lower().endswith(".mtl"):
+        declared = read_mtl_model(args.material)
+        if declared is not None:
+            return material, declared, f"{args.material} (# phongfit model)", True
+        if scene is None:
+            return material, "blinn-phong", f"{args.material} (Wavefront MTL: (N·H)^Ns)", False
+    if scene is not None:
+        mat = material if material is not None else scene.material
+        return mat, scene.model, f"{args.scene} (model)", True
+    if material is not None:
+        return material, "blinn-phong", "table material (OpenGL: (N·H)^n)", False
+    return None, None, None, False
+
+
+def cmd_convert(args) -> int:
+    """Convert a material's lobe between Phong, Blinn-Phong, normalised Blinn-Phong,
+    Beckmann and GGX (see ``phongfit convert --help``)."""
+    import math
+
+    import numpy as np
+
+    from .convert import convert_parameter
+    from .io import atomic_write_text, write_mtl
+    from .lobes import LOBES
+    from .scene import load_scene
+    from .scene_convert import convert_in_scene
+
+    out = _check_output(args.output) if args.output else None
+    if args.theta_d is not None and not (math.isfinite(args.theta_d)
+                                         and 0.0 <= args.theta_d < 90.0):
+        raise InputError(f"convert: --theta-d: expected 0 <= θd < 90 degrees, got {args.theta_d}")
+    scene = load_scene(args.scene) if args.scene is not None else None
+    material, declared, declared_by, strong = _convert_source(args, scene)
+    from_model = args.from_model or declared
+    if from_model is None:
+        if args.shininess is None and args.roughness is None:
+            raise InputError("convert: give a material (--material NAME or .mtl), --scene, "
+                             "or --from with --shininess/--roughness")
+        raise InputError("convert: --from is needed with a bare --shininess/--roughness")
+    if args.from_model and declared and strong and args.from_model != declared:
+        raise InputError(f"convert: --from {args.from_model}, but {declared_by} says {declared}")
+    to_model = args.to_model or ("phong" if from_model != "phong" else "blinn-phong")
+    if to_model == from_model:
+        raise InputError(f"convert: --from and --to name the same model ({to_model})")
+    parameter = LOBES[from_model].parameter
+    if parameter == "roughness":
+        if args.shininess is not None or args.roughness is None:
+            raise InputError(f"convert: --from {from_model} takes --roughness A (0 < A <= 1)")
+        value = args.roughness
+    else:
+        if args.roughness is not None:
+            raise InputError(f"convert: --from {from_model} takes --shininess, not --roughness")
+        value = args.shininess if args.shininess is not None else (
+            None if material is None else float(np.asarray(material.shininess)))
+        if value is None:
+            raise InputError("convert: no shininess: give --material, --scene or --shininess")
+    if args.light is not None and scene is None:
+        raise InputError("convert: --light needs --scene")
+    if args.light is not None and not 0 <= args.light < len(scene.lights):
+        raise InputError(f"convert: --light {args.light}: the scene has "
+                         f"{len(scene.lights)} light(s)")
+    try:
+        convert_parameter(value, from_model, to_model, args.theta_d, method=args.method)
+        report = convert_in_scene(scene, from_model, value, to_model, theta_d_deg=args.theta_d,
+                                  light=args.light, method=args.method, material=material)
+    except ValueError as e:
+        raise InputError(f"convert: {e}") from None
+    out_param = LOBES[to_model].parameter
+    result = {"from": from_model, "from_source": declared_by if args.from_model is None
+              else "--from", "to": to_model, "method": args.method,
+              f"{parameter}_in": value, f"{out_param}_out": report["value"],
+              "ks_scale": report["ks_scale"], **report}
+    result.pop("value")
+    if material is not None:
+        d = material.to_dict()
+        spec = list(d["specular"])
+        spec[:3] = [x * report["ks_scale"] for x in spec[:3]]
+        d["specular"] = spec
+        d.pop("shininess")
+        d[out_param] = report["value"]
+        result["material"] = d
+    if out is not None:
+        if material is None:
+            raise InputError("convert: -o needs a material (--material or --scene)")
+        d = dict(result["material"])
         if out.suffix.lower() == ".mtl":
-            write_mtl(out, d, name="phongfit")
+            statements, comments = {}, []
+            if out_param == "roughness":
+                r = d.pop("roughness")
+                statements["Pr"] = math.sqrt(r)
+                comments = [f"{to_model} roughness alpha = {r!r} (Pr = sqrt(alpha)); Ks "
+                            "multiplies the normalised distribution D; no Ns"]
+            elif to_model == "normalised-blinn-phong":
+                comments = ["Ks multiplies (Ns + 8)/(8 pi) (N.H)^Ns"]
+            write_mtl(out, d, name="phongfit", model=to_model, statements=statements,
+                      comments=tuple(comments))
         else:
-            atomic_write_text(out, json.dumps({"material": d}, indent=2) + "\n")
-    print(json.dumps({"from": args.from_model, "to": args.to_model,
-                      "theta_d_deg": theta, "method": args.method,
-                      "shininess_in": float(material.shininess),
-                      "shininess_out": d["shininess"]}))
+            atomic_write_text(out, json.dumps({"model": to_model, "material": d}, indent=2)
+                              + "\n")
+    for w in report["warnings"]:
+        note(f"phongfit: warning: convert: {w}", args.quiet)
+    print(json.dumps(result))
     return EXIT_OK
 
 
@@ -341,20 +418,49 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_plate)
 
-    p = sub.add_parser("convert", help="convert shininess between Phong and Blinn-Phong")
+    from .lobes import CONVERT_MODELS
+
+    p = sub.add_parser(
+        "convert", help="convert a material's highlight between Phong, Blinn-Phong, "
+        "normalised Blinn-Phong, Beckmann and GGX",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="""Convert a material's lobe parameter (shininess or roughness) and its
+specular colour between models.
+
+Objective: every mapping approximates the unweighted least-squares fit of the
+target lobe, with its specular scale ks free, to the source lobe over the whole
+highlight (every visible sample of a render). Other objectives (only the bright
+pixels, a refitted diffuse term) give other answers, far apart at large θd.
+
+  phong <-> blinn-phong   β = 4α·cosθd + 2cos²θd (θd: half the angle between L
+                          and V at the highlight); within 3.0 % of least-squares
+                          fits where α·cos³θd >= 1.5; ks × 2√cosθd/(1+cosθd)
+  normalised-blinn-phong  same n, ks × 8π/(n+8) (exact)
+  beckmann, ggx           roughness α = √(2/(n+2)), ks × πα² (peaks matched)
+
+The source model is --from, else the MTL's '# phongfit model:' line, else the
+scene's model, else Blinn-Phong (a plain MTL's Ns, a table material). With
+--scene, θd is measured per light at its highlight on the scene's G-buffer
+(local viewer: the local L and V there); several lights: the image-level
+least-squares value, unless --light K picks one. Prints one JSON line.""")
     p.add_argument("--material", help="table name or .mtl file (default: the scene's)")
-    p.add_argument("--scene", help="scene file: its material, and θd from its first "
-                   "directional light and camera")
-    p.add_argument("--from", dest="from_model", choices=["phong", "blinn-phong"],
-                   default="phong")
-    p.add_argument("--to", dest="to_model", choices=["phong", "blinn-phong"],
-                   default="blinn-phong")
-    p.add_argument("--theta-d", type=float, help="half the angle between L and V, degrees "
-                   "(default 0, or from --scene)")
+    p.add_argument("--scene", help="scene file: its material and model, and θd per light at "
+                   "its highlight")
+    p.add_argument("--from", dest="from_model", choices=list(CONVERT_MODELS),
+                   help="source model (default: the MTL's, the scene's, else blinn-phong)")
+    p.add_argument("--to", dest="to_model", choices=list(CONVERT_MODELS),
+                   help="target model (default: phong from anything else, else blinn-phong)")
+    p.add_argument("--shininess", type=float, help="source exponent (default: the material's)")
+    p.add_argument("--roughness", type=float, help="source roughness for --from beckmann/ggx")
+    p.add_argument("--theta-d", type=float, help="half the angle between L and V at the "
+                   "highlight, degrees (default: measured from --scene, else 0)")
+    p.add_argument("--light", type=int, help="with --scene: use light K's θd (default: the only "
+                   "specular light, or the image-level fit over several)")
     p.add_argument("--method", choices=["least-squares", "classic", "half-maximum"],
-                   default="least-squares", help="least-squares (default: β = 4α·cosθd + "
-                   "2cos²θd), classic (β = 4α) or half-maximum")
+                   default="least-squares", help="phong<->blinn: least-squares (default), "
+                   "classic (β = 4α, ks kept) or half-maximum (ks kept)")
     p.add_argument("-o", "--output", help="write the converted material (.mtl or .json)")
+    _add_common(p)
     p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("fit", help="recover a material from one or more images")

@@ -74,6 +74,10 @@ LARGE_ALPHA_SLOPE = 4.0
 #: The O(1) term of the least-squares mapping at θd = 0 (β = 4α + 2).
 SMALL_ALPHA_OFFSET = 2.0
 METHODS = ("least-squares", "classic", "half-maximum")
+#: The least-squares mapping's measured error bound (``experiments/phong_vs_blinn.py``: max
+#: |β_map/β_fit − 1| over the trusted sphere fits) and the domain it holds in: α·cos³θd >= 1.5.
+MAPPING_REL_ERROR = 0.030
+MAPPING_DOMAIN = 1.5
 
 
 def _cos_theta(theta_d_deg: float | None) -> float:

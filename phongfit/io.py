@@ -72,6 +72,7 @@ __all__ = [
     "read_image",
     "read_metadata",
     "read_mtl",
+    "read_mtl_model",
     "srgb_decode",
     "srgb_encode",
     "write_image",
@@ -576,13 +577,22 @@ def _num(v: Any, what: str) -> float:
     return x
 
 
+#: The comment line naming the shading model of an MTL's ``Ns``/``Ks`` (``phongfit convert``).
+MTL_MODEL_COMMENT = "# phongfit model:"
+
+
 def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
-              name: str | None = "phongfit") -> None:
+              name: str | None = "phongfit", *, model: str | None = None,
+              statements: Mapping[str, float] | None = None,
+              comments: tuple[str, ...] = ()) -> None:
     """Write ``material`` as a one-material Wavefront MTL, atomically.
 
     ``material`` has :func:`read_mtl`'s keys: ambient/diffuse/specular (RGB or RGBA),
     shininess, optional emission (RGB); missing keys are left out. ``d`` is the diffuse alpha
     (1 when absent). ``name=None`` takes ``material["name"]``, else "phongfit".
+    ``model`` adds the line ``# phongfit model: MODEL`` (read by :func:`read_mtl_model`),
+    ``statements`` extra numeric statements (e.g. ``{"Pr": 0.3}``), ``comments`` lines
+    written as ``# ...``.
     """
     if name is None:
         name = str(material.get("name") or "phongfit")
@@ -592,7 +602,11 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
                                "name"}
     if unknown:
         raise InputError(f"{path}: unknown material field(s) {', '.join(sorted(unknown))}")
-    lines = ["# Wavefront MTL written by phongfit", f"newmtl {name}"]
+    lines = ["# Wavefront MTL written by phongfit"]
+    lines += [f"# {c}" for c in comments]
+    if model is not None:
+        lines.append(f"{MTL_MODEL_COMMENT} {model}")
+    lines.append(f"newmtl {name}")
     alpha = 1.0
     for key, field in _MTL_COLOURS:
         if field not in material or material[field] is None:
@@ -608,8 +622,25 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
         lines.append(f"Ns {_num(material['shininess'], f'{path}: material.shininess')!r}")
     if "diffuse" in material:
         lines.append(f"d {alpha!r}")
+    for key, value in (statements or {}).items():
+        lines.append(f"{key} {_num(value, f'{path}: {key}')!r}")
     lines.append("illum 2")
     atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_mtl_model(path: str | os.PathLike) -> str | None:
+    """The model named by a ``# phongfit model: MODEL`` line of an MTL file, else None (a
+    plain MTL's ``Ns`` is Blinn-Phong's exponent: the Wavefront spec's ``illum 2`` highlight
+    is (N·H)^Ns)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise InputError(f"{path}: cannot read MTL: {_reason(e)}") from e
+    for raw in text.splitlines():
+        line = raw.strip()
+        if line.startswith(MTL_MODEL_COMMENT):
+            return line[len(MTL_MODEL_COMMENT):].strip() or None
+    return None
 
 
 def read_mtl(path: str | os.PathLike, name: str | None = None) -> dict:

@@ -171,3 +171,106 @@ def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start:
     else:
         low, high = start / span, start * span
     return fit_parameter(residual, low, high)
+
+
+# --------------------------------------------------------------------------- a whole conversion
+
+
+def _phong_exponent(from_model: str, value_in: float, to_model: str, value_out: float):
+    """The Phong exponent of a conversion with a Phong leg (the mapping's domain is in α)."""
+    return value_in if from_model == "phong" else value_out if to_model == "phong" else None
+
+
+def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_model: str, *,
+                     theta_d_deg: float | None = None, light: int | None = None,
+                     method: str = "least-squares", material: Material | None = None) -> dict:
+    """Convert lobe parameter ``value`` of ``from_model`` to ``to_model`` (see
+    :func:`phongfit.convert.convert_parameter`), taking θd from ``scene`` where the
+    conversion has a Phong leg.
+
+    θd: ``theta_d_deg`` when given; else, with a scene, light ``light``'s θd at its
+    highlight, or — with no ``light`` — the only specular light's, or, with several, the
+    image-level least-squares value (:func:`image_fit`) is the answer; without a scene θd = 0
+    (a headlight), said so in ``theta_d_source``.  Returns a JSON-able report: ``value``,
+    ``ks_scale``, ``theta_d_deg`` and ``theta_d_source``, ``lights`` (per light: θd, the
+    converted value and scale), ``image_fit`` and ``warnings`` (lights disagreeing by more
+    than the mapping's error, θd outside its validated domain, a highlight whose centre is
+    off the visible surface, an image fit on its search bound)."""
+    from .convert import MAPPING_DOMAIN, MAPPING_REL_ERROR, convert_parameter
+
+    phong_leg = "phong" in (from_model, to_model) and from_model != to_model
+    warnings: list[str] = []
+    report: dict = {"lights": [], "image_fit": None}
+    highlights: list[LightHighlight] = []
+    if scene is not None:
+        highlights = light_highlights(scene, from_model, value)
+        for h in highlights:
+            d = h.to_dict()
+            if h.theta_d_deg is not None:
+                d["value"], d["ks_scale"] = convert_parameter(value, from_model, to_model,
+                                                              h.theta_d_deg, method=method)
+            report["lights"].append(d)
+        lit = [h for h in highlights if h.theta_d_deg is not None]
+        if not lit:
+            raise ValueError("scene: no light puts a specular highlight on the visible surface")
+    if light is not None:
+        if scene is None:
+            raise ValueError("light: needs a scene")
+        match = [h for h in highlights if h.index == light]
+        if not match or match[0].theta_d_deg is None:
+            raise ValueError(f"light: light {light} puts no specular highlight on the visible "
+                             f"surface (scene has {len(scene.lights)} light(s))")
+
+    fit_used = False
+    if not phong_leg:
+        theta, source = None, "not used (no Phong leg in this conversion)"
+    elif theta_d_deg is not None:
+        theta, source = float(theta_d_deg), "--theta-d"
+    elif scene is None:
+        theta, source = 0.0, "default 0 (headlight: no scene and no θd given)"
+    else:
+        lit = [h for h in highlights if h.theta_d_deg is not None]
+        pick = ([h for h in lit if h.index == light] if light is not None
+                else lit if len(lit) == 1 else [])
+        if pick:
+            theta = pick[0].theta_d_deg
+            source = f"light {pick[0].index} ({pick[0].type}): local θd at its highlight"
+            if not pick[0].centre_visible:
+                warnings.append(f"light {pick[0].index}: its highlight's centre is off the "
+                                f"visible lit surface (peak base {pick[0].peak_base:.3f}); "
+                                "the mapping does not hold there")
+        else:
+            theta, fit_used = None, True
+            source = f"image-level least squares over {len(lit)} lights"
+    out_value = out_scale = None
+    if not fit_used:
+        out_value, out_scale = convert_parameter(value, from_model, to_model, theta,
+                                                 method=method)
+    if scene is not None:
+        start = out_value if out_value is not None else float(np.median(
+            [d["value"] for d in report["lights"] if "value" in d]))
+        f = image_fit(scene, from_model, value, to_model, start, material=material)
+        report["image_fit"] = {"value": f.value, "ks_scale": f.scale, "residual": f.residual,
+                               "at_bound": f.at_bound}
+        if f.at_bound:
+            warnings.append("image fit: the optimum is on the search bound (no interior "
+                            "minimum); its value is not an equivalent")
+        if fit_used:
+            out_value, out_scale = f.value, f.scale
+        vals = [d["value"] for d, h in zip(report["lights"], highlights, strict=True)
+                if "value" in d and h.centre_visible]
+        if phong_leg and len(vals) > 1 and max(vals) / min(vals) - 1.0 > MAPPING_REL_ERROR:
+            warnings.append(f"lights disagree: the per-light values span {min(vals):.4g} to "
+                            f"{max(vals):.4g} ({100 * (max(vals) / min(vals) - 1):.1f}% > the "
+                            f"mapping's {100 * MAPPING_REL_ERROR:.1f}%)"
+                            + ("; the image-level fit is used" if fit_used else ""))
+    alpha = _phong_exponent(from_model, value, to_model, out_value)
+    if phong_leg and theta is not None and alpha is not None:
+        c = math.cos(math.radians(theta))
+        if alpha * c ** 3 < MAPPING_DOMAIN:
+            warnings.append(f"α·cos³θd = {alpha * c ** 3:.3g} < {MAPPING_DOMAIN}: outside the "
+                            "mapping's validated domain (the lobe is cut by the terminator "
+                            "and the limb)")
+    report.update(value=out_value, ks_scale=out_scale, theta_d_deg=theta,
+                  theta_d_source=source, warnings=warnings)
+    return report
