@@ -205,13 +205,17 @@ def blinn_exponent_from_roughness(alpha: ArrayLike):
 
 
 def least_squares_ks_scale(theta_d_deg: float | None = None) -> float:
-    r"""ks_Blinn / ks_Phong of the least-squares fit for large α:
-    :math:`2\sqrt{\cos\theta_d}/(1 + \cos\theta_d)`.
+    r"""The least-squares ks scale of a Phong ↔ Blinn-Phong conversion (large α):
+    :math:`s = 2\sqrt{\cos\theta_d}/(1 + \cos\theta_d)`, in both directions.
 
-    With the Gaussian lobes of the module docstring (precisions a = 4α, b = 4α·cos²θd,
-    β = √(ab)), :math:`k = \langle T, M\rangle/\langle M, M\rangle
-    = 2\beta/\sqrt{(a+\beta)(b+\beta)}`.
-    It is 1 at θd = 0, 0.9992 at 22.5°, 0.943 at 60°, 0.808 at 75°."""
+    With the Gaussian lobes of the module docstring (Phong precisions a = 4α, b = 4α·cos²θd,
+    Blinn β = √(ab)), :math:`\langle T, M\rangle/\langle M, M\rangle
+    = 2\beta/\sqrt{(a+\beta)(b+\beta)}` and, fitting Phong to Blinn,
+    :math:`\langle M, T\rangle/\langle T, T\rangle` is the same number.  s = 1 at θd = 0,
+    0.9992 at 22.5°, 0.992 at 39.5°, 0.943 at 60°, 0.808 at 75°.  Measured (the sphere fits
+    of ``experiments/phong_vs_blinn.py``): fitted ks / s in [0.9998, 1.012] (Phong → Blinn)
+    and [0.993, 1.0004] (Blinn → Phong) where α·cos³θd >= 10; [0.997, 1.065] and
+    [0.960, 1.002] where α·cos³θd >= 1.5."""
     c = _cos_theta(theta_d_deg)
     return 2.0 * math.sqrt(c) / (1.0 + c)
 
@@ -236,7 +240,8 @@ def _from_blinn(n: float, model: str, theta_d_deg, method: str) -> tuple[float, 
         return n, 8.0 * math.pi / (n + 8.0)
     if model == "phong":
         a = float(blinn_to_phong_exponent(n, theta_d_deg, method=method))
-        return a, 1.0 / least_squares_ks_scale(theta_d_deg) if method == "least-squares" else 1.0
+        # least squares is not an involution: the reverse fit's scale is the same s, not 1/s
+        return a, least_squares_ks_scale(theta_d_deg) if method == "least-squares" else 1.0
     r = float(roughness_from_blinn_exponent(n))
     return r, math.pi * r * r
 
@@ -252,7 +257,9 @@ def convert_parameter(value: float, from_model: str, to_model: str,
     is the hub:
 
     * phong ↔ blinn-phong: :func:`phong_to_blinn_exponent` at ``theta_d_deg`` (``method``),
-      ks scale :func:`least_squares_ks_scale` (1 for the other methods, which match peaks);
+      ks scale :func:`least_squares_ks_scale` s(θd) in *both* directions (each direction's
+      least-squares fit loses the same share of the lobe, so a round trip scales ks by s²
+      while the exponent comes back exactly); 1 for the other methods, which match peaks;
     * blinn-phong ↔ normalised-blinn-phong: the same n, ks scale :math:`8\pi/(n+8)` (exact:
       the same lobe);
     * blinn-phong ↔ beckmann / ggx: :func:`roughness_from_blinn_exponent`, ks scale

@@ -189,12 +189,13 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
     conversion has a Phong leg.
 
     θd: ``theta_d_deg`` when given; else, with a scene, light ``light``'s θd at its
-    highlight, or — with no ``light`` — the only specular light's, or, with several, the
-    image-level least-squares value (:func:`image_fit`) is the answer; without a scene θd = 0
-    (a headlight), said so in ``theta_d_source``.  Returns a JSON-able report: ``value``,
-    ``ks_scale``, ``theta_d_deg`` and ``theta_d_source``, ``lights`` (per light: θd, the
-    converted value and scale), ``image_fit`` and ``warnings`` (lights disagreeing by more
-    than the mapping's error, θd outside its validated domain, a highlight whose centre is
+    highlight, or — with no ``light`` — the only specular light's, or, with several lights
+    or a tube light, the image-level least-squares value (:func:`image_fit`) is the
+    answer; without a scene θd = 0 (a headlight), said so in ``theta_d_source``.
+    Returns a JSON-able report: ``value``, ``ks_scale``, ``theta_d_deg``,
+    ``theta_d_source``, ``lights`` (per light: θd, the converted value and scale),
+    ``image_fit`` and ``warnings`` (lights disagreeing by more than the mapping's error,
+    θd outside its validated domain, a highlight whose centre is
     off the visible surface, an image fit on its search bound)."""
     from .convert import MAPPING_DOMAIN, MAPPING_REL_ERROR, convert_parameter
 
@@ -230,8 +231,10 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
         theta, source = 0.0, "default 0 (headlight: no scene and no θd given)"
     else:
         lit = [h for h in highlights if h.theta_d_deg is not None]
+        # a tube is an extended source: its highlight is a streak, not one lobe, so only
+        # the image fit is an equivalent (measured: the dominant node's θd is 5% off)
         pick = ([h for h in lit if h.index == light] if light is not None
-                else lit if len(lit) == 1 else [])
+                else lit if len(lit) == 1 and lit[0].type != "tube" else [])
         if pick:
             theta = pick[0].theta_d_deg
             source = f"light {pick[0].index} ({pick[0].type}): local θd at its highlight"
@@ -241,7 +244,9 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
                                 "the mapping does not hold there")
         else:
             theta, fit_used = None, True
-            source = f"image-level least squares over {len(lit)} lights"
+            source = (f"image-level least squares over {len(lit)} lights" if len(lit) > 1
+                      else f"image-level least squares (light {lit[0].index} is a tube: an "
+                      "extended source)")
     out_value = out_scale = None
     if not fit_used:
         out_value, out_scale = convert_parameter(value, from_model, to_model, theta,

@@ -112,7 +112,8 @@ def test_convert_material():
     np.testing.assert_array_equal(blinn.diffuse, mat.diffuse)
     back = convert_material(blinn, "blinn-phong", "phong", 22.5)
     assert float(back.shininess) == pytest.approx(25.0)
-    np.testing.assert_allclose(back.specular, mat.specular)
+    s2 = (2 * math.sqrt(c) / (1 + c)) ** 2  # least squares scales ks by s both ways
+    np.testing.assert_allclose(back.specular[:3], mat.specular[:3] * s2)
     assert convert_material(mat, "phong", "phong") is mat
     classic = convert_material(mat, "phong", "blinn-phong", method="classic")
     assert float(classic.shininess) == pytest.approx(100.0)

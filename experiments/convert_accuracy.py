@@ -1,0 +1,290 @@
+r"""How right ``phongfit convert`` is: roughness mappings, and scenes' θd against image fits.
+
+Part 1 — roughness.  Blinn-Phong (N·H)^n against Beckmann and GGX distributions
+(``phongfit.lobes``), by the objective behind every mapping of ``phongfit convert``:
+unweighted least squares over the whole lobe with the specular scale free
+(``phongfit.scene_convert.image_fit``), on a specular-only unit sphere (orthographic,
+non-local viewer, one directional light at 2θd from V).  Forward: the roughness α fitted
+to a Blinn render of n, against the standard α = √(2/(n+2)); reverse: n fitted to a
+Beckmann/GGX render of α = √(2/(n_grid+2)), against n = 2/α² − 2.  The fitted scale is
+compared with the peak-matching πα² (forward) and 1/(πα²) (reverse).  Normalised
+Blinn-Phong is checked too (the same lobe: n and 8π/(n+8) must come back exactly).
+
+Part 2 — scenes.  For Phong α → Blinn-Phong on a few scenes (perspective and
+orthographic, directional, point, spot and tube lights, one or several lights; 256²),
+``convert``'s β (the mapping at each light's local θd at its highlight) and the old
+camera-axis θd (θd against the camera's axis for the first directional light, else 0),
+against the image-level least-squares β on the scene's own render.
+
+Usage (from the repository root)::
+
+    PYTHONPATH=. python experiments/convert_accuracy.py [--quick] [--out DIR]
+
+writes ``roughness.csv``, ``scenes.csv`` and ``summary.md`` to DIR (default
+``experiments/results/convert_accuracy``; ``--quick`` writes to a fresh temporary folder
+unless ``--out`` is given, so committed results are never overwritten by a smoke run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import phongfit  # noqa: F401  (float64)
+from phongfit.convert import (
+    convert_parameter,
+    half_angle_deg,
+    phong_to_blinn_exponent,
+    roughness_from_blinn_exponent,
+)
+from phongfit.io import atomic_write_text
+from phongfit.scene import DirectionalLight, Scene, scene_from_dict
+from phongfit.scene_convert import convert_in_scene, image_fit, light_highlights
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "experiments" / "results" / "convert_accuracy"
+BLACK = [0.0, 0.0, 0.0]
+
+
+# --------------------------------------------------------------------------- part 1: roughness
+
+
+def sphere_scene(theta_d: float, size: int) -> Scene:
+    """Specular-only unit sphere filling the frame, orthographic, L at 2θd from V = +z."""
+    t = math.radians(2.0 * theta_d)
+    light = [math.sin(t), 0.0, math.cos(t)]
+    return scene_from_dict({
+        "image": {"width": size, "height": size},
+        "camera": {"eye": [0, 0, 10], "projection": "orthographic", "ortho_height": 2.08},
+        "geometry": {"type": "sphere"}, "model": "blinn-phong", "local_viewer": False,
+        "global_ambient": BLACK,
+        "lights": [{"type": "directional", "direction": [-x for x in light], "ambient": BLACK,
+                    "diffuse": BLACK, "specular": [1, 1, 1]}],
+        "material": {"ambient": BLACK, "diffuse": BLACK, "specular": [1, 1, 1]},
+    })
+
+
+def roughness_rows(exponents, thetas, size: int, log) -> list[dict]:
+    rows = []
+    for theta in thetas:
+        scene = sphere_scene(theta, size)
+        for n in exponents:
+            alpha_map = float(roughness_from_blinn_exponent(n))
+            for model in ("beckmann", "ggx"):
+                f = image_fit(scene, "blinn-phong", n, model, alpha_map)
+                rows.append({"direction": f"blinn->{model}", "theta_d_deg": theta, "n": n,
+                             "alpha_map": alpha_map, "alpha_fit": f.value,
+                             "error": alpha_map / f.value - 1.0,
+                             "scale_fit": f.scale, "scale_map": math.pi * f.value ** 2,
+                             "scale_ratio": f.scale / (math.pi * f.value ** 2),
+                             "residual": f.residual, "at_bound": int(f.at_bound)})
+                r = image_fit(scene, model, alpha_map, "blinn-phong", n)
+                rows.append({"direction": f"{model}->blinn", "theta_d_deg": theta, "n": n,
+                             "alpha_map": alpha_map, "n_fit": r.value,
+                             "error": n / r.value - 1.0,
+                             "scale_fit": r.scale, "scale_map": 1 / (math.pi * alpha_map ** 2),
+                             "scale_ratio": r.scale * math.pi * alpha_map ** 2,
+                             "residual": r.residual, "at_bound": int(r.at_bound)})
+            f = image_fit(scene, "blinn-phong", n, "normalised-blinn-phong", n)
+            rows.append({"direction": "blinn->normalised", "theta_d_deg": theta, "n": n,
+                         "n_fit": f.value, "error": n / f.value - 1.0, "scale_fit": f.scale,
+                         "scale_map": 8 * math.pi / (n + 8),
+                         "scale_ratio": f.scale / (8 * math.pi / (n + 8)),
+                         "residual": f.residual, "at_bound": int(f.at_bound)})
+        log(f"  roughness θd = {theta:g}°: done")
+    return rows
+
+
+# --------------------------------------------------------------------------- part 2: scenes
+
+
+def _light(kind: str, **kw) -> dict:
+    base = {"type": kind, "ambient": BLACK, "diffuse": [0.7] * 3, "specular": [1, 1, 1]}
+    base.update(kw)
+    return base
+
+
+def _dir_at(deg: float) -> list[float]:
+    """A directional light whose L is ``deg`` from +z in the x-z plane (direction = −L)."""
+    t = math.radians(deg)
+    return [-math.sin(t), 0.0, -math.cos(t)]
+
+
+def scene_cases(size: int) -> list[tuple[str, dict, float]]:
+    """(name, scene-file object, Phong α) of the scene-level comparison."""
+    persp = {"eye": [0, 0, 3], "fov_y_deg": 45}
+    mat = {"ambient": BLACK, "diffuse": [0.5] * 3, "specular": [1, 1, 1]}
+
+    def scene(camera, lights, geometry=None, local=True):
+        return {"image": {"width": size, "height": size}, "camera": camera,
+                "geometry": geometry or {"type": "sphere"}, "model": "phong",
+                "local_viewer": local, "global_ambient": BLACK, "lights": lights,
+                "material": mat}
+
+    ortho = {"eye": [0, 0, 10], "projection": "orthographic", "ortho_height": 2.08}
+    w1_lights = [_light("directional", direction=[-1, -1, -1]),
+                 _light("point", position=[-2, 1, 2], attenuation=[1, 0, 0.1],
+                        specular=[0.6] * 3)]
+    return [
+        ("W1-like: perspective, directional 79° off axis", scene(persp,
+         [_light("directional", direction=_dir_at(79))]), 100.0),
+        ("orthographic, directional 79° off axis", scene(ortho,
+         [_light("directional", direction=_dir_at(79))], local=False), 100.0),
+        ("perspective, point light only", scene(persp,
+         [_light("point", position=[2.0, 1.0, 2.0], attenuation=[1, 0, 0.1])]), 100.0),
+        ("perspective, spot light only", scene(persp,
+         [_light("spot", position=[1.5, 1.5, 2.0], direction=[-1.5, -1.5, -2.0],
+                 cutoff_deg=40, exponent=2)]), 100.0),
+        ("perspective, tube light only", scene(persp,
+         [_light("tube", start=[0.5, 1.0, 2.0], end=[2.0, 1.0, 1.0], samples=16)]), 100.0),
+        ("perspective, point light only, α = 20", scene(persp,
+         [_light("point", position=[2.0, 1.0, 2.0], attenuation=[1, 0, 0.1])]), 20.0),
+        ("W1 lights (directional + point), perspective", scene(persp, w1_lights), 51.2),
+    ]
+
+
+def axis_theta(scene: Scene) -> float:
+    """The old ``convert --scene`` θd: first directional light against the camera axis, or 0."""
+    suns = [x for x in scene.lights if isinstance(x, DirectionalLight)]
+    return half_angle_deg(-np.asarray(suns[0].direction), scene.camera.backward) if suns else 0.0
+
+
+def scene_rows(size: int, log) -> list[dict]:
+    rows = []
+    for name, d, alpha in scene_cases(size):
+        scene = scene_from_dict(d)
+        highlights = light_highlights(scene, "phong", alpha)
+        betas = [convert_parameter(alpha, "phong", "blinn-phong", h.theta_d_deg)[0]
+                 for h in highlights]
+        old = float(phong_to_blinn_exponent(alpha, axis_theta(scene)))
+        report = convert_in_scene(scene, "phong", alpha, "blinn-phong")
+        fit = report["image_fit"]
+        rows.append({
+            "scene": name, "alpha": alpha, "lights": len(highlights),
+            "theta_d_local": ";".join(f"{h.theta_d_deg:.2f}" for h in highlights),
+            "theta_d_axis": axis_theta(scene),
+            "beta_per_light": ";".join(f"{b:.1f}" for b in betas),
+            "error_per_light": ";".join(f"{100 * (b / fit['value'] - 1):+.2f}%" for b in betas),
+            "beta_convert": report["value"], "convert_uses": report["theta_d_source"],
+            "beta_old": old, "beta_image_fit": fit["value"], "ks_fit": fit["ks_scale"],
+            "ks_convert": report["ks_scale"],
+            "error_convert": report["value"] / fit["value"] - 1.0,
+            "error_old": old / fit["value"] - 1.0,
+            "residual": fit["residual"], "at_bound": int(fit["at_bound"])})
+        log(f"  {name}: done")
+    return rows
+
+
+# --------------------------------------------------------------------------- output
+
+
+def to_csv(rows: list[dict]) -> str:
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def _pct(x: float) -> str:
+    return "—" if x != x else f"{100 * x:+.2f}%"
+
+
+def summary(rough: list[dict], scenes: list[dict], runtime: float, command: str,
+            size: int, scene_size: int) -> str:
+    lines = ["# `phongfit convert`: accuracy of the roughness mappings and of the scene θd", "",
+             f"Wall time {runtime:.0f} s. Reproduce: `{command}`", "",
+             "Objective everywhere: unweighted least squares over every visible sample, "
+             "specular scale free (`phongfit.scene_convert.image_fit`).", "",
+             f"## Roughness (specular-only unit sphere, orthographic, {size}²)", "",
+             "error = mapped / fitted − 1 (α for Blinn→microfacet, n for the reverse); "
+             "scale ratio = fitted scale / peak-matching scale (πα², 1/(πα²), 8π/(n+8)).", "",
+             "| direction | θd | n range | max abs error | median abs error | scale ratio range"
+             " | max residual | fits on bound |",
+             "|---|---|---|---|---|---|---|---|"]
+    for direction in dict.fromkeys(r["direction"] for r in rough):
+        for theta in dict.fromkeys(r["theta_d_deg"] for r in rough):
+            for lo in (1.0, 10.0):
+                rs = [r for r in rough if r["direction"] == direction
+                      and r["theta_d_deg"] == theta and r["n"] >= lo - 1e-9]
+                if not rs:
+                    continue
+                err = np.abs([r["error"] for r in rs])
+                sr = [r["scale_ratio"] for r in rs]
+                lines.append(f"| {direction} | {theta:g}° | {lo:g}–{max(r['n'] for r in rs):g}"
+                             f" | {100 * err.max():.2f}% | {100 * np.median(err):.2f}% | "
+                             f"{min(sr):.3f}–{max(sr):.3f} | "
+                             f"{max(r['residual'] for r in rs):.3f} | "
+                             f"{sum(r['at_bound'] for r in rs)} |")
+    lines += ["", "Per exponent (θd = 0):", "",
+              "| n | α = √(2/(n+2)) | Beckmann α fit | error | GGX α fit | error |",
+              "|---|---|---|---|---|---|"]
+    for n in dict.fromkeys(r["n"] for r in rough):
+        b = [r for r in rough if r["n"] == n and r["theta_d_deg"] == 0
+             and r["direction"] == "blinn->beckmann"]
+        g = [r for r in rough if r["n"] == n and r["theta_d_deg"] == 0
+             and r["direction"] == "blinn->ggx"]
+        if b and g:
+            lines.append(f"| {n:.4g} | {b[0]['alpha_map']:.4f} | {b[0]['alpha_fit']:.4f} | "
+                         f"{_pct(b[0]['error'])} | {g[0]['alpha_fit']:.4f} | "
+                         f"{_pct(g[0]['error'])} |")
+    lines += ["", "## Scenes: Phong α → Blinn-Phong β, convert against the image-level fit", "",
+              f"{scene_size}², every visible sample. β per light: the mapping at that "
+              "light's local θd at its highlight (error against the image fit after it); "
+              "β convert: what `phongfit convert --scene` answers (the one point-like "
+              "light's mapping; the image fit with several lights or a tube); β old: the "
+              "mapping at the camera-axis θd of the first directional light (0 without "
+              "one), what `convert --scene` did before.", "",
+              "| scene | α | θd local (per light) | θd axis | β per light (error) | "
+              "β convert | β old | β image fit | convert error | old error | "
+              "ks convert / fit |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in scenes:
+        lines.append(f"| {r['scene']} | {r['alpha']:g} | {r['theta_d_local']} | "
+                     f"{r['theta_d_axis']:.2f} | {r['beta_per_light']} "
+                     f"({r['error_per_light']}) | {r['beta_convert']:.1f} | "
+                     f"{r['beta_old']:.1f} | {r['beta_image_fit']:.1f} | "
+                     f"{_pct(r['error_convert'])} | {_pct(r['error_old'])} | "
+                     f"{r['ks_convert']:.3f} / {r['ks_fit']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def run(quick: bool, out: Path, log=print) -> None:
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    size, scene_size = (160, 128) if quick else (400, 256)
+    exponents = (1.0, 10.0, 100.0) if quick else tuple(10 ** (k / 4) for k in range(13))
+    thetas = (0.0,) if quick else (0.0, 39.5)
+    rough = roughness_rows(exponents, thetas, size, log)
+    scenes = scene_rows(scene_size, log)
+    command = ". .venv/bin/activate && PYTHONPATH=. python experiments/convert_accuracy.py" + (
+        " --quick" if quick else "")
+    atomic_write_text(out / "roughness.csv", to_csv(rough))
+    atomic_write_text(out / "scenes.csv", to_csv(scenes))
+    atomic_write_text(out / "summary.md", summary(rough, scenes, time.perf_counter() - t0,
+                                                  command, size, scene_size))
+    log(f"wrote {out}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small grid, scratch output")
+    parser.add_argument("--out", type=Path, help="output folder")
+    args = parser.parse_args(argv)
+    out = args.out or (Path(tempfile.mkdtemp(prefix="convert_accuracy_")) if args.quick
+                       else DEFAULT_OUT)
+    run(args.quick, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
