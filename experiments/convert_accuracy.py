@@ -16,11 +16,15 @@ orthographic, directional, point, spot and tube lights, one or several lights; 2
 camera-axis θd (θd against the camera's axis for the first directional light, else 0),
 against the image-level least-squares β on the scene's own render.
 
+Part 3 — objectives.  β fitted to Phong(α) on the orthographic sphere by the whole-lobe
+objective and by two others (only the pixels >= 10% of the target's peak; the diffuse
+term refitted with ks), against the mapping: how much "equivalent" depends on the fit.
+
 Usage (from the repository root)::
 
     PYTHONPATH=. python experiments/convert_accuracy.py [--quick] [--out DIR]
 
-writes ``roughness.csv``, ``scenes.csv`` and ``summary.md`` to DIR (default
+writes ``roughness.csv``, ``scenes.csv``, ``objectives.csv`` and ``summary.md`` to DIR (default
 ``experiments/results/convert_accuracy``; ``--quick`` writes to a fresh temporary folder
 unless ``--out`` is given, so committed results are never overwritten by a smoke run).
 """
@@ -182,6 +186,34 @@ def scene_rows(size: int, log) -> list[dict]:
     return rows
 
 
+# --------------------------------------------------------------------------- part 3: objectives
+
+
+OBJECTIVES = {"whole lobe (convert's)": {}, "pixels >= 10% of peak": {"min_fraction": 0.1},
+              "diffuse refitted": {"refit_diffuse": True}}
+
+
+def objective_rows(alphas, thetas, size: int, log) -> list[dict]:
+    """β fitted to Phong(α) on the orthographic sphere under three objectives (diffuse:
+    kd = 0.5 under a light of diffuse 0.7, ks = 1), against the mapping."""
+    rows = []
+    for theta in thetas:
+        d = sphere_scene(theta, size).to_dict()
+        d["lights"][0]["diffuse"] = [0.7] * 3
+        d["material"]["diffuse"] = [0.5, 0.5, 0.5, 1.0]
+        scene = scene_from_dict(d)
+        for alpha in alphas:
+            mapped = float(phong_to_blinn_exponent(alpha, theta))
+            for name, kw in OBJECTIVES.items():
+                f = image_fit(scene, "phong", alpha, "blinn-phong", mapped, span=64.0, **kw)
+                rows.append({"objective": name, "theta_d_deg": theta, "alpha": alpha,
+                             "beta_fit": f.value, "beta_map": mapped,
+                             "error": mapped / f.value - 1.0, "ks_fit": f.scale,
+                             "residual": f.residual, "at_bound": int(f.at_bound)})
+        log(f"  objectives θd = {theta:g}°: done")
+    return rows
+
+
 # --------------------------------------------------------------------------- output
 
 
@@ -199,8 +231,8 @@ def _pct(x: float) -> str:
     return "—" if x != x else f"{100 * x:+.2f}%"
 
 
-def summary(rough: list[dict], scenes: list[dict], runtime: float, command: str,
-            size: int, scene_size: int) -> str:
+def summary(rough: list[dict], scenes: list[dict], objectives: list[dict], runtime: float,
+            command: str, size: int, scene_size: int) -> str:
     lines = ["# `phongfit convert`: accuracy of the roughness mappings and of the scene θd", "",
              f"Wall time {runtime:.0f} s. Reproduce: `{command}`", "",
              "Objective everywhere: unweighted least squares over every visible sample, "
@@ -255,6 +287,22 @@ def summary(rough: list[dict], scenes: list[dict], runtime: float, command: str,
                      f"{r['beta_old']:.1f} | {r['beta_image_fit']:.1f} | "
                      f"{_pct(r['error_convert'])} | {_pct(r['error_old'])} | "
                      f"{r['ks_convert']:.3f} / {r['ks_fit']:.3f} |")
+    lines += ["", f"## How much the objective matters (orthographic sphere, {size}², Phong α → "
+              "Blinn-Phong)", "",
+              "β fitted under three objectives against the mapping β = 4α·cosθd + 2cos²θd "
+              "(error = mapped / fitted − 1). The mapping is for the first one only; "
+              "*italic*: optimum on the search bound (β/64 … 64β).", "",
+              "| α | θd | " + " | ".join(f"β fit: {k} (error)" for k in OBJECTIVES) + " |",
+              "|---|---|" + "---|" * len(OBJECTIVES)]
+    for alpha in dict.fromkeys(r["alpha"] for r in objectives):
+        for theta in dict.fromkeys(r["theta_d_deg"] for r in objectives):
+            cells = []
+            for name in OBJECTIVES:
+                (r,) = [r for r in objectives if r["alpha"] == alpha
+                        and r["theta_d_deg"] == theta and r["objective"] == name]
+                v = f"{r['beta_fit']:.4g} ({_pct(r['error'])})"
+                cells.append(f"*{v}*" if r["at_bound"] else v)
+            lines.append(f"| {alpha:g} | {theta:g}° | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -266,12 +314,17 @@ def run(quick: bool, out: Path, log=print) -> None:
     thetas = (0.0,) if quick else (0.0, 39.5)
     rough = roughness_rows(exponents, thetas, size, log)
     scenes = scene_rows(scene_size, log)
+    objectives = objective_rows((10.0, 100.0) if quick else (10.0, 100.0, 1000.0),
+                                (0.0, 60.0) if quick else (0.0, 22.5, 39.5, 60.0, 70.0),
+                                size, log)
     command = ". .venv/bin/activate && PYTHONPATH=. python experiments/convert_accuracy.py" + (
         " --quick" if quick else "")
     atomic_write_text(out / "roughness.csv", to_csv(rough))
     atomic_write_text(out / "scenes.csv", to_csv(scenes))
-    atomic_write_text(out / "summary.md", summary(rough, scenes, time.perf_counter() - t0,
-                                                  command, size, scene_size))
+    atomic_write_text(out / "objectives.csv", to_csv(objectives))
+    atomic_write_text(out / "summary.md", summary(rough, scenes, objectives,
+                                                  time.perf_counter() - t0, command, size,
+                                                  scene_size))
     log(f"wrote {out}")
 
 

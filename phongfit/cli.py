@@ -429,8 +429,9 @@ specular colour between models.
 
 Objective: every mapping approximates the unweighted least-squares fit of the
 target lobe, with its specular scale ks free, to the source lobe over the whole
-highlight (every visible sample of a render). Other objectives (only the bright
-pixels, a refitted diffuse term) give other answers, far apart at large θd.
+highlight (every visible sample of a render, nothing else refitted). Other
+objectives give other answers: fitting only the pixels >= 10 % of the peak puts
+the mapping 25-201 % off at θd = 60-70° (measured, experiments/convert_accuracy.py).
 
   phong <-> blinn-phong   β = 4α·cosθd + 2cos²θd (θd: half the angle between L
                           and V at the highlight); within 3.0 % of least-squares

@@ -1,9 +1,20 @@
-r"""Converting specular exponents between Phong and Blinn-Phong.
+r"""Converting specular lobes: Phong, Blinn-Phong, normalised Blinn-Phong, Beckmann, GGX.
 
 Phong's highlight is :math:`(R\cdot V)^\alpha`, Blinn-Phong's :math:`(N\cdot H)^\beta`
-(DESIGN.md).  Which β reproduces a Phong highlight of exponent α depends on the half
-angle :math:`\theta_d` between L and V (:math:`\cos 2\theta_d = L\cdot V`) and, for
-small exponents, on how the match is measured.  The recommended mapping
+(DESIGN.md; the other lobes are in :mod:`phongfit.lobes`).  Which β reproduces a Phong
+highlight of exponent α depends on the half angle :math:`\theta_d` between L and V *at
+the highlight* (:math:`\cos 2\theta_d = L\cdot V` there: under a perspective camera with
+a local viewer, or a positional light, this is not the angle between L and the camera
+axis — :mod:`phongfit.scene_convert` finds it on a scene's G-buffer) and, for small
+exponents, on how the match is measured.
+
+The objective.  Every mapping here approximates one fit: the other model's lobe, with
+its specular scale ks free, fitted by **unweighted least squares over the whole lobe**
+(every visible pixel of a render, no threshold, nothing else refitted) — see
+:mod:`phongfit.lobe_fit`.  Other objectives give other answers, far apart at large θd
+(``experiments/results/convert_accuracy/summary.md``, orthographic sphere, α = 10–1000):
+fitting only the pixels >= 10% of the peak puts this mapping 24.6–201% off at
+θd = 60–70°, refitting the diffuse term with ks 0.1–18%.  The recommended mapping
 (``method="least-squares"``) is
 
 .. math::
@@ -11,7 +22,9 @@ small exponents, on how the match is measured.  The recommended mapping
     \beta = 4\alpha\cos\theta_d + 2\cos^2\theta_d \qquad (\alpha \ge 1),
 
 continued linearly to :math:`\beta(0) = 0` below α = 1 (at α = β = 0 both models give
-the same constant highlight).
+the same constant highlight), and the scale that comes with it is
+:math:`k_s' = s\,k_s`, :math:`s = 2\sqrt{\cos\theta_d}/(1+\cos\theta_d)`
+(:func:`least_squares_ks_scale`).
 
 Derivation.  Write the normal near the highlight's centre H as tangent offsets
 :math:`(x, y)` from H, x in the plane of L and V, y across it.  To second order
@@ -36,21 +49,35 @@ gives :math:`\beta = 4\alpha + 2 + O(1/\alpha)`; the measured offset follows
 :math:`2\cos^2\theta_d` to within 0.1 for θd <= 40° (it is smaller beyond, where it
 matters only at small α, outside the range of validity below).
 
-Measured accuracy (``experiments/phong_vs_blinn.py``: least-squares fits with ks free
-on float64 renders, 1 <= α <= 1000, 0 <= θd <= 80°; details and tables in
+Measured accuracy, by that objective (``experiments/phong_vs_blinn.py``: float64
+renders, 1 <= α <= 1000, 0 <= θd <= 80°; details and tables in
 ``experiments/results/phong_vs_blinn/summary.md``).  Against the fitted β on the unit
-sphere (orthographic and perspective) the mapping is within 3.0% wherever
-:math:`\alpha\cos^3\theta_d \ge 1.5` (median 0.04%; within 1.1% where
-:math:`\alpha\cos^3\theta_d \ge 3`), and :func:`blinn_to_phong_exponent` is within 1.8%
-of the reverse fits (α fitted to Blinn renders).  At α = 1000 the fitted β/α equals
-4cos θd to 0.1% for every θd up to 80°.  Below :math:`\alpha\cos^3\theta_d \approx 1`
-(e.g. α < 10 at θd = 60°, α < 300 at θd = 80°) the lobe is cut by the terminator and the
-limb and the fitted β falls far below any closed form.  On the teapot the mapping holds
-for θd <= 22.5° (within 5% for α >= 3.16; the teapots.c light is θd = 22.5°); at larger
-θd its highlights sit on small features and the whole-object fit is object-dependent
-(between 4α·cos²θd and 4α).  The fitted ks stays within [0.97, 1.04] for α >= 10,
-θd <= 50°, so :func:`convert_material` keeps ks.  The classic β = 4α is within 5% only
-for θd <~ 18° and α >= 10.
+sphere (orthographic and perspective, θd the local half angle at the highlight) the
+mapping is within 3.0% wherever :math:`\alpha\cos^3\theta_d \ge 1.5` (median 0.04%;
+within 1.1% where :math:`\alpha\cos^3\theta_d \ge 3`), and :func:`blinn_to_phong_exponent`
+is within 1.8% of the reverse fits (α fitted to Blinn renders).  At α = 1000 the fitted
+β/α equals 4cos θd to 0.1% for every θd up to 80°.  Below :math:`\alpha\cos^3\theta_d
+\approx 1` (e.g. α < 10 at θd = 60°, α < 300 at θd = 80°) the lobe is cut by the
+terminator and the limb and the fitted β falls far below any closed form.  On the teapot
+the mapping holds for θd <= 22.5° (within 5% for α >= 3.16; the teapots.c light is
+θd = 22.5°); at larger θd its highlights sit on small features and the whole-object fit is
+object-dependent (between 4α·cos²θd and 4α).  The fitted ks is s·ks to within
+[0.9998, 1.012] (Phong → Blinn) and [0.993, 1.0004] (Blinn → Phong) where
+:math:`\alpha\cos^3\theta_d \ge 10`, [0.997, 1.065] and [0.960, 1.002] where it is
+>= 1.5; s itself is 1 at θd = 0, 0.992 at 39.5°, 0.943 at 60°, 0.808 at 75°, so keeping
+ks is right only for θd <~ 40°.  The classic β = 4α is within 5% only for θd <~ 18° and
+α >= 10.
+
+Roughness.  Blinn-Phong n ↔ Beckmann or GGX roughness uses the standard
+:math:`\alpha = \sqrt{2/(n+2)}` (Walter et al. 2007) with the peak-matching scale
+πα² (:math:`D(0) = 1/(\pi\alpha^2)`); normalised Blinn-Phong keeps n with scale
+8π/(n+8) (exact).  Measured by the same least-squares study
+(``experiments/results/convert_accuracy/summary.md``, orthographic sphere, θd = 0 and
+39.5°): for n >= 10 the mapped Beckmann α is within 0.84% of the fitted one (0.04% for
+n >= 56; 8.4% at n = 1) and the reverse n within 2.9%; the fitted scale is
+0.951–0.999 × πα².  GGX's longer tail makes the same formula 4.97–5.87% low in α for
+n >= 100 (within 6.5% over 1 <= n <= 1000; reverse n within 11.5% for n >= 10) and its
+fitted scale 1.14–1.17 × πα².
 
 Other methods: ``"classic"`` (β = 4α, θd ignored) and ``"half-maximum"`` (the Blinn
 lobe has its half maximum where the Phong lobe has, in the plane of incidence:

@@ -93,6 +93,19 @@ def specular_terms(scene: Scene, base_model: str) -> tuple[ShadingTerms, list[in
     return terms, [i for i, f in enumerate(flags) if f[2]], fields
 
 
+def _diffuse_image(scene: Scene, kd) -> jnp.ndarray:
+    """kd ⊙ D: the scene's diffuse term (every light's max(N·L, 0)·att·spot·L_d), (3, n)."""
+    gb = compute_gbuffer(scene)
+    flags = tuple((False, bool(np.any(np.asarray(x.diffuse) != 0)), False) for x in scene.lights)
+    if not any(f[1] for f in flags):
+        raise ValueError("scene: no light has a diffuse colour")
+    fields = tuple(jnp.asarray(np.ascontiguousarray(a.T), jnp.float64)
+                   for a in (gb.normal, gb.view, gb.position))
+    terms = _terms_fn(ShadingPlan(scene.model, False, flags, False))(
+        *fields, as_dtype(scene.lights, jnp.float64), jnp.zeros(3))
+    return kd[:, None] * terms.diffuse
+
+
 def light_highlights(scene: Scene, model: str, value: float) -> list[LightHighlight]:
     """θd at the highlight of every light of ``scene`` for a material of ``model`` with
     lobe parameter ``value`` (see the module docstring)."""
@@ -133,24 +146,38 @@ def _lobe_image(terms: ShadingTerms, colour, value, model: str):
 
 
 @functools.partial(jax.jit, static_argnames="model")
-def _residual(terms: ShadingTerms, colour, target, value, model: str):
-    """(relative RMS residual, best scale) of scale·candidate(value) against ``target``."""
+def _residual(terms: ShadingTerms, colour, target, value, model: str, mask=None, extra=None):
+    """(relative RMS residual, best scale) of scale·candidate(value) (+ a free multiple of
+    ``extra``, e.g. a diffuse image) against ``target``, over the samples where ``mask``
+    is 1 (all by default): the scales are the linear least-squares solution."""
     c = _lobe_image(terms, colour, value, model)
-    cc = jnp.sum(c * c)
-    k = jnp.where(cc > 0, jnp.sum(target * c) / jnp.where(cc > 0, cc, 1.0), 0.0)
-    r = target - k * c
-    return jnp.sqrt(jnp.sum(r * r) / jnp.sum(target * target)), k
+    m = 1.0 if mask is None else mask
+    t = target * m
+    if extra is None:
+        cm = c * m
+        cc = jnp.sum(cm * cm)
+        k = jnp.where(cc > 0, jnp.sum(t * cm) / jnp.where(cc > 0, cc, 1.0), 0.0)
+        r = t - k * cm
+    else:
+        cols = jnp.stack([(c * m).ravel(), (extra * m).ravel()], axis=1)
+        coef = jnp.linalg.lstsq(cols, t.ravel())[0]
+        k, r = coef[0], t.ravel() - cols @ coef
+    return jnp.sqrt(jnp.sum(r * r) / jnp.sum(t * t)), k
 
 
 def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start: float, *,
-              material: Material | None = None, span: float = 16.0) -> LobeFit:
+              material: Material | None = None, span: float = 16.0,
+              min_fraction: float = 0.0, refit_diffuse: bool = False) -> LobeFit:
     """Fit ``to_model``'s lobe parameter and a free scale to the scene's own specular image
     of ``from_model`` with parameter ``value`` (least squares over every visible sample,
     unweighted; the specular colour of ``material``, default the scene's).
 
     The search is over [start/span, start·span] for shininess, [start/√span,
     min(1, start·√span)] for roughness (α ∝ 1/√n); ``scale`` of the result is
-    ks_out / ks_in."""
+    ks_out / ks_in.  Other objectives, to measure how much the choice matters:
+    ``min_fraction`` keeps only the samples where the target is at least that fraction
+    of its peak; ``refit_diffuse`` adds the material's diffuse term to the target and
+    refits its scale along with ks."""
     mat = scene.material if material is None else material
     colour = jnp.asarray(np.asarray(mat.specular, float)[:3])
     src, dst = LOBES[from_model], LOBES[to_model]
@@ -161,9 +188,16 @@ def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start:
     target = _lobe_image(src_terms, colour, jnp.float64(value), from_model)
     if not float(jnp.sum(target * target)) > 0:
         raise ValueError("scene: the specular image is black (no highlight to fit)")
+    mask = extra = None
+    if min_fraction > 0:
+        total = jnp.sum(target, axis=0)
+        mask = (total >= min_fraction * jnp.max(total)).astype(target.dtype)[None, :]
+    if refit_diffuse:
+        extra = _diffuse_image(scene, jnp.asarray(np.asarray(mat.diffuse, float)[:3]))
+        target = target + extra
 
     def residual(p: float) -> tuple[float, float]:
-        r, k = _residual(dst_terms, colour, target, jnp.float64(p), to_model)
+        r, k = _residual(dst_terms, colour, target, jnp.float64(p), to_model, mask, extra)
         return float(r), float(k)
 
     if dst.parameter == "roughness":

@@ -152,7 +152,9 @@ def test_convert_command(tmp_path, capsys):
     from phongfit.convert import phong_to_blinn_exponent
 
     out = tmp_path / "gold.mtl"
-    assert main(["convert", "--material", "gold", "--theta-d", "22.5", "-o", str(out)]) == 0
+    # gold's 51.2 is OpenGL's Blinn-Phong exponent: treated as Phong only when told so
+    assert main(["convert", "--material", "gold", "--from", "phong", "--theta-d", "22.5",
+                 "-o", str(out)]) == 0
     printed = json.loads(capsys.readouterr().out)
     expected = float(phong_to_blinn_exponent(51.2, 22.5))
     assert printed["shininess_out"] == pytest.approx(expected)
