@@ -160,7 +160,31 @@ def axis_theta(scene: Scene) -> float:
     return half_angle_deg(-np.asarray(suns[0].direction), scene.camera.backward) if suns else 0.0
 
 
-def scene_rows(size: int, log) -> list[dict]:
+def fitter_beta(scene: Scene, start: float) -> float:
+    """β that phongfit's own fitter (``phongfit.fit``, float64, ks RGB and shininess free)
+    recovers from the scene's specular-only Phong render with the Blinn-Phong model: an
+    independent check of ``image_fit`` (another solver, per-channel ks)."""
+    import equinox as eqx
+
+    from phongfit.fit import fit
+    from phongfit.render import render
+    from phongfit.scene import Material
+
+    black = np.array([0.0, 0.0, 0.0, 1.0])
+    spec_only = scene.replace(material=eqx.tree_at(lambda m: (m.ambient, m.diffuse, m.emission),
+                                                   scene.material, (black, black, np.zeros(3))))
+    image = np.asarray(render(spec_only, "float64"))
+    begin = Material(ambient=black, diffuse=black, specular=np.array([1.0, 1.0, 1.0, 1.0]),
+                     shininess=np.array(start))
+    r = fit(image, spec_only.replace(model="blinn-phong"), model="blinn-phong",
+            free=["specular", "shininess"], dtype="float64", start=begin)
+    d = r.to_dict()
+    if not d["converged"]:
+        return math.nan
+    return float(d["material"]["shininess"])
+
+
+def scene_rows(size: int, log, with_fitter: bool = True) -> list[dict]:
     rows = []
     for name, d, alpha in scene_cases(size):
         scene = scene_from_dict(d)
@@ -170,6 +194,7 @@ def scene_rows(size: int, log) -> list[dict]:
         old = float(phong_to_blinn_exponent(alpha, axis_theta(scene)))
         report = convert_in_scene(scene, "phong", alpha, "blinn-phong")
         fit = report["image_fit"]
+        fitter = fitter_beta(scene, report["value"]) if with_fitter else math.nan
         rows.append({
             "scene": name, "alpha": alpha, "lights": len(highlights),
             "theta_d_local": ";".join(f"{h.theta_d_deg:.2f}" for h in highlights),
@@ -177,7 +202,8 @@ def scene_rows(size: int, log) -> list[dict]:
             "beta_per_light": ";".join(f"{b:.1f}" for b in betas),
             "error_per_light": ";".join(f"{100 * (b / fit['value'] - 1):+.2f}%" for b in betas),
             "beta_convert": report["value"], "convert_uses": report["theta_d_source"],
-            "beta_old": old, "beta_image_fit": fit["value"], "ks_fit": fit["ks_scale"],
+            "beta_old": old, "beta_image_fit": fit["value"], "beta_fitter": fitter,
+            "ks_fit": fit["ks_scale"],
             "ks_convert": report["ks_scale"],
             "error_convert": report["value"] / fit["value"] - 1.0,
             "error_old": old / fit["value"] - 1.0,
@@ -276,15 +302,19 @@ def summary(rough: list[dict], scenes: list[dict], objectives: list[dict], runti
               "light's mapping; the image fit with several lights or a tube); β old: the "
               "mapping at the camera-axis θd of the first directional light (0 without "
               "one), what `convert --scene` did before.", "",
+              "β fitter: what `phongfit.fit` (float64, ks RGB and shininess free, Blinn-Phong) "
+              "recovers from the scene's specular-only Phong render — an independent check "
+              "of the image fit.", "",
               "| scene | α | θd local (per light) | θd axis | β per light (error) | "
-              "β convert | β old | β image fit | convert error | old error | "
+              "β convert | β old | β image fit | β fitter | convert error | old error | "
               "ks convert / fit |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in scenes:
         lines.append(f"| {r['scene']} | {r['alpha']:g} | {r['theta_d_local']} | "
                      f"{r['theta_d_axis']:.2f} | {r['beta_per_light']} "
                      f"({r['error_per_light']}) | {r['beta_convert']:.1f} | "
                      f"{r['beta_old']:.1f} | {r['beta_image_fit']:.1f} | "
+                     f"{r['beta_fitter']:.1f} | "
                      f"{_pct(r['error_convert'])} | {_pct(r['error_old'])} | "
                      f"{r['ks_convert']:.3f} / {r['ks_fit']:.3f} |")
     lines += ["", f"## How much the objective matters (orthographic sphere, {size}², Phong α → "
@@ -313,7 +343,7 @@ def run(quick: bool, out: Path, log=print) -> None:
     exponents = (1.0, 10.0, 100.0) if quick else tuple(10 ** (k / 4) for k in range(13))
     thetas = (0.0,) if quick else (0.0, 39.5)
     rough = roughness_rows(exponents, thetas, size, log)
-    scenes = scene_rows(scene_size, log)
+    scenes = scene_rows(scene_size, log, with_fitter=not quick)
     objectives = objective_rows((10.0, 100.0) if quick else (10.0, 100.0, 1000.0),
                                 (0.0, 60.0) if quick else (0.0, 22.5, 39.5, 60.0, 70.0),
                                 size, log)

@@ -47,8 +47,10 @@ def beckmann_ndf(cos_h, alpha):
     cs = jnp.where(ok, c, 1.0)
     c2 = cs * cs
     a2 = alpha * alpha
-    value = jnp.exp(-(1.0 - c2) / (c2 * a2)) / (math.pi * a2 * c2 * c2)
-    return jnp.where(ok, value, 0.0)
+    # one exp of a log-sum: the quotient form overflows its float32 gradient (1/den²) where
+    # the value is 0 anyway (small α, grazing c)
+    log_value = -(1.0 - c2) / (c2 * a2) - jnp.log(math.pi * a2) - 2.0 * jnp.log(c2)
+    return jnp.where(ok, jnp.exp(log_value), 0.0)
 
 
 def ggx_ndf(cos_h, alpha):

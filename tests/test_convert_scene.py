@@ -145,13 +145,12 @@ def test_ndfs_are_normalised_and_peak_at_one_over_pi_alpha2(ndf, alpha):
 
 @pytest.mark.parametrize("ndf", [beckmann_ndf, ggx_ndf])
 def test_ndf_values_and_gradients_finite(ndf):
-    grad = jax.grad(lambda c, a: ndf(c, a), argnums=(0, 1))
-    for c in (0.0, 1e-5, 1e-4, 0.3, 1.0):
-        for a in (1e-3, 0.2, 1.0, 3.0):
-            for dtype in (jnp.float32, jnp.float64):
-                v = ndf(jnp.asarray(c, dtype), jnp.asarray(a, dtype))
-                g = grad(jnp.asarray(c, dtype), jnp.asarray(a, dtype))
-                assert np.isfinite(float(v)) and all(np.isfinite(float(x)) for x in g)
+    c, a = np.meshgrid([0.0, 1e-5, 1e-4, 1.01e-4, 0.3, 1.0], [1e-3, 0.2, 1.0, 3.0])
+    grad = jax.vmap(jax.grad(lambda c, a: ndf(c, a), argnums=(0, 1)))
+    for dtype in (jnp.float32, jnp.float64):
+        cs, als = jnp.asarray(c.ravel(), dtype), jnp.asarray(a.ravel(), dtype)
+        assert np.all(np.isfinite(np.asarray(ndf(cs, als))))
+        assert all(np.all(np.isfinite(np.asarray(g))) for g in grad(cs, als))
 
 
 def test_roughness_mapping_and_normalisation_closed_forms():
@@ -294,3 +293,13 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys):
     _bad(["convert", "--from", "beckmann", "--shininess", "10"], capsys)
     _bad(["convert", "--material", "gold", "--to", "blinn-phong"], capsys)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_image_fit_agrees_with_phongfits_own_fitter(w1_like):
+    """phongfit.fit (float64, ks RGB and shininess free, Blinn-Phong) on the W1-like scene's
+    specular-only Phong render recovers the image fit's β (another solver; ~15 s)."""
+    from experiments.convert_accuracy import fitter_beta
+
+    fit = image_fit(w1_like, "phong", 100.0, "blinn-phong", 280.0)
+    assert fitter_beta(w1_like, 280.0) == pytest.approx(fit.value, rel=1e-5)
