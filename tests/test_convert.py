@@ -105,10 +105,15 @@ def test_convert_material():
     mat = Material(specular=np.array([0.5, 0.4, 0.3, 1.0]), shininess=np.array(25.0))
     blinn = convert_material(mat, "phong", "blinn-phong", 22.5)
     assert float(blinn.shininess) == pytest.approx(phong_to_blinn_exponent(25.0, 22.5))
-    np.testing.assert_array_equal(blinn.specular, mat.specular)
+    # ks is multiplied by the least-squares scale 2√cosθd/(1 + cosθd); alpha and the rest kept
+    c = math.cos(math.radians(22.5))
+    np.testing.assert_allclose(blinn.specular[:3], mat.specular[:3] * 2 * math.sqrt(c) / (1 + c))
+    assert blinn.specular[3] == 1.0
     np.testing.assert_array_equal(blinn.diffuse, mat.diffuse)
     back = convert_material(blinn, "blinn-phong", "phong", 22.5)
     assert float(back.shininess) == pytest.approx(25.0)
+    s2 = (2 * math.sqrt(c) / (1 + c)) ** 2  # least squares scales ks by s both ways
+    np.testing.assert_allclose(back.specular[:3], mat.specular[:3] * s2)
     assert convert_material(mat, "phong", "phong") is mat
     classic = convert_material(mat, "phong", "blinn-phong", method="classic")
     assert float(classic.shininess) == pytest.approx(100.0)
@@ -148,3 +153,10 @@ def test_inverse_matches_reverse_fit_on_small_render(small_sphere):
     beta = 80.0
     fit = _direct_fit(small_sphere, "blinn->phong", beta, 30.0)
     assert fit.exponent == pytest.approx(blinn_to_phong_exponent(beta, 30.0), rel=0.015)
+
+
+def test_cli_convert_models_are_the_library_s():
+    from phongfit.cli import CONVERT_MODELS as cli_models
+    from phongfit.lobes import CONVERT_MODELS
+
+    assert cli_models == CONVERT_MODELS
