@@ -184,7 +184,7 @@ def cmd_fit(args) -> int:
                    "max_steps": args.max_steps, "tol": args.tol}
     with Progress("fitting", quiet=args.quiet):
         result = fit(views, model=args.model, free=free, start=_start_material(args.start),
-                     multistart=args.multistart, **options)
+                     multistart=args.multistart, history=args.history, **options)
     d = result.to_dict()
     text = json.dumps(d, indent=2) + "\n"
     atomic_write_text(out, text)
@@ -382,6 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, help="solver step budget (default per solver)")
     p.add_argument("--tol", type=float, help="relative tolerance (default per dtype)")
     p.add_argument("--json", action="store_true", help="also print the result JSON on stdout")
+    p.add_argument("--history", action="store_true", help="record every solver iteration "
+                   "(parameters, loss, step kind) in the result's \"history\"")
     _add_common(p)
     p.set_defaults(func=cmd_fit)
 

@@ -137,7 +137,7 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         dtype: str = "float32", start: Material | str | None = None,
         noise_sigma: float | None = None, multistart: int = 0,
         max_steps: int | None = None, tol: float | None = None, seed: int = 0,
-        polish: bool = True, preset: str | None = None) -> FitResult:
+        polish: bool = True, preset: str | None = None, history: bool = False) -> FitResult:
     """Fit one material to one or several views.
 
     Args:
@@ -164,6 +164,8 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         preset: "fast", "balanced" or "accurate" (:mod:`~phongfit.fit.presets`, measured
             in ``experiments/speed_accuracy.py``): sets the solver, dtype, tolerance, step
             budget and the share of pixels fitted; do not combine with those arguments.
+        history: record every iterate the solver takes (:mod:`~phongfit.fit.history`)
+            into ``FitResult.history``; one start only, not for the jaxopt solvers.
 
     Raises:
         InputError: bad image (size, NaN/Inf, no visible pixel), scene without lights,
@@ -185,6 +187,10 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         solver, dtype, tol, max_steps = kw["solver"], kw["dtype"], kw["tol"], kw["max_steps"]
     settings = FitSettings.make(solver, free, dtype, noise_sigma, multistart, max_steps, tol,
                                 seed, polish, model)
+    if history:
+        from .history import check_history, solve_with_history
+
+        check_history(settings.solver, settings.count)
     views = settings.with_sigma(_as_views(target, scene))
     x0 = _start_vector(start, views)
     problem, infos = build_problem(views, model, dtype)
@@ -194,9 +200,15 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     probe = _probe(x0, cand)
     ident = identify_at(information(problem, probe), probe, infos, cand)
     rounds = 0
+    recorded = []  # (round, history) when history is asked for
     while True:
-        out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
-                    ident.free_idx, settings.options)
+        args = (settings.solver, problem, settings.starts(x0, ident.free_idx), ident.free_idx,
+                settings.options)
+        if history:
+            out, rows = solve_with_history(*args)
+            recorded.append((rounds, rows))
+        else:
+            out = solve(*args)
         best = best_start(out)
         x = np.asarray(out.x[best], float)
         info = information(problem, x)
@@ -208,10 +220,28 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     jax.block_until_ready(out)
     compile_s = _aot.COMPILE_SECONDS[0] - compile_before
     elapsed = time.perf_counter() - t_begin
-    return make_result(settings, views, infos, jax.tree.map(lambda a: np.asarray(a)[best], out),
-                       out if settings.count > 1 else None, best, x, info,
-                       merge_identification(ident, post), rounds,
-                       time_s=elapsed - compile_s, compile_s=compile_s)
+    result = make_result(settings, views, infos,
+                         jax.tree.map(lambda a: np.asarray(a)[best], out),
+                         out if settings.count > 1 else None, best, x, info,
+                         merge_identification(ident, post), rounds,
+                         time_s=elapsed - compile_s, compile_s=compile_s)
+    return dataclasses.replace(result, history=history_record(recorded)) if history else result
+
+
+def history_record(recorded) -> dict:
+    """FIT.json's ``history``: one entry per recorded iterate of every fitting round (a
+    round repeats the fit with fewer free parameters, see the module docstring)."""
+    from .history import KINDS
+
+    rows = []
+    for rnd, h in recorded:
+        for k, (kind, loss, x) in enumerate(zip(h["kind"], h["loss"], h["x"], strict=True)):
+            rows.append({"round": rnd, "step": k, "kind": kind,
+                         "loss": loss if np.isfinite(loss) else None,
+                         "x": [float(v) for v in x]})
+    return {"parameters": list(P.NAMES), "kinds": list(KINDS),
+            "loss": "½‖W(model − target)‖² over the fitted entries (the solver's objective)",
+            "iterations": rows}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -42,6 +42,8 @@ class FitResult:
         multistart: the multi-start record, or None.
         pixels, saturated: fitted pixels and RGB entries excluded as saturated (all views).
         phongfit_version: the package version.
+        history: with ``fit(..., history=True)``, every iterate the solver took
+            (:func:`~phongfit.fit.api.history_record`); else None.
     """
 
     material: Material
@@ -67,6 +69,7 @@ class FitResult:
     multistart: dict | None = None
     phongfit_version: str = ""
     extra: dict = field(default_factory=dict)
+    history: dict | None = None  # fit(..., history=True): every iterate (fit/history.py)
 
     def value(self, name: str) -> float:
         """The fitted value of one parameter (``"kd.r"``, ``"shininess"``)."""
@@ -99,6 +102,7 @@ class FitResult:
             "pixels": int(self.pixels),
             "saturated_entries": int(self.saturated),
             "multistart": self.multistart,
+            **({"history": self.history} if self.history is not None else {}),
         }
 
     def summary(self) -> str:

@@ -434,7 +434,10 @@ def _grid_subset(d: Design) -> Design:
                   num_pixels=GRID_PIXELS, spp=d.spp)
 
 
-def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int):
+def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
+            while_loop=jax.lax.while_loop):
+    """``while_loop`` runs the Newton refinement (:mod:`~phongfit.fit.history` passes one
+    that also records every iterate)."""
     dtype = problem[0].dtype
     x0 = x0.astype(dtype)
     free_mask = np.zeros(P.NUM_PARAMS, bool)
@@ -511,7 +514,7 @@ def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, star
 
     init = (t0, lo, hi, jnp.zeros((starts,), bool), jnp.zeros((starts,), jnp.int32),
             jnp.zeros((3, starts, 4), dtype), jnp.zeros((starts,), dtype))
-    t, _, _, done, it, beta, phi = jax.lax.while_loop(cond, body, init)
+    t, _, _, done, it, beta, phi = while_loop(cond, body, init)
     n = jnp.where(frozen, 0.0, jnp.exp(t))
     return finish(beta, n, phi, done, it, it + opts.grid_size + 1)
 
@@ -587,16 +590,19 @@ def _dogleg_descent_cls():
 
 
 def _optimistix(kind: str):
-    def run(problem, x0, free_idx, opts: Options):
+    def run(problem, x0, free_idx, opts: Options, adjoint=None):
+        """``adjoint``: optimistix's (default: its own); :mod:`~phongfit.fit.history`
+        passes one whose loop records every iterate."""
         import lineax as lx
         import optimistix as optx
 
         theta0 = P.theta_from_x(x0, free_idx)
         args = (problem, x0)
+        kw = {} if adjoint is None else {"adjoint": adjoint}
         if kind == "bfgs":
             solver = optx.BFGS(rtol=opts.rtol, atol=opts.atol)
             sol = optx.minimise(_theta_cost(free_idx, mean=False), solver, theta0, args,
-                                max_steps=opts.max_steps, throw=False)
+                                max_steps=opts.max_steps, throw=False, **kw)
         else:
             # normal equations + Cholesky: the Jacobian is tall (m ≫ p) and well posed
             # once unidentifiable parameters are held (identify.py)
@@ -611,7 +617,9 @@ def _optimistix(kind: str):
                     solver = eqx.tree_at(lambda s: s.descent, solver, _dogleg_descent_cls()(
                         linear_solver=linear_solver))
             sol = optx.least_squares(_theta_residual(free_idx), solver, theta0, args,
-                                     max_steps=opts.max_steps, throw=False)
+                                     max_steps=opts.max_steps, throw=False, **kw)
+        if adjoint is not None:  # a recording adjoint returns its rows as the aux output
+            adjoint.receive(sol.aux)
         steps = sol.stats["num_steps"]
         return sol.value, sol.result == optx.RESULTS.successful, steps, steps + 1
 
@@ -653,9 +661,10 @@ def _jaxopt_lbfgs(problem, x0, free_idx, opts: Options):
     return theta, it < opts.max_steps, it, state.num_fun_eval
 
 
-def _adam(problem, x0, free_idx, opts: Options):
+def _adam(problem, x0, free_idx, opts: Options, while_loop=jax.lax.while_loop):
     """Adam (the first-order baseline) on ½ mean(r²), learning rate 0.05 decaying to
-    5·10⁻⁵ over ``max_steps``; stops early when max|∇| ≤ :func:`_gtol`."""
+    5·10⁻⁵ over ``max_steps``; stops early when max|∇| ≤ :func:`_gtol`.  (``while_loop``:
+    as in :func:`_varpro`.)"""
     import optax
 
     f = _theta_cost(free_idx)
@@ -677,7 +686,7 @@ def _adam(problem, x0, free_idx, opts: Options):
 
     init = (theta0, opt.init(theta0), jnp.asarray(0, jnp.int32),
             jnp.asarray(jnp.inf, theta0.dtype))
-    theta, _, steps, gmax = jax.lax.while_loop(cond, body, init)
+    theta, _, steps, gmax = while_loop(cond, body, init)
     return theta, gmax <= gtol, steps, steps
 
 
@@ -716,9 +725,11 @@ def _polish(problem: Problem, x, x0, free_idx, opts: Options):
     return out, ok
 
 
-def _generic_one(name: str, problem: Problem, x0, free_idx, opts: Options):
+def _generic_one(name: str, problem: Problem, x0, free_idx, opts: Options, **loop):
+    """One start of a generic solver (``loop``: the recording hook of :func:`_varpro`'s
+    ``while_loop`` or optimistix's ``adjoint``, from :mod:`~phongfit.fit.history`)."""
     x0 = x0.astype(problem[0].dtype)
-    theta, ok, steps, evals = _GENERIC[name](problem, x0, free_idx, opts)
+    theta, ok, steps, evals = _GENERIC[name](problem, x0, free_idx, opts, **loop)
     x = P.x_from_theta(theta, x0, free_idx)
     if opts.polish:  # the first-order test of the bounded problem decides convergence
         x, ok = _polish(problem, x, x0, free_idx, opts)
