@@ -3,11 +3,17 @@ r"""``phongfit demo``: a self-contained teaching web page about ADS shading and 
 :func:`run_demo` renders a built-in scene (the default scene's gold Utah teapot, or a
 sphere, under its global ambient, directional, spot and tube lights), fits the material
 back from a noisy render and writes ``DIR/index.html`` with its images in ``DIR/assets/``
-(PNG figures and the fit animation ``fit.gif``).  The page opens offline: no scripts,
-no external files, relative links only.  Its sections:
+(PNG figures and the fit animation ``fit.gif``).  The page opens offline from ``file://``:
+no external files, relative links only.  Without JavaScript it is a static report; with
+it, ``assets/shade.js`` (a port of the lighting equation, checked against ``phongfit
+render`` in ``tests/test_demo_browser.py``) re-renders the embedded G-buffer
+(``assets/data.js``) live, and ``assets/app.js`` drives the interactive parts.  Its
+sections:
 
 1. the scene (a 3-D schematic with the lights) and the target image;
-2. the fit converging (animation: estimate, target, signed residual);
+2. be the optimiser (the live view ``<canvas id="live">`` with sliders, loss and relative
+   errors; the fit's recorded iterations played back) and the fit converging
+   (animation: estimate, target, signed residual);
 3. loss and every parameter against iteration, true values dashed;
 4. table: true, recovered, standard error, relative error;
 5. the loss landscape over (ks, shininess) with the optimiser's path;
@@ -17,14 +23,13 @@ no external files, relative links only.  Its sections:
 
 Every number comes from the library: renders from :func:`phongfit.render.make_shader`,
 the ADS terms from :func:`phongfit.shading.shading_terms` / :func:`~phongfit.shading.combine`,
-the fit, standard errors and identifiability from :func:`phongfit.fit.fit`.  The fit API
-has no iteration history, so the animation runs the library's solver one step at a time:
-``fit(..., solver="gauss-newton", max_steps=2, start=<previous estimate>)`` takes exactly
-one Gauss-Newton step per call (Gauss-Newton keeps no state between steps, so restarting
-it from the previous estimate is the same iteration, and the compiled solver is reused;
-Levenberg-Marquardt restarted this way can stall on a rejected step).  Section 6 runs the
-damped solver, ``fit(..., solver="lm")``, to convergence: on a flat landscape an undamped
-Gauss-Newton step is undefined.
+the fit, standard errors and identifiability from :func:`phongfit.fit.fit`.  The
+animation and the page's playback show the Levenberg-Marquardt fit's own iterations,
+recorded by ``fit(..., solver="lm", history=True)`` (:mod:`phongfit.fit.history`): one
+frame per iteration the solver took, no restarts.  Section 6 runs the same solver to
+convergence without a highlight.  The URL fragment
+``index.html#ka=r,g,b&kd=r,g,b&ks=r,g,b&n=x&model=blinn-phong|phong`` sets the live
+material; ``assets/scene.json`` is the scene the live view draws (its material aside).
 
 Each section is one small function returning a :class:`Fragment` (HTML + the files it
 wrote).  The page is built in a temporary folder beside ``DIR`` and moved into place
@@ -33,8 +38,10 @@ at the end (:func:`_publish`), so a failure never leaves a half-written page.
 
 from __future__ import annotations
 
+import base64
 import functools
 import html
+import json
 import math
 import os
 import shutil
@@ -55,14 +62,17 @@ GEOMETRIES = ("teapot", "sphere")
 DEFAULT_SIZE = 160  # image height in pixels (width 4/3 of it, as the default scene)
 NOISE_SIGMA = 0.005  # Gaussian noise added to the target (linear units)
 SEED = 0
-FIT_SOLVER = "gauss-newton"  # one step per call (see the module docstring)
+FIT_SOLVER = "lm"  # its iterations are recorded (fit(..., history=True))
 LESSON_SOLVER = "lm"
-MAX_FRAMES = 24  # solver steps shown at most (Gauss-Newton usually converges in 4-6)
-STEP_RTOL, STEP_ATOL = 1e-3, 1e-4  # a step changing no parameter by more is "converged"
+MAX_FRAMES = 24  # animation frames at most (the fit's iterations, evenly thinned beyond)
 FREE = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
-# The start: a dull grey plastic with a broad highlight, far from gold.
-START = {"ambient": [0.05, 0.05, 0.05, 1.0], "diffuse": [0.3, 0.3, 0.3, 1.0],
-         "specular": [0.9, 0.9, 0.9, 1.0], "shininess": 3.0}
+# The start: a dull grey plastic with a broad, dim highlight, far from gold (its
+# brightest pixel stays below 1: nothing saturates; section 2 says the measured value).
+START = {"ambient": [0.1, 0.1, 0.1, 1.0], "diffuse": [0.35, 0.35, 0.35, 1.0],
+         "specular": [0.25, 0.25, 0.25, 1.0], "shininess": 4.0}
+SHININESS_RANGE = (0.1, 10000.0)  # the page's log slider
+PLAYBACK_MS = 700  # per iteration in the page's playback
+WEB = Path(__file__).parent / "web"  # shade.js, app.js
 LANDSCAPE_GRID = 36  # points per axis of the loss landscape
 ASSETS = "assets"
 BACKGROUND = (0.13, 0.13, 0.14)  # display background of renders (sRGB)
@@ -126,12 +136,12 @@ class _Assets:
 
 @dataclass
 class FitRun:
-    """A fit shown frame by frame: the estimate after each solver step and the final result."""
+    """A fit shown frame by frame: the estimate after each solver iteration and the result."""
 
-    xs: list[np.ndarray]  # (16,) physical vectors, xs[0] the start
+    xs: list[np.ndarray]  # (16,) physical vectors, xs[0] the start, xs[-1] the result
     losses: list[float]  # the page's loss (MSE over the object's pixels) of each
-    result: object  # the last FitResult
-    converged_at: int | None  # index of the frame whose step changed nothing noticeably
+    result: object  # the FitResult
+    kinds: list[str] = field(default_factory=list)  # each row's step kind (fit/history.py)
 
 
 @dataclass
@@ -318,35 +328,16 @@ def start_material():
     return material_from_dict(START)[0]
 
 
-def _fit_steps(shader, scene, target, y, frames: int, on_step: Callable[[], None]) -> FitRun:
-    """Run the library's solver one step per call from :data:`START` (see the module doc)."""
-    from .fit import fit, to_vector
+def _fit_history(shader, scene, target, y) -> FitRun:
+    """The fit from :data:`START` with every iteration recorded (``history=True``)."""
+    from .fit import fit
 
-    xs = [to_vector(start_material())]
-    losses = [_loss(_values(shader, xs[0]), y)]
-    result, converged_at = None, None
-    for _ in range(frames):
-        try:
-            step = fit(target, scene, solver=FIT_SOLVER, free=list(FREE),
-                       start=_material(xs[-1]), max_steps=2, noise_sigma=NOISE_SIGMA, seed=SEED)
-        except np.linalg.LinAlgError:  # a diverging step: keep the path so far
-            if result is None:
-                raise
-            break
-        on_step()
-        x = np.asarray(step.x, float)
-        if not np.all(np.isfinite(x)):
-            break
-        result = step
-        done = np.allclose(x, xs[-1], rtol=STEP_RTOL, atol=STEP_ATOL)
-        xs.append(x)
-        losses.append(_loss(_values(shader, x), y))
-        if done:
-            converged_at = len(xs) - 1
-            break
-    if result is None:
-        raise RuntimeError("demo: the first solver step did not give a finite estimate")
-    return FitRun(xs=xs, losses=losses, result=result, converged_at=converged_at)
+    result = fit(target, scene, solver=FIT_SOLVER, free=list(FREE), start=start_material(),
+                 noise_sigma=NOISE_SIGMA, seed=SEED, history=True)
+    rows = result.history["iterations"]
+    xs = [np.asarray(r["x"], float) for r in rows]
+    return FitRun(xs=xs, losses=[_loss(_values(shader, x), y) for x in xs], result=result,
+                  kinds=[r["kind"] for r in rows])
 
 
 def _free_names(result) -> list[str]:
@@ -509,34 +500,99 @@ def _frame(demo: Demo, x, step: int, loss: float, scale: float, upscale: int) ->
     return np.asarray(img, float) / 255.0
 
 
+def _shown_frames(count: int, most: int) -> list[int]:
+    """Indices of the iterations shown in the GIF: all, or ``most`` evenly spaced ones
+    (the first and the last always)."""
+    if count <= most:
+        return list(range(count))
+    return sorted({int(round(v)) for v in np.linspace(0, count - 1, most)})
+
+
+def _slider(param: str, label: str, value: float) -> str:
+    key = param.replace(".", "-")
+    return (f'<label>{_esc(label)} <input type="range" min="0" max="1" step="0.001" '
+            f'value="{value:.3f}" data-param="{param}" aria-label="{_esc(param)}"> '
+            f'<output id="v-{key}"></output></label>')
+
+
+def _live_controls(demo: Demo) -> str:
+    """The live view, its controls and the playback (hidden until app.js runs)."""
+    w, h = demo.scene.image.width, demo.scene.image.height
+    groups = []
+    for g, title in (("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")):
+        sliders = "".join(_slider(f"{g}.{c}", c.upper(), 0.0) for c in "rgb")
+        groups.append(f'<fieldset><legend>{title} <span class="swatch" id="swatch-{g}">'
+                      f"</span></legend>{sliders}</fieldset>")
+    lo, hi = SHININESS_RANGE
+    groups.append(
+        '<fieldset><legend>shininess n (log scale)</legend><label>n <input type="range" '
+        'id="n-slider" min="0" max="1000" step="1" aria-label="shininess"> <output '
+        f'id="n-value"></output></label><span class="small">{lo:g} … {hi:g}</span></fieldset>')
+    groups.append(
+        '<fieldset><legend>model and light</legend><label>model <select id="model">'
+        '<option value="blinn-phong">Blinn-Phong (N·H)^n</option><option value="phong">'
+        'Phong (R·V)^n</option></select></label><div id="light-controls"><label>key light '
+        'azimuth <input type="range" id="light-az" min="-180" max="180" step="1"></label>'
+        '<label>elevation <input type="range" id="light-el" min="-89" max="89" step="1">'
+        '</label> <output id="light-value"></output></div></fieldset>')
+    rel = "".join(f'<span>{_esc(n)} <b id="rel-{n.replace(".", "-")}">—</b></span>'
+                  for n in FREE)
+    return (
+        '<div class="interactive" hidden>'
+        "<h3>Be the optimiser</h3>"
+        "<p>Move the sliders until your material (left) matches the target (right). The "
+        "loss is the mean squared difference of the linear RGB over the object, as the "
+        "fitter sees it; below it, how far each parameter is from the truth.</p>"
+        '<div class="row"><figure><canvas id="live" width="' + str(w) + '" height="'
+        + str(h) + '" class="render"></canvas><figcaption>live: your material</figcaption>'
+        '</figure><figure><img src="assets/target.png" class="render" alt="the target '
+        'image again, beside the live view"><figcaption>target</figcaption></figure></div>'
+        '<div class="controls">' + "".join(groups) + "</div>"
+        '<p>loss (MSE): <b id="loss">—</b> (the noise alone gives σ² = '
+        f'{NOISE_SIGMA ** 2:.1e})</p>'
+        f'<p class="relerr">relative error: {rel}</p>'
+        '<p><button id="watch" type="button">watch phongfit fit it</button> '
+        '<button id="reset" type="button">back to the start</button> '
+        '<span id="playback-status"></span></p>'
+        '<canvas id="losscurve" width="480" height="200" class="plot"></canvas>'
+        "</div>")
+
+
 def section_animation(demo: Demo, assets: _Assets) -> Fragment:
     run = demo.main
     scale = _residual_scale(demo)
     h = demo.target.shape[0]
     upscale = 2 if h < 150 else 1
-    frames = [_frame(demo, x, k, loss, scale, upscale)
-              for k, (x, loss) in enumerate(zip(run.xs, run.losses, strict=True))]
+    shown = _shown_frames(len(run.xs), demo.frames)
+    frames = [_frame(demo, run.xs[k], k, run.losses[k], scale, upscale) for k in shown]
     durations = ([1500] + [1000] * (len(frames) - 2) + [3000]) if len(frames) > 1 else [3000]
     gif = assets.gif("fit.gif", frames, durations[:len(frames)])
     last = assets.rgb("fit_final.png", frames[-1])
-    steps = len(run.xs) - 1
-    conv = (f"After {steps} steps the last step changed no parameter by more than "
-            f"{STEP_RTOL:.1%} (or {STEP_ATOL:g}): the fit has converged."
-            if run.converged_at is not None else
-            f"The animation stops after {steps} steps (the solver was still moving).")
+    result = run.result
+    steps = int(result.iterations)
+    conv = (f"The solver converged after {steps} iterations ({_esc(result.solver)}: "
+            f"{result.evaluations} evaluations)." if result.converged else
+            f"The solver stopped after {steps} iterations without converging.")
+    thinned = ("" if len(shown) == len(run.xs) else
+               f" The GIF shows {len(shown)} of the {len(run.xs)} recorded iterations.")
+    start_max = float(np.max(_values(demo.shader, run.xs[0])[:3]))
     text = _para(
-        "The fitter starts from a dull grey plastic with a broad highlight and changes the "
+        "The fitter starts from a dull grey plastic with a broad, dim highlight (its brightest "
+        f"pixel is {start_max:.2f} in linear units, nothing saturates) and changes the "
         "ambient, diffuse and specular coefficients and the shininess until the render matches "
         "the target.",
-        "Each frame is one step of the library's Gauss-Newton solver: the current estimate, the "
-        "target, and the signed residual (red where the estimate is too bright, blue where it "
-        "is too dark).", conv)
-    body = (text + '<div class="row">' + _img(gif, "animation of the fit: estimate, target and "
-            "signed residual heat map, one frame per solver step", "anim") + "</div>"
+        "Each frame is one iteration the library's Levenberg-Marquardt solver took, recorded "
+        "by <code>fit(..., history=True)</code>: the current estimate, the target, and the "
+        "signed residual (red where the estimate is too bright, blue where it is too dark). "
+        "Its first step only evaluates the start, and the last frame is the exact linear "
+        "solve of the colours at the fitted shininess (the fit's answer).", conv + thinned)
+    body = (_live_controls(demo) + "<h3>The fit converging</h3>" + text + '<div class="row">'
+            + _img(gif, "animation of the fit: estimate, target and "
+                   "signed residual heat map, one frame per solver iteration", "anim") + "</div>"
             + f'<p class="small">The animation is also a file for slides: <a href="{gif}">'
             f'fit.gif</a> ({len(frames)} frames); last frame: <a href="{last}">fit_final.png'
             "</a>.</p>")
-    return Fragment("animation", "2. The fit converging", body, [gif, last])
+    return Fragment("animation", "2. Be the optimiser; the fit converging", body, [gif, last])
 
 
 # --------------------------------------------------------------------------- section 3: traces
@@ -783,10 +839,11 @@ def _lesson_compute(demo: Demo) -> dict:
     y = shader.gbuffer.select(target).T
     start = demo.main.result.material
     result = fit(target, scene, solver=LESSON_SOLVER, free=list(FREE), start=start,
-                 noise_sigma=NOISE_SIGMA, seed=SEED)
-    xs = [to_vector(start), np.asarray(result.x, float)]
+                 noise_sigma=NOISE_SIGMA, seed=SEED, history=True)
+    rows = result.history["iterations"]
+    xs = [to_vector(start)] + [np.asarray(r["x"], float) for r in rows[1:]]
     run = FitRun(xs=xs, losses=[_loss(_values(shader, x), y) for x in xs], result=result,
-                 converged_at=1 if result.converged else None)
+                 kinds=[r["kind"] for r in rows])
     terms = _terms(shader, scene)
     j = _index("shininess")
     ks = demo.x_true[[_index("ks.r"), _index("ks.g"), _index("ks.b")]]
@@ -888,9 +945,26 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
             f"±{_fmt(flat_fields(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
         f"Recovered here: {_esc(', '.join(recovered)) or 'nothing'}.")
     table = _table(result, demo.x_true, FREE)
+    w, h = demo.scene.image.width, demo.scene.image.height
+    live = (
+        '<div class="interactive" hidden><h3>Move the light off the highlight</h3>'
+        "<p>The same spotlight and object, with the true material. At the slider's left end "
+        "the spot is aimed at the point that mirrors it into the eye; moving right swings it "
+        "towards this section's aim, where the lit part of the surface shows no highlight. "
+        "The page computes the Gauss-Newton standard error of n from the information matrix "
+        f"JᵀJ/σ² (σ = {NOISE_SIGMA:g}) of the ten free parameters over every visible sample, "
+        "as the fitter does.</p>"
+        '<p><label>spotlight aim <input type="range" id="spot-move" min="0" max="100" '
+        'value="0" step="1"></label></p><div class="row"><figure><canvas id="lesson-live" '
+        f'width="{w}" height="{h}" class="render"></canvas><figcaption>the true material '
+        "under the moved spotlight</figcaption></figure><div><p>standard error of n here: "
+        '<b id="se-now">—</b></p><p>with the highlight (slider at 0): <b id="se-highlight">'
+        '—</b>, the library\'s <code>cramer_rao</code> there: <b id="se-library">'
+        + _fmt(demo.notes.get("library_se_highlight"), 4)
+        + '</b></p><p>growth: <b id="se-ratio">—</b></p></div></div></div>')
     body = text + _img(src, "left: the target lit by one spotlight with no visible highlight; "
                        "right: the loss over ks and shininess, flat along the shininess axis, "
-                       "with the fit's start and end", "wide") + table
+                       "with the fit's start and end", "wide") + table + live
     return Fragment("identifiability", "6. Identifiability: no highlight, no shininess", body,
                     [src])
 
@@ -949,8 +1023,28 @@ def section_phong(demo: Demo, assets: _Assets) -> Fragment:
         f"Measured here: the RMS difference between Phong at α = {alpha:g} and Blinn-Phong at "
         f"the same exponent is {same:.2e}; against Blinn-Phong at 4α = {4 * alpha:g} it is "
         f"{matched:.2e}.")
+    theta = demo.notes.get("theta_d_deg", 0.0)
+    w, h = demo.scene.image.width, demo.scene.image.height
+
+    def canvas(cid: str, caption: str) -> str:
+        return (f'<figure><canvas id="{cid}" width="{w}" height="{h}" class="render small-r">'
+                f"</canvas><figcaption>{caption}</figcaption></figure>")
+
+    live = (
+        '<div class="interactive" hidden><h3>Try an exponent</h3>'
+        '<p><label>Phong exponent α <input type="range" id="alpha" min="0" max="'
+        f'{len(demo.notes.get("phong_alpha", [0])) - 1}" step="1" value="'
+        f'{demo.notes.get("phong_start", 0)}"></label> α = <b id="alpha-value"></b>; '
+        f"converted (θd = {theta:.1f}°, <code>phong_to_blinn_exponent</code>) β = "
+        '<b id="beta-conv"></b>; textbook 4α = <b id="beta-4a"></b>.</p><div class="row">'
+        + canvas("phong-a", "Phong, α") + canvas("blinn-conv", "Blinn-Phong, converted β")
+        + canvas("blinn-4a", "Blinn-Phong, 4α") + "</div><div class=\"row\">"
+        + canvas("diff-conv", 'Phong − converted, RMS <b id="rms-conv"></b>')
+        + canvas("diff-4a", 'Phong − 4α, RMS <b id="rms-4a"></b>')
+        + '<p class="small">difference colour scale <span id="diff-scale"></span> (mean RGB; '
+        "red: Phong brighter)</p></div></div>")
     body = text + _img(src, "Phong and Blinn-Phong renders side by side at exponents α and 4α, "
-                       "with their signed difference as a heat map", "wide")
+                       "with their signed difference as a heat map", "wide") + live
     return Fragment("phong", "7. Phong against Blinn-Phong", body, [src])
 
 
@@ -999,6 +1093,111 @@ def section_ads(demo: Demo, assets: _Assets) -> Fragment:
     return Fragment("ads", "8. The ADS decomposition", body, [src])
 
 
+# --------------------------------------------------------------------------- live data
+
+
+def _b64(a: np.ndarray, dtype: str) -> str:
+    """Little-endian bytes of ``a`` as ``dtype``, base64 (JavaScript typed arrays)."""
+    return base64.b64encode(np.ascontiguousarray(a, dtype=dtype).tobytes()).decode("ascii")
+
+
+def _lesson_live(demo: Demo) -> dict:
+    """The identifiability widget: the lesson's spotlight, aimed at the point of the
+    surface that mirrors it into the eye (slider 0, a highlight) or as in section 6 (slider
+    1, none), and the library's Gauss-Newton standard error of n at slider 0 (a check of
+    the page's own computation)."""
+    from .fit import View, cramer_rao
+    from .render import make_shader
+    from .scene import light_to_dict
+
+    spot = demo.lesson["scene"].lights[0]
+    gb = demo.shader.gbuffer
+    pos = np.asarray(spot.position, float)
+    to_light = pos[None] - gb.position
+    to_light /= np.linalg.norm(to_light, axis=1, keepdims=True)
+    half = to_light + gb.view
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    facing = np.einsum("ij,ij->i", gb.normal, to_light) > 0
+    score = np.where(facing, np.einsum("ij,ij->i", gb.normal, half), -np.inf)
+    aim_highlight = gb.position[int(np.argmax(score))]
+    aim_hidden = pos + np.asarray(spot.direction, float)
+    lit = demo.lesson["scene"].replace(lights=(replace(spot, direction=aim_highlight - pos),))
+    clean = _image(make_shader(lit), _values(make_shader(lit), demo.x_true))
+    se = cramer_rao([View(clean, lit)], _material(demo.x_true), NOISE_SIGMA, free=list(FREE))
+    return {"spot": light_to_dict(spot), "aim_highlight": aim_highlight.tolist(),
+            "aim_hidden": aim_hidden.tolist(), "sigma": NOISE_SIGMA,
+            "library_se_highlight": se.get("shininess")}
+
+
+def _phong_table(demo: Demo) -> dict:
+    """α on the page's slider and the Blinn-Phong exponent of
+    :func:`~phongfit.convert.phong_to_blinn_exponent` at the scene's θd (key light, view
+    towards the camera target)."""
+    from .convert import half_angle_deg, phong_to_blinn_exponent
+    from .scene import DirectionalLight
+
+    cam = demo.scene.camera
+    key = next((x for x in demo.scene.lights if isinstance(x, DirectionalLight)), None)
+    view = np.asarray(cam.eye, float) - np.asarray(cam.target, float)
+    theta = half_angle_deg(-np.asarray(key.direction, float), view) if key is not None else 0.0
+    alpha = np.unique(np.concatenate([np.geomspace(1, 1000, 61),
+                                      [float(demo.x_true[_index("shininess")])]]))
+    beta = np.asarray(phong_to_blinn_exponent(alpha, theta), float)
+    start = int(np.argmin(np.abs(alpha - demo.x_true[_index("shininess")])))
+    return {"theta_d_deg": theta, "alpha": alpha.tolist(), "beta": beta.tolist(),
+            "start": start}
+
+
+def live_data(demo: Demo) -> dict:
+    """Everything the page's scripts need (``window.PHONGFIT_DATA``)."""
+    from .fit import NAMES, to_vector
+    from .scene import scene_to_dict
+
+    gb = demo.shader.gbuffer
+    rgb = np.asarray(demo.y[:3].T, float)  # (n, 3) target at the samples
+    lo, hi = float(rgb.min()), float(rgb.max())
+    q = np.rint((rgb - lo) / max(hi - lo, 1e-12) * 65535)
+    run = demo.main
+    return {
+        "scene": scene_to_dict(demo.scene),
+        "gbuffer": {"width": gb.width, "height": gb.height,
+                    "samples_per_pixel": gb.samples_per_pixel,
+                    "pixel_index": _b64(gb.pixel_index, "<u4"),
+                    "position": _b64(gb.position, "<f4"), "normal": _b64(gb.normal, "<f4"),
+                    "view": _b64(gb.view, "<f4")},
+        "target": {"lo": lo, "hi": hi, "rgb": _b64(q, "<u2")},
+        "names": list(NAMES), "free": list(FREE), "rel_floor": REL_FLOOR,
+        "truth": demo.x_true.tolist(), "start": to_vector(start_material()).tolist(),
+        "fitted": np.asarray(run.result.x, float).tolist(),
+        "history": {"x": [x.tolist() for x in run.xs], "kind": run.kinds,
+                    "loss": [r["loss"] for r in run.result.history["iterations"]]},
+        "shininess_range": list(SHININESS_RANGE), "playback_ms": PLAYBACK_MS,
+        "display_background": [int(v) for v in np.rint(np.asarray(BACKGROUND) * 255)],
+        "lesson": demo.notes["lesson_live"], "phong": demo.notes["phong_table"],
+    }
+
+
+def write_live(demo: Demo, assets: _Assets) -> list[str]:
+    """The scripts (shade.js, app.js), their data (data.js) and the scene and fit they show
+    (scene.json, fit.json); returns the scripts in load order."""
+    from .scene import scene_to_dict
+
+    data = live_data(demo)
+    p, data_js = assets.path("data.js")
+    p.write_text("window.PHONGFIT_DATA = " + json.dumps(data, separators=(",", ":"))
+                 + ";\n", encoding="utf-8")
+    p, _ = assets.path("scene.json")
+    p.write_text(json.dumps(scene_to_dict(demo.scene), indent=2) + "\n", encoding="utf-8")
+    p, _ = assets.path("fit.json")
+    p.write_text(json.dumps(demo.main.result.to_dict(), indent=1) + "\n", encoding="utf-8")
+    scripts = [data_js]
+    for name in ("shade.js", "app.js"):
+        p, rel = assets.path(name)
+        shutil.copyfile(WEB / name, p)
+        scripts.append(rel)
+    return scripts
+
+
 # --------------------------------------------------------------------------- page
 
 
@@ -1006,21 +1205,34 @@ _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;
 margin:0 auto;padding:1em 1.5em;color:#222;line-height:1.5;background:#fafafa}
 h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;border-bottom:1px solid #ccc;
-padding-bottom:.2em;margin-top:2em}section p{max-width:60em}
+padding-bottom:.2em;margin-top:2em}h3{font-size:1.05em;margin:1.2em 0 .4em}
+section p{max-width:60em}
 img{max-width:100%;height:auto;border:1px solid #ddd;background:#fff}
-img.render,img.anim{image-rendering:pixelated}img.render{width:400px}
-img.anim{width:min(100%,960px)}
+img.render,img.anim,canvas.render{image-rendering:pixelated}
+img.render,canvas.render{width:100%;height:auto}.row>figure{flex:1 1 170px;max-width:400px}
+canvas.small-r{width:260px}canvas.plot{max-width:100%;height:auto;border:1px solid #ddd}
+img.anim{width:min(100%,960px)}figure{margin:0}figcaption{font-size:.88em;color:#555}
 .row{display:flex;flex-wrap:wrap;gap:1em;align-items:center}
-table{border-collapse:collapse;margin:.8em 0;font-size:.92em}
+.controls{display:flex;flex-wrap:wrap;gap:.6em}
+fieldset{border:1px solid #ccc;padding:.3em .6em;min-width:0}
+fieldset label{display:block;white-space:nowrap}input[type=range]{width:11em;max-width:60vw;
+vertical-align:middle}.swatch{display:inline-block;width:1.2em;height:1em;
+border:1px solid #888;vertical-align:middle}
+.relerr span{display:inline-block;margin-right:1em;font-family:monospace}
+table{border-collapse:collapse;margin:.8em 0;font-size:.92em;max-width:100%}
 td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 th{background:#eee}td:first-child{text-align:left;font-family:monospace}
-.small{font-size:.88em;color:#555}nav a{margin-right:.8em}footer{margin-top:3em;color:#777;
-font-size:.85em}
+.small{font-size:.88em;color:#555}nav a{margin-right:.8em;display:inline-block}
+footer{margin-top:3em;color:#777;font-size:.85em}
+@media (max-width:600px){body{padding:.5em .6em}table{font-size:.75em;width:100%;
+table-layout:fixed}td,th{padding:.15em .2em;overflow-wrap:anywhere}th{font-weight:600}}
 """
 
 
-def render_page(title: str, intro: str, sections: list[Fragment], footer: str) -> str:
-    """The whole page: a simple template with inline CSS, no scripts, relative links only."""
+def render_page(title: str, intro: str, sections: list[Fragment], footer: str,
+                scripts: tuple[str, ...] = ()) -> str:
+    """The whole page: a simple template with inline CSS, the ``scripts`` (relative
+    links, loaded at the end of the body), no external files."""
     nav = " ".join(f'<a href="#{s.id}">{_esc(s.title)}</a>' for s in sections)
     body = "\n".join(f'<section id="{s.id}">\n<h2>{_esc(s.title)}</h2>\n{s.html}\n</section>'
                      for s in sections)
@@ -1028,7 +1240,9 @@ def render_page(title: str, intro: str, sections: list[Fragment], footer: str) -
             f'<meta name="viewport" content="width=device-width, initial-scale=1">\n'
             f"<title>{_esc(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
             f"<h1>{_esc(title)}</h1>\n<p>{intro}</p>\n<nav>{nav}</nav>\n{body}\n"
-            f"<footer>{footer}</footer>\n</body>\n</html>\n")
+            f"<footer>{footer}</footer>\n"
+            + "".join(f'<script src="{_esc(src)}"></script>\n' for src in scripts)
+            + "</body>\n</html>\n")
 
 
 # --------------------------------------------------------------------------- output folder
@@ -1111,7 +1325,7 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
     scene = demo_scene(geometry, material, int(size))  # validates material and geometry
     out, staging = _prepare_output(out_dir)
     try:
-        steps = 3 + len(SECTIONS) + frames
+        steps = 5 + len(SECTIONS)  # target, fit, lesson fit, sections, live data, page
         with Progress("phongfit demo", total=steps, quiet=quiet) as progress:
             demo = _build(scene, material, geometry, quiet, frames, progress)
             assets = _Assets(staging)
@@ -1120,6 +1334,8 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
                 fragments.append(fn(demo, assets))
                 progress.advance(note=name)
             _check_files(staging, fragments, assets)
+            scripts = write_live(demo, assets)
+            progress.advance(note="live data")
             elapsed = time.perf_counter() - t0
             page = render_page(
                 f"phongfit demo: fitting a {material} {geometry}",
@@ -1130,7 +1346,9 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
                 fragments,
                 f"Generated by phongfit {_esc(_version())} in {elapsed:.1f} s; renders "
                 f"{scene.image.width}×{scene.image.height}, {demo.main.result.pixels} fitted "
-                f"pixels, solver {FIT_SOLVER}. Open this file offline; it uses no scripts.")
+                f"pixels, solver {FIT_SOLVER}. Open this file offline (also from a USB stick): it "
+                "needs no network; without JavaScript it shows the static figures.",
+                tuple(scripts))
             (staging / "index.html").write_text(page, encoding="utf-8")
             progress.advance(note="page")
         _publish(staging, out)
@@ -1160,11 +1378,14 @@ def _build(scene, material: str, geometry: str, quiet: bool, frames: int, progre
     progress.advance(note="target")
     demo = Demo(scene=scene, material_name=material, geometry=geometry, truth=scene.material,
                 x_true=x_true, shader=shader, target=target, y=y, quiet=quiet, frames=frames)
-    demo.main = _fit_steps(shader, scene, target, y, frames,
-                           lambda: progress.advance(note="fit (one solver step)"))
-    if progress.total:  # the fit converged in fewer steps than allowed
-        progress.total -= frames - (len(demo.main.xs) - 1)
+    demo.main = _fit_history(shader, scene, target, y)
+    progress.advance(note="fit")
     demo.lesson = _lesson_compute(demo)
+    demo.notes["lesson_live"] = _lesson_live(demo)
+    demo.notes["library_se_highlight"] = demo.notes["lesson_live"]["library_se_highlight"]
+    table = _phong_table(demo)
+    demo.notes.update(phong_table=table, theta_d_deg=table["theta_d_deg"],
+                      phong_alpha=table["alpha"], phong_start=table["start"])
     progress.advance(note="fit without highlight")
     return demo
 

@@ -134,6 +134,12 @@ def _new_file_mode() -> int:
     return 0o666 & ~_umask
 
 
+def new_folder_mode() -> int:
+    """Mode for a newly created folder: 0o777 less the process umask (mkdtemp uses 0o700)."""
+    _new_file_mode()  # reads the umask once
+    return 0o777 & ~(_umask or 0)
+
+
 def _unlink_quiet(p: str | Path) -> None:
     try:
         os.unlink(p)

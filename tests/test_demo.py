@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
-import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -26,6 +27,7 @@ class _Links(HTMLParser):
         self.images: list[tuple[str, str | None]] = []
         self.links: list[str] = []
         self.scripts = 0
+        self.script_srcs: list[str] = []
         self.sections: dict[str, list[str]] = {}
         self._section: str | None = None
 
@@ -37,6 +39,7 @@ class _Links(HTMLParser):
             self.links.append(a["href"])
         elif tag == "script":
             self.scripts += 1
+            self.script_srcs.append(a.get("src", ""))
         elif tag == "section":
             self._section = a.get("id")
             self.sections[self._section] = []
@@ -68,11 +71,12 @@ def test_page_and_every_referenced_file(demo_dir):
     page = demo_dir / "index.html"
     assert page.is_file()
     links = _parse(page)
-    assert links.scripts == 0  # a static page
+    assert links.scripts == 3  # data, renderer, page logic (all local)
     assert len(links.images) >= 8
     for src, alt in links.images:
         assert alt and alt.strip(), f"<img src={src!r}> has no alt text"
-    files = {src for src, _ in links.images} | {h for h in links.links if not h.startswith("#")}
+    files = {src for src, _ in links.images} | {h for h in links.links if not h.startswith("#")
+                                                 and h.endswith((".png", ".gif"))}
     gifs = 0
     for rel in files:
         assert not re.match(r"^[a-z]+:|^/", rel), f"not a relative link: {rel}"
@@ -86,6 +90,11 @@ def test_page_and_every_referenced_file(demo_dir):
                 gifs += 1
                 assert getattr(im, "n_frames", 1) > 1, "the animation has a single frame"
     assert gifs >= 1
+    # the scripts are local files, and nothing on the page or in them loads from a network
+    for src in links.script_srcs:
+        assert src.startswith(f"{ASSETS}/") and (demo_dir / src).is_file(), src
+    for f in [page, *(demo_dir / ASSETS).glob("*.js")]:
+        assert not re.search(r"https?://|//cdn|@import|fonts\.", f.read_text()), f
     # nothing left over from the build
     assert not [p.name for p in demo_dir.parent.iterdir() if p.name.startswith(".")]
     assert sorted(p.name for p in demo_dir.iterdir()) == [ASSETS, "index.html"]
@@ -119,32 +128,217 @@ def _chromium() -> str | None:
     return None
 
 
-_PROBE = ("<script>window.addEventListener('load',function(){var b=0,im=document.images;"
-          "for(var i=0;i<im.length;i++){if(!im[i].complete||im[i].naturalWidth===0)b++;}"
-          "document.title='broken:'+b+'/'+im.length;});</script>")
+def _need_browser(why: str):
+    """Skip, or under CI=true fail: CI installs Chromium (.ci/run), so a missing one there
+    is a broken setup, not a reason to skip."""
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"CI=true but {why}")
+    pytest.skip(why)
 
 
-@pytest.mark.skipif(_chromium() is None, reason="no Chromium/Chrome installed")
-def test_page_in_headless_chromium(demo_dir, tmp_path):
-    """Load the page from file:// and count images that failed to load (naturalWidth 0)."""
-    page = (demo_dir / "index.html").read_text(encoding="utf-8")
-    probe = demo_dir / "probe.html"  # a copy with a tiny script, beside the page
-    probe.write_text(page.replace("</body>", _PROBE + "</body>"), encoding="utf-8")
+@pytest.fixture(scope="module")
+def browser():
+    """Headless system Chromium driven by Playwright (no browser download)."""
     try:
-        cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
-               "--disable-background-networking", "--disable-component-update",
-               "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
-               "--enable-logging=stderr", "--v=0", "--virtual-time-budget=10000",
-               "--dump-dom", probe.resolve().as_uri()]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    finally:
-        probe.unlink()
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    m = re.search(r"<title>broken:(\d+)/(\d+)</title>", proc.stdout)
-    assert m, proc.stdout[:500]
-    broken, total = int(m.group(1)), int(m.group(2))
-    assert total >= 8 and broken == 0, f"{broken} of {total} images failed to load"
-    assert "ERR_FILE_NOT_FOUND" not in proc.stderr
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _need_browser("the playwright package is not installed")
+    exe = _chromium()
+    if exe is None:
+        _need_browser("no Chromium installed (apt-get install chromium)")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=["--no-sandbox", "--disable-gpu"])
+        yield b
+        b.close()
+
+
+class _Page:
+    """A page with its console errors and uncaught exceptions collected."""
+
+    def __init__(self, browser, url: str, width: int = 1280, js: bool = True):
+        self.context = browser.new_context(viewport={"width": width, "height": 900},
+                                           java_script_enabled=js)
+        self.page = self.context.new_page()
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error"
+                     else None)
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.on("requestfailed", lambda r: self.errors.append(f"failed: {r.url}"))
+        self.page.goto(url)
+        if js:
+            self.page.wait_for_function("window.phongfit && window.phongfit.ready",
+                                        timeout=30000)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.context.close()
+
+    def eval(self, js: str, arg=None):
+        return self.page.evaluate(js, arg)
+
+    def canvas(self, cid: str = "live") -> np.ndarray:
+        """The canvas's RGBA pixels (H, W, 4) uint8."""
+        w, h, data = self.eval("""(id) => { const c = document.getElementById(id);
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            return [c.width, c.height, Array.from(d)]; }""", cid)
+        return np.asarray(data, np.uint8).reshape(h, w, 4)
+
+    def set_fragment(self, fragment: str) -> None:
+        self.eval("(f) => { location.hash = f; }", fragment)
+        self.page.wait_for_function("(f) => window.phongfit.applied === f", arg=fragment,
+                                    timeout=10000)
+
+    def slide(self, cid: str, value) -> None:
+        self.eval("""([id, v]) => { const s = document.getElementById(id); s.value = v;
+            s.dispatchEvent(new Event('input')); }""", [cid, value])
+
+
+def _url(demo_dir: Path, fragment: str = "") -> str:
+    return (demo_dir / "index.html").resolve().as_uri() + fragment
+
+
+def test_page_in_browser_no_errors_every_image_loads(browser, demo_dir):
+    with _Page(browser, _url(demo_dir)) as p:
+        broken = p.eval("""Array.from(document.images).filter(
+            im => !im.complete || im.naturalWidth === 0).map(im => im.src)""")
+        total = p.eval("document.images.length")
+        assert total >= 8 and broken == []
+        assert p.eval("document.querySelectorAll('.interactive[hidden]').length") == 0
+        live = p.eval("[document.getElementById('live').width, "
+                      "document.getElementById('live').height]")
+        scene = json.loads((demo_dir / ASSETS / "scene.json").read_text())
+        assert live == [scene["image"]["width"], scene["image"]["height"]]
+        fps = p.eval("window.phongfit.benchmark(20)")
+        assert fps["frames"] == 20 and fps["median_ms"] >= 0
+        assert p.errors == []
+
+
+def test_page_without_javascript_shows_every_static_image(browser, demo_dir):
+    with _Page(browser, _url(demo_dir), js=False) as p:
+        p.page.wait_for_load_state("load")
+        broken = p.eval("Array.from(document.images).filter(im => im.naturalWidth === 0).length")
+        assert broken == 0 and p.eval("document.images.length") >= 8
+        # the interactive parts stay hidden
+        assert p.eval("Array.from(document.querySelectorAll('.interactive'))"
+                      ".every(e => e.hidden)")
+
+
+def test_slider_input_changes_the_canvas(browser, demo_dir):
+    with _Page(browser, _url(demo_dir)) as p:
+        before = p.canvas()
+        p.slide("n-slider", 900)
+        after_n = p.canvas()
+        assert np.any(before != after_n)
+        p.eval("""() => { const s = document.querySelector('input[data-param="kd.r"]');
+            s.value = 0.9; s.dispatchEvent(new Event('input')); }""")
+        assert np.any(p.canvas() != after_n)
+        assert p.errors == []
+
+
+# materials the parity test draws (colours and shininess as in the fragment contract)
+PARITY = [
+    ((0.1745, 0.01175, 0.01175), (0.61424, 0.04136, 0.04136), (0.727811, 0.626959, 0.626959),
+     76.8),  # ruby
+    ((0.02, 0.3, 0.05), (0.1, 0.55, 0.2), (0.9, 0.9, 0.4), 3.7),
+    ((0.3, 0.3, 0.3), (0.05, 0.05, 0.08), (1.0, 1.0, 1.0), 420.0),
+    ((0.0, 0.0, 0.0), (0.8, 0.6, 0.2), (0.0, 0.0, 0.0), 1.0),
+]
+
+
+def _fragment(ka, kd, ks, n, model) -> str:
+    c = lambda v: ",".join(f"{x:g}" for x in v)  # noqa: E731
+    return f"#ka={c(ka)}&kd={c(kd)}&ks={c(ks)}&n={n:g}&model={model}"
+
+
+def _phongfit_render(demo_dir: Path, tmp_path: Path, ka, kd, ks, n, model) -> np.ndarray:
+    """``phongfit render assets/scene.json -o x.png`` with the material and model set."""
+    from phongfit.cli import main
+
+    scene = json.loads((demo_dir / ASSETS / "scene.json").read_text())
+    scene["material"] = {"ambient": list(ka), "diffuse": list(kd), "specular": list(ks),
+                         "shininess": n}
+    scene["model"] = model
+    path = tmp_path / f"scene-{model}.json"
+    path.write_text(json.dumps(scene))
+    png = tmp_path / "x.png"
+    assert main(["render", str(path), "-o", str(png), "--quiet"]) == 0
+    with Image.open(png) as im:
+        return np.asarray(im.convert("RGBA"))
+
+
+@pytest.mark.parametrize("model", ["blinn-phong", "phong"])
+def test_live_canvas_matches_phongfit_render(browser, demo_dir, tmp_path, model):
+    """Through the fragment contract: ≤ 1 code value on ≥ 99 % of the covered pixels."""
+    with _Page(browser, _url(demo_dir)) as p:
+        for ka, kd, ks, n in PARITY:
+            p.set_fragment(_fragment(ka, kd, ks, n, model))
+            live = p.canvas().astype(int)
+            ref = _phongfit_render(demo_dir, tmp_path, ka, kd, ks, n, model).astype(int)
+            covered = ref[..., 3] > 0
+            assert covered.sum() > 100
+            diff = np.abs(live[covered][:, :3] - ref[covered][:, :3]).max(axis=1)
+            share = float(np.mean(diff <= 1))
+            assert share >= 0.99, (model, n, share, int(diff.max()))
+            assert np.all(live[covered][:, 3] == 255)
+        assert p.errors == []
+
+
+def test_fragment_reloads_set_the_material(browser, demo_dir):
+    frag = _fragment((0.2, 0.1, 0.0), (0.3, 0.6, 0.9), (0.5, 0.5, 0.5), 12.5, "phong")
+    with _Page(browser, _url(demo_dir, frag)) as p:
+        assert p.eval("window.phongfit.applied") == frag
+        st = p.eval("[window.phongfit.state.m, window.phongfit.state.model]")
+        assert st[1] == "phong" and st[0]["shininess"] == 12.5
+        assert st[0]["diffuse"][:3] == [0.3, 0.6, 0.9]
+        assert p.eval("document.getElementById('model').value") == "phong"
+
+
+def test_history_playback_ends_at_the_fitted_material(browser, demo_dir):
+    fit_json = json.loads((demo_dir / ASSETS / "fit.json").read_text())
+    rows = fit_json["history"]["iterations"]
+    with _Page(browser, _url(demo_dir)) as p:
+        p.eval("() => { window.PHONGFIT_DATA.playback_ms = 1; }")
+        p.page.click("#watch")
+        p.page.wait_for_function("window.phongfit.playback === 'done'", timeout=30000)
+        m = p.eval("window.phongfit.state.m")
+        mat = fit_json["material"]
+        np.testing.assert_allclose(m["diffuse"], mat["diffuse"], rtol=1e-12)
+        np.testing.assert_allclose(m["specular"], mat["specular"], rtol=1e-12)
+        assert m["shininess"] == pytest.approx(mat["shininess"], rel=1e-12)
+        status = p.eval("document.getElementById('playback-status').textContent")
+        assert f"iteration {len(rows) - 1} of {len(rows) - 1}" in status
+        assert p.eval("window.phongfit.frames") >= len(rows)
+        assert p.errors == []
+
+
+def test_identifiability_stderr_grows_and_matches_the_library(browser, demo_dir):
+    with _Page(browser, _url(demo_dir)) as p:
+        lib = p.eval("window.PHONGFIT_DATA.lesson.library_se_highlight")
+        here = p.eval("window.phongfit.stderrN(0)")
+        assert here == pytest.approx(lib, rel=1e-3)  # the page's JᵀJ against the library's
+        hidden = p.eval("String(window.phongfit.stderrN(1))")
+        assert hidden == "Infinity" or float(hidden) > 100 * lib
+
+
+def test_phong_widget_uses_the_library_conversion(browser, demo_dir):
+    from phongfit.convert import phong_to_blinn_exponent
+
+    with _Page(browser, _url(demo_dir)) as p:
+        table = p.eval("window.PHONGFIT_DATA.phong")
+        k = len(table["alpha"]) // 2
+        p.slide("alpha", k)
+        shown = float(p.eval("document.getElementById('beta-conv').textContent"))
+        expected = phong_to_blinn_exponent(table["alpha"][k], table["theta_d_deg"])
+        assert shown == pytest.approx(expected, rel=1e-3)
+        assert np.any(p.canvas("diff-conv") != p.canvas("diff-4a"))
+
+
+@pytest.mark.parametrize("width", [390, 800])
+def test_layout_fits_narrow_screens(browser, demo_dir, width):
+    with _Page(browser, _url(demo_dir), width=width) as p:
+        assert p.eval("document.documentElement.scrollWidth") <= width
 
 
 # --------------------------------------------------------------------------- bad input

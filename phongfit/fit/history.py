@@ -14,8 +14,9 @@ Rows and their ``kind``:
   exactly there), then one ``newton`` or ``bisection`` row per refinement step (a
   bisection step is the one whose new t is the midpoint of its bracket);
 * optimistix (lm, gauss-newton, dogleg, bfgs): ``start``, then one row per ``step``
-  call, ``accepted`` when the parameters changed and ``rejected`` when the step kept
-  them (optimistix's first step evaluates the start, so it shows as ``rejected``);
+  call: ``evaluate`` for the first (optimistix's first step evaluates the start and
+  keeps it), then ``accepted`` when the parameters changed and ``rejected`` when the
+  step kept them;
 * adam: ``start``, then ``step`` rows;
 * generic solvers with ``polish``: a last ``polish`` row, the exact bounded linear
   solve of the colours at the solver's shininess (the fit's answer).
@@ -49,7 +50,8 @@ from .solvers import (
     check_solver,
 )
 
-KINDS = ("start", "grid", "newton", "bisection", "accepted", "rejected", "step", "polish")
+KINDS = ("start", "grid", "newton", "bisection", "evaluate", "accepted", "rejected", "step",
+         "polish")
 UNRECORDABLE = frozenset({"jaxopt-lm", "jaxopt-lbfgs"})
 
 
@@ -162,6 +164,8 @@ def _generic_history(name, problem, x0, free_idx, opts):
     step = _kind_id("step") if name == "adam" else _kind_id("accepted")
     kind = jnp.concatenate([jnp.asarray([_kind_id("start")]),
                             jnp.where(moved, step, _kind_id("rejected"))]).astype(jnp.int32)
+    if name != "adam":  # optimistix's first step evaluates the start
+        kind = kind.at[1].set(jnp.where(moved[0], step, _kind_id("evaluate")))
     if opts.polish:  # the fit's answer: one more row
         xs = jnp.concatenate([xs, xs[-1:]]).at[count].set(x)
         kind = jnp.concatenate([kind, kind[-1:]]).at[count].set(_kind_id("polish"))
