@@ -75,6 +75,8 @@ PLAYBACK_MS = 700  # per iteration in the page's playback
 WEB = Path(__file__).parent / "web"  # shade.js, app.js
 LANDSCAPE_GRID = 36  # points per axis of the loss landscape
 ASSETS = "assets"
+NARROW_PAGE_PX = 752  # the content width of an 800 px wide window (1.5em padding)
+MIN_TEXT_PX = 11.0  # smallest text of a figure there
 BACKGROUND = (0.13, 0.13, 0.14)  # display background of renders (sRGB)
 
 # Section 6: on a smooth convex surface every directional or point light makes a
@@ -112,6 +114,17 @@ class _Assets:
         return self.root / rel, rel
 
     def figure(self, name: str, fig, dpi: int = 100) -> str:
+        """Save ``fig``; its smallest text must be >= :data:`MIN_TEXT_PX` pixels on a
+        page :data:`NARROW_PAGE_PX` wide, where the figure is shown at most that wide."""
+        from matplotlib.text import Text
+
+        sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_visible()
+                 and t.get_text().strip()]
+        width = fig.get_figwidth() * dpi
+        smallest = min(sizes, default=12) * dpi / 72 * min(1.0, NARROW_PAGE_PX / width)
+        if smallest < MIN_TEXT_PX:
+            raise RuntimeError(f"demo: {name}: text of {smallest:.1f} px at a "
+                               f"{NARROW_PAGE_PX} px wide page")
         p, rel = self.path(name)
         fig.savefig(p, dpi=dpi, facecolor="white")
         return rel
@@ -186,6 +199,15 @@ def _heat(signed: np.ndarray, scale: float, mask: np.ndarray) -> np.ndarray:
     t = np.clip(0.5 + 0.5 * signed / max(scale, 1e-12), 0.0, 1.0)
     rgb = colormaps["RdBu_r"](t)[..., :3]
     return np.where(mask[..., None], rgb, np.asarray(BACKGROUND))
+
+
+def _log_ticks(axis) -> None:
+    """A log axis with a few plain-number labels and unlabelled minor ticks."""
+    from matplotlib.ticker import LogLocator, NullFormatter, StrMethodFormatter
+
+    axis.set_major_locator(LogLocator(base=10, numticks=5))
+    axis.set_major_formatter(StrMethodFormatter("{x:g}"))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def _figure(w: float, h: float):
@@ -356,10 +378,33 @@ def _index(name: str) -> int:
 # --------------------------------------------------------------------------- section 1: scene
 
 
+def _cone(ax, P, apex, axis, cutoff_deg: float, length: float, colour) -> None:
+    """A spotlight's cone on a 3-D axes: translucent surface, rim and four edges."""
+    t = math.tan(math.radians(cutoff_deg))
+    u = np.cross(axis, [0.0, 1.0, 0.0] if abs(axis[1]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    phi = np.linspace(0, 2 * np.pi, 33)
+    rim = apex + length * (axis[None] + t * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+    s = np.linspace(0, 1, 2)[:, None, None]
+    surf = apex + s * (rim[None] - apex)  # (2, 33, 3)
+    ax.plot_surface(*P(surf), color=colour, alpha=0.15, linewidth=0, shade=False)
+    ax.plot(*P(rim), color=colour, linewidth=1.0)
+    for k in range(0, 32, 8):
+        ax.plot(*P(np.stack([apex, rim[k]])), color=colour, linewidth=0.9, linestyle="--")
+
+
 def _schematic(ax, scene) -> None:
-    """A 3-D schematic of the scene on ``ax``: the object, the lights and the camera.
+    """A 3-D schematic of the scene on ``ax``: the object (in its material's diffuse +
+    ambient colour), the lights (the spotlight with its cone) and the camera.
 
     Plot axes: (x, −z, y) of the scene, so that the scene's up (y) is up on the plot."""
+    from .io import srgb_encode
+
+    m = scene.material
+    base = np.clip(np.asarray(m.diffuse, float)[:3] + np.asarray(m.ambient, float)[:3], 0, 1)
+    colour = tuple(float(v) for v in srgb_encode(base))
+    edge = tuple(0.6 * c for c in colour)
     from .scene import DirectionalLight, PointLight, Sphere, SpotLight, Teapot, TubeLight
 
     def P(p):
@@ -372,13 +417,13 @@ def _schematic(ax, scene) -> None:
 
         mesh = tessellate_teapot(g.size, 4)
         X, Y, Z = P(mesh.vertices)
-        ax.plot_trisurf(X, Y, Z, triangles=mesh.faces, color="#d4af37", alpha=0.85,
-                        linewidth=0.1, edgecolor="#8a6d1d", shade=True)
+        ax.plot_trisurf(X, Y, Z, triangles=mesh.faces, color=colour, alpha=0.85,
+                        linewidth=0.1, edgecolor=edge, shade=True)
     elif isinstance(g, Sphere):
         u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 30), np.linspace(0, np.pi, 16))
         pts = np.stack([np.cos(u) * np.sin(v), np.cos(v), np.sin(u) * np.sin(v)], -1)
         X, Y, Z = P(np.asarray(g.center) + g.radius * pts)
-        ax.plot_surface(X, Y, Z, color="#d4af37", alpha=0.85, linewidth=0, shade=True)
+        ax.plot_surface(X, Y, Z, color=colour, alpha=0.85, linewidth=0, shade=True)
     target = np.asarray(scene.camera.target, float)
     for i, light in enumerate(scene.lights):
         c = f"C{i}"
@@ -394,14 +439,9 @@ def _schematic(ax, scene) -> None:
             d = d / np.linalg.norm(d)
             ax.scatter(*P(p), color=c, s=50, marker="o")
             ax.quiver(*P(p), *P(1.2 * d), color=c, linewidth=2, arrow_length_ratio=0.25)
-            if light.cutoff_deg < 180:  # two lines of the cone in a plane through the axis
-                side = np.cross(d, [0.0, 1.0, 0.0])
-                side = side / max(np.linalg.norm(side), 1e-9)
-                t = math.radians(light.cutoff_deg)
-                for s in (-1, 1):
-                    e = math.cos(t) * d + s * math.sin(t) * side
-                    seg = np.stack([p, p + 1.6 * e])
-                    ax.plot(*P(seg), color=c, linewidth=0.8, linestyle="--")
+            if light.cutoff_deg < 90:  # the cone, down to the object's depth along the axis
+                _cone(ax, P, p, d, light.cutoff_deg,
+                      max(float(np.dot(target - p, d)), 1.0), c)
             ax.text(*P(p), f" spot ({light.cutoff_deg:g}°)", color=c, fontsize=9)
         elif isinstance(light, TubeLight):
             seg = np.stack([np.asarray(light.start, float), np.asarray(light.end, float)])
@@ -422,7 +462,7 @@ def _schematic(ax, scene) -> None:
     ax.set_xlabel("x")
     ax.set_ylabel("−z")
     ax.set_zlabel("y (up)")
-    ax.tick_params(labelsize=7)
+    ax.tick_params(labelsize=8.5)
 
 
 def section_scene(demo: Demo, assets: _Assets) -> Fragment:
@@ -442,8 +482,9 @@ def section_scene(demo: Demo, assets: _Assets) -> Fragment:
         f"A lighting model needs the light sources, the material, the location of the viewer "
         f"and the surface orientation. Here a {_esc(demo.material_name)} {demo.geometry} is lit "
         f"by the global ambient light and by {len(scene.lights)} light sources ({kinds}): "
-        "arrows show where the directional light travels and the spotlight points, the bar "
-        "is the distributed (tube) light, and the camera is a local viewer.",
+        "arrows show where the directional light travels and the spotlight points (its cone "
+        "drawn to the object's depth), the bar is the distributed (tube) light, the object is "
+        "drawn in its diffuse + ambient colour, and the camera is a local viewer.",
         f"The target image is what the renderer computes with the true material "
         f"(shininess {float(m.shininess):g}, model {scene.model}), plus Gaussian noise of "
         f"σ = {NOISE_SIGMA:g} like a real photograph; the fit must recover the material from "
@@ -602,32 +643,33 @@ def section_traces(demo: Demo, assets: _Assets) -> Fragment:
     run = demo.main
     xs = np.asarray(run.xs)
     it = np.arange(len(xs))
-    fig = _figure(10, 5.6)
-    axes = fig.subplots(2, 3)
+    fig = _figure(7.5, 7.6)
+    axes = fig.subplots(3, 2)
     ax = axes[0, 0]
     ax.semilogy(it, run.losses, "o-", color="k")
     ax.axhline(NOISE_SIGMA ** 2, color="k", linestyle="--", linewidth=1)
     ax.set_title("loss (MSE); dashed: noise σ²", fontsize=10)
     groups = [("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")]
-    for ax, (g, title) in zip([axes[0, 1], axes[0, 2], axes[1, 0]], groups, strict=True):
+    for ax, (g, title) in zip([axes[0, 1], axes[1, 0], axes[1, 1]], groups, strict=True):
         for c, col in zip("rgb", ("tab:red", "tab:green", "tab:blue"), strict=True):
             j = _index(f"{g}.{c}")
             ax.plot(it, xs[:, j], "o-", color=col, markersize=3, label=f"{g}.{c}")
             ax.axhline(demo.x_true[j], color=col, linestyle="--", linewidth=1)
         ax.set_title(title + " (R, G, B)", fontsize=10)
-        ax.legend(fontsize=7, loc="best")
-    ax = axes[1, 1]
+        ax.legend(fontsize=8.5, loc="best")
+    ax = axes[2, 0]
     j = _index("shininess")
     ax.semilogy(it, xs[:, j], "o-", color="tab:purple", markersize=3)
+    _log_ticks(ax.yaxis)
     ax.axhline(demo.x_true[j], color="tab:purple", linestyle="--", linewidth=1)
     ax.set_title("shininess n (log scale)", fontsize=10)
-    ax = axes[1, 2]
+    ax = axes[2, 1]
     rel = _relative_errors(xs, demo.x_true)
     ax.semilogy(it, np.maximum(np.max(rel, axis=1), 1e-6), "o-", color="tab:gray")
     ax.set_title("largest relative error", fontsize=10)
     for ax in axes.flat:
         ax.set_xlabel("iteration", fontsize=9)
-        ax.tick_params(labelsize=8)
+        ax.tick_params(labelsize=8.5)
         ax.grid(alpha=0.3)
     src = assets.figure("traces.png", fig)
     within = _iterations_to_within(run, demo.x_true, 0.01)
@@ -657,20 +699,31 @@ def _relative_errors(xs, x_true) -> np.ndarray:
 
 
 def _iterations_to_within(run: FitRun, x_true, tol: float) -> str:
+    """When every parameter came within ``tol`` of the truth, or which did not (their
+    final errors with enough digits that "above 1 %" never reads "1.0 %")."""
     rel = _relative_errors(run.xs, x_true)
     ok = np.all(rel <= tol, axis=1)
     if ok.any():
         k = int(np.argmax(ok))
         return (f"Every parameter is within {tol:.0%} of its true value from iteration {k} "
                 "on.")
-    names = [n for n, r in zip(FREE, rel[-1], strict=True) if r > tol]
-    rest = np.all(np.delete(rel, [FREE.index(n) for n in names], axis=1) <= tol, axis=1)
+    off = [i for i, r in enumerate(rel[-1]) if r > tol]
+    rest = np.all(np.delete(rel, off, axis=1) <= tol, axis=1)
     k = int(np.argmax(rest)) if rest.any() else None
-    worst = ", ".join(f"{n} ({r:.1%})" for n, r in zip(FREE, rel[-1], strict=True) if r > tol)
-    head = (f"From iteration {k} on every parameter is within {tol:.0%} of its true value "
-            "except " if k is not None else f"Not within {tol:.0%} at the end: ")
+    worst = ", ".join(f"{FREE[i]} ends {_pct(rel[-1, i], tol)} off" for i in off)
+    head = (f"From iteration {k} on, all parameters but {', '.join(FREE[i] for i in off)} are "
+            f"within {tol:.0%} of their true values; " if k is not None else "")
     return (head + worst + ": the noise moves a small coefficient by about its standard "
             "error (section 4).")
+
+
+def _pct(r: float, tol: float) -> str:
+    """A percentage with as many digits as it takes to differ visibly from ``tol``."""
+    for digits in (1, 2, 3, 4):
+        text = f"{100 * r:.{digits}f}"
+        if float(text) > 100 * tol:
+            return text + " %"
+    return f"{100 * r:.4g} %"
 
 
 # --------------------------------------------------------------------------- section 4: table
@@ -751,20 +804,25 @@ def _plot_landscape(ax, s, t, loss, ks_ref: float, path_xs, x_true, title: str, 
                      cmap="viridis")
     ax.contour(mean_ks, n, z, levels=levels[::2], colors="white", linewidths=0.4, alpha=0.5)
     ax.set_yscale("log")
+    _log_ticks(ax.yaxis)
+    # the truth first, so that the end (usually on top of it) stays visible: a red ring
+    # around the star
+    ax.plot(_ks_mean(x_true), float(x_true[_index("shininess")]), "*", color="gold",
+            markersize=13, markeredgecolor="k", label="truth", zorder=3)
     if path_xs is not None and len(path_xs):
         px = [_ks_mean(x) for x in path_xs]
         py = [float(np.asarray(x)[_index("shininess")]) for x in path_xs]
-        ax.plot(px, py, "-o", color="white", markersize=4, linewidth=1.5, label="optimiser path")
-        ax.plot(px[0], py[0], "o", color="orange", markersize=8, label="start")
-        ax.plot(px[-1], py[-1], "x", color="red", markersize=9, mew=2, label="end")
-    ax.plot(_ks_mean(x_true), float(x_true[_index("shininess")]), "*", color="gold",
-            markersize=14, markeredgecolor="k", label="truth")
+        ax.plot(px, py, "-o", color="white", markersize=4, linewidth=1.5, label="optimiser path",
+                zorder=4)
+        ax.plot(px[0], py[0], "o", color="orange", markersize=8, label="start", zorder=5)
+        ax.plot(px[-1], py[-1], "o", markerfacecolor="none", markeredgecolor="red",
+                markersize=17, mew=2.2, label="end", zorder=6)
     ax.set_xlim(mean_ks[0], mean_ks[-1])
     ax.set_ylim(n[0], n[-1])
     ax.set_xlabel("ks (mean of R, G, B; colour as the truth's)")
     ax.set_ylabel("shininess n")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=8.5, loc="upper left")
     return cs
 
 
@@ -891,8 +949,8 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
         lo_l = min(levels[0], step * math.floor(z.min() / step))
         hi_l = max(levels[-1], step * math.ceil(z.max() / step))
         levels = np.arange(lo_l, hi_l + 0.5 * step, step)
-    fig = _figure(11, 4.4)
-    a1, a2 = fig.subplots(1, 2, width_ratios=[1, 1.35])
+    fig = _figure(7.5, 8.4)
+    a1, a2 = fig.subplots(2, 1, height_ratios=[1, 1.3])
     a1.imshow(_display(L["target"]), interpolation="nearest")
     a1.set_axis_off()
     a1.set_title("target: one spotlight, no highlight visible", fontsize=10)
@@ -994,17 +1052,17 @@ def section_phong(demo: Demo, assets: _Assets) -> Fragment:
 
     diffs = {k: diff_image(renders[("phong", k)], renders[("blinn", k)]) for k in ("1", "4")}
     scale = max(float(max(np.abs(d).max() for d in diffs.values())), 1e-6)
-    fig = _figure(10, 5.6)
+    fig = _figure(7.5, 4.9)
     axes = fig.subplots(2, 3)
     for r, k in enumerate(("1", "4")):
         label = "α" if k == "1" else "4α"
         n = alpha * float(k)
         axes[r, 0].imshow(_display(_image(phong, renders[("phong", k)])), interpolation="nearest")
-        axes[r, 0].set_title(f"Phong, (R·V)^n, n = {label} = {n:g}", fontsize=10)
+        axes[r, 0].set_title(f"Phong (R·V)^n\nn = {label} = {n:g}", fontsize=9)
         axes[r, 1].imshow(_display(_image(blinn, renders[("blinn", k)])), interpolation="nearest")
-        axes[r, 1].set_title(f"Blinn-Phong, (N·H)^n, n = {label} = {n:g}", fontsize=10)
+        axes[r, 1].set_title(f"Blinn-Phong (N·H)^n\nn = {label} = {n:g}", fontsize=9)
         axes[r, 2].imshow(_heat(diffs[k], scale, mask), interpolation="nearest")
-        axes[r, 2].set_title(f"Phong − Blinn-Phong (±{scale:.2g})", fontsize=10)
+        axes[r, 2].set_title(f"Phong − Blinn-Phong\n(±{scale:.2g})", fontsize=9)
     for ax in axes.flat:
         ax.set_axis_off()
     src = assets.figure("phong_vs_blinn.png", fig)
@@ -1070,8 +1128,8 @@ def section_ads(demo: Demo, assets: _Assets) -> Fragment:
     alpha = render[3:4]
     parts = [("ambient  ka ⊙ A", emission + ambient), ("diffuse  kd ⊙ Σ max(N·L, 0) Ld", diffuse),
              ("specular  ks ⊙ Σ (N·H)^n Ls", specular), ("render = sum", render[:3])]
-    fig = _figure(12, 3.3)
-    axes = fig.subplots(1, 4)
+    fig = _figure(7.5, 6.2)
+    axes = fig.subplots(2, 2).ravel()
     for ax, (title, v) in zip(axes, parts, strict=True):
         ax.imshow(_display(_image(shader, np.concatenate([v, alpha]))), interpolation="nearest")
         ax.set_title(title, fontsize=10)
@@ -1250,6 +1308,8 @@ def render_page(title: str, intro: str, sections: list[Fragment], footer: str,
 
 def _prepare_output(out_dir) -> tuple[Path, Path]:
     """Check the output folder (exit 2 before any work) and create the staging folder."""
+    from .io import new_folder_mode
+
     out = Path(out_dir)
     parent = out.absolute().parent
     if out.exists() and not out.is_dir():
@@ -1260,6 +1320,7 @@ def _prepare_output(out_dir) -> tuple[Path, Path]:
         raise InputError(f"{out_dir}: cannot write the demo: permission denied")
     try:
         staging = Path(tempfile.mkdtemp(prefix=f".{out.absolute().name}.tmp", dir=parent))
+        os.chmod(staging, new_folder_mode())  # mkdtemp's 0700 would outlive the rename
         (staging / ASSETS).mkdir()
     except OSError as e:
         raise InputError(f"{out_dir}: cannot write the demo: {e.strerror or e}") from None

@@ -34,13 +34,14 @@ class Progress:
         elapsed = time.perf_counter() - self.start
         if self.total:
             rate = self.done / elapsed if elapsed > 0 else 0.0
-            eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+            # no estimate before the first step is done (not "eta nan")
+            eta = f"{(self.total - self.done) / rate:4.1f}s" if rate > 0 else "--"
             speed = f"{rate:.1f} {self.unit}/s, " if self.unit else ""
             width = 24
             filled = int(width * min(self.done / self.total, 1.0))
             bar = "#" * filled + "-" * (width - filled)
             text = (f"{self.label}: [{bar}] {self.done}/{self.total} [{speed}{elapsed:5.1f}s, "
-                    f"eta {eta:4.1f}s] {note}")
+                    f"eta {eta}] {note}")
         else:
             text = f"{self.label}: {elapsed:5.1f}s {note}"
         sys.stderr.write("\r\033[K" + text)
