@@ -702,19 +702,24 @@ def _iterations_to_within(run: FitRun, x_true, tol: float) -> str:
     """When every parameter came within ``tol`` of the truth, or which did not (their
     final errors with enough digits that "above 1 %" never reads "1.0 %")."""
     rel = _relative_errors(run.xs, x_true)
-    ok = np.all(rel <= tol, axis=1)
+    ok = _from_here_on(np.all(rel <= tol, axis=1))
     if ok.any():
         k = int(np.argmax(ok))
         return (f"Every parameter is within {tol:.0%} of its true value from iteration {k} "
                 "on.")
     off = [i for i, r in enumerate(rel[-1]) if r > tol]
-    rest = np.all(np.delete(rel, off, axis=1) <= tol, axis=1)
+    rest = _from_here_on(np.all(np.delete(rel, off, axis=1) <= tol, axis=1))
     k = int(np.argmax(rest)) if rest.any() else None
     worst = ", ".join(f"{FREE[i]} ends {_pct(rel[-1, i], tol)} off" for i in off)
     head = (f"From iteration {k} on, all parameters but {', '.join(FREE[i] for i in off)} are "
             f"within {tol:.0%} of their true values; " if k is not None else "")
     return (head + worst + ": the noise moves a small coefficient by about its standard "
             "error (section 4).")
+
+
+def _from_here_on(ok: np.ndarray) -> np.ndarray:
+    """ok[k] and every later ok: the iterations from which a condition holds to the end."""
+    return np.logical_and.accumulate(ok[::-1])[::-1]
 
 
 def _pct(r: float, tol: float) -> str:

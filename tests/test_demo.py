@@ -53,12 +53,71 @@ class _Links(HTMLParser):
             self.sections[self._section].append(data)
 
 
+PROGRESS: list[tuple[int, int | None]] = []  # (done, total) at every draw of the demo's bar
+
+
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory) -> Path:
+    """One demo build shared by the module (the progress bar's draws recorded)."""
+    import phongfit.progress as progress
+
+    class Recording(progress.Progress):
+        def _draw(self, note: str = "") -> None:
+            PROGRESS.append((self.done, self.total))
+
     out = tmp_path_factory.mktemp("demo") / "page"
-    page = run_demo(out, quiet=True, size=SMALL, frames=8)
+    old = os.umask(0o027)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(progress, "Progress", Recording)
+            page = run_demo(out, quiet=True, size=SMALL, frames=8)
+    finally:
+        os.umask(old)
     assert page == out / "index.html"
     return out
+
+
+def test_folder_mode_follows_the_umask(demo_dir):
+    """Built under umask 027: the folder is 0750 (mkdtemp alone gives 0700)."""
+    assert demo_dir.stat().st_mode & 0o777 == 0o750
+
+
+def test_progress_total_is_fixed_and_reached():
+    assert PROGRESS, "the demo drew no progress"
+    totals = {t for _, t in PROGRESS}
+    assert len(totals) == 1
+    assert PROGRESS[-1][0] == PROGRESS[-1][1]
+
+
+def test_progress_line_never_says_nan(monkeypatch):
+    import io
+
+    from phongfit.progress import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    err = Tty()
+    monkeypatch.setattr("sys.stderr", err)
+    with Progress("x", total=3) as p:
+        p.advance()
+    text = err.getvalue()
+    assert "nan" not in text and "eta --" in text and "1/3" in text
+
+
+def test_within_wording_never_contradicts_itself():
+    from phongfit.demo import FREE, FitRun, _iterations_to_within
+
+    truth = np.zeros(16)
+    idx = [__import__("phongfit").fit.NAMES.index(n) for n in FREE]
+    truth[idx] = 0.5
+    last = truth.copy()
+    last[idx[2]] = 0.5 * 1.0104  # ka.b 1.04 % off: above 1 %, rounds to "1.0 %"
+    run = FitRun(xs=[truth * 2, truth, last], losses=[1, 0, 0], result=None)
+    text = _iterations_to_within(run, truth, 0.01)
+    assert "1.04 %" in text and "all parameters but ka.b" in text, text
+    assert "within 1% of their true values" in text
 
 
 def _parse(page: Path) -> _Links:
@@ -116,6 +175,17 @@ def test_page_sections_say_what_was_recovered(demo_dir):
     m = re.search(r"difference of the sum from the render is ([0-9.e+-]+)", text["ads"])
     assert m and float(m.group(1)) < 1e-4, text["ads"]
     assert "4α" in text["phong"]
+    # the animation is the fit's own iterations (fit.json's history), from a start that
+    # does not saturate
+    fit_json = json.loads((demo_dir / ASSETS / "fit.json").read_text())
+    rows = fit_json["history"]["iterations"]
+    anim = text["animation"]
+    assert f"converged after {fit_json['iterations']} iterations" in anim, anim
+    m = re.search(r"brightest pixel is ([0-9.]+)", anim)
+    assert m and float(m.group(1)) < 1.0
+    assert rows[0]["kind"] == "start" and rows[-1]["kind"] == "polish"
+    with Image.open(demo_dir / ASSETS / "fit.gif") as im:
+        assert im.n_frames == min(len(rows), 8)
 
 
 def _chromium() -> str | None:
