@@ -3,11 +3,17 @@ r"""``phongfit demo``: a self-contained teaching web page about ADS shading and 
 :func:`run_demo` renders a built-in scene (the default scene's gold Utah teapot, or a
 sphere, under its global ambient, directional, spot and tube lights), fits the material
 back from a noisy render and writes ``DIR/index.html`` with its images in ``DIR/assets/``
-(PNG figures and the fit animation ``fit.gif``).  The page opens offline: no scripts,
-no external files, relative links only.  Its sections:
+(PNG figures and the fit animation ``fit.gif``).  The page opens offline from ``file://``:
+no external files, relative links only.  Without JavaScript it is a static report; with
+it, ``assets/shade.js`` (a port of the lighting equation, checked against ``phongfit
+render`` in ``tests/test_demo_browser.py``) re-renders the embedded G-buffer
+(``assets/data.js``) live, and ``assets/app.js`` drives the interactive parts.  Its
+sections:
 
 1. the scene (a 3-D schematic with the lights) and the target image;
-2. the fit converging (animation: estimate, target, signed residual);
+2. be the optimiser (the live view ``<canvas id="live">`` with sliders, loss and relative
+   errors; the fit's recorded iterations played back) and the fit converging
+   (animation: estimate, target, signed residual);
 3. loss and every parameter against iteration, true values dashed;
 4. table: true, recovered, standard error, relative error;
 5. the loss landscape over (ks, shininess) with the optimiser's path;
@@ -17,14 +23,13 @@ no external files, relative links only.  Its sections:
 
 Every number comes from the library: renders from :func:`phongfit.render.make_shader`,
 the ADS terms from :func:`phongfit.shading.shading_terms` / :func:`~phongfit.shading.combine`,
-the fit, standard errors and identifiability from :func:`phongfit.fit.fit`.  The fit API
-has no iteration history, so the animation runs the library's solver one step at a time:
-``fit(..., solver="gauss-newton", max_steps=2, start=<previous estimate>)`` takes exactly
-one Gauss-Newton step per call (Gauss-Newton keeps no state between steps, so restarting
-it from the previous estimate is the same iteration, and the compiled solver is reused;
-Levenberg-Marquardt restarted this way can stall on a rejected step).  Section 6 runs the
-damped solver, ``fit(..., solver="lm")``, to convergence: on a flat landscape an undamped
-Gauss-Newton step is undefined.
+the fit, standard errors and identifiability from :func:`phongfit.fit.fit`.  The
+animation and the page's playback show the Levenberg-Marquardt fit's own iterations,
+recorded by ``fit(..., solver="lm", history=True)`` (:mod:`phongfit.fit.history`): one
+frame per iteration the solver took, no restarts.  Section 6 runs the same solver to
+convergence without a highlight.  The URL fragment
+``index.html#ka=r,g,b&kd=r,g,b&ks=r,g,b&n=x&model=blinn-phong|phong`` sets the live
+material; ``assets/scene.json`` is the scene the live view draws (its material aside).
 
 Each section is one small function returning a :class:`Fragment` (HTML + the files it
 wrote).  The page is built in a temporary folder beside ``DIR`` and moved into place
@@ -33,8 +38,10 @@ at the end (:func:`_publish`), so a failure never leaves a half-written page.
 
 from __future__ import annotations
 
+import base64
 import functools
 import html
+import json
 import math
 import os
 import shutil
@@ -56,16 +63,21 @@ GEOMETRIES = ("teapot", "sphere")
 DEFAULT_SIZE = 160  # image height in pixels (width 4/3 of it, as the default scene)
 NOISE_SIGMA = 0.005  # Gaussian noise added to the target (linear units)
 SEED = 0
-FIT_SOLVER = "gauss-newton"  # one step per call (see the module docstring)
+FIT_SOLVER = "lm"  # its iterations are recorded (fit(..., history=True))
 LESSON_SOLVER = "lm"
-MAX_FRAMES = 24  # solver steps shown at most (Gauss-Newton usually converges in 4-6)
-STEP_RTOL, STEP_ATOL = 1e-3, 1e-4  # a step changing no parameter by more is "converged"
+MAX_FRAMES = 24  # animation frames at most (the fit's iterations, evenly thinned beyond)
 FREE = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
-# The start: a dull grey plastic with a broad highlight, far from gold.
-START = {"ambient": [0.05, 0.05, 0.05, 1.0], "diffuse": [0.3, 0.3, 0.3, 1.0],
-         "specular": [0.9, 0.9, 0.9, 1.0], "shininess": 3.0}
+# The start: a dull grey plastic with a broad, dim highlight, far from gold (its
+# brightest pixel stays below 1: nothing saturates; section 2 says the measured value).
+START = {"ambient": [0.1, 0.1, 0.1, 1.0], "diffuse": [0.35, 0.35, 0.35, 1.0],
+         "specular": [0.25, 0.25, 0.25, 1.0], "shininess": 4.0}
+SHININESS_RANGE = (0.1, 10000.0)  # the page's log slider
+PLAYBACK_MS = 700  # per iteration in the page's playback
+WEB = Path(__file__).parent / "web"  # shade.js, app.js
 LANDSCAPE_GRID = 36  # points per axis of the loss landscape
 ASSETS = "assets"
+NARROW_PAGE_PX = 752  # the content width of an 800 px wide window (1.5em padding)
+MIN_TEXT_PX = 11.0  # smallest text of a figure there
 BACKGROUND = (0.13, 0.13, 0.14)  # display background of renders (sRGB)
 
 # Section 6: on a smooth convex surface every directional or point light makes a
@@ -103,6 +115,17 @@ class _Assets:
         return self.root / rel, rel
 
     def figure(self, name: str, fig, dpi: int = 100) -> str:
+        """Save ``fig``; its smallest text must be >= :data:`MIN_TEXT_PX` pixels on a
+        page :data:`NARROW_PAGE_PX` wide, where the figure is shown at most that wide."""
+        from matplotlib.text import Text
+
+        sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_visible()
+                 and t.get_text().strip()]
+        width = fig.get_figwidth() * dpi
+        smallest = min(sizes, default=12) * dpi / 72 * min(1.0, NARROW_PAGE_PX / width)
+        if smallest < MIN_TEXT_PX:
+            raise RuntimeError(f"demo: {name}: text of {smallest:.1f} px at a "
+                               f"{NARROW_PAGE_PX} px wide page")
         p, rel = self.path(name)
         fig.savefig(p, dpi=dpi, facecolor="white")
         return rel
@@ -127,12 +150,12 @@ class _Assets:
 
 @dataclass
 class FitRun:
-    """A fit shown frame by frame: the estimate after each solver step and the final result."""
+    """A fit shown frame by frame: the estimate after each solver iteration and the result."""
 
-    xs: list[np.ndarray]  # (16,) physical vectors, xs[0] the start
+    xs: list[np.ndarray]  # (16,) physical vectors, xs[0] the start, xs[-1] the result
     losses: list[float]  # the page's loss (MSE over the object's pixels) of each
-    result: object  # the last FitResult
-    converged_at: int | None  # index of the frame whose step changed nothing noticeably
+    result: object  # the FitResult
+    kinds: list[str] = field(default_factory=list)  # each row's step kind (fit/history.py)
 
 
 @dataclass
@@ -177,6 +200,15 @@ def _heat(signed: np.ndarray, scale: float, mask: np.ndarray) -> np.ndarray:
     t = np.clip(0.5 + 0.5 * signed / max(scale, 1e-12), 0.0, 1.0)
     rgb = colormaps["RdBu_r"](t)[..., :3]
     return np.where(mask[..., None], rgb, np.asarray(BACKGROUND))
+
+
+def _log_ticks(axis) -> None:
+    """A log axis with a few plain-number labels and unlabelled minor ticks."""
+    from matplotlib.ticker import LogLocator, NullFormatter, StrMethodFormatter
+
+    axis.set_major_locator(LogLocator(base=10, numticks=5))
+    axis.set_major_formatter(StrMethodFormatter("{x:g}"))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def _figure(w: float, h: float):
@@ -319,35 +351,16 @@ def start_material():
     return material_from_dict(START)[0]
 
 
-def _fit_steps(shader, scene, target, y, frames: int, on_step: Callable[[], None]) -> FitRun:
-    """Run the library's solver one step per call from :data:`START` (see the module doc)."""
-    from .fit import fit, to_vector
+def _fit_history(shader, scene, target, y) -> FitRun:
+    """The fit from :data:`START` with every iteration recorded (``history=True``)."""
+    from .fit import fit
 
-    xs = [to_vector(start_material())]
-    losses = [_loss(_values(shader, xs[0]), y)]
-    result, converged_at = None, None
-    for _ in range(frames):
-        try:
-            step = fit(target, scene, solver=FIT_SOLVER, free=list(FREE),
-                       start=_material(xs[-1]), max_steps=2, noise_sigma=NOISE_SIGMA, seed=SEED)
-        except np.linalg.LinAlgError:  # a diverging step: keep the path so far
-            if result is None:
-                raise
-            break
-        on_step()
-        x = np.asarray(step.x, float)
-        if not np.all(np.isfinite(x)):
-            break
-        result = step
-        done = np.allclose(x, xs[-1], rtol=STEP_RTOL, atol=STEP_ATOL)
-        xs.append(x)
-        losses.append(_loss(_values(shader, x), y))
-        if done:
-            converged_at = len(xs) - 1
-            break
-    if result is None:
-        raise RuntimeError("demo: the first solver step did not give a finite estimate")
-    return FitRun(xs=xs, losses=losses, result=result, converged_at=converged_at)
+    result = fit(target, scene, solver=FIT_SOLVER, free=list(FREE), start=start_material(),
+                 noise_sigma=NOISE_SIGMA, seed=SEED, history=True)
+    rows = result.history["iterations"]
+    xs = [np.asarray(r["x"], float) for r in rows]
+    return FitRun(xs=xs, losses=[_loss(_values(shader, x), y) for x in xs], result=result,
+                  kinds=[r["kind"] for r in rows])
 
 
 def _free_names(result) -> list[str]:
@@ -366,10 +379,33 @@ def _index(name: str) -> int:
 # --------------------------------------------------------------------------- section 1: scene
 
 
+def _cone(ax, P, apex, axis, cutoff_deg: float, length: float, colour) -> None:
+    """A spotlight's cone on a 3-D axes: translucent surface, rim and four edges."""
+    t = math.tan(math.radians(cutoff_deg))
+    u = np.cross(axis, [0.0, 1.0, 0.0] if abs(axis[1]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    phi = np.linspace(0, 2 * np.pi, 33)
+    rim = apex + length * (axis[None] + t * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+    s = np.linspace(0, 1, 2)[:, None, None]
+    surf = apex + s * (rim[None] - apex)  # (2, 33, 3)
+    ax.plot_surface(*P(surf), color=colour, alpha=0.15, linewidth=0, shade=False)
+    ax.plot(*P(rim), color=colour, linewidth=1.0)
+    for k in range(0, 32, 8):
+        ax.plot(*P(np.stack([apex, rim[k]])), color=colour, linewidth=0.9, linestyle="--")
+
+
 def _schematic(ax, scene) -> None:
-    """A 3-D schematic of the scene on ``ax``: the object, the lights and the camera.
+    """A 3-D schematic of the scene on ``ax``: the object (in its material's diffuse +
+    ambient colour), the lights (the spotlight with its cone) and the camera.
 
     Plot axes: (x, −z, y) of the scene, so that the scene's up (y) is up on the plot."""
+    from .io import srgb_encode
+
+    m = scene.material
+    base = np.clip(np.asarray(m.diffuse, float)[:3] + np.asarray(m.ambient, float)[:3], 0, 1)
+    colour = tuple(float(v) for v in srgb_encode(base))
+    edge = tuple(0.6 * c for c in colour)
     from .scene import DirectionalLight, PointLight, Sphere, SpotLight, Teapot, TubeLight
 
     def P(p):
@@ -382,13 +418,13 @@ def _schematic(ax, scene) -> None:
 
         mesh = tessellate_teapot(g.size, 4)
         X, Y, Z = P(mesh.vertices)
-        ax.plot_trisurf(X, Y, Z, triangles=mesh.faces, color="#d4af37", alpha=0.85,
-                        linewidth=0.1, edgecolor="#8a6d1d", shade=True)
+        ax.plot_trisurf(X, Y, Z, triangles=mesh.faces, color=colour, alpha=0.85,
+                        linewidth=0.1, edgecolor=edge, shade=True)
     elif isinstance(g, Sphere):
         u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 30), np.linspace(0, np.pi, 16))
         pts = np.stack([np.cos(u) * np.sin(v), np.cos(v), np.sin(u) * np.sin(v)], -1)
         X, Y, Z = P(np.asarray(g.center) + g.radius * pts)
-        ax.plot_surface(X, Y, Z, color="#d4af37", alpha=0.85, linewidth=0, shade=True)
+        ax.plot_surface(X, Y, Z, color=colour, alpha=0.85, linewidth=0, shade=True)
     target = np.asarray(scene.camera.target, float)
     for i, light in enumerate(scene.lights):
         c = f"C{i}"
@@ -404,14 +440,9 @@ def _schematic(ax, scene) -> None:
             d = d / np.linalg.norm(d)
             ax.scatter(*P(p), color=c, s=50, marker="o")
             ax.quiver(*P(p), *P(1.2 * d), color=c, linewidth=2, arrow_length_ratio=0.25)
-            if light.cutoff_deg < 180:  # two lines of the cone in a plane through the axis
-                side = np.cross(d, [0.0, 1.0, 0.0])
-                side = side / max(np.linalg.norm(side), 1e-9)
-                t = math.radians(light.cutoff_deg)
-                for s in (-1, 1):
-                    e = math.cos(t) * d + s * math.sin(t) * side
-                    seg = np.stack([p, p + 1.6 * e])
-                    ax.plot(*P(seg), color=c, linewidth=0.8, linestyle="--")
+            if light.cutoff_deg < 90:  # the cone, down to the object's depth along the axis
+                _cone(ax, P, p, d, light.cutoff_deg,
+                      max(float(np.dot(target - p, d)), 1.0), c)
             ax.text(*P(p), f" spot ({light.cutoff_deg:g}°)", color=c, fontsize=9)
         elif isinstance(light, TubeLight):
             seg = np.stack([np.asarray(light.start, float), np.asarray(light.end, float)])
@@ -432,7 +463,7 @@ def _schematic(ax, scene) -> None:
     ax.set_xlabel("x")
     ax.set_ylabel("−z")
     ax.set_zlabel("y (up)")
-    ax.tick_params(labelsize=7)
+    ax.tick_params(labelsize=8.5)
 
 
 def section_scene(demo: Demo, assets: _Assets) -> Fragment:
@@ -452,8 +483,9 @@ def section_scene(demo: Demo, assets: _Assets) -> Fragment:
         f"A lighting model needs the light sources, the material, the location of the viewer "
         f"and the surface orientation. Here a {_esc(demo.material_name)} {demo.geometry} is lit "
         f"by the global ambient light and by {len(scene.lights)} light sources ({kinds}): "
-        "arrows show where the directional light travels and the spotlight points, the bar "
-        "is the distributed (tube) light, and the camera is a local viewer.",
+        "arrows show where the directional light travels and the spotlight points (its cone "
+        "drawn to the object's depth), the bar is the distributed (tube) light, the object is "
+        "drawn in its diffuse + ambient colour, and the camera is a local viewer.",
         f"The target image is what the renderer computes with the true material "
         f"(shininess {float(m.shininess):g}, model {scene.model}), plus Gaussian noise of "
         f"σ = {NOISE_SIGMA:g} like a real photograph; the fit must recover the material from "
@@ -510,34 +542,99 @@ def _frame(demo: Demo, x, step: int, loss: float, scale: float, upscale: int) ->
     return np.asarray(img, float) / 255.0
 
 
+def _shown_frames(count: int, most: int) -> list[int]:
+    """Indices of the iterations shown in the GIF: all, or ``most`` evenly spaced ones
+    (the first and the last always)."""
+    if count <= most:
+        return list(range(count))
+    return sorted({int(round(v)) for v in np.linspace(0, count - 1, most)})
+
+
+def _slider(param: str, label: str, value: float) -> str:
+    key = param.replace(".", "-")
+    return (f'<label>{_esc(label)} <input type="range" min="0" max="1" step="0.001" '
+            f'value="{value:.3f}" data-param="{param}" aria-label="{_esc(param)}"> '
+            f'<output id="v-{key}"></output></label>')
+
+
+def _live_controls(demo: Demo) -> str:
+    """The live view, its controls and the playback (hidden until app.js runs)."""
+    w, h = demo.scene.image.width, demo.scene.image.height
+    groups = []
+    for g, title in (("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")):
+        sliders = "".join(_slider(f"{g}.{c}", c.upper(), 0.0) for c in "rgb")
+        groups.append(f'<fieldset><legend>{title} <span class="swatch" id="swatch-{g}">'
+                      f"</span></legend>{sliders}</fieldset>")
+    lo, hi = SHININESS_RANGE
+    groups.append(
+        '<fieldset><legend>shininess n (log scale)</legend><label>n <input type="range" '
+        'id="n-slider" min="0" max="1000" step="1" aria-label="shininess"> <output '
+        f'id="n-value"></output></label><span class="small">{lo:g} … {hi:g}</span></fieldset>')
+    groups.append(
+        '<fieldset><legend>model and light</legend><label>model <select id="model">'
+        '<option value="blinn-phong">Blinn-Phong (N·H)^n</option><option value="phong">'
+        'Phong (R·V)^n</option></select></label><div id="light-controls"><label>key light '
+        'azimuth <input type="range" id="light-az" min="-180" max="180" step="1"></label>'
+        '<label>elevation <input type="range" id="light-el" min="-89" max="89" step="1">'
+        '</label> <output id="light-value"></output></div></fieldset>')
+    rel = "".join(f'<span>{_esc(n)} <b id="rel-{n.replace(".", "-")}">—</b></span>'
+                  for n in FREE)
+    return (
+        '<div class="interactive" hidden>'
+        "<h3>Be the optimiser</h3>"
+        "<p>Move the sliders until your material (left) matches the target (right). The "
+        "loss is the mean squared difference of the linear RGB over the object, as the "
+        "fitter sees it; below it, how far each parameter is from the truth.</p>"
+        '<div class="row"><figure><canvas id="live" width="' + str(w) + '" height="'
+        + str(h) + '" class="render"></canvas><figcaption>live: your material</figcaption>'
+        '</figure><figure><img src="assets/target.png" class="render" alt="the target '
+        'image again, beside the live view"><figcaption>target</figcaption></figure></div>'
+        '<div class="controls">' + "".join(groups) + "</div>"
+        '<p>loss (MSE): <b id="loss">—</b> (the noise alone gives σ² = '
+        f'{NOISE_SIGMA ** 2:.1e})</p>'
+        f'<p class="relerr">relative error: {rel}</p>'
+        '<p><button id="watch" type="button">watch phongfit fit it</button> '
+        '<button id="reset" type="button">back to the start</button> '
+        '<span id="playback-status"></span></p>'
+        '<canvas id="losscurve" width="480" height="200" class="plot"></canvas>'
+        "</div>")
+
+
 def section_animation(demo: Demo, assets: _Assets) -> Fragment:
     run = demo.main
     scale = _residual_scale(demo)
     h = demo.target.shape[0]
     upscale = 2 if h < 150 else 1
-    frames = [_frame(demo, x, k, loss, scale, upscale)
-              for k, (x, loss) in enumerate(zip(run.xs, run.losses, strict=True))]
+    shown = _shown_frames(len(run.xs), demo.frames)
+    frames = [_frame(demo, run.xs[k], k, run.losses[k], scale, upscale) for k in shown]
     durations = ([1500] + [1000] * (len(frames) - 2) + [3000]) if len(frames) > 1 else [3000]
     gif = assets.gif("fit.gif", frames, durations[:len(frames)])
     last = assets.rgb("fit_final.png", frames[-1])
-    steps = len(run.xs) - 1
-    conv = (f"After {steps} steps the last step changed no parameter by more than "
-            f"{STEP_RTOL:.1%} (or {STEP_ATOL:g}): the fit has converged."
-            if run.converged_at is not None else
-            f"The animation stops after {steps} steps (the solver was still moving).")
+    result = run.result
+    steps = int(result.iterations)
+    conv = (f"The solver converged after {steps} iterations ({_esc(result.solver)}: "
+            f"{result.evaluations} evaluations)." if result.converged else
+            f"The solver stopped after {steps} iterations without converging.")
+    thinned = ("" if len(shown) == len(run.xs) else
+               f" The GIF shows {len(shown)} of the {len(run.xs)} recorded iterations.")
+    start_max = float(np.max(_values(demo.shader, run.xs[0])[:3]))
     text = _para(
-        "The fitter starts from a dull grey plastic with a broad highlight and changes the "
+        "The fitter starts from a dull grey plastic with a broad, dim highlight (its brightest "
+        f"pixel is {start_max:.2f} in linear units, nothing saturates) and changes the "
         "ambient, diffuse and specular coefficients and the shininess until the render matches "
         "the target.",
-        "Each frame is one step of the library's Gauss-Newton solver: the current estimate, the "
-        "target, and the signed residual (red where the estimate is too bright, blue where it "
-        "is too dark).", conv)
-    body = (text + '<div class="row">' + _img(gif, "animation of the fit: estimate, target and "
-            "signed residual heat map, one frame per solver step", "anim") + "</div>"
+        "Each frame is one iteration the library's Levenberg-Marquardt solver took, recorded "
+        "by <code>fit(..., history=True)</code>: the current estimate, the target, and the "
+        "signed residual (red where the estimate is too bright, blue where it is too dark). "
+        "Its first step only evaluates the start, and the last frame is the exact linear "
+        "solve of the colours at the fitted shininess (the fit's answer).", conv + thinned)
+    body = (_live_controls(demo) + "<h3>The fit converging</h3>" + text + '<div class="row">'
+            + _img(gif, "animation of the fit: estimate, target and "
+                   "signed residual heat map, one frame per solver iteration", "anim") + "</div>"
             + f'<p class="small">The animation is also a file for slides: <a href="{gif}">'
             f'fit.gif</a> ({len(frames)} frames); last frame: <a href="{last}">fit_final.png'
             "</a>.</p>")
-    return Fragment("animation", "2. The fit converging", body, [gif, last])
+    return Fragment("animation", "2. Be the optimiser; the fit converging", body, [gif, last])
 
 
 # --------------------------------------------------------------------------- section 3: traces
@@ -547,32 +644,33 @@ def section_traces(demo: Demo, assets: _Assets) -> Fragment:
     run = demo.main
     xs = np.asarray(run.xs)
     it = np.arange(len(xs))
-    fig = _figure(10, 5.6)
-    axes = fig.subplots(2, 3)
+    fig = _figure(7.5, 7.6)
+    axes = fig.subplots(3, 2)
     ax = axes[0, 0]
     ax.semilogy(it, run.losses, "o-", color="k")
     ax.axhline(NOISE_SIGMA ** 2, color="k", linestyle="--", linewidth=1)
     ax.set_title("loss (MSE); dashed: noise σ²", fontsize=10)
     groups = [("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")]
-    for ax, (g, title) in zip([axes[0, 1], axes[0, 2], axes[1, 0]], groups, strict=True):
+    for ax, (g, title) in zip([axes[0, 1], axes[1, 0], axes[1, 1]], groups, strict=True):
         for c, col in zip("rgb", ("tab:red", "tab:green", "tab:blue"), strict=True):
             j = _index(f"{g}.{c}")
             ax.plot(it, xs[:, j], "o-", color=col, markersize=3, label=f"{g}.{c}")
             ax.axhline(demo.x_true[j], color=col, linestyle="--", linewidth=1)
         ax.set_title(title + " (R, G, B)", fontsize=10)
-        ax.legend(fontsize=7, loc="best")
-    ax = axes[1, 1]
+        ax.legend(fontsize=8.5, loc="best")
+    ax = axes[2, 0]
     j = _index("shininess")
     ax.semilogy(it, xs[:, j], "o-", color="tab:purple", markersize=3)
+    _log_ticks(ax.yaxis)
     ax.axhline(demo.x_true[j], color="tab:purple", linestyle="--", linewidth=1)
     ax.set_title("shininess n (log scale)", fontsize=10)
-    ax = axes[1, 2]
+    ax = axes[2, 1]
     rel = _relative_errors(xs, demo.x_true)
     ax.semilogy(it, np.maximum(np.max(rel, axis=1), 1e-6), "o-", color="tab:gray")
     ax.set_title("largest relative error", fontsize=10)
     for ax in axes.flat:
         ax.set_xlabel("iteration", fontsize=9)
-        ax.tick_params(labelsize=8)
+        ax.tick_params(labelsize=8.5)
         ax.grid(alpha=0.3)
     src = assets.figure("traces.png", fig)
     within = _iterations_to_within(run, demo.x_true, 0.01)
@@ -602,20 +700,36 @@ def _relative_errors(xs, x_true) -> np.ndarray:
 
 
 def _iterations_to_within(run: FitRun, x_true, tol: float) -> str:
+    """When every parameter came within ``tol`` of the truth, or which did not (their
+    final errors with enough digits that "above 1 %" never reads "1.0 %")."""
     rel = _relative_errors(run.xs, x_true)
-    ok = np.all(rel <= tol, axis=1)
+    ok = _from_here_on(np.all(rel <= tol, axis=1))
     if ok.any():
         k = int(np.argmax(ok))
         return (f"Every parameter is within {tol:.0%} of its true value from iteration {k} "
                 "on.")
-    names = [n for n, r in zip(FREE, rel[-1], strict=True) if r > tol]
-    rest = np.all(np.delete(rel, [FREE.index(n) for n in names], axis=1) <= tol, axis=1)
+    off = [i for i, r in enumerate(rel[-1]) if r > tol]
+    rest = _from_here_on(np.all(np.delete(rel, off, axis=1) <= tol, axis=1))
     k = int(np.argmax(rest)) if rest.any() else None
-    worst = ", ".join(f"{n} ({r:.1%})" for n, r in zip(FREE, rel[-1], strict=True) if r > tol)
-    head = (f"From iteration {k} on every parameter is within {tol:.0%} of its true value "
-            "except " if k is not None else f"Not within {tol:.0%} at the end: ")
+    worst = ", ".join(f"{FREE[i]} ends {_pct(rel[-1, i], tol)} off" for i in off)
+    head = (f"From iteration {k} on, all parameters but {', '.join(FREE[i] for i in off)} are "
+            f"within {tol:.0%} of their true values; " if k is not None else "")
     return (head + worst + ": the noise moves a small coefficient by about its standard "
             "error (section 4).")
+
+
+def _from_here_on(ok: np.ndarray) -> np.ndarray:
+    """ok[k] and every later ok: the iterations from which a condition holds to the end."""
+    return np.logical_and.accumulate(ok[::-1])[::-1]
+
+
+def _pct(r: float, tol: float) -> str:
+    """A percentage with as many digits as it takes to differ visibly from ``tol``."""
+    for digits in (1, 2, 3, 4):
+        text = f"{100 * r:.{digits}f}"
+        if float(text) > 100 * tol:
+            return text + " %"
+    return f"{100 * r:.4g} %"
 
 
 # --------------------------------------------------------------------------- section 4: table
@@ -696,20 +810,25 @@ def _plot_landscape(ax, s, t, loss, ks_ref: float, path_xs, x_true, title: str, 
                      cmap="viridis")
     ax.contour(mean_ks, n, z, levels=levels[::2], colors="white", linewidths=0.4, alpha=0.5)
     ax.set_yscale("log")
+    _log_ticks(ax.yaxis)
+    # the truth first, so that the end (usually on top of it) stays visible: a red ring
+    # around the star
+    ax.plot(_ks_mean(x_true), float(x_true[_index("shininess")]), "*", color="gold",
+            markersize=13, markeredgecolor="k", label="truth", zorder=3)
     if path_xs is not None and len(path_xs):
         px = [_ks_mean(x) for x in path_xs]
         py = [float(np.asarray(x)[_index("shininess")]) for x in path_xs]
-        ax.plot(px, py, "-o", color="white", markersize=4, linewidth=1.5, label="optimiser path")
-        ax.plot(px[0], py[0], "o", color="orange", markersize=8, label="start")
-        ax.plot(px[-1], py[-1], "x", color="red", markersize=9, mew=2, label="end")
-    ax.plot(_ks_mean(x_true), float(x_true[_index("shininess")]), "*", color="gold",
-            markersize=14, markeredgecolor="k", label="truth")
+        ax.plot(px, py, "-o", color="white", markersize=4, linewidth=1.5, label="optimiser path",
+                zorder=4)
+        ax.plot(px[0], py[0], "o", color="orange", markersize=8, label="start", zorder=5)
+        ax.plot(px[-1], py[-1], "o", markerfacecolor="none", markeredgecolor="red",
+                markersize=17, mew=2.2, label="end", zorder=6)
     ax.set_xlim(mean_ks[0], mean_ks[-1])
     ax.set_ylim(n[0], n[-1])
     ax.set_xlabel("ks (mean of R, G, B; colour as the truth's)")
     ax.set_ylabel("shininess n")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=8.5, loc="upper left")
     return cs
 
 
@@ -784,10 +903,11 @@ def _lesson_compute(demo: Demo) -> dict:
     y = shader.gbuffer.select(target).T
     start = demo.main.result.material
     result = fit(target, scene, solver=LESSON_SOLVER, free=list(FREE), start=start,
-                 noise_sigma=NOISE_SIGMA, seed=SEED)
-    xs = [to_vector(start), np.asarray(result.x, float)]
+                 noise_sigma=NOISE_SIGMA, seed=SEED, history=True)
+    rows = result.history["iterations"]
+    xs = [to_vector(start)] + [np.asarray(r["x"], float) for r in rows[1:]]
     run = FitRun(xs=xs, losses=[_loss(_values(shader, x), y) for x in xs], result=result,
-                 converged_at=1 if result.converged else None)
+                 kinds=[r["kind"] for r in rows])
     terms = _terms(shader, scene)
     j = _index("shininess")
     ks = demo.x_true[[_index("ks.r"), _index("ks.g"), _index("ks.b")]]
@@ -835,8 +955,8 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
         lo_l = min(levels[0], step * math.floor(z.min() / step))
         hi_l = max(levels[-1], step * math.ceil(z.max() / step))
         levels = np.arange(lo_l, hi_l + 0.5 * step, step)
-    fig = _figure(11, 4.4)
-    a1, a2 = fig.subplots(1, 2, width_ratios=[1, 1.35])
+    fig = _figure(7.5, 8.4)
+    a1, a2 = fig.subplots(2, 1, height_ratios=[1, 1.3])
     a1.imshow(_display(L["target"]), interpolation="nearest")
     a1.set_axis_off()
     a1.set_title("target: one spotlight, no highlight visible", fontsize=10)
@@ -889,9 +1009,26 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
             f"±{_fmt(flat_fields(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
         f"Recovered here: {_esc(', '.join(recovered)) or 'nothing'}.")
     table = _table(result, demo.x_true, FREE)
+    w, h = demo.scene.image.width, demo.scene.image.height
+    live = (
+        '<div class="interactive" hidden><h3>Move the light off the highlight</h3>'
+        "<p>The same spotlight and object, with the true material. At the slider's left end "
+        "the spot is aimed at the point that mirrors it into the eye; moving right swings it "
+        "towards this section's aim, where the lit part of the surface shows no highlight. "
+        "The page computes the Gauss-Newton standard error of n from the information matrix "
+        f"JᵀJ/σ² (σ = {NOISE_SIGMA:g}) of the ten free parameters over every visible sample, "
+        "as the fitter does.</p>"
+        '<p><label>spotlight aim <input type="range" id="spot-move" min="0" max="100" '
+        'value="0" step="1"></label></p><div class="row"><figure><canvas id="lesson-live" '
+        f'width="{w}" height="{h}" class="render"></canvas><figcaption>the true material '
+        "under the moved spotlight</figcaption></figure><div><p>standard error of n here: "
+        '<b id="se-now">—</b></p><p>with the highlight (slider at 0): <b id="se-highlight">'
+        '—</b>, the library\'s <code>cramer_rao</code> there: <b id="se-library">'
+        + _fmt(demo.notes.get("library_se_highlight"), 4)
+        + '</b></p><p>growth: <b id="se-ratio">—</b></p></div></div></div>')
     body = text + _img(src, "left: the target lit by one spotlight with no visible highlight; "
                        "right: the loss over ks and shininess, flat along the shininess axis, "
-                       "with the fit's start and end", "wide") + table
+                       "with the fit's start and end", "wide") + table + live
     return Fragment("identifiability", "6. Identifiability: no highlight, no shininess", body,
                     [src])
 
@@ -921,17 +1058,17 @@ def section_phong(demo: Demo, assets: _Assets) -> Fragment:
 
     diffs = {k: diff_image(renders[("phong", k)], renders[("blinn", k)]) for k in ("1", "4")}
     scale = max(float(max(np.abs(d).max() for d in diffs.values())), 1e-6)
-    fig = _figure(10, 5.6)
+    fig = _figure(7.5, 4.9)
     axes = fig.subplots(2, 3)
     for r, k in enumerate(("1", "4")):
         label = "α" if k == "1" else "4α"
         n = alpha * float(k)
         axes[r, 0].imshow(_display(_image(phong, renders[("phong", k)])), interpolation="nearest")
-        axes[r, 0].set_title(f"Phong, (R·V)^n, n = {label} = {n:g}", fontsize=10)
+        axes[r, 0].set_title(f"Phong (R·V)^n\nn = {label} = {n:g}", fontsize=9)
         axes[r, 1].imshow(_display(_image(blinn, renders[("blinn", k)])), interpolation="nearest")
-        axes[r, 1].set_title(f"Blinn-Phong, (N·H)^n, n = {label} = {n:g}", fontsize=10)
+        axes[r, 1].set_title(f"Blinn-Phong (N·H)^n\nn = {label} = {n:g}", fontsize=9)
         axes[r, 2].imshow(_heat(diffs[k], scale, mask), interpolation="nearest")
-        axes[r, 2].set_title(f"Phong − Blinn-Phong (±{scale:.2g})", fontsize=10)
+        axes[r, 2].set_title(f"Phong − Blinn-Phong\n(±{scale:.2g})", fontsize=9)
     for ax in axes.flat:
         ax.set_axis_off()
     src = assets.figure("phong_vs_blinn.png", fig)
@@ -950,8 +1087,28 @@ def section_phong(demo: Demo, assets: _Assets) -> Fragment:
         f"Measured here: the RMS difference between Phong at α = {alpha:g} and Blinn-Phong at "
         f"the same exponent is {same:.2e}; against Blinn-Phong at 4α = {4 * alpha:g} it is "
         f"{matched:.2e}.")
+    theta = demo.notes.get("theta_d_deg", 0.0)
+    w, h = demo.scene.image.width, demo.scene.image.height
+
+    def canvas(cid: str, caption: str) -> str:
+        return (f'<figure><canvas id="{cid}" width="{w}" height="{h}" class="render small-r">'
+                f"</canvas><figcaption>{caption}</figcaption></figure>")
+
+    live = (
+        '<div class="interactive" hidden><h3>Try an exponent</h3>'
+        '<p><label>Phong exponent α <input type="range" id="alpha" min="0" max="'
+        f'{len(demo.notes.get("phong_alpha", [0])) - 1}" step="1" value="'
+        f'{demo.notes.get("phong_start", 0)}"></label> α = <b id="alpha-value"></b>; '
+        f"converted (θd = {theta:.1f}°, <code>phong_to_blinn_exponent</code>) β = "
+        '<b id="beta-conv"></b>; textbook 4α = <b id="beta-4a"></b>.</p><div class="row">'
+        + canvas("phong-a", "Phong, α") + canvas("blinn-conv", "Blinn-Phong, converted β")
+        + canvas("blinn-4a", "Blinn-Phong, 4α") + "</div><div class=\"row\">"
+        + canvas("diff-conv", 'Phong − converted, RMS <b id="rms-conv"></b>')
+        + canvas("diff-4a", 'Phong − 4α, RMS <b id="rms-4a"></b>')
+        + '<p class="small">difference colour scale <span id="diff-scale"></span> (mean RGB; '
+        "red: Phong brighter)</p></div></div>")
     body = text + _img(src, "Phong and Blinn-Phong renders side by side at exponents α and 4α, "
-                       "with their signed difference as a heat map", "wide")
+                       "with their signed difference as a heat map", "wide") + live
     return Fragment("phong", "7. Phong against Blinn-Phong", body, [src])
 
 
@@ -977,8 +1134,8 @@ def section_ads(demo: Demo, assets: _Assets) -> Fragment:
     alpha = render[3:4]
     parts = [("ambient  ka ⊙ A", emission + ambient), ("diffuse  kd ⊙ Σ max(N·L, 0) Ld", diffuse),
              ("specular  ks ⊙ Σ (N·H)^n Ls", specular), ("render = sum", render[:3])]
-    fig = _figure(12, 3.3)
-    axes = fig.subplots(1, 4)
+    fig = _figure(7.5, 6.2)
+    axes = fig.subplots(2, 2).ravel()
     for ax, (title, v) in zip(axes, parts, strict=True):
         ax.imshow(_display(_image(shader, np.concatenate([v, alpha]))), interpolation="nearest")
         ax.set_title(title, fontsize=10)
@@ -1000,6 +1157,111 @@ def section_ads(demo: Demo, assets: _Assets) -> Fragment:
     return Fragment("ads", "8. The ADS decomposition", body, [src])
 
 
+# --------------------------------------------------------------------------- live data
+
+
+def _b64(a: np.ndarray, dtype: str) -> str:
+    """Little-endian bytes of ``a`` as ``dtype``, base64 (JavaScript typed arrays)."""
+    return base64.b64encode(np.ascontiguousarray(a, dtype=dtype).tobytes()).decode("ascii")
+
+
+def _lesson_live(demo: Demo) -> dict:
+    """The identifiability widget: the lesson's spotlight, aimed at the point of the
+    surface that mirrors it into the eye (slider 0, a highlight) or as in section 6 (slider
+    1, none), and the library's Gauss-Newton standard error of n at slider 0 (a check of
+    the page's own computation)."""
+    from .fit import View, cramer_rao
+    from .render import make_shader
+    from .scene import light_to_dict
+
+    spot = demo.lesson["scene"].lights[0]
+    gb = demo.shader.gbuffer
+    pos = np.asarray(spot.position, float)
+    to_light = pos[None] - gb.position
+    to_light /= np.linalg.norm(to_light, axis=1, keepdims=True)
+    half = to_light + gb.view
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    facing = np.einsum("ij,ij->i", gb.normal, to_light) > 0
+    score = np.where(facing, np.einsum("ij,ij->i", gb.normal, half), -np.inf)
+    aim_highlight = gb.position[int(np.argmax(score))]
+    aim_hidden = pos + np.asarray(spot.direction, float)
+    lit = demo.lesson["scene"].replace(lights=(replace(spot, direction=aim_highlight - pos),))
+    clean = _image(make_shader(lit), _values(make_shader(lit), demo.x_true))
+    se = cramer_rao([View(clean, lit)], _material(demo.x_true), NOISE_SIGMA, free=list(FREE))
+    return {"spot": light_to_dict(spot), "aim_highlight": aim_highlight.tolist(),
+            "aim_hidden": aim_hidden.tolist(), "sigma": NOISE_SIGMA,
+            "library_se_highlight": se.get("shininess")}
+
+
+def _phong_table(demo: Demo) -> dict:
+    """α on the page's slider and the Blinn-Phong exponent of
+    :func:`~phongfit.convert.phong_to_blinn_exponent` at the scene's θd (key light, view
+    towards the camera target)."""
+    from .convert import half_angle_deg, phong_to_blinn_exponent
+    from .scene import DirectionalLight
+
+    cam = demo.scene.camera
+    key = next((x for x in demo.scene.lights if isinstance(x, DirectionalLight)), None)
+    view = np.asarray(cam.eye, float) - np.asarray(cam.target, float)
+    theta = half_angle_deg(-np.asarray(key.direction, float), view) if key is not None else 0.0
+    alpha = np.unique(np.concatenate([np.geomspace(1, 1000, 61),
+                                      [float(demo.x_true[_index("shininess")])]]))
+    beta = np.asarray(phong_to_blinn_exponent(alpha, theta), float)
+    start = int(np.argmin(np.abs(alpha - demo.x_true[_index("shininess")])))
+    return {"theta_d_deg": theta, "alpha": alpha.tolist(), "beta": beta.tolist(),
+            "start": start}
+
+
+def live_data(demo: Demo) -> dict:
+    """Everything the page's scripts need (``window.PHONGFIT_DATA``)."""
+    from .fit import NAMES, to_vector
+    from .scene import scene_to_dict
+
+    gb = demo.shader.gbuffer
+    rgb = np.asarray(demo.y[:3].T, float)  # (n, 3) target at the samples
+    lo, hi = float(rgb.min()), float(rgb.max())
+    q = np.rint((rgb - lo) / max(hi - lo, 1e-12) * 65535)
+    run = demo.main
+    return {
+        "scene": scene_to_dict(demo.scene),
+        "gbuffer": {"width": gb.width, "height": gb.height,
+                    "samples_per_pixel": gb.samples_per_pixel,
+                    "pixel_index": _b64(gb.pixel_index, "<u4"),
+                    "position": _b64(gb.position, "<f4"), "normal": _b64(gb.normal, "<f4"),
+                    "view": _b64(gb.view, "<f4")},
+        "target": {"lo": lo, "hi": hi, "rgb": _b64(q, "<u2")},
+        "names": list(NAMES), "free": list(FREE), "rel_floor": REL_FLOOR,
+        "truth": demo.x_true.tolist(), "start": to_vector(start_material()).tolist(),
+        "fitted": np.asarray(run.result.x, float).tolist(),
+        "history": {"x": [x.tolist() for x in run.xs], "kind": run.kinds,
+                    "loss": [r["loss"] for r in run.result.history["iterations"]]},
+        "shininess_range": list(SHININESS_RANGE), "playback_ms": PLAYBACK_MS,
+        "display_background": [int(v) for v in np.rint(np.asarray(BACKGROUND) * 255)],
+        "lesson": demo.notes["lesson_live"], "phong": demo.notes["phong_table"],
+    }
+
+
+def write_live(demo: Demo, assets: _Assets) -> list[str]:
+    """The scripts (shade.js, app.js), their data (data.js) and the scene and fit they show
+    (scene.json, fit.json); returns the scripts in load order."""
+    from .scene import scene_to_dict
+
+    data = live_data(demo)
+    p, data_js = assets.path("data.js")
+    p.write_text("window.PHONGFIT_DATA = " + json.dumps(data, separators=(",", ":"))
+                 + ";\n", encoding="utf-8")
+    p, _ = assets.path("scene.json")
+    p.write_text(json.dumps(scene_to_dict(demo.scene), indent=2) + "\n", encoding="utf-8")
+    p, _ = assets.path("fit.json")
+    p.write_text(json.dumps(demo.main.result.to_dict(), indent=1) + "\n", encoding="utf-8")
+    scripts = [data_js]
+    for name in ("shade.js", "app.js"):
+        p, rel = assets.path(name)
+        shutil.copyfile(WEB / name, p)
+        scripts.append(rel)
+    return scripts
+
+
 # --------------------------------------------------------------------------- page
 
 
@@ -1007,21 +1269,34 @@ _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;
 margin:0 auto;padding:1em 1.5em;color:#222;line-height:1.5;background:#fafafa}
 h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;border-bottom:1px solid #ccc;
-padding-bottom:.2em;margin-top:2em}section p{max-width:60em}
+padding-bottom:.2em;margin-top:2em}h3{font-size:1.05em;margin:1.2em 0 .4em}
+section p{max-width:60em}
 img{max-width:100%;height:auto;border:1px solid #ddd;background:#fff}
-img.render,img.anim{image-rendering:pixelated}img.render{width:400px}
-img.anim{width:min(100%,960px)}
+img.render,img.anim,canvas.render{image-rendering:pixelated}
+img.render,canvas.render{width:100%;height:auto}.row>figure{flex:1 1 170px;max-width:400px}
+canvas.small-r{width:260px}canvas.plot{max-width:100%;height:auto;border:1px solid #ddd}
+img.anim{width:min(100%,960px)}figure{margin:0}figcaption{font-size:.88em;color:#555}
 .row{display:flex;flex-wrap:wrap;gap:1em;align-items:center}
-table{border-collapse:collapse;margin:.8em 0;font-size:.92em}
+.controls{display:flex;flex-wrap:wrap;gap:.6em}
+fieldset{border:1px solid #ccc;padding:.3em .6em;min-width:0}
+fieldset label{display:block;white-space:nowrap}input[type=range]{width:11em;max-width:60vw;
+vertical-align:middle}.swatch{display:inline-block;width:1.2em;height:1em;
+border:1px solid #888;vertical-align:middle}
+.relerr span{display:inline-block;margin-right:1em;font-family:monospace}
+table{border-collapse:collapse;margin:.8em 0;font-size:.92em;max-width:100%}
 td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 th{background:#eee}td:first-child{text-align:left;font-family:monospace}
-.small{font-size:.88em;color:#555}nav a{margin-right:.8em}footer{margin-top:3em;color:#777;
-font-size:.85em}
+.small{font-size:.88em;color:#555}nav a{margin-right:.8em;display:inline-block}
+footer{margin-top:3em;color:#777;font-size:.85em}
+@media (max-width:600px){body{padding:.5em .6em}table{font-size:.75em;width:100%;
+table-layout:fixed}td,th{padding:.15em .2em;overflow-wrap:anywhere}th{font-weight:600}}
 """
 
 
-def render_page(title: str, intro: str, sections: list[Fragment], footer: str) -> str:
-    """The whole page: a simple template with inline CSS, no scripts, relative links only."""
+def render_page(title: str, intro: str, sections: list[Fragment], footer: str,
+                scripts: tuple[str, ...] = ()) -> str:
+    """The whole page: a simple template with inline CSS, the ``scripts`` (relative
+    links, loaded at the end of the body), no external files."""
     nav = " ".join(f'<a href="#{s.id}">{_esc(s.title)}</a>' for s in sections)
     body = "\n".join(f'<section id="{s.id}">\n<h2>{_esc(s.title)}</h2>\n{s.html}\n</section>'
                      for s in sections)
@@ -1029,7 +1304,9 @@ def render_page(title: str, intro: str, sections: list[Fragment], footer: str) -
             f'<meta name="viewport" content="width=device-width, initial-scale=1">\n'
             f"<title>{_esc(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
             f"<h1>{_esc(title)}</h1>\n<p>{intro}</p>\n<nav>{nav}</nav>\n{body}\n"
-            f"<footer>{footer}</footer>\n</body>\n</html>\n")
+            f"<footer>{footer}</footer>\n"
+            + "".join(f'<script src="{_esc(src)}"></script>\n' for src in scripts)
+            + "</body>\n</html>\n")
 
 
 # --------------------------------------------------------------------------- output folder
@@ -1037,6 +1314,8 @@ def render_page(title: str, intro: str, sections: list[Fragment], footer: str) -
 
 def _prepare_output(out_dir) -> tuple[Path, Path]:
     """Check the output folder (exit 2 before any work) and create the staging folder."""
+    from .io import new_folder_mode
+
     out = Path(out_dir)
     parent = out.absolute().parent
     if out.exists() and not out.is_dir():
@@ -1047,6 +1326,7 @@ def _prepare_output(out_dir) -> tuple[Path, Path]:
         raise InputError(f"{out_dir}: cannot write the demo: permission denied")
     try:
         staging = Path(tempfile.mkdtemp(prefix=f".{out.absolute().name}.tmp", dir=parent))
+        os.chmod(staging, new_folder_mode())  # mkdtemp's 0700 would outlive the rename
         (staging / ASSETS).mkdir()
     except OSError as e:
         raise InputError(f"{out_dir}: cannot write the demo: {e.strerror or e}") from None
@@ -1113,7 +1393,7 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
     scene = demo_scene(geometry, material, int(size))  # validates material and geometry
     out, staging = _prepare_output(out_dir)
     try:
-        steps = 3 + len(SECTIONS) + frames
+        steps = 5 + len(SECTIONS)  # target, fit, lesson fit, sections, live data, page
         with Progress("phongfit demo", total=steps, quiet=quiet) as progress:
             demo = _build(scene, material, geometry, quiet, frames, progress)
             assets = _Assets(staging)
@@ -1122,6 +1402,8 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
                 fragments.append(fn(demo, assets))
                 progress.advance(note=name)
             _check_files(staging, fragments, assets)
+            scripts = write_live(demo, assets)
+            progress.advance(note="live data")
             elapsed = time.perf_counter() - t0
             page = render_page(
                 f"phongfit demo: fitting a {material} {geometry}",
@@ -1132,7 +1414,9 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
                 fragments,
                 f"Generated by phongfit {_esc(_version())} in {elapsed:.1f} s; renders "
                 f"{scene.image.width}×{scene.image.height}, {demo.main.result.pixels} fitted "
-                f"pixels, solver {FIT_SOLVER}. Open this file offline; it uses no scripts.")
+                f"pixels, solver {FIT_SOLVER}. Open this file offline (also from a USB stick): it "
+                "needs no network; without JavaScript it shows the static figures.",
+                tuple(scripts))
             (staging / "index.html").write_text(page, encoding="utf-8")
             progress.advance(note="page")
         _publish(staging, out)
@@ -1162,11 +1446,14 @@ def _build(scene, material: str, geometry: str, quiet: bool, frames: int, progre
     progress.advance(note="target")
     demo = Demo(scene=scene, material_name=material, geometry=geometry, truth=scene.material,
                 x_true=x_true, shader=shader, target=target, y=y, quiet=quiet, frames=frames)
-    demo.main = _fit_steps(shader, scene, target, y, frames,
-                           lambda: progress.advance(note="fit (one solver step)"))
-    if progress.total:  # the fit converged in fewer steps than allowed
-        progress.total -= frames - (len(demo.main.xs) - 1)
+    demo.main = _fit_history(shader, scene, target, y)
+    progress.advance(note="fit")
     demo.lesson = _lesson_compute(demo)
+    demo.notes["lesson_live"] = _lesson_live(demo)
+    demo.notes["library_se_highlight"] = demo.notes["lesson_live"]["library_se_highlight"]
+    table = _phong_table(demo)
+    demo.notes.update(phong_table=table, theta_d_deg=table["theta_d_deg"],
+                      phong_alpha=table["alpha"], phong_start=table["start"])
     progress.advance(note="fit without highlight")
     return demo
 
