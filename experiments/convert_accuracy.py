@@ -160,10 +160,11 @@ def axis_theta(scene: Scene) -> float:
     return half_angle_deg(-np.asarray(suns[0].direction), scene.camera.backward) if suns else 0.0
 
 
-def fitter_beta(scene: Scene, start: float) -> float:
-    """β that phongfit's own fitter (``phongfit.fit``, float64, ks RGB and shininess free)
-    recovers from the scene's specular-only Phong render with the Blinn-Phong model: an
-    independent check of ``image_fit`` (another solver, per-channel ks)."""
+def fitter_beta(scene: Scene, alpha: float, start: float) -> float:
+    """β that phongfit's own fitter (``phongfit.fit``, float64, ks RGB and shininess free,
+    from β = ``start``) recovers from the scene's specular-only Phong render of exponent
+    ``alpha`` with the Blinn-Phong model: an independent check of ``image_fit`` (another
+    solver, per-channel ks)."""
     import equinox as eqx
 
     from phongfit.fit import fit
@@ -171,8 +172,9 @@ def fitter_beta(scene: Scene, start: float) -> float:
     from phongfit.scene import Material
 
     black = np.array([0.0, 0.0, 0.0, 1.0])
-    spec_only = scene.replace(material=eqx.tree_at(lambda m: (m.ambient, m.diffuse, m.emission),
-                                                   scene.material, (black, black, np.zeros(3))))
+    spec_only = scene.replace(material=eqx.tree_at(
+        lambda m: (m.ambient, m.diffuse, m.emission, m.shininess), scene.material,
+        (black, black, np.zeros(3), np.array(float(alpha)))))
     image = np.asarray(render(spec_only, "float64"))
     begin = Material(ambient=black, diffuse=black, specular=np.array([1.0, 1.0, 1.0, 1.0]),
                      shininess=np.array(start))
@@ -194,7 +196,7 @@ def scene_rows(size: int, log, with_fitter: bool = True) -> list[dict]:
         old = float(phong_to_blinn_exponent(alpha, axis_theta(scene)))
         report = convert_in_scene(scene, "phong", alpha, "blinn-phong")
         fit = report["image_fit"]
-        fitter = fitter_beta(scene, report["value"]) if with_fitter else math.nan
+        fitter = fitter_beta(scene, alpha, report["value"]) if with_fitter else math.nan
         rows.append({
             "scene": name, "alpha": alpha, "lights": len(highlights),
             "theta_d_local": ";".join(f"{h.theta_d_deg:.2f}" for h in highlights),

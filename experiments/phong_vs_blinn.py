@@ -17,8 +17,9 @@ The fit.  With the shading terms of a view computed once (``shading_terms``), th
 candidate image is ``ks·S(e)`` with ``S = terms.specular(e)``; for a given exponent
 the least-squares ks is closed-form, ``ks = <T, S>/<S, S>``, and what is minimised
 is the relative RMS residual ``‖T − ks·S‖ / ‖T‖`` over the covered pixels — in log e,
-first on a coarse grid of ratios, then by Brent (``scipy.optimize.minimize_scalar``)
-in the bracket around the grid's minimum.  Everything is float64.
+first on a coarse grid of ratios, then by golden-section search in the bracket around
+the grid's minimum (``phongfit.lobe_fit``, the search ``phongfit convert`` uses too).
+Everything is float64.
 
 Resolution.  The views are rendered once at a high resolution; each fit uses a
 regular sub-grid of it (every s-th row and column, i.e. a lower-resolution image, the
@@ -54,7 +55,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq
 
 import phongfit  # noqa: F401  (enables float64 in JAX)
 from phongfit.convert import (
@@ -63,6 +64,7 @@ from phongfit.convert import (
     half_maximum_blinn_exponent,
     phong_to_blinn_exponent,
 )
+from phongfit.lobe_fit import fit_parameter, scaled_residual
 from phongfit.render import compute_gbuffer, scene_plan
 from phongfit.scene import Scene, scene_from_dict
 from phongfit.shading import ShadingTerms, shading_terms
@@ -73,7 +75,7 @@ DEFAULT_OUT = ROOT / "experiments" / "results" / "phong_vs_blinn"
 EPS = 1e-7  # pixels where target and every candidate are below EPS (peak 1) are dropped
 MIN_LOBE_PX = 2.5  # the stride keeps the narrowest lobe at least this wide (std, pixels)
 RATIO_GRID = tuple(float(x) for x in np.geomspace(1 / 8, 16, 15))  # candidate/target, step √2
-XTOL = 1e-7  # Brent's relative tolerance on log(exponent)
+XTOL = 1e-7  # the golden section's bracket on log(exponent)
 DIRECTIONS = {"phong->blinn": ("phong", "blinn-phong"), "blinn->phong": ("blinn-phong", "phong")}
 PERSPECTIVE_EYE_DISTANCE = 5.0
 KNOWN = {  # shared/data/README.md: (theta_d, ratio) of whole-sphere fits
@@ -303,11 +305,7 @@ def _image(terms: ShadingTerms, exponent):
 @jax.jit
 def _residual(terms: ShadingTerms, target, mask, log_e):
     """(relative RMS residual, ks) of the best ks·S(exp(log_e)) against ``target``."""
-    m = terms.specular(jnp.exp(log_e))[0] * mask
-    mm = jnp.dot(m, m)
-    ks = jnp.where(mm > 0, jnp.dot(target, m) / jnp.where(mm > 0, mm, 1.0), 0.0)
-    r = target - ks * m
-    return jnp.sqrt(jnp.dot(r, r) / jnp.dot(target, target)), ks
+    return scaled_residual(terms.specular(jnp.exp(log_e))[0] * mask, target)
 
 
 class Fit(NamedTuple):
@@ -324,18 +322,11 @@ def residual_at(cand: ShadingTerms, target, mask, exponent: float) -> tuple[floa
 
 
 def fit_exponent(cand: ShadingTerms, target, mask, grid: Iterable[float]) -> Fit:
-    """Minimise the relative residual over log(exponent): coarse grid, then Brent."""
-    xs = np.log(np.asarray(sorted(grid), float))
-    fs = np.array([residual_at(cand, target, mask, math.exp(x))[0] for x in xs])
-    i = int(np.argmin(fs))
-    if i == 0 or i == len(xs) - 1:
-        r, ks = residual_at(cand, target, mask, math.exp(xs[i]))
-        return Fit(math.exp(xs[i]), r, ks, True)
-    res = minimize_scalar(lambda x: residual_at(cand, target, mask, math.exp(x))[0],
-                          bracket=(xs[i - 1], xs[i], xs[i + 1]), method="brent",
-                          options={"xtol": XTOL})
-    r, ks = residual_at(cand, target, mask, math.exp(res.x))
-    return Fit(math.exp(res.x), r, ks, False)
+    """Minimise the relative residual over log(exponent): coarse grid, then golden section
+    (``phongfit.lobe_fit.fit_parameter``)."""
+    f = fit_parameter(lambda e: residual_at(cand, target, mask, e), grid=list(grid),
+                      rtol=XTOL)
+    return Fit(f.value, f.residual, f.scale, f.at_bound)
 
 
 def bucket(n: int) -> int:
@@ -1027,7 +1018,8 @@ def summary_text(rows: list[dict], cfg: Config, runtime_s: float, command: str,
         "target model; for each candidate exponent the least-squares ks is closed-form "
         "(ks = ⟨T,S⟩/⟨S,S⟩) and the relative RMS residual ‖T − ks·S‖/‖T‖ over the covered "
         "pixels is minimised over log(exponent): a coarse grid of ratios 1/8…16 (√2 steps), "
-        "then Brent (`scipy.optimize.minimize_scalar`, bracket from the grid, tolerance 1e-7). "
+        "then golden-section search (`phongfit.lobe_fit.fit_parameter`, bracket from the grid, "
+        "tolerance 1e-7 in log e). "
         "Candidate images are phongfit's `shading_terms(...).specular(e)`, computed once per "
         "view and light, in float64. Views: unit sphere orthographic (non-local viewer, θd "
         "the same at every pixel); unit sphere in perspective (eye at distance 5, local "

@@ -302,7 +302,9 @@ def cmd_convert(args) -> int:
             raise InputError("convert: give a material (--material NAME or .mtl), --scene, "
                              "or --from with --shininess/--roughness")
         raise InputError("convert: --from is needed with a bare --shininess/--roughness")
-    if args.from_model and declared and strong and args.from_model != declared:
+    explicit_value = args.shininess is not None or args.roughness is not None
+    if args.from_model and declared and strong and not explicit_value \
+            and args.from_model != declared:
         raise InputError(f"convert: --from {args.from_model}, but {declared_by} says {declared}")
     to_model = args.to_model or ("phong" if from_model != "phong" else "blinn-phong")
     if to_model == from_model:

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .convert import half_angle_deg
-from .lobe_fit import LobeFit, fit_parameter
+from .lobe_fit import LobeFit, fit_parameter, scaled_residual
 from .lobes import LOBES
 from .render import as_dtype, compute_gbuffer
 from .scene import LIGHT_TYPES, Material, Scene
@@ -154,15 +154,11 @@ def _residual(terms: ShadingTerms, colour, target, value, model: str, mask=None,
     m = 1.0 if mask is None else mask
     t = target * m
     if extra is None:
-        cm = c * m
-        cc = jnp.sum(cm * cm)
-        k = jnp.where(cc > 0, jnp.sum(t * cm) / jnp.where(cc > 0, cc, 1.0), 0.0)
-        r = t - k * cm
-    else:
-        cols = jnp.stack([(c * m).ravel(), (extra * m).ravel()], axis=1)
-        coef = jnp.linalg.lstsq(cols, t.ravel())[0]
-        k, r = coef[0], t.ravel() - cols @ coef
-    return jnp.sqrt(jnp.sum(r * r) / jnp.sum(t * t)), k
+        return scaled_residual(c * m, t)
+    cols = jnp.stack([(c * m).ravel(), (extra * m).ravel()], axis=1)
+    coef = jnp.linalg.lstsq(cols, t.ravel())[0]
+    r = t.ravel() - cols @ coef
+    return jnp.sqrt(jnp.sum(r * r) / jnp.sum(t * t)), coef[0]
 
 
 def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start: float, *,
@@ -263,6 +259,8 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
         theta, source = float(theta_d_deg), "--theta-d"
     elif scene is None:
         theta, source = 0.0, "default 0 (headlight: no scene and no θd given)"
+        warnings.append("θd = 0 assumed (a light along the view direction); give --theta-d "
+                        "or --scene for the θd where the material is seen")
     else:
         lit = [h for h in highlights if h.theta_d_deg is not None]
         # a tube is an extended source: its highlight is a streak, not one lobe, so only

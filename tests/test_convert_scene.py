@@ -262,6 +262,7 @@ def test_cli_source_model_from_scene_and_mtl(tmp_path, capsys):
     gold = json.loads(capsys.readouterr().out)
     assert gold["from"] == "blinn-phong" and gold["shininess_out"] == pytest.approx(12.3)
     assert "headlight" in gold["theta_d_source"]
+    assert any("θd = 0 assumed" in w for w in gold["warnings"])  # not silent
     err = _bad(["convert", "--scene", str(scene), "--from", "phong"], capsys)
     assert "says blinn-phong" in err
 
@@ -302,4 +303,4 @@ def test_image_fit_agrees_with_phongfits_own_fitter(w1_like):
     from experiments.convert_accuracy import fitter_beta
 
     fit = image_fit(w1_like, "phong", 100.0, "blinn-phong", 280.0)
-    assert fitter_beta(w1_like, 280.0) == pytest.approx(fit.value, rel=1e-5)
+    assert fitter_beta(w1_like, 100.0, 280.0) == pytest.approx(fit.value, rel=1e-5)
