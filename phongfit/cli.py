@@ -321,6 +321,8 @@ def cmd_convert(args) -> int:
             None if material is None else float(np.asarray(material.shininess)))
         if value is None:
             raise InputError("convert: no shininess: give --material, --scene or --shininess")
+    if out is not None and material is None:
+        raise InputError("convert: -o needs a material (--material or --scene)")
     if args.light is not None and scene is None:
         raise InputError("convert: --light needs --scene")
     if args.light is not None and not 0 <= args.light < len(scene.lights):
@@ -347,8 +349,6 @@ def cmd_convert(args) -> int:
         d[out_param] = report["value"]
         result["material"] = d
     if out is not None:
-        if material is None:
-            raise InputError("convert: -o needs a material (--material or --scene)")
         d = dict(result["material"])
         if out.suffix.lower() == ".mtl":
             statements, comments = {}, []

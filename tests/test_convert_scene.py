@@ -128,6 +128,18 @@ def test_several_lights_use_the_image_fit_and_warn():
     assert chosen["theta_d_source"].startswith("light 1 (point)")
 
 
+def test_tube_light_uses_the_image_fit():
+    """A tube is an extended source: its dominant node's θd is reported, the answer is the
+    image fit (experiments/convert_accuracy.py: the node's mapping is 5% off)."""
+    tube = {"type": "tube", "start": [0.5, 1.0, 2.0], "end": [2.0, 1.0, 1.0], "samples": 8,
+            "attenuation": [1, 0, 0], "ambient": BLACK, "diffuse": BLACK, "specular": [1, 1, 1]}
+    scene = scene_from_dict(_scene_dict([tube], size=96))
+    report = convert_in_scene(scene, "phong", 100.0, "blinn-phong")
+    assert "tube" in report["theta_d_source"]
+    assert report["value"] == report["image_fit"]["value"]
+    assert report["lights"][0]["type"] == "tube" and report["lights"][0]["theta_d_deg"] > 30
+
+
 # --------------------------------------------------------------------------- lobes and mappings
 
 
@@ -293,6 +305,7 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys):
     _bad(["convert", "--from", "beckmann", "--roughness", "1.5"], capsys)
     _bad(["convert", "--from", "beckmann", "--shininess", "10"], capsys)
     _bad(["convert", "--material", "gold", "--to", "blinn-phong"], capsys)
+    _bad(["convert", "--from", "beckmann", "--roughness", "0.3", "-o", str(out)], capsys)
     assert list(tmp_path.iterdir()) == []
 
 
