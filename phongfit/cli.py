@@ -444,8 +444,9 @@ the mapping 25-201 % off at θd = 60-70° (measured, experiments/convert_accurac
 The source model is --from, else the MTL's '# phongfit model:' line, else the
 scene's model, else Blinn-Phong (a plain MTL's Ns, a table material). With
 --scene, θd is measured per light at its highlight on the scene's G-buffer
-(local viewer: the local L and V there); several lights: the image-level
-least-squares value, unless --light K picks one. Prints one JSON line.""")
+(local viewer: the local L and V there); several lights, a tube light or one
+outside the mapping's domain: the image-level least-squares value on the
+scene's own render, unless --light K picks one. Prints one JSON line.""")
     p.add_argument("--material", help="table name or .mtl file (default: the scene's)")
     p.add_argument("--scene", help="scene file: its material and model, and θd per light at "
                    "its highlight")

@@ -219,9 +219,11 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
     conversion has a Phong leg.
 
     θd: ``theta_d_deg`` when given; else, with a scene, light ``light``'s θd at its
-    highlight, or — with no ``light`` — the only specular light's, or, with several lights
-    or a tube light, the image-level least-squares value (:func:`image_fit`) is the
-    answer; without a scene θd = 0 (a headlight), said so in ``theta_d_source``.
+    highlight, or — with no ``light`` — the only specular light's, or, with several lights,
+    a tube light, or one outside the mapping's domain (α·cos³θd < 1.5, or the highlight's
+    centre off the visible surface), the image-level least-squares value
+    (:func:`image_fit`) is the answer; without a scene θd = 0 (a headlight), said so in
+    ``theta_d_source`` and ``warnings``.
     Returns a JSON-able report: ``value``, ``ks_scale``, ``theta_d_deg``,
     ``theta_d_source``, ``lights`` (per light: θd, the converted value and scale),
     ``image_fit`` and ``warnings`` (lights disagreeing by more than the mapping's error,
@@ -274,6 +276,10 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
                 warnings.append(f"light {pick[0].index}: its highlight's centre is off the "
                                 f"visible lit surface (peak base {pick[0].peak_base:.3f}); "
                                 "the mapping does not hold there")
+                if light is None:
+                    theta, fit_used = None, True
+                    source = ("image-level least squares (the highlight's centre of light "
+                              f"{pick[0].index} is off the visible surface)")
         else:
             theta, fit_used = None, True
             source = (f"image-level least squares over {len(lit)} lights" if len(lit) > 1
@@ -283,6 +289,15 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
     if not fit_used:
         out_value, out_scale = convert_parameter(value, from_model, to_model, theta,
                                                  method=method)
+        alpha = _phong_exponent(from_model, value, to_model, out_value)
+        q = None if alpha is None or theta is None else alpha * math.cos(math.radians(theta)) ** 3
+        if phong_leg and q is not None and q < MAPPING_DOMAIN:
+            warnings.append(f"α·cos³θd = {q:.3g} < {MAPPING_DOMAIN}: outside the mapping's "
+                            "validated domain (the lobe is cut by the terminator and the limb)")
+            if scene is not None and theta_d_deg is None and light is None:
+                theta, fit_used = None, True
+                source = ("image-level least squares (the light's α·cos³θd is outside the "
+                          "mapping's domain)")
     if scene is not None:
         start = out_value if out_value is not None else float(np.median(
             [d["value"] for d in report["lights"] if "value" in d]))
@@ -301,13 +316,6 @@ def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_mode
                             f"{max(vals):.4g} ({100 * (max(vals) / min(vals) - 1):.1f}% > the "
                             f"mapping's {100 * MAPPING_REL_ERROR:.1f}%)"
                             + ("; the image-level fit is used" if fit_used else ""))
-    alpha = _phong_exponent(from_model, value, to_model, out_value)
-    if phong_leg and theta is not None and alpha is not None:
-        c = math.cos(math.radians(theta))
-        if alpha * c ** 3 < MAPPING_DOMAIN:
-            warnings.append(f"α·cos³θd = {alpha * c ** 3:.3g} < {MAPPING_DOMAIN}: outside the "
-                            "mapping's validated domain (the lobe is cut by the terminator "
-                            "and the limb)")
     report.update(value=out_value, ks_scale=out_scale, theta_d_deg=theta,
                   theta_d_source=source, warnings=warnings)
     return report

@@ -140,6 +140,20 @@ def test_tube_light_uses_the_image_fit():
     assert report["lights"][0]["type"] == "tube" and report["lights"][0]["theta_d_deg"] > 30
 
 
+def test_outside_the_domain_the_image_fit_is_used_and_said():
+    """L 140° from the axis: θd ≈ 80° at the highlight, α·cos³θd ≈ 0.6 < 1.5, where the
+    mapping (β ≈ 72) is far from the scene's own least-squares β (≈ 27)."""
+    scene = scene_from_dict(_scene_dict([_directional(140.0)], size=96))
+    report = convert_in_scene(scene, "phong", 100.0, "blinn-phong")
+    assert report["theta_d_deg"] is None and "outside" in report["theta_d_source"]
+    assert report["value"] == report["image_fit"]["value"]
+    assert report["lights"][0]["value"] > 2 * report["value"]
+    assert any("α·cos³θd" in w for w in report["warnings"])
+    forced = convert_in_scene(scene, "phong", 100.0, "blinn-phong", light=0)
+    assert forced["value"] == pytest.approx(report["lights"][0]["value"])  # as asked, warned
+    assert any("α·cos³θd" in w for w in forced["warnings"])
+
+
 # --------------------------------------------------------------------------- lobes and mappings
 
 
