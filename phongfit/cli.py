@@ -319,7 +319,9 @@ def cmd_convert(args) -> int:
             raise InputError("convert: give a material (--material NAME or .mtl), --scene, "
                              "or --from with --shininess/--roughness")
         raise InputError("convert: --from is needed with a bare --shininess/--roughness")
-    if args.from_model and declared and strong and args.from_model != declared:
+    explicit_value = args.shininess is not None or args.roughness is not None
+    if args.from_model and declared and strong and not explicit_value \
+            and args.from_model != declared:
         raise InputError(f"convert: --from {args.from_model}, but {declared_by} says {declared}")
     to_model = args.to_model or ("phong" if from_model != "phong" else "blinn-phong")
     if to_model == from_model:
@@ -336,6 +338,8 @@ def cmd_convert(args) -> int:
             None if material is None else float(np.asarray(material.shininess)))
         if value is None:
             raise InputError("convert: no shininess: give --material, --scene or --shininess")
+    if out is not None and material is None:
+        raise InputError("convert: -o needs a material (--material or --scene)")
     if args.light is not None and scene is None:
         raise InputError("convert: --light needs --scene")
     if args.light is not None and not 0 <= args.light < len(scene.lights):
@@ -362,8 +366,6 @@ def cmd_convert(args) -> int:
         d[out_param] = report["value"]
         result["material"] = d
     if out is not None:
-        if material is None:
-            raise InputError("convert: -o needs a material (--material or --scene)")
         d = dict(result["material"])
         if out.suffix.lower() == ".mtl":
             statements, comments = {}, []
@@ -468,8 +470,9 @@ the mapping 25-201 % off at θd = 60-70° (measured, experiments/convert_accurac
 The source model is --from, else the MTL's '# phongfit model:' line, else the
 scene's model, else Blinn-Phong (a plain MTL's Ns, a table material). With
 --scene, θd is measured per light at its highlight on the scene's G-buffer
-(local viewer: the local L and V there); several lights: the image-level
-least-squares value, unless --light K picks one. Prints one JSON line.""")
+(local viewer: the local L and V there); several lights, a tube light or one
+outside the mapping's domain: the image-level least-squares value on the
+scene's own render, unless --light K picks one. Prints one JSON line.""")
     p.add_argument("--material", help="table name or .mtl file (default: the scene's)")
     p.add_argument("--scene", help="scene file: its material and model, and θd per light at "
                    "its highlight")

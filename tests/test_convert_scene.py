@@ -128,6 +128,32 @@ def test_several_lights_use_the_image_fit_and_warn():
     assert chosen["theta_d_source"].startswith("light 1 (point)")
 
 
+def test_tube_light_uses_the_image_fit():
+    """A tube is an extended source: its dominant node's θd is reported, the answer is the
+    image fit (experiments/convert_accuracy.py: the node's mapping is 5% off)."""
+    tube = {"type": "tube", "start": [0.5, 1.0, 2.0], "end": [2.0, 1.0, 1.0], "samples": 8,
+            "attenuation": [1, 0, 0], "ambient": BLACK, "diffuse": BLACK, "specular": [1, 1, 1]}
+    scene = scene_from_dict(_scene_dict([tube], size=96))
+    report = convert_in_scene(scene, "phong", 100.0, "blinn-phong")
+    assert "tube" in report["theta_d_source"]
+    assert report["value"] == report["image_fit"]["value"]
+    assert report["lights"][0]["type"] == "tube" and report["lights"][0]["theta_d_deg"] > 30
+
+
+def test_outside_the_domain_the_image_fit_is_used_and_said():
+    """L 140° from the axis: θd ≈ 80° at the highlight, α·cos³θd ≈ 0.6 < 1.5, where the
+    mapping (β ≈ 72) is far from the scene's own least-squares β (≈ 27)."""
+    scene = scene_from_dict(_scene_dict([_directional(140.0)], size=96))
+    report = convert_in_scene(scene, "phong", 100.0, "blinn-phong")
+    assert report["theta_d_deg"] is None and "outside" in report["theta_d_source"]
+    assert report["value"] == report["image_fit"]["value"]
+    assert report["lights"][0]["value"] > 2 * report["value"]
+    assert any("α·cos³θd" in w for w in report["warnings"])
+    forced = convert_in_scene(scene, "phong", 100.0, "blinn-phong", light=0)
+    assert forced["value"] == pytest.approx(report["lights"][0]["value"])  # as asked, warned
+    assert any("α·cos³θd" in w for w in forced["warnings"])
+
+
 # --------------------------------------------------------------------------- lobes and mappings
 
 
@@ -262,6 +288,7 @@ def test_cli_source_model_from_scene_and_mtl(tmp_path, capsys):
     gold = json.loads(capsys.readouterr().out)
     assert gold["from"] == "blinn-phong" and gold["shininess_out"] == pytest.approx(12.3)
     assert "headlight" in gold["theta_d_source"]
+    assert any("θd = 0 assumed" in w for w in gold["warnings"])  # not silent
     err = _bad(["convert", "--scene", str(scene), "--from", "phong"], capsys)
     assert "says blinn-phong" in err
 
@@ -292,6 +319,7 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys):
     _bad(["convert", "--from", "beckmann", "--roughness", "1.5"], capsys)
     _bad(["convert", "--from", "beckmann", "--shininess", "10"], capsys)
     _bad(["convert", "--material", "gold", "--to", "blinn-phong"], capsys)
+    _bad(["convert", "--from", "beckmann", "--roughness", "0.3", "-o", str(out)], capsys)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -302,4 +330,4 @@ def test_image_fit_agrees_with_phongfits_own_fitter(w1_like):
     from experiments.convert_accuracy import fitter_beta
 
     fit = image_fit(w1_like, "phong", 100.0, "blinn-phong", 280.0)
-    assert fitter_beta(w1_like, 280.0) == pytest.approx(fit.value, rel=1e-5)
+    assert fitter_beta(w1_like, 100.0, 280.0) == pytest.approx(fit.value, rel=1e-5)
