@@ -45,6 +45,10 @@ def _scene_from_args(args) -> object:
         changes.update(material=mat, material_name=name)
     if getattr(args, "model", None):
         changes["model"] = args.model
+    if getattr(args, "shading", None):
+        from .scene import check_shading
+
+        changes["shading"] = check_shading(args.shading, scene.geometry)
     if getattr(args, "width", None) or getattr(args, "height", None):
         from dataclasses import replace
 
@@ -116,9 +120,18 @@ def cmd_materials(args) -> int:
 def cmd_mesh(args) -> int:
     from .geometry.teapot import export_teapot
 
-    if args.name != "teapot":
-        raise InputError(f"mesh: unknown built-in mesh {args.name!r} (available: teapot)")
+    if args.name not in ("teapot", "sphere"):
+        raise InputError(f"mesh: unknown built-in mesh {args.name!r} (available: teapot, "
+                         "sphere)")
     out = _check_output(args.output)
+    if args.name == "sphere":
+        from .geometry.uvsphere import uv_sphere, write_obj
+
+        mesh = uv_sphere(args.stacks, args.slices, args.radius)
+        write_obj(mesh, out)
+        note(f"wrote {out} (UV sphere, {args.stacks} stacks x {args.slices} slices, "
+             f"{mesh.num_faces} triangles)", args.quiet)
+        return EXIT_OK
     if args.tessellation < 1 or args.size <= 0:
         raise InputError("mesh: --tessellation must be >= 1 and --size > 0")
     export_teapot(out, size=args.size, tessellation=args.tessellation)
@@ -146,6 +159,16 @@ def _load_view(target: str, scene_path: str | None, sigma: float | None, encodin
     return load_view(target, scene_path, sigma=sigma, encoding=encoding)
 
 
+def _with_shading(view, shading: str):
+    """--shading: the view with its scene's shading frequency replaced."""
+    import dataclasses
+
+    from .scene import check_shading
+
+    scene = view.scene.replace(shading=check_shading(shading, view.scene.geometry))
+    return dataclasses.replace(view, scene=scene)
+
+
 def _start_material(spec: str | None):
     """--start: a table name or an MTL file (None: the scene's material / the default)."""
     if spec is None:
@@ -170,6 +193,8 @@ def cmd_fit(args) -> int:
     views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
     for target, scene in args.view or []:
         views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
+    if args.shading:
+        views = [_with_shading(v, args.shading) for v in views]
     free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
     if args.preset is not None:
         given = [flag for flag, v in (("--solver", args.solver), ("--dtype", args.dtype),
@@ -317,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoding", choices=["srgb", "linear"],
                    help="8/16-bit outputs: sRGB (default) or linear")
     p.add_argument("--bits", type=int, choices=[8, 16, 32], help="bits per channel")
+    p.add_argument("--shading", choices=["pixel", "vertex", "flat"],
+                   help="shading frequency (default: the scene's, else pixel)")
     _add_common(p)
     p.set_defaults(func=cmd_render)
 
@@ -324,11 +351,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=["table", "json", "csv"], default="table")
     p.set_defaults(func=cmd_materials)
 
-    p = sub.add_parser("mesh", help="export a built-in mesh (the Utah teapot) as OBJ")
-    p.add_argument("name", help="'teapot'")
+    p = sub.add_parser("mesh", help="export a built-in mesh (Utah teapot, UV sphere) as OBJ")
+    p.add_argument("name", help="'teapot' or 'sphere'")
     p.add_argument("-o", "--output", default="teapot.obj")
     p.add_argument("--size", type=float, default=1.0)
     p.add_argument("--tessellation", type=int, default=10, help="grid cells per patch side")
+    p.add_argument("--stacks", type=int, default=16, help="sphere: rings from pole to pole")
+    p.add_argument("--slices", type=int, default=32, help="sphere: segments around y")
+    p.add_argument("--radius", type=float, default=1.0, help="sphere radius")
     _add_common(p)
     p.set_defaults(func=cmd_mesh)
 
@@ -382,6 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, help="solver step budget (default per solver)")
     p.add_argument("--tol", type=float, help="relative tolerance (default per dtype)")
     p.add_argument("--json", action="store_true", help="also print the result JSON on stdout")
+    p.add_argument("--shading", choices=["pixel", "vertex", "flat"],
+                   help="shading frequency of every view (default: each scene's)")
     _add_common(p)
     p.set_defaults(func=cmd_fit)
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InputError
 from .geometry.gbuffer import GBuffer, view_vectors
-from .scene import Material, Mesh, Scene, Sphere, Teapot
+from .scene import SPHERE_SHADING_HINT, Material, Mesh, Scene, Sphere, Teapot, check_shading
 from .shading import ShadingPlan, make_plan, shade
 
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
@@ -32,8 +32,8 @@ def as_dtype(tree, dtype):
 # --------------------------------------------------------------------------- visibility
 
 
-def _surface_hits(geometry, camera, width: int, height: int, spp: int):
-    """(pixel_index, points, normals) of the visible samples of one geometry."""
+def _surface_hits(geometry, camera, width: int, height: int, spp: int, local_viewer: bool):
+    """(pixel_index, points, normals, vertex data or None) of the visible samples."""
     transform = None if geometry.transform is None else np.array(geometry.transform, float)
     if isinstance(geometry, Sphere):
         from .geometry.sphere import intersect_sphere
@@ -41,8 +41,9 @@ def _surface_hits(geometry, camera, width: int, height: int, spp: int):
         origins, directions, pixel_index = camera.rays(width, height, spp)
         hit, points, normals = intersect_sphere(origins, directions, geometry.center,
                                                 geometry.radius, transform)
-        return pixel_index[hit], points, normals
-    from .geometry.mesh import load_mesh, rasterize_mesh
+        return pixel_index[hit], points, normals, None
+    from .geometry.gbuffer import vertex_data
+    from .geometry.mesh import load_mesh, rasterize_mesh_hits
 
     if isinstance(geometry, Teapot):
         from .geometry.teapot import teapot_normal_fn, tessellate_teapot
@@ -52,18 +53,23 @@ def _surface_hits(geometry, camera, width: int, height: int, spp: int):
             mesh = mesh.transformed(transform)
         normal_fn = teapot_normal_fn(mesh)  # exact Bézier normals at every hit
     elif isinstance(geometry, Mesh):
-        mesh, normal_fn = load_mesh(geometry.path, transform), None
+        mesh, normal_fn = load_mesh(geometry.path, transform, geometry.crease_deg), None
     else:
         raise TypeError(f"unknown geometry {type(geometry).__name__}")
-    return rasterize_mesh(mesh, camera, width, height, spp, normal_fn=normal_fn)
+    hits = rasterize_mesh_hits(mesh, camera, width, height, spp, normal_fn=normal_fn)
+    vd = vertex_data(mesh.vertices, mesh.normals, mesh.faces, hits.face, hits.bary, camera,
+                     local_viewer)
+    return hits.pixel_index, hits.points, hits.normals, vd
 
 
 @functools.lru_cache(maxsize=32)
 def _cached_gbuffer(geometry, camera, width, height, spp, local_viewer) -> GBuffer:
-    pixel_index, points, normals = _surface_hits(geometry, camera, width, height, spp)
+    pixel_index, points, normals, vd = _surface_hits(geometry, camera, width, height, spp,
+                                                     local_viewer)
     return GBuffer(width=width, height=height, pixel_index=np.asarray(pixel_index),
                    position=points, normal=normals,
-                   view=view_vectors(points, camera, local_viewer), samples_per_pixel=spp)
+                   view=view_vectors(points, camera, local_viewer), samples_per_pixel=spp,
+                   vertices=vd)
 
 
 def compute_gbuffer(scene: Scene) -> GBuffer:
@@ -76,6 +82,30 @@ def compute_gbuffer(scene: Scene) -> GBuffer:
 # --------------------------------------------------------------------------- shading
 
 
+def shading_inputs(scene: Scene, gb: GBuffer):
+    """Where the lighting equation is evaluated for the scene's shading frequency:
+    ``(fields, interpolation)`` with ``fields`` the (V or n, 3) normals, view vectors and
+    points and ``interpolation`` None (per sample: ``"pixel"``) or the ``(index, weight)``
+    of :meth:`VertexData.interpolation` that maps vertex values to the samples."""
+    if scene.shading == "pixel":
+        return (gb.normal, gb.view, gb.position), None
+    check_shading(scene.shading, scene.geometry)
+    vd = gb.vertices
+    if vd is None:
+        raise InputError(f"shading: {scene.shading!r} needs mesh vertices: {SPHERE_SHADING_HINT}")
+    return (vd.normal, vd.view, vd.position), vd.interpolation(scene.shading)
+
+
+def interpolate(values, index, weight):
+    r"""Vertex values (c, V) at the samples, (c, n): :math:`\sum_i w_{si} v[:, i_{si}]`
+    (``index``/``weight`` (n, m), e.g. barycentrics; differentiable in ``values``)."""
+    out = None
+    for i in range(index.shape[1]):
+        term = values[:, index[:, i]] * weight[:, i]
+        out = term if out is None else out + term
+    return out
+
+
 def scene_plan(scene: Scene, prune: bool = True) -> ShadingPlan:
     return make_plan(scene.model, scene.global_ambient, scene.lights, scene.clamp, prune)
 
@@ -85,7 +115,10 @@ class Shader:
     """A shader compiled for one view: ``shader(material, lights, global_ambient)`` → (4, n)
     component-major RGBA of the G-buffer's samples.
 
-    Holds the G-buffer arrays (already on the device, in ``dtype``) and the plan.
+    Holds the G-buffer arrays (already on the device, in ``dtype``) and the plan.  With
+    ``"vertex"`` or ``"flat"`` shading the lighting equation (the same :func:`shade`) runs
+    at the mesh's vertices, is clamped there when the plan clamps (as OpenGL clamps vertex
+    colours), and is interpolated to the samples (:func:`interpolate`).
     """
 
     gbuffer: GBuffer
@@ -98,9 +131,10 @@ class Shader:
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(plan: ShadingPlan):
-    def fn(normal, view, points, material, lights, global_ambient):
-        return shade(plan, normal, view, points, lights, global_ambient, material)
+def _compiled(plan: ShadingPlan, interpolated: bool = False):
+    def fn(normal, view, points, material, lights, global_ambient, index=None, weight=None):
+        values = shade(plan, normal, view, points, lights, global_ambient, material)
+        return interpolate(values, index, weight) if interpolated else values
 
     return jax.jit(fn)
 
@@ -136,10 +170,12 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
     gb = compute_gbuffer(scene) if gbuffer is None else gbuffer
     dt = DTYPES[dtype] if isinstance(dtype, str) else dtype
     plan = scene_plan(scene, prune)
-    normal, view, points = (jnp.asarray(a.T, dt) for a in (gb.normal, gb.view, gb.position))
+    fields, interp = shading_inputs(scene, gb)
+    normal, view, points = (jnp.asarray(a.T, dt) for a in fields)
     default_lights = as_dtype(scene.lights, dt)
     default_ambient = jnp.asarray(scene.global_ambient, dt)
-    compiled = _compiled(plan)
+    compiled = _compiled(plan, interp is not None)
+    extra = () if interp is None else (jnp.asarray(interp[0]), jnp.asarray(interp[1], dt))
 
     def fn(material, lights=None, global_ambient=None):
         if lights is not None or global_ambient is not None:
@@ -147,7 +183,7 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
                         global_ambient if global_ambient is not None else scene.global_ambient)
         lights = default_lights if lights is None else lights
         ga = default_ambient if global_ambient is None else global_ambient
-        return compiled(normal, view, points, material, lights, ga)
+        return compiled(normal, view, points, material, lights, ga, *extra)
 
     return Shader(gbuffer=gb, plan=plan, dtype=dt, fn=fn)
 

@@ -27,6 +27,10 @@ from .camera import Camera
 from .errors import InputError
 
 MODELS = ("blinn-phong", "phong")
+SHADING_MODES = ("pixel", "vertex", "flat")
+SPHERE_SHADING_HINT = ("the analytic sphere has no vertices; make a mesh with "
+                       "'phongfit mesh sphere --stacks T --slices S -o s.obj' and use "
+                       '{"type": "mesh", "path": "s.obj"}')
 
 
 # --------------------------------------------------------------------------- material
@@ -142,10 +146,12 @@ class Teapot:
 
 @dataclass(frozen=True)
 class Mesh:
-    """Any triangle mesh trimesh loads (OBJ, PLY, GLB, STL), with smooth normals."""
+    """Any triangle mesh trimesh loads (OBJ, PLY, GLB, STL), with the file's normals, or
+    (files without normals) vertex normals split at edges sharper than ``crease_deg``."""
 
     path: str = ""
     transform: tuple | None = None
+    crease_deg: float = 30.0
 
 
 Geometry = Sphere | Teapot | Mesh
@@ -174,6 +180,7 @@ class Scene:
     clamp: bool = False
     global_ambient: tuple[float, float, float] = (0.2, 0.2, 0.2)
     material_name: str | None = None
+    shading: str = "pixel"  # "pixel" (per fragment), "vertex" (GL_SMOOTH) or "flat" (GL_FLAT)
 
     def replace(self, **changes) -> Scene:
         return replace(self, **changes)
@@ -341,7 +348,7 @@ def geometry_from_dict(d: dict, base_dir: Path | None = None) -> Geometry:
     if kind not in GEOMETRY_TYPES:
         raise InputError(f"{path}.type: expected one of {', '.join(GEOMETRY_TYPES)}, got {kind!r}")
     allowed = {"sphere": {"center", "radius"}, "teapot": {"size", "tessellation"},
-               "mesh": {"path"}}[kind] | {"type", "transform"}
+               "mesh": {"path", "crease_deg"}}[kind] | {"type", "transform"}
     _check_fields(d, allowed, path)
     transform = _transform(d.get("transform"), f"{path}.transform")
     if kind == "sphere":
@@ -364,7 +371,10 @@ def geometry_from_dict(d: dict, base_dir: Path | None = None) -> Geometry:
         p = base_dir / p
     if not p.is_file():
         raise InputError(f"{path}.path: mesh file not found: {mesh_path}")
-    return Mesh(path=str(p), transform=transform)
+    crease = _number(d.get("crease_deg", 30.0), f"{path}.crease_deg", minimum=0.0)
+    if crease > 180.0:
+        raise InputError(f"{path}.crease_deg: must be in [0, 180], got {crease}")
+    return Mesh(path=str(p), transform=transform, crease_deg=crease)
 
 
 def camera_from_dict(d: dict) -> Camera:
@@ -407,7 +417,16 @@ def image_from_dict(d: dict) -> ImageSpec:
 
 
 _TOP_LEVEL = {"image", "camera", "geometry", "model", "local_viewer", "clamp", "global_ambient",
-              "lights", "material"}
+              "lights", "material", "shading"}
+
+
+def check_shading(shading, geometry: Geometry) -> str:
+    """``shading`` validated against ``geometry`` (vertex/flat need a mesh's vertices)."""
+    if shading not in SHADING_MODES:
+        raise InputError(f"shading: expected one of {', '.join(SHADING_MODES)}, got {shading!r}")
+    if shading != "pixel" and isinstance(geometry, Sphere):
+        raise InputError(f"shading: {shading!r} needs a mesh: {SPHERE_SHADING_HINT}")
+    return shading
 
 
 def scene_from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
@@ -428,8 +447,9 @@ def scene_from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene
     ga = _vector(d.get("global_ambient", [0.2, 0.2, 0.2]), "global_ambient", (3, 4),
                  nonnegative=True)[:3]
     material, name = material_from_dict(d.get("material"))
+    geometry = geometry_from_dict(d["geometry"], Path(base_dir) if base_dir else None)
     return Scene(
-        geometry=geometry_from_dict(d["geometry"], Path(base_dir) if base_dir else None),
+        geometry=geometry,
         lights=tuple(light_from_dict(x, f"lights[{i}]") for i, x in enumerate(d["lights"])),
         material=material,
         camera=camera_from_dict(d.get("camera", {})),
@@ -439,6 +459,7 @@ def scene_from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene
         clamp=d.get("clamp", False),
         global_ambient=tuple(float(x) for x in ga),
         material_name=name,
+        shading=check_shading(d.get("shading", "pixel"), geometry),
     )
 
 
@@ -485,6 +506,8 @@ def geometry_to_dict(g: Geometry) -> dict:
         out = {"type": "teapot", "size": g.size, "tessellation": g.tessellation}
     else:
         out = {"type": "mesh", "path": g.path}
+        if g.crease_deg != 30.0:
+            out["crease_deg"] = g.crease_deg
     if g.transform is not None:
         out["transform"] = [list(r) for r in g.transform]
     return out
@@ -504,6 +527,7 @@ def scene_to_dict(scene: Scene) -> dict:
         "model": scene.model,
         "local_viewer": scene.local_viewer,
         "clamp": scene.clamp,
+        "shading": scene.shading,
         "global_ambient": list(scene.global_ambient),
         "lights": [light_to_dict(x) for x in scene.lights],
         "material": scene.material.to_dict(),

@@ -35,7 +35,7 @@ from . import _aot
 from . import params as P
 from .identify import Identification, identify
 from .jacobian import Information, information
-from .objective import View, build_problem
+from .objective import View, build_problem, censor_vertex_clamp
 from .result import FitResult, per_field_bool, per_field_optional
 from .solvers import Options, SolveOutput, check_solver, default_options, solve
 from .uncertainty import Uncertainty, gauss_newton
@@ -189,6 +189,8 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     x0 = _start_vector(start, views)
     problem, infos = build_problem(views, model, dtype)
     cand = settings.candidates
+    if any(i.vertex_clamp is not None for i in infos):
+        problem, infos = settle_vertex_clamp(settings, problem, infos, x0, cand)
 
     # identification before the fit, at a probe of the start
     probe = _probe(x0, cand)
@@ -301,6 +303,24 @@ def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutpu
         extra={"post_fit_rounds": rounds, "column_norm": final.column_norm.tolist(),
                **(extra or {})},
     )
+
+
+def settle_vertex_clamp(settings: FitSettings, problem, infos, x0: np.ndarray,
+                        cand: np.ndarray, max_rounds: int = 5):
+    """Clamped ``"vertex"`` views: OpenGL clamps each vertex colour before interpolating,
+    so a pixel next to a vertex at the clip is not the linear model.  Fit, leave those
+    entries out at that solution (:func:`~phongfit.fit.objective.censor_vertex_clamp`),
+    and repeat until none is added; returns the censored problem and infos."""
+    for _ in range(max_rounds):
+        probe = _probe(x0, cand)
+        ident = identify_at(information(problem, probe), probe, infos, cand)
+        out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
+                    ident.free_idx, settings.options)
+        x = np.asarray(out.x[best_start(out)], float)
+        problem, infos, added = censor_vertex_clamp(problem, infos, x)
+        if not added:
+            break
+    return problem, infos
 
 
 def merge_identification(pre: Identification, post: Identification) -> Identification:

@@ -43,6 +43,7 @@ Which pixels and entries are fitted
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import weakref
 from dataclasses import dataclass
@@ -252,6 +253,8 @@ class ViewInfo:
     saturated: int  # RGB entries excluded as saturated / censored
     sigma_known: bool
     has_alpha: bool
+    shading: str = "pixel"
+    vertex_clamp: VertexClamp | None = None  # clamped "vertex" views (see censor_vertex_clamp)
 
 
 @functools.lru_cache(maxsize=64)
@@ -280,6 +283,7 @@ def _terms_fn(plan: ShadingPlan, spp: int):
 class _Geometry(NamedTuple):
     pixels: np.ndarray  # (P,) flat index of the fitted pixels, ascending
     fields: tuple  # normal, view, position of the samples (3, S), grouped by pixel
+    samples: np.ndarray  # (S,) G-buffer sample index of each, grouped by pixel
 
 
 _GEOMETRY_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -312,19 +316,20 @@ def _geometry(gb: GBuffer, npdt: np.dtype, mask, label: str) -> _Geometry:
         samples = order[pixels]
     fields = tuple(jax.device_put(np.ascontiguousarray(a[samples].T, npdt))
                    for a in (gb.normal, gb.view, gb.position))
-    geo = _Geometry(pixels, fields)
+    geo = _Geometry(pixels, fields, samples)
     if mask is None:
         _GEOMETRY_CACHE[gb][npdt] = geo
     return geo
 
 
 def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *,
-           cache: bool):
+           cache: bool, tag: str = "pixel"):
     """The plan and shading terms of a view, computed once per G-buffer, lights and dtype
-    (many targets of one scene — a batch, a noise study — share them)."""
+    (many targets of one scene — a batch, a noise study — share them); ``tag`` says
+    whether ``geo`` holds the pixels' samples or the mesh's vertices."""
     leaves, tree = jax.tree.flatten(lights)
     key = ("terms", model, spp, tree, ambient.dtype.str, ambient.tobytes(),
-           tuple(a.tobytes() for a in leaves))
+           tuple(a.tobytes() for a in leaves), tag)
     per_gb = _GEOMETRY_CACHE.setdefault(gb, {}) if cache else {}
     if key not in per_gb:
         stale = [k for k in per_gb if isinstance(k, tuple) and k[0] == "terms"]
@@ -334,6 +339,101 @@ def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *
         args = (*geo.fields, lights, ambient)
         per_gb[key] = plan, _aot.call(("terms", plan, spp), _terms_fn(plan, spp), *args)
     return per_gb[key]
+
+
+@functools.lru_cache(maxsize=8)
+def _interp_fn(spp: int, m: int):
+    r"""Jitted: vertex terms (·, V) → the design's per-pixel / per-sample terms.
+
+    A sample *s* with vertex weights :math:`\beta_{si}` (i < m) on vertices
+    :math:`v_{si}` has :math:`A_s = \sum_i \beta_{si} A_{v_{si}}` (likewise D), and its
+    specular sum becomes m sub-samples of weight :math:`m\,\beta_{si}\,w_{j v_{si}}` and
+    log base :math:`\ell_{j v_{si}}` — the design's pixel mean over its ``spp·m``
+    sub-samples is then exactly the interpolated :math:`S_p(n)`, so every solver works on
+    it unchanged."""
+    def pixel_mean(a):
+        return a if spp == 1 else a.reshape(a.shape[0], -1, spp).mean(-1)
+
+    def fn(amb, dif, weight, logb, index, beta):
+        def interp(a):
+            if a is None:
+                return None
+            return pixel_mean(sum(a[:, index[:, i]] * beta[:, i] for i in range(m)))
+
+        if weight is None:
+            return interp(amb), interp(dif), None, None
+        flat_index, flat_beta = index.reshape(-1), beta.reshape(-1)
+        return (interp(amb), interp(dif), weight[:, flat_index] * (m * flat_beta),
+                logb[:, flat_index])
+
+    return jax.jit(fn)
+
+
+class VertexClamp(NamedTuple):
+    """Per-vertex data of a clamped ``"vertex"``-shaded view, to find the pixels whose
+    triangle has a vertex colour at the clip (:func:`clamped_vertex_entries`)."""
+
+    ambient: np.ndarray | None  # (3, V)
+    diffuse: np.ndarray | None  # (3, V)
+    spec_weight: np.ndarray | None  # (K, V)
+    spec_logb: np.ndarray | None  # (K, V), −inf at b = 0
+    spec_colour: np.ndarray | None  # (K, 3)
+    pixel_vertices: np.ndarray  # (P, spp·3) the vertices each fitted pixel interpolates
+
+
+def _vertex_terms(gb: GBuffer, geo: _Geometry, mode: str, model: str, lights, ambient,
+                  npdt: np.dtype, *, cache: bool):
+    """The plan, the design's interpolated terms and sub-samples per pixel of a
+    ``"vertex"``/``"flat"`` view: :func:`phongfit.shading.shading_terms` at the mesh's
+    vertices (the same terms as per pixel), mapped to the fitted samples."""
+    vd = gb.vertices
+    if vd is None:
+        from ..scene import SPHERE_SHADING_HINT
+
+        raise InputError(f"shading: {mode!r} needs mesh vertices: {SPHERE_SHADING_HINT}")
+    per_gb = _GEOMETRY_CACHE.setdefault(gb, {}) if cache else {}
+    fkey = ("vertex-fields", npdt.str)
+    if fkey not in per_gb:
+        per_gb[fkey] = tuple(jax.device_put(np.ascontiguousarray(a.T, npdt))
+                             for a in (vd.normal, vd.view, vd.position))
+    vgeo = _Geometry(np.arange(vd.num_vertices), per_gb[fkey], np.arange(vd.num_vertices))
+    plan, (amb, dif, sw, slogb, scol) = _terms(gb, vgeo, model, 1, lights, ambient,
+                                               cache=cache, tag="vertex")
+    index, beta = vd.interpolation(mode)
+    index, beta = index[geo.samples], beta[geo.samples]
+    spp = gb.samples_per_pixel
+    out = _aot.call(("vertex-interp", spp, index.shape[1]), _interp_fn(spp, index.shape[1]),
+                    amb, dif, sw, slogb, jnp.asarray(index), jnp.asarray(beta, npdt))
+    def host(a):
+        return None if a is None else np.asarray(a, float)
+
+    clamp = VertexClamp(host(amb), host(dif), host(sw), host(slogb), host(scol),
+                        index.reshape(-1, spp * index.shape[1]))
+    return plan, (*out[:2], out[2], out[3], scol), spp * index.shape[1], clamp
+
+
+def clamped_vertex_entries(vc: VertexClamp, x, margin: float = 2e-3) -> np.ndarray:
+    r"""(P, 3) bool: the RGB entries of pixels interpolating a vertex whose unclamped
+    colour :math:`k_e + k_a A_v + k_d D_v + k_s S_v(n)` at the parameters ``x`` reaches
+    ``1 − margin``.  OpenGL clamps that vertex colour before interpolating, so there the
+    image is not the (linear) interpolated model; like saturated pixels these entries are
+    only bounds and are left out of the fit."""
+    x = np.asarray(x, float)
+    nv = int(vc.pixel_vertices.max()) + 1
+    c = np.broadcast_to(x[13:16, None], (3, nv)).copy()
+    if vc.ambient is not None:
+        c += x[0:3, None] * vc.ambient[:, :nv]
+    if vc.diffuse is not None:
+        c += x[4:7, None] * vc.diffuse[:, :nv]
+    if vc.spec_weight is not None:
+        n = x[P.SHININESS]
+        logb = vc.spec_logb[:, :nv]
+        with np.errstate(invalid="ignore", over="ignore"):
+            power = np.where(logb > -np.inf, np.exp(n * np.where(logb > -np.inf, logb, 0.0)),
+                             float(n == 0))
+        c += x[8:11, None] * (vc.spec_colour.T @ (vc.spec_weight[:, :nv] * power))
+    hot = c >= 1.0 - margin  # (3, V)
+    return np.any(hot[:, vc.pixel_vertices], axis=2).T
 
 
 @functools.lru_cache(maxsize=32)
@@ -459,12 +559,23 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
         weight = np.ones_like(y) if weight is None else weight
         weight[:, 3] = 0.0
 
-    # shading terms, once
+    # shading terms, once (at the pixels' samples, or at the vertices and interpolated)
     spp = gb.samples_per_pixel
     lights = jax.tree.map(lambda a: np.asarray(a, npdt), scene.lights)
     ambient = np.asarray(scene.global_ambient, npdt)
-    plan, (amb, dif, sw, slogb, scol) = _terms(gb, geo, scene.model, spp, lights, ambient,
-                                               cache=view.mask is None)
+    vclamp = None
+    if scene.shading == "pixel":
+        plan, (amb, dif, sw, slogb, scol) = _terms(gb, geo, scene.model, spp, lights, ambient,
+                                                   cache=view.mask is None)
+        design_spp = spp
+    else:
+        plan, (amb, dif, sw, slogb, scol), design_spp, vclamp = _vertex_terms(
+            gb, geo, scene.shading, scene.model, lights, ambient, npdt,
+            cache=view.mask is None)
+        # flat: a pixel is its provoking vertex's clamped colour, so the saturation rule
+        # above is exact; vertex: see censor_vertex_clamp
+        if not (scene.clamp and scene.shading == "vertex"):
+            vclamp = None
     put = (lambda a: np.ascontiguousarray(a.T, npdt)) if host else (
         lambda a: jax.device_put(np.ascontiguousarray(a.T, npdt)))
     if weight is None:
@@ -476,12 +587,41 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
     design = Design(
         y=put(y), w=w_dev, ambient=amb, diffuse=dif,
         spec_weight=sw, spec_logb=slogb, spec_colour=scol,
-        num_pixels=int(pixels.size), spp=spp)
+        num_pixels=int(pixels.size), spp=design_spp)
     info = ViewInfo(label=label, plan=plan, num_pixels=int(pixels.size), pixel_index=pixels,
                     num_entries=entries, saturated=n_saturated,
                     sigma_known=sigma_p is not None,
-                    has_alpha=has_alpha)
+                    has_alpha=has_alpha, shading=scene.shading, vertex_clamp=vclamp)
     return design, info
+
+
+def censor_vertex_clamp(problem: Problem, infos, x) -> tuple[Problem, tuple, int]:
+    """Leave out (weight 0) the RGB entries :func:`clamped_vertex_entries` finds at ``x``
+    in every clamped ``"vertex"`` view; returns the new problem and infos and how many
+    entries were newly left out (0: nothing changed).  Entries once left out stay out."""
+    new_problem, new_infos, added = [], [], 0
+    for design, info in zip(problem, infos, strict=True):
+        if info.vertex_clamp is None:
+            new_problem.append(design)
+            new_infos.append(info)
+            continue
+        hot = clamped_vertex_entries(info.vertex_clamp, x)  # (P, 3)
+        w = np.array(design.w)
+        fresh = hot.T & (w[:3] > 0)
+        count = int(fresh.sum())
+        if count:
+            w[:3][fresh] = 0.0
+            if not np.any(w[:3] > 0):
+                raise InputError(f"{info.label}: no usable pixel: every visible RGB value "
+                                 "is at or next to a clamped vertex colour")
+            put = jax.device_put if isinstance(design.w, jax.Array) else np.asarray
+            design = eqx.tree_at(lambda d: d.w, design, put(w.astype(design.dtype)))
+            info = dataclasses.replace(info, num_entries=info.num_entries - count,
+                                       saturated=info.saturated + count)
+        new_problem.append(design)
+        new_infos.append(info)
+        added += count
+    return tuple(new_problem), tuple(new_infos), added
 
 
 def build_problem(views, model: str | None = None, dtype="float32", *, host: bool = False
@@ -492,4 +632,4 @@ def build_problem(views, model: str | None = None, dtype="float32", *, host: boo
 
 
 __all__ = ["View", "Design", "Problem", "ViewInfo", "build_design", "build_problem",
-           "residual_vector", "cost"]
+           "residual_vector", "cost", "censor_vertex_clamp", "clamped_vertex_entries"]

@@ -14,6 +14,43 @@ import numpy as np
 
 
 @dataclass(frozen=True, eq=False)
+class VertexData:
+    r"""The mesh vertices behind a G-buffer's samples, for per-vertex shading.
+
+    Attributes:
+        position, normal, view: ``(V, 3)`` of the vertices of the visible faces (V the
+            vector from the vertex to the eye, or the constant backward axis).
+        corners: ``(n, 3)`` index (into these V) of each sample's face's vertices, in the
+            face's order (the last is OpenGL's provoking vertex).
+        bary: ``(n, 3)`` the sample's barycentrics on that face: those of the world-space
+            hit point, which are OpenGL's perspective-correct barycentrics.
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    view: np.ndarray
+    corners: np.ndarray
+    bary: np.ndarray
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.position.shape[0])
+
+    def interpolation(self, mode: str) -> tuple[np.ndarray, np.ndarray]:
+        r"""``(index, weight)`` of shape (n, m): sample *s* takes
+        :math:`\sum_i w_{si}\, c[\mathrm{index}_{si}]` of the vertex colours *c*.
+
+        ``"vertex"`` (``GL_SMOOTH``): m = 3, the perspective-correct barycentrics;
+        ``"flat"`` (``GL_FLAT``): m = 1, weight 1 on the face's last vertex.
+        """
+        if mode == "vertex":
+            return self.corners, self.bary
+        if mode == "flat":
+            return self.corners[:, 2:3], np.ones((self.corners.shape[0], 1))
+        raise ValueError(f"interpolation: expected 'vertex' or 'flat', got {mode!r}")
+
+
+@dataclass(frozen=True, eq=False)
 class GBuffer:
     """Visible surface samples of one view.
 
@@ -25,6 +62,9 @@ class GBuffer:
         view: ``(n, 3)`` unit vectors V towards the viewer (``normalize(eye - P)``
             for a local viewer, the camera's constant backward axis otherwise).
         samples_per_pixel: ray samples per pixel; each sample weighs ``1 / spp``.
+        vertices: the mesh vertices and each sample's face and barycentrics
+            (:class:`VertexData`), for per-vertex and flat shading; None for the
+            analytic sphere.
     """
 
     width: int
@@ -34,6 +74,7 @@ class GBuffer:
     normal: np.ndarray
     view: np.ndarray
     samples_per_pixel: int = 1
+    vertices: VertexData | None = None
 
     def __post_init__(self) -> None:
         n = self.pixel_index.shape[0]
@@ -43,6 +84,9 @@ class GBuffer:
                 raise ValueError(f"GBuffer.{name}: expected shape ({n}, 3), got {arr.shape}")
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"GBuffer.{name}: contains non-finite values")
+        vd = self.vertices
+        if vd is not None and (vd.corners.shape != (n, 3) or vd.bary.shape != (n, 3)):
+            raise ValueError(f"GBuffer.vertices: corners and bary must be ({n}, 3)")
 
     @property
     def num_samples(self) -> int:
@@ -92,3 +136,16 @@ def view_vectors(position: np.ndarray, camera, local_viewer: bool) -> np.ndarray
         norm = np.linalg.norm(v, axis=1, keepdims=True)
         return v / np.maximum(norm, 1e-12)
     return np.broadcast_to(camera.backward, position.shape).copy()
+
+
+def vertex_data(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, face: np.ndarray,
+                bary: np.ndarray, camera, local_viewer: bool) -> VertexData:
+    """:class:`VertexData` of the samples' faces ``faces[face]``, restricted to the
+    vertices those faces use (re-indexed)."""
+    corner = faces[face]
+    used, inverse = np.unique(corner, return_inverse=True)
+    position = np.asarray(vertices, float)[used]
+    return VertexData(position=position, normal=np.asarray(normals, float)[used],
+                      view=view_vectors(position, camera, local_viewer),
+                      corners=inverse.reshape(corner.shape).astype(np.int64),
+                      bary=np.asarray(bary, float))

@@ -38,6 +38,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -47,6 +48,7 @@ NormalFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 _COVER_TOL = 1e-9  # spans are widened by this many pixels (closed, crack-free coverage)
 _CHUNK = 1 << 21  # candidate (sample, triangle) pairs processed at once
+DEFAULT_CREASE_DEG = 30.0  # vertex normals of files without normals: sharp edges beyond this
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,7 +124,7 @@ class TriangleMesh:
         lin, shift = m[:3, :3], m[:3, 3]
         inv_t = np.linalg.inv(lin).T
         normals = _normalize(self.normals @ inv_t.T)
-        faces = self.faces[:, ::-1] if np.linalg.det(lin) < 0 else self.faces
+        faces = reverse_winding(self.faces) if np.linalg.det(lin) < 0 else self.faces
         nm = inv_t if self.normal_matrix is None else inv_t @ self.normal_matrix
         return TriangleMesh(
             vertices=self.vertices @ lin.T + shift,
@@ -132,6 +134,12 @@ class TriangleMesh:
             uv=self.uv,
             normal_matrix=nm,
         )
+
+
+def reverse_winding(faces: np.ndarray) -> np.ndarray:
+    """Faces with the opposite winding and the same **last** vertex (``(v1, v0, v2)``):
+    the last vertex is OpenGL's provoking vertex, which flat shading keeps."""
+    return faces[:, [1, 0, 2]]
 
 
 def _check_transform(transform) -> np.ndarray:
@@ -157,7 +165,8 @@ def _normalize(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
 # --------------------------------------------------------------------------- loading
 
 
-def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> TriangleMesh:
+def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None,
+              crease_deg: float = DEFAULT_CREASE_DEG) -> TriangleMesh:
     """Load a triangle mesh with trimesh (OBJ, PLY, GLB/GLTF, STL, ...).
 
     Scenes are flattened: every geometry node is placed by its node transform
@@ -196,7 +205,7 @@ def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> T
         placed = [(loaded, np.eye(4))]
     else:
         placed = []
-    parts = [_mesh_part(trimesh, geometry, matrix) for geometry, matrix in placed]
+    parts = [_mesh_part(trimesh, geometry, matrix, crease_deg) for geometry, matrix in placed]
     parts = [part for part in parts if len(part[1])]
     if not parts:
         raise fail("the file holds no triangles")
@@ -212,14 +221,15 @@ def load_mesh(path: str | os.PathLike, transform: np.ndarray | None = None) -> T
     return mesh if transform is None else mesh.transformed(transform)
 
 
-def _mesh_part(trimesh, geometry, matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _mesh_part(trimesh, geometry, matrix: np.ndarray, crease_deg: float = DEFAULT_CREASE_DEG
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One placed scene part as ``(vertices, faces, unit normals)`` (see :func:`load_mesh`)."""
     vertices = np.asarray(geometry.vertices, float) @ matrix[:3, :3].T + matrix[:3, 3]
     faces = np.asarray(geometry.faces, np.int64).reshape(-1, 3)
     cache = getattr(getattr(geometry, "_cache", None), "cache", {})  # normals read from file
     normals = cache.get("vertex_normals") if isinstance(cache, dict) else None
     if np.linalg.det(matrix[:3, :3]) < 0:
-        faces = faces[:, ::-1]
+        faces = reverse_winding(faces)
     if normals is not None and np.shape(normals) == vertices.shape:
         normals = np.asarray(normals, float) @ np.linalg.inv(matrix[:3, :3])
         bad = ~np.all(np.isfinite(normals), axis=1) | (np.linalg.norm(normals, axis=1) < 1e-12)
@@ -227,15 +237,66 @@ def _mesh_part(trimesh, geometry, matrix: np.ndarray) -> tuple[np.ndarray, np.nd
             computed = trimesh.Trimesh(vertices, faces, process=False).vertex_normals
             normals[bad] = np.asarray(computed)[bad]
         return vertices, faces, _normalize(normals)
-    merged = trimesh.Trimesh(vertices, faces, process=True)
-    if merged.is_watertight and merged.is_winding_consistent and merged.volume < 0:
-        merged.invert()
-    normals = np.nan_to_num(np.asarray(merged.vertex_normals, float))
-    return (
-        np.asarray(merged.vertices, float),
-        np.asarray(merged.faces, np.int64),
-        _normalize(normals),
-    )
+    return crease_normals(vertices, faces, crease_deg, trimesh)
+
+
+def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = DEFAULT_CREASE_DEG,
+                   trimesh=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Vertex normals for a mesh without any: smooth across soft edges, split at creases.
+
+    Coincident vertices are merged first (positions equal to 1e-9 of the mesh's size);
+    a closed part wound inside-out (negative signed volume) is turned outward.  The
+    normal of face *f* at its corner on vertex *v* is
+
+    .. math::  n_{f,v} = \mathrm{normalize}\Bigl(\sum_{g \ni v,\;
+        \hat n_g\cdot\hat n_f \ge \cos\theta_c} \phi_{g,v}\, \hat n_g\Bigr)
+
+    (angle-weighted face normals :math:`\hat n_g` of the faces around *v* within the
+    crease angle :math:`\theta_c` of *f*'s own, :math:`\phi_{g,v}` the corner angle).  A
+    vertex is split into one copy per distinct corner normal, so a cube (90° edges)
+    keeps flat faces and sharp edges while a finely tessellated sphere is smooth.
+    ``crease_deg`` >= 180 smooths everything.  Face order and each face's corner order are
+    kept (a winding flip keeps the last, provoking, vertex: :func:`reverse_winding`).
+
+    Returns ``(vertices, faces, unit normals)``.
+    """
+    vertices = np.asarray(vertices, float)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    scale = max(float(np.ptp(vertices, axis=0).max()) if len(vertices) else 1.0, 1e-300)
+    key = np.round(vertices / (1e-9 * scale)).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    vertices, faces = vertices[first], inverse[faces]
+    if trimesh is not None and len(faces):
+        probe = trimesh.Trimesh(vertices, faces, process=False)
+        if probe.is_watertight and probe.is_winding_consistent and probe.volume < 0:
+            faces = reverse_winding(faces)
+    tri = vertices[faces]
+    fn = _normalize(_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), np.zeros(3))
+    angle = np.empty(faces.shape)
+    for i in range(3):  # corner angle at vertex i
+        a = _normalize(tri[:, (i + 1) % 3] - tri[:, i], np.zeros(3))
+        b = _normalize(tri[:, (i + 2) % 3] - tri[:, i], np.zeros(3))
+        angle[:, i] = np.arccos(np.clip(_dot(a, b), -1.0, 1.0))
+    corner_v = faces.reshape(-1)
+    corner_f = np.repeat(np.arange(len(faces)), 3)
+    corner_w = angle.reshape(-1)
+    order = np.argsort(corner_v, kind="stable")
+    degree = np.bincount(corner_v, minlength=len(vertices))
+    start = np.cumsum(degree) - degree
+    # every (corner, corner of another face on the same vertex) pair
+    owner, offset = _ranges(degree[corner_v])
+    partner = order[start[corner_v[owner]] + offset]
+    cos_c = -1.0 - 1e-12 if crease_deg >= 180.0 else np.cos(np.radians(crease_deg))
+    same = _dot(fn[corner_f[owner]], fn[corner_f[partner]]) >= cos_c - 1e-12
+    contrib = fn[corner_f[partner]] * (corner_w[partner] * same)[:, None]
+    blend = np.zeros((len(corner_v), 3))
+    np.add.at(blend, owner, contrib)
+    normals = _normalize(blend, None)
+    # one vertex per distinct (position, normal)
+    nkey = np.concatenate([corner_v[:, None], np.round(normals * 1e9).astype(np.int64)], axis=1)
+    _, first_c, new_index = np.unique(nkey, axis=0, return_index=True, return_inverse=True)
+    return vertices[corner_v[first_c]], new_index.reshape(-1, 3), normals[first_c]
 
 
 # ----------------------------------------------------------------------- rasterizing
@@ -459,8 +520,32 @@ def interpolate_normals(mesh: TriangleMesh, face_ids: np.ndarray, bary: np.ndarr
     return _normalize(blend)
 
 
+class MeshHits(NamedTuple):
+    """The visible samples of a mesh: ``pixel_index`` (n,), world ``points`` and unit
+    ``normals`` (n, 3), and the hit ``face`` (n,) with the sample's ``bary``-centrics
+    (n, 3) on it (those of the world-space hit point, i.e. perspective-correct)."""
+
+    pixel_index: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+
+
 def rasterize_mesh(
     mesh: TriangleMesh,
+    camera,
+    width: int,
+    height: int,
+    samples_per_pixel: int = 1,
+    normal_fn: NormalFn | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(pixel_index, points, normals)`` of :func:`rasterize_mesh_hits`."""
+    hits = rasterize_mesh_hits(mesh, camera, width, height, samples_per_pixel, normal_fn)
+    return hits.pixel_index, hits.points, hits.normals
+
+
+def rasterize_mesh_hits(    mesh: TriangleMesh,
     camera,
     width: int,
     height: int,
@@ -482,15 +567,16 @@ def rasterize_mesh(
             normals at the hits; default :func:`interpolate_normals`.
 
     Returns:
-        ``(pixel_index, points, normals)`` for the samples that hit, in ray order:
-        ``(n,)`` flat pixel index ``row * width + col``, ``(n, 3)`` world points on
-        the rays and ``(n, 3)`` unit outward normals.
+        :class:`MeshHits` for the samples that hit, in ray order: ``(n,)`` flat pixel
+        index ``row * width + col``, ``(n, 3)`` world points on the rays, ``(n, 3)``
+        unit outward normals, the face hit and the barycentrics there.
     """
     k = int(round(np.sqrt(samples_per_pixel)))
     if k < 1 or k * k != samples_per_pixel:
         raise ValueError("image.samples_per_pixel: must be a perfect square (1, 4, 9, ...)")
     origins, directions, pixel_index = camera.rays(width, height, samples_per_pixel)
-    empty = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    empty = MeshHits(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)),
+                     np.zeros(0, np.int64), np.zeros((0, 3)))
     if mesh.num_faces == 0:
         return empty
 
@@ -541,4 +627,4 @@ def rasterize_mesh(
         normals = interpolate_normals(mesh, face, bary)
     else:
         normals = _normalize(np.asarray(normal_fn(face, bary), float))
-    return pixel_index[ray], points, normals
+    return MeshHits(pixel_index[ray], points, normals, face, bary)
