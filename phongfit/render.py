@@ -33,7 +33,8 @@ def as_dtype(tree, dtype):
 
 
 def _surface_hits(geometry, camera, width: int, height: int, spp: int, local_viewer: bool):
-    """(pixel_index, points, normals, vertex data or None) of the visible samples."""
+    """(pixel_index, points, normals, a function giving the vertex data, or None) of the
+    visible samples."""
     transform = None if geometry.transform is None else np.array(geometry.transform, float)
     if isinstance(geometry, Sphere):
         from .geometry.sphere import intersect_sphere
@@ -57,19 +58,22 @@ def _surface_hits(geometry, camera, width: int, height: int, spp: int, local_vie
     else:
         raise TypeError(f"unknown geometry {type(geometry).__name__}")
     hits = rasterize_mesh_hits(mesh, camera, width, height, spp, normal_fn=normal_fn)
-    vd = vertex_data(mesh.vertices, mesh.normals, mesh.faces, hits.face, hits.bary, camera,
-                     local_viewer)
-    return hits.pixel_index, hits.points, hits.normals, vd
+
+    def vertex_source():  # only vertex / flat shading needs it (GBuffer.vertices)
+        return vertex_data(mesh.vertices, mesh.normals, mesh.faces, hits.face, hits.bary,
+                           camera, local_viewer)
+
+    return hits.pixel_index, hits.points, hits.normals, vertex_source
 
 
 @functools.lru_cache(maxsize=32)
 def _cached_gbuffer(geometry, camera, width, height, spp, local_viewer) -> GBuffer:
-    pixel_index, points, normals, vd = _surface_hits(geometry, camera, width, height, spp,
-                                                     local_viewer)
+    pixel_index, points, normals, source = _surface_hits(geometry, camera, width, height,
+                                                         spp, local_viewer)
     return GBuffer(width=width, height=height, pixel_index=np.asarray(pixel_index),
                    position=points, normal=normals,
                    view=view_vectors(points, camera, local_viewer), samples_per_pixel=spp,
-                   vertices=vd)
+                   vertex_source=source)
 
 
 def compute_gbuffer(scene: Scene) -> GBuffer:

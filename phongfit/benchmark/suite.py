@@ -114,6 +114,7 @@ class SuiteConfig:
     torch: bool = True         # run the PyTorch baseline when torch is importable
     scipy: bool = True
     w2_fit: bool = True        # False: W2 without its fit (saves a compilation, for tests)
+    w2_vertex: bool = True     # also W2 with "shading": "vertex" (Gouraud), same run
     w3_batched: bool = True    # False: W3 without fit_batch (saves a compilation, for tests)
 
 
@@ -569,6 +570,8 @@ def run_w2(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, Any]:
                  max_rel_error=fr["max_rel_error"], memory=mem.result(),
                  converged=fr["converged"], iterations=fr["iterations"], light_nodes=nodes,
                  note=note if cfg.w2_fit else note + "; fit skipped (w2_fit=False)")]
+    if cfg.w2_vertex:
+        rows.append(_w2_vertex_row(cfg, scene, vis, log))
     gb = sh["shader"].gbuffer
     extra = {"numpy_agreement_f64": _numpy_agreement(make_shader(scene, "float64"), d, scene),
              "light_nodes": nodes}
@@ -581,6 +584,31 @@ def run_w2(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, Any]:
     rows.append(_row("W2", "NumPy reference_shade", "float64", pixels=sh["pixels"],
                      forward_s=np_fwd, memory=mem.result()))
     return {"rows": rows, "extra": extra}
+
+
+def _w2_vertex_row(cfg: SuiteConfig, scene, vis: dict[str, Any],
+                   log: Callable[[str], None]) -> dict[str, Any]:
+    """W2 with ``"shading": "vertex"``: the lighting equation at the teapot's vertices,
+    interpolated to the pixels (same G-buffer, so visibility is W2's)."""
+    from .workloads import w1_target
+
+    log("W2: vertex (Gouraud) shading")
+    vscene = scene.replace(shading="vertex")
+    with PeakMemory() as mem:
+        sh = shading_timings(vscene, cfg.dtype, cfg.repeats, vis["gbuffer"])
+        fr: dict[str, Any] = {"compile_s": None, "fit_s": None, "evaluations": None,
+                              "max_rel_error": None, "converged": None, "iterations": None}
+        if cfg.w2_fit:
+            fr = time_fit(w1_target(vscene), without_material(vscene), vscene.material,
+                          dtype=cfg.dtype, repeats=cfg.fit_repeats, start=w1_start())
+    vertices = vis["gbuffer"].vertices.num_vertices
+    return _row("W2", "phongfit vertex shading (varpro)", cfg.dtype, pixels=sh["pixels"],
+                visibility_s=vis["stats"], compile_s={**sh["compile_s"], "fit": fr["compile_s"]},
+                forward_s=sh["forward_s"], value_and_grad_s=sh["value_and_grad_s"],
+                jacobian_s=sh["jacobian_s"], fit_s=fr["fit_s"], evaluations=fr["evaluations"],
+                max_rel_error=fr["max_rel_error"], memory=mem.result(),
+                converged=fr["converged"], iterations=fr["iterations"],
+                note=f'"shading": "vertex": lit at {vertices} visible vertices, interpolated')
 
 
 def _w3_error(results, truths) -> float:

@@ -56,6 +56,7 @@ from .api import (
     best_start,
     make_result,
     merge_identification,
+    settle_vertex_clamp,
 )
 from .identify import Identification, identify_batch
 from .jacobian import Information, _information
@@ -390,7 +391,11 @@ def _build(index: int, entry, settings: FitSettings, start) -> _Item | BatchErro
             raise PhongfitError(f"expected a View, got {type(view).__name__}")
         view = settings.with_sigma([view])[0]
         problem, infos = build_problem([view], settings.model, settings.dtype, host=True)
-        return _Item(index, view, problem, infos, _start_vector(start, [view]))
+        x0 = _start_vector(start, [view])
+        if infos[0].vertex_clamp is not None:  # clamped Gouraud: censor before batching
+            problem, infos = settle_vertex_clamp(settings, problem, infos, x0,
+                                                 settings.candidates)
+        return _Item(index, view, problem, infos, x0)
     except (PhongfitError, OSError, ValueError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return BatchError(index, _label(entry, index), message)

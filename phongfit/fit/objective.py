@@ -17,6 +17,18 @@ light node and pixel; :math:`\ell = -\infty` marks b = 0, where OpenGL's
 :math:`0^n` is 1 at n = 0 and 0 for n > 0) — exactly :func:`phongfit.shading.combine`
 without clamping.
 
+Shading frequency.  With ``"shading": "vertex"`` (GL_SMOOTH) the terms are evaluated at
+the mesh's vertices and interpolated with each sample's perspective-correct barycentrics
+:math:`\beta`: :math:`A_p = \sum_i \beta_i A_{v_i}` (likewise D) and
+:math:`S_p(n) = \sum_i \beta_i \sum_j w_{j v_i} e^{n \ell_{j v_i}} L_{s,j}`, which is the
+same structure with three sub-samples per sample (weights :math:`3\beta_i w`, the design's
+``spp`` tripled), so every solver, identifiability and the uncertainties work on it
+unchanged; ``"flat"`` (GL_FLAT) takes one sub-sample, the face's last vertex.  OpenGL
+clamps vertex colours before interpolating, so in a clamped ``"vertex"`` view a pixel
+next to a vertex at the clip is not the linear model: :func:`censor_vertex_clamp` leaves
+those entries out at a fitted solution, repeated until the set is stable
+(:func:`phongfit.fit.api.settle_vertex_clamp`).
+
 Residual: :math:`r = w \odot (\text{model} - y)` over the fitted entries, with
 :math:`w = 1/\sigma` (the per-entry noise; 1 when it is unknown) and :math:`w = 0` on
 excluded entries.
@@ -56,7 +68,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.gbuffer import GBuffer
-from ..render import DTYPES, compute_gbuffer
+from ..render import DTYPES, compute_gbuffer, interpolate
 from ..scene import MODELS, Scene
 from ..shading import POW_FLOOR, ShadingPlan, make_plan, shading_terms
 from . import _aot
@@ -356,9 +368,7 @@ def _interp_fn(spp: int, m: int):
 
     def fn(amb, dif, weight, logb, index, beta):
         def interp(a):
-            if a is None:
-                return None
-            return pixel_mean(sum(a[:, index[:, i]] * beta[:, i] for i in range(m)))
+            return None if a is None else pixel_mean(interpolate(a, index, beta))
 
         if weight is None:
             return interp(amb), interp(dif), None, None

@@ -8,6 +8,7 @@ arrays, and :meth:`GBuffer.composite` scatters the shaded samples into an image.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,9 +63,10 @@ class GBuffer:
         view: ``(n, 3)`` unit vectors V towards the viewer (``normalize(eye - P)``
             for a local viewer, the camera's constant backward axis otherwise).
         samples_per_pixel: ray samples per pixel; each sample weighs ``1 / spp``.
-        vertices: the mesh vertices and each sample's face and barycentrics
-            (:class:`VertexData`), for per-vertex and flat shading; None for the
-            analytic sphere.
+        vertex_source: for meshes, a function returning the mesh vertices and each
+            sample's face and barycentrics (:class:`VertexData`), for per-vertex and
+            flat shading; evaluated on first use of :attr:`vertices` (per-pixel shading
+            never pays for it).  None for the analytic sphere.
     """
 
     width: int
@@ -74,7 +76,7 @@ class GBuffer:
     normal: np.ndarray
     view: np.ndarray
     samples_per_pixel: int = 1
-    vertices: VertexData | None = None
+    vertex_source: Callable[[], VertexData] | None = None
 
     def __post_init__(self) -> None:
         n = self.pixel_index.shape[0]
@@ -84,9 +86,20 @@ class GBuffer:
                 raise ValueError(f"GBuffer.{name}: expected shape ({n}, 3), got {arr.shape}")
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"GBuffer.{name}: contains non-finite values")
-        vd = self.vertices
-        if vd is not None and (vd.corners.shape != (n, 3) or vd.bary.shape != (n, 3)):
-            raise ValueError(f"GBuffer.vertices: corners and bary must be ({n}, 3)")
+
+    @property
+    def vertices(self) -> VertexData | None:
+        """The :class:`VertexData` of a mesh's G-buffer (computed once), else None."""
+        if self.vertex_source is None:
+            return None
+        vd = self.__dict__.get("_vertices")
+        if vd is None:
+            vd = self.vertex_source()
+            n = self.num_samples
+            if vd.corners.shape != (n, 3) or vd.bary.shape != (n, 3):
+                raise ValueError(f"GBuffer.vertices: corners and bary must be ({n}, 3)")
+            object.__setattr__(self, "_vertices", vd)
+        return vd
 
     @property
     def num_samples(self) -> int:

@@ -47,18 +47,24 @@ def uv_sphere(stacks: int = 16, slices: int = 32, radius: float = 1.0) -> Triang
     return TriangleMesh(vertices=radius * unit, faces=np.concatenate(faces), normals=unit)
 
 
-def obj_text(mesh: TriangleMesh) -> str:
+def obj_text(mesh: TriangleMesh, digits: int = 17) -> str:
     """Wavefront OBJ (``v``, ``vn``, ``f a//a b//b c//c``, 1-based) in the mesh's own
-    vertex and face order: a face's last vertex stays its last (the provoking vertex)."""
+    vertex and face order: a face's last vertex stays its last (the provoking vertex).
+    ``digits`` significant digits per coordinate (17: exact float64)."""
+    fmt = f"{{:.{int(digits)}g}}"
+
+    def row(tag: str, v) -> str:
+        return f"{tag} " + " ".join(fmt.format(float(c)) for c in v)
+
     lines = ["# phongfit mesh: v/vn/f in draw order, 1-based"]
-    lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in mesh.vertices]
-    lines += [f"vn {x:.17g} {y:.17g} {z:.17g}" for x, y, z in mesh.normals]
+    lines += [row("v", v) for v in mesh.vertices]
+    lines += [row("vn", n) for n in mesh.normals]
     lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in mesh.faces + 1]
     return "\n".join(lines) + "\n"
 
 
-def write_obj(mesh: TriangleMesh, path: str | os.PathLike) -> None:
+def write_obj(mesh: TriangleMesh, path: str | os.PathLike, digits: int = 17) -> None:
     """Write :func:`obj_text` atomically (temporary file, then rename)."""
     from ..io import atomic_write_text
 
-    atomic_write_text(path, obj_text(mesh))
+    atomic_write_text(path, obj_text(mesh, digits))
