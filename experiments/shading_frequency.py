@@ -42,9 +42,9 @@ from phongfit.render import compute_gbuffer
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "shading_frequency"
-MATERIALS = ("gold", "red_plastic", "jade", "silver", "cyan_rubber")
-SPHERE_STACKS = (8, 12, 16, 24, 32, 48, 64, 128)
-TEAPOT_TESS = (2, 3, 4, 6, 8, 12)
+MATERIALS = ("gold", "red_plastic", "jade", "silver")
+SPHERE_STACKS = (8, 16, 32, 64, 128)
+TEAPOT_TESS = (2, 4, 8)
 
 
 def scene_for(geometry: dict, material: str, size: int) -> pf.Scene:
@@ -124,6 +124,9 @@ def run(quick: bool, out: Path) -> list[dict]:
     return rows
 
 
+FLOOR = 1e-3  # the right model's errors (~1e-14) are drawn here
+
+
 def figure(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -138,11 +141,13 @@ def figure(rows: list[dict], path: Path) -> None:
             x = [max(r["triangles_across_highlight"], 0.5) for r in sel]
             ax.scatter(x, [abs(r[f"pixel_{key}_err"]) for r in sel], marker=marker,
                        label=f"{kind}, fitted per pixel")
-            ax.scatter(x, [max(abs(r[f"vertex_{key}_err"]), 1e-12) for r in sel],
-                       marker=marker, facecolors="none", edgecolors="k",
-                       label=f"{kind}, fitted per vertex")
+            worst = max(abs(r[f"vertex_{key}_err"]) for r in sel)
+            ax.scatter(x, [FLOOR] * len(sel), marker=marker, facecolors="none",
+                       edgecolors="k", label=f"{kind}, fitted per vertex (all < {worst:.0e}, "
+                       "drawn at the floor)")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.set_ylim(FLOOR / 1.5, 1.5)
         ax.axhline(0.02, color="grey", lw=0.8, ls="--")
         ax.set_xlabel("triangles across the highlight")
         ax.set_title(title)
@@ -184,9 +189,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--plot-only", action="store_true", help="redraw from DIR/runs.csv")
     args = ap.parse_args(argv)
     out = args.out or (OUT / "quick" if args.quick else OUT)
     t0 = time.perf_counter()
+    if args.plot_only:
+        with open(out / "runs.csv") as fh:
+            rows = [{k: (v if k in ("geometry", "tessellation", "material") else
+                         (v == "True" if v in ("True", "False") else float(v)))
+                     for k, v in r.items()} for r in csv.DictReader(fh)]
+        figure(rows, out / "bias.png")
+        return 0
     rows = run(args.quick, out)
     figure(rows, out / "bias.png")
     summary(rows, out / "summary.md", args.quick)

@@ -379,6 +379,26 @@ def test_fit_of_clamped_gouraud_images(tmp_path):
     assert np.all(np.abs(ks - truth) < np.maximum(0.02 * truth, 4 * se)), (ks, truth, se)
 
 
+def test_fit_batch_with_vertex_and_flat_shading(tmp_path):
+    """fit_batch fits Gouraud (clamped: censored per item) and flat views like fit()."""
+    from phongfit.fit import fit_batch
+
+    views, truths = [], []
+    for shading, material, clamp in (("vertex", "gold", True), ("vertex", "jade", True),
+                                     ("flat", "red_plastic", False)):
+        scene = _sphere_scene(tmp_path, shading, 8, 16, size=24, clamp=clamp,
+                              material={"name": material},
+                              lights=[{"type": "point", "position": [2.0, 2.0, 3.0],
+                                       "diffuse": [1.3, 1.3, 1.3]}])
+        views.append(View(np.asarray(pf.render(scene, dtype="float64")), scene))
+        truths.append(scene.material)
+    results = fit_batch(views, dtype="float64")
+    assert results[0].saturated > 0  # the clamped-vertex entries were left out
+    for result, truth in zip(results, truths, strict=True):
+        assert result.converged
+        assert max(_rel_errors(result.material, truth).values()) < 1e-6
+
+
 # --------------------------------------------------------------------------- command line
 
 
