@@ -5,7 +5,8 @@ is generated rather than stored so that it cannot drift from the loader: the lig
 geometry types, models and material names come from the same tables
 :func:`phongfit.scene.scene_from_dict` checks against.  The loader stays the authority
 on what the schema cannot say (a non-singular ``transform``, a non-zero direction, a
-perfect-square ``samples_per_pixel``, a mesh file that exists); ``tests/test_schema.py``
+perfect-square ``samples_per_pixel``, a mesh file that exists, ``shading`` other than
+"pixel" only on geometry with vertices); ``tests/test_schema.py``
 checks that both accept every scene in the repository and agree on invalid ones.
 """
 
@@ -62,7 +63,7 @@ def _attenuation() -> dict:
 def scene_schema() -> dict:
     """The JSON Schema of a scene file (a JSON object; TOML files hold the same object)."""
     from .materials import material_names
-    from .scene import GEOMETRY_TYPES, LIGHT_TYPES, MODELS
+    from .scene import GEOMETRY_TYPES, LIGHT_TYPES, MODELS, SHADING_MODES
 
     def light(kind: str, props: dict, required: tuple[str, ...], description: str) -> dict:
         return _obj({"type": {"const": kind}, **props, **_colours()}, ("type", *required),
@@ -115,6 +116,10 @@ def scene_schema() -> dict:
                       "path": {"type": "string", "minLength": 1, "description":
                                "a file trimesh loads (OBJ, PLY, GLB, STL); relative to the "
                                "scene file's folder"},
+                      "crease_deg": {"type": "number", "minimum": 0, "maximum": 180,
+                                     "default": 30, "description":
+                                     "files without normals: vertex normals are averaged "
+                                     "only across edges flatter than this angle"},
                       "transform": transform}, ("type", "path"), "a triangle mesh"),
     }
     assert set(geometries) == set(GEOMETRY_TYPES), "schema and loader disagree on geometries"
@@ -163,6 +168,10 @@ def scene_schema() -> dict:
             }, description="gluLookAt + gluPerspective (or an orthographic view)"),
             "geometry": {"oneOf": list(geometries.values())},
             "model": {"enum": list(MODELS), "default": "blinn-phong"},
+            "shading": {"enum": list(SHADING_MODES), "default": "pixel", "description":
+                        "where the lighting equation is evaluated: per pixel, per vertex "
+                        "and interpolated (GL_SMOOTH), or per triangle at its last vertex "
+                        "(GL_FLAT); vertex and flat need a mesh or the teapot"},
             "local_viewer": {"type": "boolean", "default": True,
                              "description": "V towards the eye per point (GL_LIGHT_MODEL_"
                                             "LOCAL_VIEWER); false: the camera's backward axis"},

@@ -107,6 +107,8 @@ INVALID = {
     "negative shininess": _with(("material", "shininess"), -2),
     "five-number specular": _with(("material", "specular"), [1, 1, 1, 1, 1]),
     "mesh without a path": {**_BASE, "geometry": {"type": "mesh"}},
+    "unknown shading": _with(("shading",), "gouraud"),
+    "crease 200": {**_BASE, "geometry": {"type": "mesh", "path": "x.obj", "crease_deg": 200}},
 }
 
 
