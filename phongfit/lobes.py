@@ -15,8 +15,10 @@ Every lobe is a function of one base :math:`b \in [0, 1]` — :math:`R\cdot V` f
 The microfacet lobes are the normal distribution functions alone (normalised:
 :math:`\int D\cos\theta_h\,d\omega = 1`, peak :math:`1/(\pi\alpha^2)`); Fresnel, shadowing and
 the :math:`1/(4\,N\cdot L\,N\cdot V)` factor of a full microfacet BRDF are not part of the
-mapping.  A material's specular colour multiplies the lobe in every model, so converting
-changes it by a scale (``phongfit.convert``).  This module is the only implementation of
+mapping, nor is the N·L cosine some engines multiply their specular term by (at a
+highlight's centre it is cos θd: divide the converted ks by it for such an engine).  A
+material's specular colour multiplies the lobe in every model, so converting changes it
+by a scale (``phongfit.convert``).  This module is the only implementation of
 these formulas; the image of a lobe is :meth:`phongfit.shading.ShadingTerms.specular_lobe`.
 """
 
