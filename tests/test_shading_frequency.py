@@ -346,9 +346,11 @@ def _rel_errors(material, truth):
     return out
 
 
-@pytest.mark.parametrize("shading", ["vertex", "flat"])
-def test_fit_recovers_the_material(tmp_path, shading):
+@pytest.mark.parametrize("shading, spp", [("vertex", 4), ("flat", 1)])
+def test_fit_recovers_the_material(tmp_path, shading, spp):
+    """Exact recovery (supersampled: each sample interpolates its own barycentrics)."""
     scene = _sphere_scene(tmp_path, shading, 10, 20, size=32,
+                          image={"width": 32, "height": 32, "samples_per_pixel": spp},
                           material={"name": "red_plastic"})
     target = np.asarray(pf.render(scene, dtype="float64"))
     result = fit(View(target, scene), dtype="float64", start="gold")
