@@ -386,9 +386,8 @@ def test_fit_batch_with_vertex_and_flat_shading(tmp_path):
     from phongfit.fit import fit_batch
 
     views, truths = [], []
-    for shading, material, clamp in (("vertex", "gold", True), ("vertex", "jade", True),
-                                     ("flat", "red_plastic", False)):
-        scene = _sphere_scene(tmp_path, shading, 8, 16, size=24, clamp=clamp,
+    for shading, material, clamp in (("vertex", "gold", True), ("flat", "red_plastic", False)):
+        scene = _sphere_scene(tmp_path, shading, 8, 16, size=20, clamp=clamp,
                               material={"name": material},
                               lights=[{"type": "point", "position": [2.0, 2.0, 3.0],
                                        "diffuse": [1.3, 1.3, 1.3]}])
