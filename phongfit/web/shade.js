@@ -116,7 +116,13 @@
         }
         sb[i] = b < 0 ? 0 : (b > 1 ? 1 : b);
       }
-      spec.push({ w: sw, b: sb });
+      // log b once (safe_pow's exp(n log max(b, 1e-20)) for b > 0; b = 0 kept apart), and
+      // the samples the node lights at all
+      var idx = [], lb = [];
+      for (i = 0; i < n; i++) if (sw[i] !== 0) {
+        idx.push(i); lb.push(sb[i] > 0 ? Math.log(sb[i] > POW_FLOOR ? sb[i] : POW_FLOOR) : -Infinity);
+      }
+      spec.push({ w: sw, b: sb, idx: Int32Array.from(idx), logb: Float64Array.from(lb) });
     }
     return { scale: scale, aw: aw, dw: dw, spec: spec };
   }
@@ -165,6 +171,8 @@
   /* S(n) (3n) = Σ_j w_j [N·L_j > 0] b_j^n Ls_j for the model, and with dlog its
    * derivative in log n (for the information matrix of the identifiability section). */
   Renderer.prototype.specular = function (shininess, model, dlog) {
+    var key = shininess + '|' + model + '|' + this._lightsKey();
+    if (!dlog && this._S && this._SKey === key) return this._S;
     var n = this.gb.n, S = new Float64Array(3 * n), dS = dlog ? new Float64Array(3 * n) : null;
     for (var l = 0; l < this.lights.length; l++) {
       var light = this.lights[l];
@@ -172,10 +180,11 @@
       var t = this.terms(l, model), s = t.scale;
       var cr = s * light.specular[0], cg = s * light.specular[1], cb = s * light.specular[2];
       for (var k = 0; k < t.spec.length; k++) {
-        var w = t.spec[k].w, b = t.spec[k].b;
-        for (var i = 0; i < n; i++) {
-          if (w[i] === 0) continue;
-          var p = w[i] * safePow(b[i], shininess);
+        var w = t.spec[k].w, b = t.spec[k].b, idx = t.spec[k].idx, logb = t.spec[k].logb;
+        var zeroPow = shininess === 0 ? 1 : 0;
+        for (var j = 0; j < idx.length; j++) {
+          var i = idx[j];
+          var p = w[i] * (logb[j] === -Infinity ? zeroPow : Math.exp(shininess * logb[j]));
           S[3 * i] += p * cr; S[3 * i + 1] += p * cg; S[3 * i + 2] += p * cb;
           if (dlog) {
             var q = p * shininess * Math.log(Math.min(Math.max(b[i], POW_FLOOR), 1));
@@ -184,7 +193,9 @@
         }
       }
     }
-    return dlog ? { S: S, dS: dS } : S;
+    if (dlog) return { S: S, dS: dS };
+    this._S = S; this._SKey = key;
+    return S;
   };
 
   /* RGBA (4n) of every sample for a material {ambient, diffuse, specular, emission,
@@ -219,12 +230,41 @@
     var e = x <= 0.0031308 ? 12.92 * x : 1.055 * Math.pow(x, 1 / 2.4) - 0.055;
     return Math.round(e * 255);
   }
+  /* The same code by binary search in the 255 linear values where it steps up (found by
+   * bisection on srgb8 itself, so both agree): no pow per pixel. */
+  var STEPS = new Float64Array(256);
+  (function () {
+    for (var c = 1; c < 256; c++) {
+      var lo = 0, hi = 1;
+      for (var it = 0; it < 64; it++) { var mid = 0.5 * (lo + hi); if (srgb8(mid) >= c) hi = mid; else lo = mid; }
+      STEPS[c] = hi;  // smallest x (to 2^-64) with srgb8(x) >= c
+    }
+    STEPS[0] = -Infinity;
+  })();
+  function srgb8Fast(x) {
+    var lo = 0, hi = 255;  // largest c with STEPS[c] <= x
+    while (lo < hi) { var mid = (lo + hi + 1) >> 1; if (STEPS[mid] <= x) lo = mid; else hi = mid - 1; }
+    return lo;
+  }
 
   /* Composite per-sample RGBA into the canvas's ImageData as `phongfit render` writes
    * it (straight alpha over the scene's background); `display` (sRGB RGB 0..255) paints
    * uncovered pixels opaque for the page instead of the transparent background. */
   function toImageData(gb, values, imageData, background, display) {
     var px = gb.width * gb.height, data = imageData.data, spp = gb.spp, i, c;
+    if (spp === 1) {  // one sample per covered pixel: no accumulation
+      for (var q = 0; q < px; q++) {
+        if (display) { data[4 * q] = display[0]; data[4 * q + 1] = display[1]; data[4 * q + 2] = display[2]; data[4 * q + 3] = 255; }
+        else { for (c = 0; c < 3; c++) data[4 * q + c] = srgb8Fast(background[c]); data[4 * q + 3] = Math.round(Math.min(Math.max(background[3], 0), 1) * 255); }
+      }
+      for (i = 0; i < gb.n; i++) {
+        var k = gb.pixel[i];
+        data[4 * k] = srgb8Fast(values[4 * i]); data[4 * k + 1] = srgb8Fast(values[4 * i + 1]);
+        data[4 * k + 2] = srgb8Fast(values[4 * i + 2]);
+        data[4 * k + 3] = display ? 255 : Math.round(Math.min(Math.max(values[4 * i + 3], 0), 1) * 255);
+      }
+      return imageData;
+    }
     var acc = new Float64Array(4 * px), wgt = 1 / spp;
     for (i = 0; i < gb.n; i++) {
       var p = gb.pixel[i];
@@ -237,7 +277,7 @@
         data[4 * p + 3] = 255;
         continue;
       }
-      for (c = 0; c < 3; c++) data[4 * p + c] = srgb8(acc[4 * p + c] + un * background[c]);
+      for (c = 0; c < 3; c++) data[4 * p + c] = srgb8Fast(acc[4 * p + c] + un * background[c]);
       var a = acc[4 * p + 3] + un * background[3];
       data[4 * p + 3] = display ? 255 : Math.round(Math.min(Math.max(a, 0), 1) * 255);
     }
@@ -246,6 +286,7 @@
 
   root.PhongfitShade = {
     decode: decode, safePow: safePow, GBuffer: GBuffer, Renderer: Renderer, srgb8: srgb8,
+    srgb8Fast: srgb8Fast,
     toImageData: toImageData, lightTerms: lightTerms
   };
 })(typeof window !== 'undefined' ? window : this);
