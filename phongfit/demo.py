@@ -1090,8 +1090,8 @@ def section_phong(demo: Demo, assets: _Assets) -> Fragment:
     w, h = demo.scene.image.width, demo.scene.image.height
 
     def canvas(cid: str, caption: str) -> str:
-        return (f'<figure><canvas id="{cid}" width="{w}" height="{h}" class="render small-r">'
-                f"</canvas><figcaption>{caption}</figcaption></figure>")
+        return (f'<figure class="small-f"><canvas id="{cid}" width="{w}" height="{h}" '
+                f'class="render"></canvas><figcaption>{caption}</figcaption></figure>')
 
     live = (
         '<div class="interactive" hidden><h3>Try an exponent</h3>'
@@ -1273,7 +1273,7 @@ section p{max-width:60em}
 img{max-width:100%;height:auto;border:1px solid #ddd;background:#fff}
 img.render,img.anim,canvas.render{image-rendering:pixelated}
 img.render,canvas.render{width:100%;height:auto}.row>figure{flex:1 1 170px;max-width:400px}
-canvas.small-r{width:260px}canvas.plot{max-width:100%;height:auto;border:1px solid #ddd}
+.row>figure.small-f{max-width:240px}canvas.plot{max-width:100%;height:auto;border:1px solid #ddd}
 img.anim{width:min(100%,960px)}figure{margin:0}figcaption{font-size:.88em;color:#555}
 .row{display:flex;flex-wrap:wrap;gap:1em;align-items:center}
 .controls{display:flex;flex-wrap:wrap;gap:.6em}
@@ -1378,7 +1378,8 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
     """Write the demo page to ``out_dir/index.html`` (with ``out_dir/assets/``).
 
     ``size`` is the render height in pixels (width 4/3 of it) and ``frames`` the most
-    solver steps shown; both exist to make tests fast.  Raises
+    frames of ``fit.gif`` (the fit's iterations, evenly thinned beyond); both exist to
+    make tests fast.  Raises
     :class:`~phongfit.errors.InputError` (nothing written) for an unknown material or
     geometry or an unwritable folder.  Returns the page's path.
     """

@@ -206,6 +206,15 @@ def _need_browser(why: str):
     pytest.skip(why)
 
 
+def test_missing_browser_fails_under_ci_and_skips_elsewhere(monkeypatch):
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="CI=true"):
+        _need_browser("no Chromium")
+    monkeypatch.setenv("CI", "false")
+    with pytest.raises(pytest.skip.Exception):
+        _need_browser("no Chromium")
+
+
 @pytest.fixture(scope="module")
 def browser():
     """Headless system Chromium driven by Playwright (no browser download)."""

@@ -97,3 +97,17 @@ def test_cli_history_in_fit_json(data, tmp_path):
     rows = d["history"]["iterations"]
     assert rows[0]["kind"] == "grid" and len(rows[-1]["x"]) == 16
     assert rows[-1]["x"][SHININESS] == pytest.approx(d["material"]["shininess"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["lm", "dogleg", "bfgs", "adam"])
+def test_every_recordable_solver_ends_at_its_result(data, solver):
+    target, scene = data
+    start = get_material("pewter")
+    r = fit(target, scene, solver=solver, start=start, history=True)
+    rows = _rows(r)
+    assert rows[0]["kind"] == "start" and rows[-1]["kind"] == "polish"
+    np.testing.assert_allclose(rows[0]["x"], to_vector(start), rtol=1e-6)
+    np.testing.assert_array_equal(rows[-1]["x"], r.x)
+    np.testing.assert_allclose(fit(target, scene, solver=solver, start=start).x, r.x,
+                               rtol=1e-6, atol=1e-9)

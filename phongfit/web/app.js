@@ -170,18 +170,20 @@
     var logs = losses.map(function (v) { return Math.log10(Math.max(v, 1e-12)); });
     var lo = Math.min.apply(null, logs), hi = Math.max.apply(null, logs);
     if (hi - lo < 1e-9) hi = lo + 1;
-    var X = function (k) { return 30 + (w - 40) * k / Math.max(losses.length - 1, 1); };
-    var Y = function (v) { return 10 + (h - 30) * (hi - v) / (hi - lo); };
-    ctx.strokeStyle = '#999'; ctx.beginPath(); ctx.moveTo(30, 10); ctx.lineTo(30, h - 20); ctx.lineTo(w - 10, h - 20); ctx.stroke();
+    var X = function (k) { return 62 + (w - 72) * k / Math.max(losses.length - 1, 1); };
+    var Y = function (v) { return 12 + (h - 34) * (hi - v) / (hi - lo); };
+    ctx.strokeStyle = '#999'; ctx.beginPath(); ctx.moveTo(58, 8); ctx.lineTo(58, h - 20); ctx.lineTo(w - 6, h - 20); ctx.stroke();
     ctx.fillStyle = '#333'; ctx.font = '12px sans-serif';
-    ctx.fillText('1e' + hi.toFixed(1), 2, 14); ctx.fillText('1e' + lo.toFixed(1), 2, h - 22);
-    ctx.fillText('iteration', w / 2 - 20, h - 4);
+    ctx.fillText('loss (MSE, log scale) against iteration', 70, h - 5);
+    if (upto < 0) { ctx.fillText('press “watch phongfit fit it”', 80, h / 2); return; }
+    ctx.fillText(Math.pow(10, hi).toExponential(1), 2, 16); ctx.fillText(Math.pow(10, lo).toExponential(1), 2, h - 22);
     ctx.strokeStyle = '#000'; ctx.beginPath();
     for (var k = 0; k <= upto; k++) { if (k === 0) ctx.moveTo(X(k), Y(logs[k])); else ctx.lineTo(X(k), Y(logs[k])); }
     ctx.stroke();
     ctx.fillStyle = '#c00';
     for (k = 0; k <= upto; k++) { ctx.beginPath(); ctx.arc(X(k), Y(logs[k]), 3, 0, 2 * Math.PI); ctx.fill(); }
   }
+  drawCurve([1, 1], -1);
   var timer = null;
   $('watch').addEventListener('click', function () {
     if (timer) clearTimeout(timer);
