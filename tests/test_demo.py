@@ -488,3 +488,22 @@ def test_publish_replaces_page_and_assets_only(tmp_path):
     _publish(staging2, tmp_path / "fresh")
     assert (tmp_path / "fresh" / "index.html").read_text() == "fresh"
     assert not staging2.exists()
+
+
+def test_schematic_draws_the_material_colour_and_the_spot_cone():
+    """The diagram's object takes the material's colour (ruby is red, not gold), and the
+    spotlight gets a cone (a translucent surface and its rim)."""
+    from matplotlib.figure import Figure
+
+    from phongfit.demo import _schematic, demo_scene
+
+    for name, check in (("ruby", lambda r, g, b: r > 2 * g and r > 2 * b),
+                        ("jade", lambda r, g, b: g > r and g > b)):
+        fig = Figure()
+        ax = fig.add_subplot(projection="3d")
+        _schematic(ax, demo_scene("sphere", name, 24))
+        body = ax.collections[0]
+        r, g, b = np.asarray(body.get_facecolor())[:, :3].mean(axis=0)
+        assert check(r, g, b), (name, r, g, b)
+        translucent = [c for c in ax.collections[1:] if np.allclose(c.get_alpha() or 1, 0.15)]
+        assert len(translucent) == 1  # the default scene has one spotlight
