@@ -562,8 +562,8 @@ def _live_controls(demo: Demo) -> str:
     groups = []
     for g, title in (("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")):
         sliders = "".join(_slider(f"{g}.{c}", c.upper(), 0.0) for c in "rgb")
-        groups.append(f'<fieldset><legend>{title} <span class="swatch" id="swatch-{g}">'
-                      f"</span></legend>{sliders}</fieldset>")
+        groups.append(f'<fieldset><legend>{title} <input type="color" id="pick-{g}" '
+                      f'aria-label="{g} as a colour"></legend>{sliders}</fieldset>')
     lo, hi = SHININESS_RANGE
     groups.append(
         '<fieldset><legend>shininess n (log scale)</legend><label>n <input type="range" '
@@ -581,9 +581,11 @@ def _live_controls(demo: Demo) -> str:
     return (
         '<div class="interactive" hidden>'
         "<h3>Be the optimiser</h3>"
-        "<p>Move the sliders until your material (left) matches the target (right). The "
-        "loss is the mean squared difference of the linear RGB over the object, as the "
-        "fitter sees it; below it, how far each parameter is from the truth.</p>"
+        "<p>Move the sliders until your material (left) matches the target (right). Each "
+        "colour box shows a coefficient as a colour (sRGB-encoded) and sets all three "
+        "channels when you pick one. The loss is the mean squared difference of the linear "
+        "RGB over the object, as the fitter sees it; below it, how far each parameter is "
+        "from the truth.</p>"
         '<div class="row"><figure><canvas id="live" width="' + str(w) + '" height="'
         + str(h) + '" class="render"></canvas><figcaption>live: your material</figcaption>'
         '</figure><figure><img src="assets/target.png" class="render" alt="the target '
@@ -1279,8 +1281,8 @@ img.anim{width:min(100%,960px)}figure{margin:0}figcaption{font-size:.88em;color:
 .controls{display:flex;flex-wrap:wrap;gap:.6em}
 fieldset{border:1px solid #ccc;padding:.3em .6em;min-width:0}
 fieldset label{display:block;white-space:nowrap}input[type=range]{width:11em;max-width:60vw;
-vertical-align:middle}.swatch{display:inline-block;width:1.2em;height:1em;
-border:1px solid #888;vertical-align:middle}
+vertical-align:middle}input[type=color]{width:2.2em;height:1.4em;padding:0;
+vertical-align:middle}
 .relerr span{display:inline-block;margin-right:1em;font-family:monospace}
 table{border-collapse:collapse;margin:.8em 0;font-size:.92em;max-width:100%}
 td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}

@@ -59,6 +59,7 @@ PROGRESS: list[tuple[int, int | None]] = []  # (done, total) at every draw of th
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory) -> Path:
     """One demo build shared by the module (the progress bar's draws recorded)."""
+    import phongfit.io as pio
     import phongfit.progress as progress
 
     class Recording(progress.Progress):
@@ -70,6 +71,7 @@ def demo_dir(tmp_path_factory) -> Path:
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(progress, "Progress", Recording)
+            mp.setattr(pio, "_umask", None)  # io caches the umask: read this one, then restore
             page = run_demo(out, quiet=True, size=SMALL, frames=8)
     finally:
         os.umask(old)
@@ -312,7 +314,17 @@ def test_slider_input_changes_the_canvas(browser, demo_dir):
         assert np.any(before != after_n)
         p.eval("""() => { const s = document.querySelector('input[data-param="kd.r"]');
             s.value = 0.9; s.dispatchEvent(new Event('input')); }""")
-        assert np.any(p.canvas() != after_n)
+        after_kd = p.canvas()
+        assert np.any(after_kd != after_n)
+        # a colour picked for ks: its sRGB code, decoded, sets the three channels
+        p.eval("""() => { const s = document.getElementById('pick-ks'); s.value = '#ff8000';
+            s.dispatchEvent(new Event('input')); }""")
+        ks = p.eval("window.phongfit.state.m.specular")
+        from phongfit.io import srgb_decode
+
+        np.testing.assert_allclose(ks[:3], srgb_decode(np.array([255, 128, 0]) / 255),
+                                   rtol=1e-9)
+        assert np.any(p.canvas() != after_kd)
         assert p.errors == []
 
 

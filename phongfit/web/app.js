@@ -76,8 +76,9 @@
       if (out) out.textContent = fmt(v, 3);
     });
     ['ka', 'kd', 'ks'].forEach(function (g) {
-      var sw = $('swatch-' + g), c = state.m[GROUP[g]];
-      if (sw) sw.style.background = 'rgb(' + [0, 1, 2].map(function (k) { return S.srgb8(c[k]); }).join(',') + ')';
+      var c = state.m[GROUP[g]];
+      $('pick-' + g).value = '#' + [0, 1, 2].map(function (k) {
+        return ('0' + S.srgb8(c[k]).toString(16)).slice(-2); }).join('');
     });
     nSlider.value = nToSlider(state.m.shininess);
     $('n-value').textContent = fmt(state.m.shininess, 4);
@@ -104,6 +105,15 @@
     s.addEventListener('input', function () {
       var p = s.dataset.param.split('.');
       state.m[GROUP[p[0]]]['rgba'.indexOf(p[1])] = parseFloat(s.value);
+      syncControls(); render();
+    });
+  });
+  // a colour picked for a coefficient: its sRGB code decoded to linear, per channel
+  function srgbDecode(v) { return v <= 0.04045 ? v / 12.92 : Math.pow((v + 0.055) / 1.055, 2.4); }
+  ['ka', 'kd', 'ks'].forEach(function (g) {
+    $('pick-' + g).addEventListener('input', function (ev) {
+      var hex = ev.target.value, c = state.m[GROUP[g]];
+      for (var k = 0; k < 3; k++) c[k] = srgbDecode(parseInt(hex.substr(1 + 2 * k, 2), 16) / 255);
       syncControls(); render();
     });
   });
