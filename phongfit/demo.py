@@ -563,8 +563,8 @@ def _live_controls(demo: Demo) -> str:
     groups = []
     for g, title in (("ka", "ambient ka"), ("kd", "diffuse kd"), ("ks", "specular ks")):
         sliders = "".join(_slider(f"{g}.{c}", c.upper(), 0.0) for c in "rgb")
-        groups.append(f'<fieldset><legend>{title} <span class="swatch" id="swatch-{g}">'
-                      f"</span></legend>{sliders}</fieldset>")
+        groups.append(f'<fieldset><legend>{title} <input type="color" id="pick-{g}" '
+                      f'aria-label="{g} as a colour"></legend>{sliders}</fieldset>')
     lo, hi = SHININESS_RANGE
     groups.append(
         '<fieldset><legend>shininess n (log scale)</legend><label>n <input type="range" '
@@ -582,9 +582,11 @@ def _live_controls(demo: Demo) -> str:
     return (
         '<div class="interactive" hidden>'
         "<h3>Be the optimiser</h3>"
-        "<p>Move the sliders until your material (left) matches the target (right). The "
-        "loss is the mean squared difference of the linear RGB over the object, as the "
-        "fitter sees it; below it, how far each parameter is from the truth.</p>"
+        "<p>Move the sliders until your material (left) matches the target (right). Each "
+        "colour box shows a coefficient as a colour (sRGB-encoded) and sets all three "
+        "channels when you pick one. The loss is the mean squared difference of the linear "
+        "RGB over the object, as the fitter sees it; below it, how far each parameter is "
+        "from the truth.</p>"
         '<div class="row"><figure><canvas id="live" width="' + str(w) + '" height="'
         + str(h) + '" class="render"></canvas><figcaption>live: your material</figcaption>'
         '</figure><figure><img src="assets/target.png" class="render" alt="the target '
@@ -1091,8 +1093,8 @@ def section_phong(demo: Demo, assets: _Assets) -> Fragment:
     w, h = demo.scene.image.width, demo.scene.image.height
 
     def canvas(cid: str, caption: str) -> str:
-        return (f'<figure><canvas id="{cid}" width="{w}" height="{h}" class="render small-r">'
-                f"</canvas><figcaption>{caption}</figcaption></figure>")
+        return (f'<figure class="small-f"><canvas id="{cid}" width="{w}" height="{h}" '
+                f'class="render"></canvas><figcaption>{caption}</figcaption></figure>')
 
     live = (
         '<div class="interactive" hidden><h3>Try an exponent</h3>'
@@ -1274,14 +1276,14 @@ section p{max-width:60em}
 img{max-width:100%;height:auto;border:1px solid #ddd;background:#fff}
 img.render,img.anim,canvas.render{image-rendering:pixelated}
 img.render,canvas.render{width:100%;height:auto}.row>figure{flex:1 1 170px;max-width:400px}
-canvas.small-r{width:260px}canvas.plot{max-width:100%;height:auto;border:1px solid #ddd}
+.row>figure.small-f{max-width:240px}canvas.plot{max-width:100%;height:auto;border:1px solid #ddd}
 img.anim{width:min(100%,960px)}figure{margin:0}figcaption{font-size:.88em;color:#555}
 .row{display:flex;flex-wrap:wrap;gap:1em;align-items:center}
 .controls{display:flex;flex-wrap:wrap;gap:.6em}
 fieldset{border:1px solid #ccc;padding:.3em .6em;min-width:0}
 fieldset label{display:block;white-space:nowrap}input[type=range]{width:11em;max-width:60vw;
-vertical-align:middle}.swatch{display:inline-block;width:1.2em;height:1em;
-border:1px solid #888;vertical-align:middle}
+vertical-align:middle}input[type=color]{width:2.2em;height:1.4em;padding:0;
+vertical-align:middle}
 .relerr span{display:inline-block;margin-right:1em;font-family:monospace}
 table{border-collapse:collapse;margin:.8em 0;font-size:.92em;max-width:100%}
 td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
@@ -1380,7 +1382,8 @@ def run_demo(out_dir: str | os.PathLike = DEFAULT_DIR, material: str = DEFAULT_M
     """Write the demo page to ``out_dir/index.html`` (with ``out_dir/assets/``).
 
     ``size`` is the render height in pixels (width 4/3 of it) and ``frames`` the most
-    solver steps shown; both exist to make tests fast.  Raises
+    frames of ``fit.gif`` (the fit's iterations, evenly thinned beyond); both exist to
+    make tests fast.  Raises
     :class:`~phongfit.errors.InputError` (nothing written) for an unknown material or
     geometry or an unwritable folder.  Returns the page's path.
     """

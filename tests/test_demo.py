@@ -59,6 +59,7 @@ PROGRESS: list[tuple[int, int | None]] = []  # (done, total) at every draw of th
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory) -> Path:
     """One demo build shared by the module (the progress bar's draws recorded)."""
+    import phongfit.io as pio
     import phongfit.progress as progress
 
     class Recording(progress.Progress):
@@ -70,6 +71,7 @@ def demo_dir(tmp_path_factory) -> Path:
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(progress, "Progress", Recording)
+            mp.setattr(pio, "_umask", None)  # io caches the umask: read this one, then restore
             page = run_demo(out, quiet=True, size=SMALL, frames=8)
     finally:
         os.umask(old)
@@ -206,6 +208,15 @@ def _need_browser(why: str):
     pytest.skip(why)
 
 
+def test_missing_browser_fails_under_ci_and_skips_elsewhere(monkeypatch):
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="CI=true"):
+        _need_browser("no Chromium")
+    monkeypatch.setenv("CI", "false")
+    with pytest.raises(pytest.skip.Exception):
+        _need_browser("no Chromium")
+
+
 @pytest.fixture(scope="module")
 def browser():
     """Headless system Chromium driven by Playwright (no browser download)."""
@@ -303,7 +314,17 @@ def test_slider_input_changes_the_canvas(browser, demo_dir):
         assert np.any(before != after_n)
         p.eval("""() => { const s = document.querySelector('input[data-param="kd.r"]');
             s.value = 0.9; s.dispatchEvent(new Event('input')); }""")
-        assert np.any(p.canvas() != after_n)
+        after_kd = p.canvas()
+        assert np.any(after_kd != after_n)
+        # a colour picked for ks: its sRGB code, decoded, sets the three channels
+        p.eval("""() => { const s = document.getElementById('pick-ks'); s.value = '#ff8000';
+            s.dispatchEvent(new Event('input')); }""")
+        ks = p.eval("window.phongfit.state.m.specular")
+        from phongfit.io import srgb_decode
+
+        np.testing.assert_allclose(ks[:3], srgb_decode(np.array([255, 128, 0]) / 255),
+                                   rtol=1e-9)
+        assert np.any(p.canvas() != after_kd)
         assert p.errors == []
 
 
@@ -479,3 +500,22 @@ def test_publish_replaces_page_and_assets_only(tmp_path):
     _publish(staging2, tmp_path / "fresh")
     assert (tmp_path / "fresh" / "index.html").read_text() == "fresh"
     assert not staging2.exists()
+
+
+def test_schematic_draws_the_material_colour_and_the_spot_cone():
+    """The diagram's object takes the material's colour (ruby is red, not gold), and the
+    spotlight gets a cone (a translucent surface and its rim)."""
+    from matplotlib.figure import Figure
+
+    from phongfit.demo import _schematic, demo_scene
+
+    for name, check in (("ruby", lambda r, g, b: r > 2 * g and r > 2 * b),
+                        ("jade", lambda r, g, b: g > r and g > b)):
+        fig = Figure()
+        ax = fig.add_subplot(projection="3d")
+        _schematic(ax, demo_scene("sphere", name, 24))
+        body = ax.collections[0]
+        r, g, b = np.asarray(body.get_facecolor())[:, :3].mean(axis=0)
+        assert check(r, g, b), (name, r, g, b)
+        translucent = [c for c in ax.collections[1:] if np.allclose(c.get_alpha() or 1, 0.15)]
+        assert len(translucent) == 1  # the default scene has one spotlight

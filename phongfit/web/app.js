@@ -76,8 +76,9 @@
       if (out) out.textContent = fmt(v, 3);
     });
     ['ka', 'kd', 'ks'].forEach(function (g) {
-      var sw = $('swatch-' + g), c = state.m[GROUP[g]];
-      if (sw) sw.style.background = 'rgb(' + [0, 1, 2].map(function (k) { return S.srgb8(c[k]); }).join(',') + ')';
+      var c = state.m[GROUP[g]];
+      $('pick-' + g).value = '#' + [0, 1, 2].map(function (k) {
+        return ('0' + S.srgb8(c[k]).toString(16)).slice(-2); }).join('');
     });
     nSlider.value = nToSlider(state.m.shininess);
     $('n-value').textContent = fmt(state.m.shininess, 4);
@@ -104,6 +105,15 @@
     s.addEventListener('input', function () {
       var p = s.dataset.param.split('.');
       state.m[GROUP[p[0]]]['rgba'.indexOf(p[1])] = parseFloat(s.value);
+      syncControls(); render();
+    });
+  });
+  // a colour picked for a coefficient: its sRGB code decoded to linear, per channel
+  function srgbDecode(v) { return v <= 0.04045 ? v / 12.92 : Math.pow((v + 0.055) / 1.055, 2.4); }
+  ['ka', 'kd', 'ks'].forEach(function (g) {
+    $('pick-' + g).addEventListener('input', function (ev) {
+      var hex = ev.target.value, c = state.m[GROUP[g]];
+      for (var k = 0; k < 3; k++) c[k] = srgbDecode(parseInt(hex.substr(1 + 2 * k, 2), 16) / 255);
       syncControls(); render();
     });
   });
@@ -170,18 +180,20 @@
     var logs = losses.map(function (v) { return Math.log10(Math.max(v, 1e-12)); });
     var lo = Math.min.apply(null, logs), hi = Math.max.apply(null, logs);
     if (hi - lo < 1e-9) hi = lo + 1;
-    var X = function (k) { return 30 + (w - 40) * k / Math.max(losses.length - 1, 1); };
-    var Y = function (v) { return 10 + (h - 30) * (hi - v) / (hi - lo); };
-    ctx.strokeStyle = '#999'; ctx.beginPath(); ctx.moveTo(30, 10); ctx.lineTo(30, h - 20); ctx.lineTo(w - 10, h - 20); ctx.stroke();
+    var X = function (k) { return 62 + (w - 72) * k / Math.max(losses.length - 1, 1); };
+    var Y = function (v) { return 12 + (h - 34) * (hi - v) / (hi - lo); };
+    ctx.strokeStyle = '#999'; ctx.beginPath(); ctx.moveTo(58, 8); ctx.lineTo(58, h - 20); ctx.lineTo(w - 6, h - 20); ctx.stroke();
     ctx.fillStyle = '#333'; ctx.font = '12px sans-serif';
-    ctx.fillText('1e' + hi.toFixed(1), 2, 14); ctx.fillText('1e' + lo.toFixed(1), 2, h - 22);
-    ctx.fillText('iteration', w / 2 - 20, h - 4);
+    ctx.fillText('loss (MSE, log scale) against iteration', 70, h - 5);
+    if (upto < 0) { ctx.fillText('press “watch phongfit fit it”', 80, h / 2); return; }
+    ctx.fillText(Math.pow(10, hi).toExponential(1), 2, 16); ctx.fillText(Math.pow(10, lo).toExponential(1), 2, h - 22);
     ctx.strokeStyle = '#000'; ctx.beginPath();
     for (var k = 0; k <= upto; k++) { if (k === 0) ctx.moveTo(X(k), Y(logs[k])); else ctx.lineTo(X(k), Y(logs[k])); }
     ctx.stroke();
     ctx.fillStyle = '#c00';
     for (k = 0; k <= upto; k++) { ctx.beginPath(); ctx.arc(X(k), Y(logs[k]), 3, 0, 2 * Math.PI); ctx.fill(); }
   }
+  drawCurve([1, 1], -1);
   var timer = null;
   $('watch').addEventListener('click', function () {
     if (timer) clearTimeout(timer);
