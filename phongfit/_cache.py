@@ -22,6 +22,11 @@ Policy:
   of a corrupt cache are removed so the next process rebuilds them.
 * programs that compile in under ``MIN_COMPILE_S`` are not stored (reading an entry
   costs a few milliseconds too).
+
+Beside ``xla/``, ``programs/`` keeps the fit's compiled programs in a form that loads
+without tracing phongfit's Python code (:mod:`phongfit.fit._stored`; a few MiB, one entry
+per program and image size, outside the size bound above: delete the folder to reclaim
+it).
 """
 
 from __future__ import annotations

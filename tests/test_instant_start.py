@@ -154,6 +154,31 @@ def test_second_process_reuses_the_cache(target, tmp_path):
     assert empty.returncode == 0 and empty.stderr == ""
 
 
+def test_second_fit_process_loads_the_stored_programs(target, tmp_path):
+    """The fit's programs are stored compiled: a second process neither traces nor
+    compiles them, and fits the same."""
+    cache = tmp_path / "cache"
+    args = ["fit", "target.exr", "-o", str(tmp_path / "{}.json"), "--quiet"]
+    first = phongfit([a.format("a") for a in args], target, PHONGFIT_CACHE_DIR=cache)
+    assert first.returncode == 0, first.stderr
+    assert len(list((cache / "programs").glob("*.program"))) >= 3  # terms, information, solve
+    second = phongfit([a.format("b") for a in args], target, PHONGFIT_CACHE_DIR=cache,
+                      JAX_LOG_COMPILES=1)
+    assert second.returncode == 0, second.stderr
+    assert "Finished tracing flat" not in second.stderr  # loaded, not traced
+    assert "Compiling jit(flat)" not in second.stderr
+    a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")
+    assert _strip_times(a) == _strip_times(b)
+    # a corrupt stored program: one warning, compiled afresh, the same fit
+    for p in (cache / "programs").glob("*.program"):
+        p.write_bytes(b"garbage")
+    third = phongfit([a.format("c") for a in args], target, PHONGFIT_CACHE_DIR=cache)
+    assert third.returncode == 0
+    lines = third.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("phongfit: warning: compiled program"), lines
+    assert _strip_times(json.loads((tmp_path / "c.json").read_text())) == _strip_times(a)
+
+
 def test_corrupt_or_unwritable_cache_degrades_with_one_warning(target, tmp_path):
     cache = tmp_path / "cache"
     out = tmp_path / "a.exr"

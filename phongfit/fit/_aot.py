@@ -3,7 +3,9 @@
 ``jax.jit`` compiles on the first call and hides how long that took; :func:`compiled`
 lowers and compiles explicitly, keeps the executable per abstract signature (pytree
 structure, shapes and dtypes of the arguments) and adds the seconds spent to
-:data:`COMPILE_SECONDS`, so a fit can report its time after compilation.
+:data:`COMPILE_SECONDS`, so a fit can report its time after compilation.  While the
+persistent cache is on, programs compiled by an earlier process are loaded instead
+(:mod:`._stored`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from typing import Any
 
 import jax
 import numpy as np
+
+from . import _stored
 
 _CACHE: OrderedDict = OrderedDict()
 _MAX_ENTRIES = 128
@@ -41,7 +45,7 @@ def compiled(key: Any, jitted: Callable, *args) -> Callable:
         _CACHE.move_to_end(sig)
         return hit
     t = time.perf_counter()
-    exe = jitted.lower(*args).compile()
+    exe = _stored.compiled(sig, jitted, args)  # (loaded, when an earlier process stored it)
     COMPILE_SECONDS[0] += time.perf_counter() - t
     _CACHE[sig] = exe
     if len(_CACHE) > _MAX_ENTRIES:

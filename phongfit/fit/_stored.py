@@ -1,0 +1,144 @@
+"""Compiled fit programs kept between processes, loaded without tracing.
+
+The persistent compilation cache (:mod:`phongfit._cache`) spares a new process the XLA
+compilation, but not the tracing and lowering of phongfit's Python code that JAX needs
+to compute its cache key: 1.3–2 s for W1's solve on this (loaded) machine class, where
+loading the compiled program takes 0.25 s.  :func:`compiled` keeps each program of
+:mod:`._aot` as a serialised executable (:mod:`jax.experimental.serialize_executable`;
+the program takes its arguments flattened, and its argument and result structures are
+pickled beside it) in ``<cache>/programs/``, so a later process loads it directly: no
+trace, no lowering, no compilation.
+
+Keyed by everything the program depends on: the call's signature (program key, argument
+structure, shapes and dtypes), JAX's version, the 64-bit mode, the backend and its
+version, the host CPU (machine and instruction-set flags: XLA:CPU code is built for
+them), ``XLA_FLAGS`` and the JAX options that change a trace, and a hash of phongfit's
+own source files (an edited checkout never reuses a stale program).  Only while the
+persistent cache is on, and only for single-device arguments (sharded batch programs
+compile as usual); ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.  Entries are written
+atomically (temp file + rename), so concurrent processes are safe; an unreadable entry
+is removed (one warning) and the program compiled afresh.
+Loading an entry runs code from it: the cache folder must be trusted (it is the user's
+own, mode 0700), exactly as for JAX's own cache.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import platform
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import jax
+
+SUBDIR = "programs"
+ENV_OFF = "PHONGFIT_STORED_PROGRAMS"  # "0": compile every program (the XLA cache stays on)
+
+
+@functools.cache
+def fingerprint() -> str:
+    """SHA-256 of what a stored program depends on beyond its signature."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parents[1]
+    for p in sorted(root.rglob("*.py")):  # phongfit's sources
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    dev = jax.devices()[0]
+    h.update(repr((jax.__version__, jax.default_backend(), dev.device_kind,
+                   getattr(dev.client, "platform_version", ""), platform.machine())).encode())
+    try:  # the host's instruction-set extensions (Linux)
+        with open("/proc/cpuinfo") as fh:
+            h.update(next((ln for ln in fh if ln.startswith("flags")), "").encode())
+    except OSError:
+        pass
+    return h.hexdigest()
+
+
+def _folder() -> Path | None:
+    if os.environ.get(ENV_OFF, "1") == "0":
+        return None
+    from .. import _cache
+
+    xla = _cache.active_dir()
+    return None if xla is None else xla.parent / SUBDIR
+
+
+def _single_device(leaves) -> bool:
+    single = (type(None), jax.sharding.SingleDeviceSharding)
+    return all(isinstance(getattr(x, "sharding", None), single) for x in leaves)
+
+
+#: JAX options that change what a trace produces (beside the 64-bit mode)
+_TRACE_OPTIONS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion",
+                  "jax_numpy_rank_promotion", "jax_debug_nans", "jax_debug_infs",
+                  "jax_enable_checks", "jax_disable_jit")
+
+
+def _key(sig: tuple) -> str:
+    key, tree, avals = sig
+    options = [str(getattr(jax.config, name, None)) for name in _TRACE_OPTIONS]
+    text = repr((repr(key), str(tree), [(shape, dt) for shape, dt, _ in avals], options,
+                 os.environ.get("XLA_FLAGS", ""), fingerprint()))
+    return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+
+class _Flat:
+    """A program compiled for flattened arguments, called with the original ones."""
+
+    def __init__(self, exe):
+        self._exe = exe
+
+    def __call__(self, *args):
+        return self._exe(*jax.tree.leaves(args))
+
+
+def compiled(sig: tuple, jitted, args: tuple) -> Any:
+    """The compiled program of ``jitted`` for ``args``: loaded from the store when an
+    earlier process stored it, else compiled (and stored)."""
+    leaves, in_tree = jax.tree.flatten(args)
+    folder = _folder()
+    if folder is None or not _single_device(leaves):
+        return jitted.lower(*args).compile()
+    from jax.experimental import serialize_executable as se
+
+    path = folder / f"{_key(sig)}.program"
+    if path.exists():
+        try:
+            flat_tree, out_tree, blob = pickle.loads(path.read_bytes())
+            return _Flat(se.deserialize_and_load(blob, flat_tree, out_tree))
+        except Exception as e:  # noqa: BLE001 — corrupt or foreign: compile afresh
+            from .. import _cache
+
+            _cache.warn(f"compiled program {path} is unreadable ({type(e).__name__}); "
+                        "removed, compiling afresh")
+            try:
+                path.unlink()
+            except OSError:
+                pass
+
+    def flat(*xs):
+        return jitted(*jax.tree.unflatten(in_tree, list(xs)))
+
+    exe = jax.jit(flat).lower(*leaves).compile()
+    try:
+        blob, flat_tree, out_tree = se.serialize(exe)
+        _write(path, pickle.dumps((flat_tree, out_tree, blob)))
+    except Exception:  # noqa: BLE001 — not serialisable (e.g. constants): not stored
+        pass
+    return _Flat(exe)
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Atomically (temp file + rename: concurrent writers are harmless); failures ignored."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except OSError:
+        pass
