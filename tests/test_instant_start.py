@@ -348,3 +348,39 @@ def test_client_ctrl_c_cancels_its_request(server, tmp_path):
     assert err.strip().splitlines()[-1] == "phongfit: interrupted"
     assert not (tmp_path / "r.exr").exists()
     assert phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=server).returncode == 0
+
+
+@pytest.mark.slow
+def test_bench_processes_one_round():
+    """``phongfit bench --processes``' measurement: every row timed, W1 recovered by every
+    whole-process fit (float32 target: ≤ 1e-4), ratios against the SciPy script."""
+    from phongfit.benchmark.processes import ROWS, measure, table
+
+    result = measure(rounds=1, quiet=True)
+    assert set(result["median_s"]) == set(ROWS)
+    assert all(v > 0 for v in result["median_s"].values())
+    assert result["ratio_to_scipy"]["scipy"] == 1.0
+    assert max(result["max_rel_error"].values()) <= 1e-4
+    assert "served" in table(result)
+
+
+def test_stale_socket_is_cleaned_and_idle_server_exits(tmp_path):
+    """A socket left by a dead server is removed by ``server start``; a server with no
+    request for ``--idle-timeout`` seconds exits and removes its socket."""
+    run = tmp_path / "run"
+    sock_path = run / "phongfit" / "server.sock"
+    sock_path.parent.mkdir(parents=True, mode=0o700)
+    dead = socket.socket(socket.AF_UNIX)
+    dead.bind(str(sock_path))
+    dead.close()  # the file stays, nothing listens: stale
+    status = phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=run)
+    assert status.returncode == 3 and "stale socket" in status.stderr
+    start = phongfit(["server", "start", "--idle-timeout", "2"], tmp_path, XDG_RUNTIME_DIR=run)
+    assert start.returncode == 0, start.stderr
+    assert "removed a stale socket" in start.stderr and "started" in start.stderr
+    deadline = time.monotonic() + 60
+    while sock_path.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not sock_path.exists()
+    status = phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=run)
+    assert status.returncode == 3 and status.stderr.strip() == "phongfit server: not running"

@@ -14,9 +14,11 @@ structure, shapes and dtypes), JAX's version, the 64-bit mode, the backend and i
 version, the host CPU (machine and instruction-set flags: XLA:CPU code is built for
 them), ``XLA_FLAGS`` and the JAX options that change a trace, and a hash of phongfit's
 own source files (an edited checkout never reuses a stale program).  Only while the
-persistent cache is on, and only for single-device arguments (sharded batch programs
-compile as usual); ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.  Entries are written
-atomically (temp file + rename), so concurrent processes are safe; an unreadable entry
+persistent cache is on, only for self-contained programs (no host callbacks, no custom
+calls: the generic solvers' LAPACK calls resolve only in a process that traced them;
+those programs trace as before), and only for single-device arguments (sharded batch
+programs compile as usual); ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.  Entries are
+written atomically (temp file + rename), so concurrent processes are safe; an unreadable entry
 is removed (one warning) and the program compiled afresh.
 Loading an entry runs code from it: the cache folder must be trusted (it is the user's
 own, mode 0700), exactly as for JAX's own cache.
@@ -124,12 +126,31 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
         return jitted(*jax.tree.unflatten(in_tree, list(xs)))
 
     exe = jax.jit(flat).lower(*leaves).compile()
-    try:
-        blob, flat_tree, out_tree = se.serialize(exe)
-        _write(path, pickle.dumps((flat_tree, out_tree, blob)))
-    except Exception:  # noqa: BLE001 — not serialisable (e.g. constants): not stored
-        pass
+    if _self_contained(exe):
+        try:
+            blob, flat_tree, out_tree = se.serialize(exe)
+            _write(path, pickle.dumps((flat_tree, out_tree, blob)))
+        except Exception:  # noqa: BLE001 — not serialisable (e.g. constants): not stored
+            pass
     return _Flat(exe)
+
+
+def _self_contained(exe) -> bool:
+    """Whether ``exe`` may run in another process that never traced it: no host callbacks
+    (function pointers of this process; JAX's own cache refuses them too), no effects,
+    nothing kept alive, and no custom calls (e.g. LAPACK's, which the CPU plugin registers
+    only when a trace uses them: a loaded program calling one crashes, measured with the
+    ``lm`` solver)."""
+    un = getattr(getattr(exe, "_executable", None), "_unloaded_executable", None)
+    if un is None:
+        return False
+    if (getattr(un, "host_callbacks", True) or getattr(un, "keepalive", True)
+            or getattr(un, "ordered_effects", True) or getattr(un, "unordered_effects", True)):
+        return False
+    try:
+        return "custom-call" not in exe.as_text()
+    except Exception:  # noqa: BLE001
+        return False
 
 
 def _write(path: Path, data: bytes) -> None:
