@@ -335,7 +335,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=float, default=1.0)
     p.add_argument("--tessellation", type=int, default=10, help="grid cells per patch side")
     _add_common(p)
-    _add_runtime(p, served=False)
     p.set_defaults(func=cmd_mesh)
 
     p = sub.add_parser("plate", help="the Red Book's Plate 17: 24 teapots.c materials")
@@ -443,7 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
 SERVED = frozenset({"fit", "render", "fit-batch", "convert"})
 #: commands that run JAX: in-process they use the compilation cache and JAX's 64-bit mode
 #: (scoped to the command: :mod:`phongfit._x64`)
-HEAVY = SERVED | {"plate", "bench", "demo", "mesh"}
+HEAVY = SERVED | {"plate", "bench", "demo"}
 
 
 def _command_of(argv: list[str]) -> str | None:
