@@ -465,7 +465,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slices", type=int, default=32, help="sphere: segments around y")
     p.add_argument("--radius", type=float, default=1.0, help="sphere radius")
     _add_common(p)
-    _add_runtime(p, served=False)
     p.set_defaults(func=cmd_mesh)
 
     p = sub.add_parser("plate", help="the Red Book's Plate 17: 24 teapots.c materials")
@@ -606,7 +605,7 @@ scene's own render, unless --light K picks one. Prints one JSON line.""")
 SERVED = frozenset({"fit", "render", "fit-batch", "convert"})
 #: commands that run JAX: in-process they use the compilation cache and JAX's 64-bit mode
 #: (scoped to the command: :mod:`phongfit._x64`)
-HEAVY = SERVED | {"plate", "bench", "demo", "mesh"}
+HEAVY = SERVED | {"plate", "bench", "demo"}
 
 
 def _command_of(argv: list[str]) -> str | None:

@@ -154,6 +154,31 @@ def test_second_process_reuses_the_cache(target, tmp_path):
     assert empty.returncode == 0 and empty.stderr == ""
 
 
+def test_second_fit_process_loads_the_stored_programs(target, tmp_path):
+    """The fit's programs are stored compiled: a second process neither traces nor
+    compiles them, and fits the same."""
+    cache = tmp_path / "cache"
+    args = ["fit", "target.exr", "-o", str(tmp_path / "{}.json"), "--quiet"]
+    first = phongfit([a.format("a") for a in args], target, PHONGFIT_CACHE_DIR=cache)
+    assert first.returncode == 0, first.stderr
+    assert len(list((cache / "programs").glob("*.program"))) >= 3  # terms, information, solve
+    second = phongfit([a.format("b") for a in args], target, PHONGFIT_CACHE_DIR=cache,
+                      JAX_LOG_COMPILES=1)
+    assert second.returncode == 0, second.stderr
+    assert "Finished tracing flat" not in second.stderr  # loaded, not traced
+    assert "Compiling jit(flat)" not in second.stderr
+    a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")
+    assert _strip_times(a) == _strip_times(b)
+    # a corrupt stored program: one warning, compiled afresh, the same fit
+    for p in (cache / "programs").glob("*.program"):
+        p.write_bytes(b"garbage")
+    third = phongfit([a.format("c") for a in args], target, PHONGFIT_CACHE_DIR=cache)
+    assert third.returncode == 0
+    lines = third.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("phongfit: warning: compiled program"), lines
+    assert _strip_times(json.loads((tmp_path / "c.json").read_text())) == _strip_times(a)
+
+
 def test_corrupt_or_unwritable_cache_degrades_with_one_warning(target, tmp_path):
     cache = tmp_path / "cache"
     out = tmp_path / "a.exr"
@@ -323,3 +348,39 @@ def test_client_ctrl_c_cancels_its_request(server, tmp_path):
     assert err.strip().splitlines()[-1] == "phongfit: interrupted"
     assert not (tmp_path / "r.exr").exists()
     assert phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=server).returncode == 0
+
+
+@pytest.mark.slow
+def test_bench_processes_one_round():
+    """``phongfit bench --processes``' measurement: every row timed, W1 recovered by every
+    whole-process fit (float32 target: ≤ 1e-4), ratios against the SciPy script."""
+    from phongfit.benchmark.processes import ROWS, measure, table
+
+    result = measure(rounds=1, quiet=True)
+    assert set(result["median_s"]) == set(ROWS)
+    assert all(v > 0 for v in result["median_s"].values())
+    assert result["ratio_to_scipy"]["scipy"] == 1.0
+    assert max(result["max_rel_error"].values()) <= 1e-4
+    assert "served" in table(result)
+
+
+def test_stale_socket_is_cleaned_and_idle_server_exits(tmp_path):
+    """A socket left by a dead server is removed by ``server start``; a server with no
+    request for ``--idle-timeout`` seconds exits and removes its socket."""
+    run = tmp_path / "run"
+    sock_path = run / "phongfit" / "server.sock"
+    sock_path.parent.mkdir(parents=True, mode=0o700)
+    dead = socket.socket(socket.AF_UNIX)
+    dead.bind(str(sock_path))
+    dead.close()  # the file stays, nothing listens: stale
+    status = phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=run)
+    assert status.returncode == 3 and "stale socket" in status.stderr
+    start = phongfit(["server", "start", "--idle-timeout", "2"], tmp_path, XDG_RUNTIME_DIR=run)
+    assert start.returncode == 0, start.stderr
+    assert "removed a stale socket" in start.stderr and "started" in start.stderr
+    deadline = time.monotonic() + 60
+    while sock_path.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not sock_path.exists()
+    status = phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=run)
+    assert status.returncode == 3 and status.stderr.strip() == "phongfit server: not running"
