@@ -294,7 +294,7 @@ def test_other_users_connection_is_refused(tmp_path):
     from phongfit.server.daemon import Server, peer_uid
 
     path = tmp_path / "s" / "server.sock"
-    srv = Server(path, idle_s=5.0, owner_uid=os.getuid() + 1)
+    srv = Server(path, idle_s=120.0, owner_uid=os.getuid() + 1)
     srv.bind()
     thread = threading.Thread(target=srv.serve, daemon=True)
     thread.start()
