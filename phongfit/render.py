@@ -77,11 +77,13 @@ def _cached_gbuffer(geometry, camera, width, height, spp, local_viewer) -> GBuff
                    vertex_source=source)
 
 
-def compute_gbuffer(scene: Scene) -> GBuffer:
-    """The scene's G-buffer (cached per geometry, camera, image size and viewer mode)."""
+def compute_gbuffer(scene: Scene, *, cache: bool = True) -> GBuffer:
+    """The scene's G-buffer, cached per geometry, camera, image size and viewer mode
+    (``cache=False`` computes it afresh, e.g. to time visibility)."""
     im = scene.image
-    return _cached_gbuffer(scene.geometry, scene.camera, im.width, im.height,
-                           im.samples_per_pixel, scene.local_viewer)
+    compute = _cached_gbuffer if cache else _cached_gbuffer.__wrapped__
+    return compute(scene.geometry, scene.camera, im.width, im.height, im.samples_per_pixel,
+                   scene.local_viewer)
 
 
 # --------------------------------------------------------------------------- shading

@@ -337,19 +337,18 @@ def _stats(values: Sequence[float]) -> dict[str, float]:
 def time_visibility(scene, repeats: int) -> dict[str, Any]:
     """The G-buffer computed uncached: the first (cold) call and the median of
     ``repeats`` more.  Returns the stats and the G-buffer."""
-    from ..render import _cached_gbuffer
+    from ..render import compute_gbuffer
 
-    im = scene.image
-    compute = _cached_gbuffer.__wrapped__  # bypass the lru_cache: time the real work
-    args = (scene.geometry, scene.camera, im.width, im.height, im.samples_per_pixel,
-            scene.local_viewer)
+    def compute():
+        return compute_gbuffer(scene, cache=False)  # the real work, not the cache
+
     t0 = time.perf_counter()
-    gb = compute(*args)
+    gb = compute()
     cold = time.perf_counter() - t0
     times = [cold]
     for _ in range(max(0, repeats)):
         t0 = time.perf_counter()
-        compute(*args)
+        compute()
         times.append(time.perf_counter() - t0)
     out = _stats(times)
     out["cold"] = cold

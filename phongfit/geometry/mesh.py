@@ -43,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import InputError
+from .vectors import normalize_rows, row_cross, row_dot
 
 NormalFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -109,7 +110,7 @@ class TriangleMesh:
     def face_normals(self) -> np.ndarray:
         """``(F, 3)`` unit geometric normals ``(v1 - v0) x (v2 - v0)`` (zero if degenerate)."""
         tri = self.vertices[self.faces]
-        n = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n = row_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
@@ -123,7 +124,7 @@ class TriangleMesh:
         m = _check_transform(transform)
         lin, shift = m[:3, :3], m[:3, 3]
         inv_t = np.linalg.inv(lin).T
-        normals = _normalize(self.normals @ inv_t.T)
+        normals = normalize_rows(self.normals @ inv_t.T)
         faces = reverse_winding(self.faces) if np.linalg.det(lin) < 0 else self.faces
         nm = inv_t if self.normal_matrix is None else inv_t @ self.normal_matrix
         return TriangleMesh(
@@ -149,17 +150,6 @@ def _check_transform(transform) -> np.ndarray:
     if abs(np.linalg.det(m[:3, :3])) < 1e-300:
         raise InputError("geometry.transform: the 3x3 part is singular")
     return m
-
-
-def _normalize(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
-    """Rows of ``v`` scaled to unit length; zero rows take ``fallback`` (or +z)."""
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    ok = norm > 1e-300
-    out = np.divide(v, norm, out=np.zeros_like(v), where=ok)
-    if not np.all(ok):
-        fb = np.array([0.0, 0.0, 1.0]) if fallback is None else fallback
-        out = np.where(ok, out, fb)
-    return out
 
 
 # --------------------------------------------------------------------------- loading
@@ -236,7 +226,7 @@ def _mesh_part(trimesh, geometry, matrix: np.ndarray, crease_deg: float = DEFAUL
         if np.any(bad):  # unusable file normals: computed ones there
             computed = trimesh.Trimesh(vertices, faces, process=False).vertex_normals
             normals[bad] = np.asarray(computed)[bad]
-        return vertices, faces, _normalize(normals)
+        return vertices, faces, normalize_rows(normals)
     return crease_normals(vertices, faces, crease_deg, trimesh)
 
 
@@ -272,12 +262,12 @@ def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 
         if probe.is_watertight and probe.is_winding_consistent and probe.volume < 0:
             faces = reverse_winding(faces)
     tri = vertices[faces]
-    fn = _normalize(_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), np.zeros(3))
+    fn = normalize_rows(row_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), np.zeros(3))
     angle = np.empty(faces.shape)
     for i in range(3):  # corner angle at vertex i
-        a = _normalize(tri[:, (i + 1) % 3] - tri[:, i], np.zeros(3))
-        b = _normalize(tri[:, (i + 2) % 3] - tri[:, i], np.zeros(3))
-        angle[:, i] = np.arccos(np.clip(_dot(a, b), -1.0, 1.0))
+        a = normalize_rows(tri[:, (i + 1) % 3] - tri[:, i], np.zeros(3))
+        b = normalize_rows(tri[:, (i + 2) % 3] - tri[:, i], np.zeros(3))
+        angle[:, i] = np.arccos(np.clip(row_dot(a, b), -1.0, 1.0))
     corner_v = faces.reshape(-1)
     corner_f = np.repeat(np.arange(len(faces)), 3)
     corner_w = angle.reshape(-1)
@@ -288,11 +278,11 @@ def crease_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 
     owner, offset = _ranges(degree[corner_v])
     partner = order[start[corner_v[owner]] + offset]
     cos_c = -1.0 - 1e-12 if crease_deg >= 180.0 else np.cos(np.radians(crease_deg))
-    same = _dot(fn[corner_f[owner]], fn[corner_f[partner]]) >= cos_c - 1e-12
+    same = row_dot(fn[corner_f[owner]], fn[corner_f[partner]]) >= cos_c - 1e-12
     contrib = fn[corner_f[partner]] * (corner_w[partner] * same)[:, None]
     blend = np.zeros((len(corner_v), 3))
     np.add.at(blend, owner, contrib)
-    normals = _normalize(blend, None)
+    normals = normalize_rows(blend, None)
     # one vertex per distinct (position, normal)
     nkey = np.concatenate([corner_v[:, None], np.round(normals * 1e9).astype(np.int64)], axis=1)
     _, first_c, new_index = np.unique(nkey, axis=0, return_index=True, return_inverse=True)
@@ -338,18 +328,6 @@ def _clip_near(tri: np.ndarray, depth: np.ndarray, near: float) -> tuple[np.ndar
     if not out_tri:
         return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
     return np.concatenate(out_tri), np.concatenate(out_src)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of ``(n, 3)`` arrays (faster than ``np.cross``)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of ``(n, 3)`` arrays."""
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
 def _ranges(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -487,16 +465,16 @@ def _ray_triangle(
     v0 = tri[:, 0]
     e1 = tri[:, 1] - v0
     e2 = tri[:, 2] - v0
-    p = _cross(directions, e2)
-    det = _dot(e1, p)
-    scale = np.sqrt(_dot(e1, e1) * _dot(e2, e2))
+    p = row_cross(directions, e2)
+    det = row_dot(e1, p)
+    scale = np.sqrt(row_dot(e1, e1) * row_dot(e2, e2))
     ok = np.abs(det) > 1e-14 * scale
     inv = 1.0 / np.where(ok, det, 1.0)
     tv = origins - v0
-    q = _cross(tv, e1)
-    b1 = _dot(tv, p) * inv
-    b2 = _dot(directions, q) * inv
-    t = _dot(e2, q) * inv
+    q = row_cross(tv, e1)
+    b1 = row_dot(tv, p) * inv
+    b2 = row_dot(directions, q) * inv
+    t = row_dot(e2, q) * inv
     bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
     return t, bary, ok
 
@@ -510,14 +488,14 @@ def interpolate_normals(mesh: TriangleMesh, face_ids: np.ndarray, bary: np.ndarr
     corner = mesh.faces[face_ids]
     n0, n1, n2 = (mesh.normals[corner[:, i]] for i in range(3))
     blend = bary[:, 0:1] * n0 + bary[:, 1:2] * n1 + bary[:, 2:3] * n2
-    bad = _dot(blend, blend) < 1e-16
+    bad = row_dot(blend, blend) < 1e-16
     if np.any(bad):
         tri = mesh.vertices[corner[bad]]
-        fn = _cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        sign = np.sign(_dot(fn, n0[bad] + n1[bad] + n2[bad]))
+        fn = row_cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        sign = np.sign(row_dot(fn, n0[bad] + n1[bad] + n2[bad]))
         fn = fn * np.where(sign == 0, 1.0, sign)[:, None]
-        blend[bad] = np.where(_dot(fn, fn)[:, None] > 0, fn, n0[bad])
-    return _normalize(blend)
+        blend[bad] = np.where(row_dot(fn, fn)[:, None] > 0, fn, n0[bad])
+    return normalize_rows(blend)
 
 
 class MeshHits(NamedTuple):
@@ -626,5 +604,5 @@ def rasterize_mesh_hits(    mesh: TriangleMesh,
     if normal_fn is None:
         normals = interpolate_normals(mesh, face, bary)
     else:
-        normals = _normalize(np.asarray(normal_fn(face, bary), float))
+        normals = normalize_rows(np.asarray(normal_fn(face, bary), float))
     return MeshHits(pixel_index[ray], points, normals, face, bary)

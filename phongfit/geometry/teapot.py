@@ -45,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .mesh import TriangleMesh, _cross, _dot, _normalize
+from .mesh import TriangleMesh
+from .vectors import normalize_rows, row_cross, row_dot
 
 #: Rx(270°): (x, y, z) -> (x, z, -y), the rotation of glutSolidTeapot.
 RX270 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -222,24 +223,24 @@ def patch_normals(
     u = np.asarray(u, dtype=np.float64).reshape(-1)
     v = np.asarray(v, dtype=np.float64).reshape(-1)
     su, sv = evaluate_patches(patches, patch_id, u, v, which="u,v")
-    n = _cross(su, sv)
-    scale = _dot(su, su) + _dot(sv, sv) + 1e-300
-    bad = np.sqrt(_dot(n, n)) <= 1e-9 * scale
+    n = row_cross(su, sv)
+    scale = row_dot(su, su) + row_dot(sv, sv) + 1e-300
+    bad = np.sqrt(row_dot(n, n)) <= 1e-9 * scale
     if np.any(bad):
         ub, vb, sub, svb = u[bad], v[bad], su[bad], sv[bad]
         (suv,) = evaluate_patches(patches, patch_id[bad], ub, vb, which="uv")
-        lim = np.where(ub < 0.5, 1.0, -1.0)[:, None] * _cross(sub, suv)
-        lim += np.where(vb < 0.5, 1.0, -1.0)[:, None] * _cross(suv, svb)
-        still = np.sqrt(_dot(lim, lim)) <= 1e-12 * scale[bad]
+        lim = np.where(ub < 0.5, 1.0, -1.0)[:, None] * row_cross(sub, suv)
+        lim += np.where(vb < 0.5, 1.0, -1.0)[:, None] * row_cross(suv, svb)
+        still = np.sqrt(row_dot(lim, lim)) <= 1e-12 * scale[bad]
         if np.any(still):
             idx = np.flatnonzero(bad)[still]
             step = 1e-4
             ui = u[idx] + step * np.sign(0.5 - u[idx])
             vi = v[idx] + step * np.sign(0.5 - v[idx])
             a, b = evaluate_patches(patches, patch_id[idx], ui, vi, which="u,v")
-            lim[still] = _cross(a, b)
+            lim[still] = row_cross(a, b)
         n[bad] = lim
-    return _normalize(n)
+    return normalize_rows(n)
 
 
 # ----------------------------------------------------------------------- orientation
@@ -333,15 +334,15 @@ def _crossing_parity(origins: np.ndarray, direction: np.ndarray, tri: np.ndarray
     v0 = tri[ti, 0]
     e1 = tri[ti, 1] - v0
     e2 = tri[ti, 2] - v0
-    p = _cross(np.broadcast_to(d, e2.shape), e2)
-    det = _dot(e1, p)
+    p = row_cross(np.broadcast_to(d, e2.shape), e2)
+    det = row_dot(e1, p)
     ok = np.abs(det) > 1e-15
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     tv = origins[qi] - v0
-    qv = _cross(tv, e1)
-    b1 = _dot(tv, p) * inv
+    qv = row_cross(tv, e1)
+    b1 = row_dot(tv, p) * inv
     b2 = (qv[:, 0] * d[0] + qv[:, 1] * d[1] + qv[:, 2] * d[2]) * inv
-    t = _dot(e2, qv) * inv
+    t = row_dot(e2, qv) * inv
     hit = ok & (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (t > 0)
     return np.bincount(qi[hit], minlength=len(origins)) % 2
 
@@ -491,7 +492,7 @@ def teapot_normal_fn(mesh: TriangleMesh) -> Callable[[np.ndarray, np.ndarray], n
         )
         uv = np.clip(uv, 0.0, 1.0)
         n = patch_normals(patches, pid, uv[:, 0], uv[:, 1]) * signs[pid][:, None]
-        return _normalize(n @ matrix.T)
+        return normalize_rows(n @ matrix.T)
 
     return normal_fn
 
