@@ -159,11 +159,12 @@ def test_second_fit_process_loads_the_stored_programs(target, tmp_path):
     compiles them, and fits the same."""
     cache = tmp_path / "cache"
     args = ["fit", "target.exr", "-o", str(tmp_path / "{}.json"), "--quiet"]
-    first = phongfit([a.format("a") for a in args], target, PHONGFIT_CACHE_DIR=cache)
+    first = phongfit([a.format("a") for a in args], target, PHONGFIT_CACHE_DIR=cache,
+                     PHONGFIT_STORED_PROGRAMS="1")
     assert first.returncode == 0, first.stderr
     assert len(list((cache / "programs").glob("*.program"))) >= 3  # terms, information, solve
     second = phongfit([a.format("b") for a in args], target, PHONGFIT_CACHE_DIR=cache,
-                      JAX_LOG_COMPILES=1)
+                      JAX_LOG_COMPILES=1, PHONGFIT_STORED_PROGRAMS="1")
     assert second.returncode == 0, second.stderr
     assert "Finished tracing flat" not in second.stderr  # loaded, not traced
     assert "Compiling jit(flat)" not in second.stderr
@@ -172,7 +173,8 @@ def test_second_fit_process_loads_the_stored_programs(target, tmp_path):
     # a corrupt stored program: one warning, compiled afresh, the same fit
     for p in (cache / "programs").glob("*.program"):
         p.write_bytes(b"garbage")
-    third = phongfit([a.format("c") for a in args], target, PHONGFIT_CACHE_DIR=cache)
+    third = phongfit([a.format("c") for a in args], target, PHONGFIT_CACHE_DIR=cache,
+                     PHONGFIT_STORED_PROGRAMS="1")
     assert third.returncode == 0
     lines = third.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("phongfit: warning: compiled program"), lines

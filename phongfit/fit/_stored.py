@@ -17,7 +17,13 @@ own source files (an edited checkout never reuses a stale program).  Only while 
 persistent cache is on, only for self-contained programs (no host callbacks, no custom
 calls: the generic solvers' LAPACK calls resolve only in a process that traced them;
 those programs trace as before), and only for single-device arguments (sharded batch
-programs compile as usual); ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.  Entries are
+programs compile as usual).
+
+**Off unless ``PHONGFIT_STORED_PROGRAMS=1``** (experimental): in the full test suite a
+deserialised XLA:CPU executable failed at its first dispatch in a fresh process
+("Function add_rsqrt_fusion not found"), and a stored LAPACK-calling program segfaulted
+on load earlier, so a warm process could fail where a traced one works.  The supported
+path, JAX's persistent compilation cache, stays on by default.  Entries are
 written atomically (temp file + rename), so concurrent processes are safe; an unreadable entry
 is removed (one warning) and the program compiled afresh.
 Loading an entry runs code from it: the cache folder must be trusted (it is the user's
@@ -38,7 +44,7 @@ from typing import Any
 import jax
 
 SUBDIR = "programs"
-ENV_OFF = "PHONGFIT_STORED_PROGRAMS"  # "0": compile every program (the XLA cache stays on)
+ENV_ON = "PHONGFIT_STORED_PROGRAMS"  # "1": opt in (experimental, see the module docstring)
 
 
 @functools.cache
@@ -61,7 +67,7 @@ def fingerprint() -> str:
 
 
 def _folder() -> Path | None:
-    if os.environ.get(ENV_OFF, "1") == "0":
+    if os.environ.get(ENV_ON, "0") != "1":
         return None
     from .. import _cache
 
