@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -161,16 +162,45 @@ def _start_material(spec: str | None):
     return material_from_dict({"name": spec})[0]
 
 
+_CLI_NAMES = {"max_steps": "--max-steps", "tol": "--tol", "noise_sigma": "--noise-sigma",
+              "multistart": "--multistart", "free": "--free", "dtype": "--dtype",
+              "model": "--model", "seed": "--seed"}
+
+
+def _free_list(spec: str | None) -> list[str] | None:
+    if spec is None:
+        return None
+    free = [x.strip() for x in spec.split(",") if x.strip()]
+    if not free:
+        raise InputError(f"--free: no parameter names in {spec!r}")
+    return free
+
+
+def _validate_fit_options(args, *, solver: str, dtype: str, multistart: int = 0) -> None:
+    """Every fit option checked before anything is read or written (exit 2, one line)."""
+    from .fit.api import FitSettings
+
+    try:
+        FitSettings.make(solver, _free_list(args.free), dtype, args.noise_sigma, multistart,
+                         args.max_steps, args.tol, 0, True, args.model)
+    except InputError as e:
+        msg = str(e)
+        key = msg.split(":", 1)[0]
+        raise InputError(_CLI_NAMES[key] + msg[len(key):] if key in _CLI_NAMES
+                         else msg) from None
+
+
 def cmd_fit(args) -> int:
     from .fit import fit
-    from .io import atomic_write_text, write_mtl
+    from .io import atomic_write_texts, mtl_text
 
     out = _check_output(args.output)
     mtl = _check_output(args.mtl) if args.mtl else None
-    views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
-    for target, scene in args.view or []:
-        views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
-    free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
+    if mtl is not None:
+        mtl_text(mtl, {}, name=args.mtl_name)  # the name is checked before the fit
+        if os.fspath(mtl) == os.fspath(out) and os.fspath(out) != "-":
+            raise InputError(f"--mtl {mtl}: is also the -o output")
+    free = _free_list(args.free)
     if args.preset is not None:
         given = [flag for flag, v in (("--solver", args.solver), ("--dtype", args.dtype),
                                       ("--tol", args.tol), ("--max-steps", args.max_steps))
@@ -179,43 +209,119 @@ def cmd_fit(args) -> int:
             raise InputError(f"fit: --preset sets the solver, dtype, tolerance and step "
                              f"budget; drop {', '.join(given)}")
         options = {"preset": args.preset}
+        _validate_fit_options(args, solver="varpro", dtype="float32",
+                              multistart=args.multistart)
     else:
-        options = {"solver": args.solver or "varpro", "dtype": args.dtype or "float32",
-                   "max_steps": args.max_steps, "tol": args.tol}
+        options = {"solver": "varpro" if args.solver is None else args.solver,
+                   "dtype": args.dtype or "float32", "max_steps": args.max_steps,
+                   "tol": args.tol}
+        _validate_fit_options(args, solver=options["solver"], dtype=options["dtype"],
+                              multistart=args.multistart)
+    start = _start_material(args.start)
+    views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
+    for target, scene in args.view or []:
+        views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
+    _encoding_note(views, args)
     with Progress("fitting", quiet=args.quiet):
-        result = fit(views, model=args.model, free=free, start=_start_material(args.start),
+        result = fit(views, model=args.model, free=free, start=start,
                      multistart=args.multistart, **options)
     d = result.to_dict()
-    text = json.dumps(d, indent=2) + "\n"
-    atomic_write_text(out, text)
+    text = json.dumps(d, indent=2, allow_nan=False) + "\n"
+    outputs = [(out, text)]
     if mtl is not None:
-        write_mtl(mtl, d["material"], name=args.mtl_name)
+        outputs.append((mtl, mtl_text(mtl, d["material"], name=args.mtl_name)))
+    atomic_write_texts(outputs)  # both validated and staged before either is replaced
     if args.json:
-        sys.stdout.write(text)
+        _print_stdout(text, end="")
     if not args.quiet:
         m = d["material"]
         note(f"wrote {out}: shininess {m['shininess']:.6g}, converged {d['converged']}, "
-             f"residual rms {d['residual_rms']:.3g}", args.quiet)
+             f"residual rms {d['residual_rms']:.3g}"
+             + ("" if d["converged"] else f" ({d.get('convergence_reason')})"), args.quiet)
         fixed = [k for k, v in d.get("reasons", {}).items() if v]
         if fixed:
             note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
+        _adequacy_warning(d, views, args.quiet)
     return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
+
+
+def _encoding_note(views, args) -> None:
+    """Say which encoding an 8/16-bit target without phongfit metadata was read with."""
+    from .io import read_metadata
+
+    if args.quiet or args.encoding is not None:
+        return
+    for v in views:
+        if v.quantization_step is not None and read_metadata(v.label) is None:
+            note(f"{v.label}: no phongfit metadata; decoded as {v.encoding} "
+                 f"({'sRGB-encoded, as most saved images' if v.encoding == 'srgb' else 'linear'}"
+                 "); raw framebuffer captures (glReadPixels) are linear: pass --encoding "
+                 f"{'linear' if v.encoding == 'srgb' else 'srgb'} if that is wrong", False)
+
+
+def _adequacy_warning(d: dict, views, quiet: bool) -> None:
+    """One line when the residual is far above the noise the fit assumed."""
+    if quiet or d.get("model_adequate") is not False:
+        return
+    causes = ["the shading mode (per-vertex or flat shading fitted per pixel?)",
+              "the encoding (sRGB vs linear)", "a wrong scene (camera, lights, geometry)"]
+    if any(str(v.label).lower().endswith((".jpg", ".jpeg")) for v in views):
+        causes.insert(0, "lossy compression (JPEG)")
+    note(f"warning: the model does not explain the image: residual {d['residual_to_noise']:.3g}"
+         f"x the assumed noise (chi-squared test); likely causes: {'; '.join(causes)}", False)
+
+
+def _print_stdout(text: str, end: str = "\n") -> None:
+    """Print to stdout; a closed pipe (``| head``) ends the output quietly, as Unix tools do."""
+    try:
+        sys.stdout.write(text + end)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_gone()
+
+
+def _stdout_gone() -> None:
+    """After a broken pipe: point stdout at /dev/null so the exit flush stays silent."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError):
+        pass
 
 
 def cmd_fit_batch(args) -> int:
     """Fit every item of a manifest; results appended to a JSONL file, resumable."""
-    import time
-
     from .fit.batch import BatchError, fit_batch
     from .fit.manifest import ResultsFile, read_manifest
 
+    # every option is checked before the results file is opened, created or truncated
+    if args.chunk_size < 1 or args.chunk_size > 1_000_000:
+        raise InputError(f"--chunk-size: must be between 1 and 1000000, got {args.chunk_size}")
+    _validate_fit_options(args, solver=args.solver, dtype=args.dtype)
+    free = _free_list(args.free)
+    start = _start_material(args.start)
     items = read_manifest(args.manifest)
     out = Path(args.output)
-    free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
-    start = _start_material(args.start)
-    if args.chunk_size < 1:
-        raise InputError(f"--chunk-size: must be at least 1, got {args.chunk_size}")
-    with ResultsFile(out, overwrite=args.overwrite) as results:
+    if args.output != "-" and out.exists():
+        try:
+            if os.path.samefile(out, args.manifest):
+                raise InputError(f"-o {out}: is the manifest itself")
+        except OSError:
+            pass
+    try:
+        return _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile)
+    except KeyboardInterrupt:
+        # Ctrl-C: what is appended is durable (fsync per chunk); leave at once with 130,
+        # without the interpreter's teardown racing JAX's threads mid-computation
+        print("phongfit: interrupted", file=sys.stderr, flush=True)
+        os._exit(130)
+
+
+def _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile) -> int:
+    import time
+
+    with ResultsFile(args.output, overwrite=args.overwrite) as results:
         done = results.done(retry_errors=args.retry_errors)
         todo = [it for it in items if it.id not in done]
         skipped = len(items) - len(todo)

@@ -55,6 +55,7 @@ import contextlib
 import json
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -69,6 +70,8 @@ from .errors import InputError
 __all__ = [
     "ImageData",
     "atomic_write_text",
+    "atomic_write_texts",
+    "is_special",
     "read_image",
     "read_metadata",
     "read_mtl",
@@ -76,6 +79,7 @@ __all__ = [
     "srgb_encode",
     "write_image",
     "write_mtl",
+    "mtl_text",
 ]
 
 METADATA_ATTRIBUTE = "phongfit:scene"
@@ -147,6 +151,47 @@ def _target(path: str | os.PathLike) -> Path:
     return Path(os.path.realpath(p)) if p.is_symlink() else p
 
 
+STDOUT = "-"
+
+
+def is_special(path: str | os.PathLike) -> bool:
+    """``-`` (standard output) or an existing file that is not a regular file or folder
+    (a device node such as /dev/null or /dev/stdout, a FIFO, a socket).  Such targets are
+    written to directly: renaming a temporary file over them would replace the device."""
+    if os.fspath(path) == STDOUT:
+        return True
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode))
+
+
+def _write_special(path: str | os.PathLike, write: Callable[[str], None], suffix: str) -> None:
+    """Fill a private temporary file with ``write(tmp)`` and copy its bytes to ``path``
+    (``-``: standard output), opened for writing without truncation or rename."""
+    with tempfile.TemporaryDirectory(prefix=".phongfit-") as folder:
+        tmp = os.path.join(folder, "out" + suffix)
+        write(tmp)
+        with open(tmp, "rb") as src:
+            data = src.read()
+    if os.fspath(path) == STDOUT:
+        import sys
+
+        sys.stdout.flush()
+        out = sys.stdout.buffer
+        out.write(data)
+        out.flush()
+        return
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+    finally:
+        os.close(fd)
+
+
 def _stage(target: Path, write: Callable[[str], None]) -> str:
     """Create a temp file beside ``target``, fill it with ``write(tmp)``, fsync; return its path.
 
@@ -203,29 +248,48 @@ def _write_files(files: list[tuple[Path, Callable[[str], None]]], what: str,
     become ``InputError("<first path>: cannot write <what>: <reason>")``.
     """
     staged: list[tuple[str, Path]] = []
+    special = [(p, w) for p, w in files if is_special(p)]
+    where = files[0][0]
     try:
         for path, write in files:
-            target = _target(path)
-            staged.append((_stage(target, write), target))
+            if not is_special(path):
+                where = path
+                target = _target(path)
+                staged.append((_stage(target, write), target))
+        for path, write in special:  # after every regular file is staged (validated)
+            where = path
+            _write_special(path, write, Path(os.fspath(path)).suffix)
+        where = files[0][0]
         _commit(staged)
-        if remove is not None:
-            try:
-                os.unlink(remove)
-            except FileNotFoundError:
-                pass
+        if remove is not None and _is_own_sidecar(remove):
+            _unlink_quiet(remove)
     except (OSError, _WriteFailed) as e:
         for tmp, _ in staged:
             _unlink_quiet(tmp)
-        raise InputError(f"{files[0][0]}: cannot write {what}: {_reason(e)}") from e
+        raise InputError(f"{where}: cannot write {what}: {_reason(e)}") from e
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically; ``InputError`` if it cannot be written."""
+def _text_writer(text: str) -> Callable[[str], None]:
     def write(tmp: str) -> None:
         with open(tmp, "w", encoding="utf-8", newline="") as f:
             f.write(text)
 
-    _write_files([(Path(path), write)], "file")
+    return write
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically; ``InputError`` if it cannot be written.
+
+    ``-`` writes to standard output; a device node or FIFO is written to directly."""
+    atomic_write_texts([(path, text)])
+
+
+def atomic_write_texts(outputs: list[tuple[str | os.PathLike, str]]) -> None:
+    """Write several text files as one operation: every one is staged (written to its
+    temporary file) before any is renamed into place, so a failure leaves none of them
+    changed."""
+    _write_files([(p if os.fspath(p) == STDOUT else Path(p), _text_writer(t))
+                  for p, t in outputs], "file")
 
 
 # --------------------------------------------------------------------------- images
@@ -381,17 +445,43 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
 
     sidecar = _sidecar_path(p)
     files: list[tuple[Path, Callable[[str], None]]] = [(p, write_pixels)]
-    if meta_text is not None and not in_header:
-        text = json.dumps(dict(metadata), indent=2, allow_nan=False) + "\n"
+    remove = None
+    if is_special(p):
+        if meta_text is not None and not in_header:
+            raise InputError(f"{p}: a {p.suffix} image written to a device or pipe cannot "
+                             "carry its scene (it needs a sidecar file); use .exr or .png")
+    elif meta_text is not None and not in_header:
+        if (sidecar.exists() or sidecar.is_symlink()) and not _is_own_sidecar(sidecar):
+            raise InputError(f"{sidecar}: exists and is not a sidecar phongfit wrote; not "
+                             "overwriting it (move it, or write .exr/.png, which keep the "
+                             "scene in the header)")
+        text = _sidecar_text(metadata)
         files.append((sidecar, lambda tmp: Path(tmp).write_text(text, encoding="utf-8")))
-        remove = None
-    else:
-        remove = sidecar
+    elif not in_header:
+        remove = sidecar  # a stale sidecar of an earlier write of this format
     _write_files(files, "image", remove=remove)
 
 
 def _sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + SIDECAR_SUFFIX)
+
+
+def _sidecar_text(metadata: Mapping) -> str:
+    return json.dumps(dict(metadata), indent=2, allow_nan=False) + "\n"
+
+
+def _is_own_sidecar(path: Path) -> bool:
+    """Whether ``path`` is a sidecar phongfit wrote: a regular file (not a link) whose
+    text is exactly :func:`write_image`'s serialisation of the JSON object it holds.
+    Anything else (a hand-written scene file of that name, a link) is the user's."""
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > 64 * 2**20:
+            return False
+        text = path.read_text(encoding="utf-8")
+        meta = json.loads(text)
+        return isinstance(meta, dict) and text == _sidecar_text(meta)
+    except (OSError, ValueError, RecursionError):
+        return False
 
 
 def _first_line(msg: str, fallback: str) -> str:
@@ -584,6 +674,12 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
     shininess, optional emission (RGB); missing keys are left out. ``d`` is the diffuse alpha
     (1 when absent). ``name=None`` takes ``material["name"]``, else "phongfit".
     """
+    atomic_write_text(path, mtl_text(path, material, name))
+
+
+def mtl_text(path: str | os.PathLike, material: Mapping[str, Any],
+             name: str | None = "phongfit") -> str:
+    """The text :func:`write_mtl` writes (validated; ``path`` only names errors)."""
     if name is None:
         name = str(material.get("name") or "phongfit")
     if not name or any(c.isspace() for c in name):
@@ -609,7 +705,7 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
     if "diffuse" in material:
         lines.append(f"d {alpha!r}")
     lines.append("illum 2")
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
 
 def read_mtl(path: str | os.PathLike, name: str | None = None) -> dict:

@@ -214,6 +214,36 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
                        time_s=elapsed - compile_s, compile_s=compile_s)
 
 
+MIN_NOISE_SIGMA, MAX_NOISE_SIGMA = 1e-15, 1e15  # beyond: no image's noise (1/σ² overflows)
+MAX_STEPS = 1_000_000
+MAX_STARTS = 10_000
+
+
+def _checked_number(name: str, value, *, lo: float, hi: float, open_lo: bool = False,
+                    open_hi: bool = False) -> float | None:
+    """``value`` as a float in [lo, hi] (open ends as flagged); None stays None."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(f"{name}: expected a number, got {type(value).__name__}")
+    v = float(value)
+    ok = np.isfinite(v) and (v > lo if open_lo else v >= lo) and (v < hi if open_hi else v <= hi)
+    if not ok:
+        lo_s, hi_s = ("(" if open_lo else "[") + f"{lo:g}", f"{hi:g}" + (")" if open_hi else "]")
+        raise InputError(f"{name}: must be a finite number in {lo_s}, {hi_s}, got {value!r}")
+    return v
+
+
+def _checked_int(name: str, value, lo: int, hi: int) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise InputError(f"{name}: expected an integer, got {value!r}")
+    if not lo <= int(value) <= hi:
+        raise InputError(f"{name}: must be between {lo} and {hi}, got {value}")
+    return int(value)
+
+
 @dataclasses.dataclass(frozen=True)
 class FitSettings:
     """The validated options of a fit (shared by :func:`fit` and
@@ -232,15 +262,31 @@ class FitSettings:
     def make(cls, solver, free, dtype, noise_sigma, multistart, max_steps, tol, seed, polish,
              model) -> FitSettings:
         name = check_solver(solver)
-        if dtype not in ("float32", "float64"):
+        if not isinstance(dtype, str) or dtype not in ("float32", "float64"):
             raise InputError(f"dtype: expected 'float32' or 'float64', got {dtype!r}")
-        if noise_sigma is not None and not (np.isfinite(noise_sigma) and noise_sigma > 0):
-            raise InputError(f"noise_sigma: must be a positive number, got {noise_sigma!r}")
-        cand = np.ones(P.NUM_PARAMS, bool) if free is None else P.mask_of(
-            [free] if isinstance(free, str) else free)
+        if model is not None:
+            from ..scene import MODELS
+
+            if not isinstance(model, str) or model not in MODELS:
+                raise InputError(f"model: expected one of {', '.join(MODELS)}, got {model!r}")
+        noise_sigma = _checked_number("noise_sigma", noise_sigma, lo=MIN_NOISE_SIGMA,
+                                      hi=MAX_NOISE_SIGMA)
+        tol = _checked_number("tol", tol, lo=0.0, hi=1.0, open_lo=True, open_hi=True)
+        max_steps = _checked_int("max_steps", max_steps, 1, MAX_STEPS)
+        multistart = _checked_int("multistart", multistart, 0, MAX_STARTS)
+        seed = _checked_int("seed", seed, 0, 2**63 - 1)
+        if free is None:
+            cand = np.ones(P.NUM_PARAMS, bool)
+        else:
+            names = [free] if isinstance(free, str) else list(free)
+            if not all(isinstance(n, str) for n in names):
+                raise InputError("free: expected parameter names (strings)")
+            names = [n.strip() for n in names if n.strip()]
+            if not names:
+                raise InputError("free: no parameter names given")
+            cand = P.mask_of(names)
         opts = default_options(jnp.dtype(dtype), max_steps, tol, name, polish)
-        return cls(name, cand, dtype, noise_sigma, max(1, int(multistart)), int(seed), opts,
-                   model)
+        return cls(name, cand, dtype, noise_sigma, max(1, multistart), seed, opts, model)
 
     def with_sigma(self, views: list[View]) -> list[View]:
         """``views`` with the default noise σ given to those without their own."""

@@ -35,6 +35,7 @@ is an error: the file is not ours to rewrite.
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
 from dataclasses import dataclass
@@ -183,54 +184,143 @@ def _finite(obj):
     return obj
 
 
+_RECORD_START = b'{"id":'  # every record line starts so (append writes "id" first)
+
+
+def _is_record(rec: Any) -> bool:
+    return (isinstance(rec, dict) and "id" in rec
+            and rec.get("status") in ("ok", "error"))
+
+
+def _lock_holder(fd: int) -> str:
+    """The PID holding a lock on the file open at ``fd`` (from /proc/locks), or "?"."""
+    try:
+        ino = os.fstat(fd).st_ino
+        with open("/proc/locks") as f:
+            for line in f:
+                parts = line.split()
+                if "->" in parts:  # a waiter, not the holder
+                    continue
+                if len(parts) >= 6 and parts[5].rsplit(":", 1)[-1] == str(ino):
+                    return parts[4]
+    except (OSError, ValueError):
+        pass
+    return "?"
+
+
 class ResultsFile:
     """The JSONL results of a batch (see the module docstring).
 
-    ``ResultsFile(path)`` reads what is there (``records``: id → the last record) and
-    repairs a torn last line; :meth:`append` adds one finished item durably."""
+    ``ResultsFile(path)`` takes an exclusive lock on the file (``fcntl.flock``: a second
+    run on the same file is refused, "in use by PID …"), reads what is there
+    (``records``: id → the last record) and removes a torn last record; :meth:`append`
+    adds one finished item durably (``O_APPEND``: every write lands at the end).
+
+    Only a file of our own format is touched: every complete line must be a record
+    (``{"id": …, "status": "ok"|"error", …}``) and a tail without newline is removed
+    only when it is the start of one; anything else (a manifest, another program's file)
+    is refused, ``overwrite`` included.  ``-`` writes the records to standard output,
+    and a device node or FIFO is written to directly (nothing read, nothing resumed)."""
 
     def __init__(self, path: str | os.PathLike, *, overwrite: bool = False):
+        from ..io import STDOUT, is_special
+
         self.path = Path(path)
         self.records: dict[str, dict] = {}
+        self._fd = -1
+        if os.fspath(path) == STDOUT:
+            self._fd = os.dup(1)
+            return
         if self.path.is_dir():
             raise InputError(f"{self.path}: is a folder, not a results file")
         parent = self.path.parent if str(self.path.parent) else Path(".")
         if not parent.is_dir():
             raise InputError(f"{self.path}: the folder {parent} does not exist")
-        if overwrite or not self.path.exists():
-            flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
-        else:
-            self._read()
-            flags = os.O_WRONLY | os.O_APPEND
+        if is_special(self.path):  # /dev/null, a FIFO: write, never read or truncate
+            self._fd = self._open(os.O_WRONLY | os.O_APPEND)
+            return
+        created = not self.path.exists()
+        self._fd = self._open(os.O_RDWR | os.O_CREAT | os.O_APPEND)
         try:
-            self._fd = os.open(self.path, flags, 0o644)
+            self._lock()
+            keep = self._read(repair=not overwrite)
+            if overwrite:
+                os.ftruncate(self._fd, 0)
+                self.records = {}
+            elif keep is not None:
+                os.ftruncate(self._fd, keep)
+        except BaseException:
+            os.close(self._fd)
+            self._fd = -1
+            if created:
+                try:
+                    os.unlink(self.path)
+                except OSError:
+                    pass
+            raise
+
+    def _open(self, flags: int) -> int:
+        try:
+            return os.open(self.path, flags | getattr(os, "O_CLOEXEC", 0), 0o644)
         except OSError as exc:
             raise InputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
 
-    def _read(self) -> None:
+    def _lock(self) -> None:
+        import fcntl
+
         try:
-            data = self.path.read_bytes()
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(f"{self.path}: in use by PID {_lock_holder(self._fd)} (another "
+                             "fit-batch is writing this results file)") from None
+        except OSError:
+            pass  # a file system without locks: go on unlocked
+
+    def _read(self, repair: bool) -> int | None:
+        """Parse the file; returns the length to truncate to when its last line is a torn
+        record (None: nothing to cut)."""
+        chunks = []
+        offset = 0
+        try:
+            while True:
+                block = os.pread(self._fd, 1 << 20, offset)
+                if not block:
+                    break
+                chunks.append(block)
+                offset += len(block)
         except OSError as exc:
             raise InputError(f"{self.path}: cannot read ({exc.strerror or exc})") from None
+        data = b"".join(chunks)
         lines = data.split(b"\n")
         complete, tail = lines[:-1], lines[-1]  # tail: after the last newline
-        keep = len(data) - len(tail)
+        foreign = InputError(f"{self.path}: is not a phongfit results file (line "
+                             "{}); not touching it — choose another -o")
         for number, line in enumerate(complete, 1):
             if not line.strip():
                 continue
-            try:
-                rec = json.loads(line)
-                ident = rec["id"]
-            except (ValueError, KeyError, TypeError):
-                if number == len(complete) and not tail:  # the last line, torn
-                    keep -= len(line) + 1
-                    break
-                raise InputError(f"{self.path}: line {number} is not a results record; "
-                                 "fix or remove the file") from None
-            self.records[str(ident)] = rec
-        if keep != len(data):  # a line cut short by an interrupted run
-            with open(self.path, "r+b") as f:
-                f.truncate(keep)
+            rec = self._parse(line)
+            if rec is None:
+                raise InputError(str(foreign).format(number)) from None
+            self.records[str(rec["id"])] = rec
+        if not tail.strip():
+            return None
+        rec = self._parse(tail)
+        if rec is not None:  # a whole record whose newline was lost: keep it, end the line
+            self.records[str(rec["id"])] = rec
+            if repair:
+                os.write(self._fd, b"\n")
+            return None
+        if not tail.lstrip().startswith(_RECORD_START):
+            raise InputError(str(foreign).format(len(complete) + 1))
+        return len(data) - len(tail)  # a record cut short by an interrupted run
+
+    @staticmethod
+    def _parse(line: bytes) -> dict | None:
+        try:
+            rec = json.loads(line)
+        except (ValueError, RecursionError):
+            return None
+        return rec if _is_record(rec) else None
 
     def done(self, retry_errors: bool = False) -> set[str]:
         """The ids that need no fit (finished; failed ones too unless ``retry_errors``)."""
@@ -241,18 +331,36 @@ class ResultsFile:
         line = (json.dumps(_finite(record), separators=(",", ":"), allow_nan=False)
                 + "\n").encode()
         view = memoryview(line)
-        while view:  # one write in practice; a short write continues the same line
-            view = view[os.write(self._fd, view):]
+        try:
+            while view:  # one write in practice; a short write continues the same line
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:
+            raise InputError(f"{self.path}: cannot write the results "
+                             f"({(exc.strerror or str(exc)).lower()})") from None
         self.records[str(record["id"])] = record
 
     def sync(self) -> None:
-        os.fsync(self._fd)
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            if exc.errno not in (errno.EINVAL, errno.EROFS, errno.ENOTSUP):
+                raise InputError(f"{self.path}: cannot write the results "
+                                 f"({(exc.strerror or str(exc)).lower()})") from None
 
     def close(self) -> None:
         if self._fd >= 0:
-            os.fsync(self._fd)
-            os.close(self._fd)
-            self._fd = -1
+            fd, self._fd = self._fd, -1
+            try:
+                self._fsync_quiet(fd)
+            finally:
+                os.close(fd)
+
+    @staticmethod
+    def _fsync_quiet(fd: int) -> None:
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass
 
     def __enter__(self) -> ResultsFile:
         return self
