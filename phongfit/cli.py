@@ -28,8 +28,28 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{where}: {message}" if where else message)
 
 
+def _max_memory(text: str) -> int:
+    """--max-memory: parsed and applied at once (before anything is allocated)."""
+    from .limits import parse_bytes, set_budget
+
+    try:
+        value = parse_bytes(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    set_budget(value)
+    return value
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress or status on stderr")
+    p.add_argument("--max-memory", type=_max_memory, metavar="BYTES",
+                   help="memory budget, e.g. 4G (default: half the available memory, or "
+                   "PHONGFIT_MAX_MEMORY); larger requests are refused (exit 2)")
+
+
+def _positive_size(value, flag: str, limit: int = 1 << 16) -> None:
+    if value is not None and not 1 <= value <= limit:
+        raise InputError(f"{flag}: must be between 1 and {limit}, got {value}")
 
 
 # --------------------------------------------------------------------------- scene handling
@@ -46,13 +66,15 @@ def _scene_from_args(args) -> object:
         changes.update(material=mat, material_name=name)
     if getattr(args, "model", None):
         changes["model"] = args.model
-    if getattr(args, "width", None) or getattr(args, "height", None):
+    width, height = getattr(args, "width", None), getattr(args, "height", None)
+    _positive_size(width, "--width")
+    _positive_size(height, "--height")
+    if width is not None or height is not None:
         from dataclasses import replace
 
         im = scene.image
-        w, h = args.width or im.width, args.height or im.height
-        if w < 1 or h < 1:
-            raise InputError("--width/--height: must be positive")
+        w = width if width is not None else im.width
+        h = height if height is not None else im.height
         changes["image"] = replace(im, width=w, height=h)
     return scene.replace(**changes) if changes else scene
 
@@ -73,8 +95,8 @@ def cmd_render(args) -> int:
     from .render import render
     from .scene import scene_to_dict
 
-    scene = _scene_from_args(args)
     out = _check_output(args.output)
+    scene = _scene_from_args(args)
     with Progress("rendering", quiet=args.quiet):
         image = render(scene, dtype=args.dtype)
     metadata = {"phongfit_version": __version__, "scene": scene_to_dict(scene)}
@@ -86,6 +108,14 @@ def cmd_render(args) -> int:
 
 
 def cmd_materials(args) -> int:
+    try:
+        _print_materials(args)
+    except BrokenPipeError:  # `phongfit materials | head -1`: the reader has gone
+        _stdout_gone()
+    return EXIT_OK
+
+
+def _print_materials(args) -> None:
     from .materials import material_table
 
     rows = material_table()
@@ -111,7 +141,7 @@ def cmd_materials(args) -> int:
         print("\nPlain names are the Red Book's teapots.c set; 'stenseth/<name>' is Stenseth's "
               "list (translucent gems).\nSources: phongfit/data/materials.csv "
               "('phongfit materials --format csv' shows them).")
-    return EXIT_OK
+    sys.stdout.flush()
 
 
 def cmd_mesh(args) -> int:
@@ -120,8 +150,16 @@ def cmd_mesh(args) -> int:
     if args.name != "teapot":
         raise InputError(f"mesh: unknown built-in mesh {args.name!r} (available: teapot)")
     out = _check_output(args.output)
-    if args.tessellation < 1 or args.size <= 0:
-        raise InputError("mesh: --tessellation must be >= 1 and --size > 0")
+    import math
+
+    if not 1 <= args.tessellation <= 4096 or not (math.isfinite(args.size)
+                                                  and 0 < args.size <= 1e12):
+        raise InputError("mesh: --tessellation must be in [1, 4096] and --size a finite "
+                         "number > 0")
+    from .limits import TRIANGLE_BYTES, check
+
+    check(32 * 2 * args.tessellation ** 2 * TRIANGLE_BYTES * 2,
+          f"the teapot at --tessellation {args.tessellation}")
     export_teapot(out, size=args.size, tessellation=args.tessellation)
     note(f"wrote {out}", args.quiet)
     return EXIT_OK
@@ -132,6 +170,14 @@ def cmd_plate(args) -> int:
     from .plate import render_plate
 
     out = _check_output(args.output)
+    _positive_size(args.width, "--width")
+    if not 1 <= args.tessellation <= 4096:
+        raise InputError(f"--tessellation: must be between 1 and 4096, got {args.tessellation}")
+    from .limits import TRIANGLE_BYTES, check
+
+    w, h = args.width, round(1.2 * args.width)
+    check(w * h * 4 * 8 * 3 + 24 * (w * h / 24 * 600 + 64 * args.tessellation ** 2
+                                    * TRIANGLE_BYTES), f"plate 17 at --width {args.width}")
     with Progress("plate 17", total=24, quiet=args.quiet) as progress:
         image = render_plate(width=args.width, tessellation=args.tessellation,
                              on_teapot=lambda name: progress.advance(note=name))
@@ -370,6 +416,8 @@ def cmd_convert(args) -> int:
     if args.to_model == args.from_model:
         raise InputError("convert: --from and --to name the same model")
     theta = args.theta_d
+    if theta is not None and not 0.0 <= theta < 90.0:  # NaN fails too
+        raise InputError(f"--theta-d: must be a finite angle in [0, 90) degrees, got {theta}")
     material = _start_material(args.material)
     if args.scene is not None:
         scene = load_scene(args.scene)
@@ -380,8 +428,11 @@ def cmd_convert(args) -> int:
                 theta = half_angle_deg(-suns[0].direction, scene.camera.backward)
     if material is None:
         raise InputError("convert: give a material (--material NAME or .mtl) or --scene")
-    converted = convert_material(material, args.from_model, args.to_model, theta,
-                                 method=args.method)
+    try:
+        converted = convert_material(material, args.from_model, args.to_model, theta,
+                                     method=args.method)
+    except ValueError as e:  # e.g. θd from the scene outside [0, 90)
+        raise InputError(f"convert: {e}") from None
     d = converted.to_dict()
     d.pop("emission", None)
     if args.output:
@@ -390,10 +441,10 @@ def cmd_convert(args) -> int:
             write_mtl(out, d, name="phongfit")
         else:
             atomic_write_text(out, json.dumps({"material": d}, indent=2) + "\n")
-    print(json.dumps({"from": args.from_model, "to": args.to_model,
-                      "theta_d_deg": theta, "method": args.method,
-                      "shininess_in": float(material.shininess),
-                      "shininess_out": d["shininess"]}))
+    _print_stdout(json.dumps({"from": args.from_model, "to": args.to_model,
+                              "theta_d_deg": theta, "method": args.method,
+                              "shininess_in": float(material.shininess),
+                              "shininess_out": d["shininess"]}, allow_nan=False))
     return EXIT_OK
 
 

@@ -509,11 +509,9 @@ def _native_stderr_muted():
 
 
 def _open_input(path: str | Path) -> oiio.ImageInput:
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, not an image")
+    from .limits import require_regular
+
+    p = require_regular(path, "image")  # a FIFO would block the decoder
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight alpha as stored
     inp = oiio.ImageInput.open(str(p), config)
@@ -579,6 +577,10 @@ def _read_image(p: Path, enc_req: str | None) -> ImageData:
     try:
         spec = inp.spec()
         fmt_name = inp.format_name()
+        from .limits import check_image
+
+        check_image(spec.width, spec.height, spec.nchannels, p)  # from the header, pre-decode
+        check_image(spec.full_width, spec.full_height, 4, p)
         if spec.deep or spec.depth > 1:
             raise InputError(f"{p}: cannot read image: deep and volume images are not supported")
         base = spec.format.basetype
@@ -716,7 +718,9 @@ def read_mtl(path: str | os.PathLike, name: str | None = None) -> dict:
     ``1 - Tr``, else 1), ambient/specular alpha 1; emission is RGB. ``InputError`` for a missing
     file, an unknown material or a malformed line (named by line number).
     """
-    p = Path(path)
+    from .limits import require_regular
+
+    p = require_regular(path, "MTL")
     try:
         text = p.read_text(encoding="utf-8", errors="replace")
     except OSError as e:

@@ -23,6 +23,16 @@ from .shading import ShadingPlan, make_plan, shade
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 
 
+def check_dtype(dtype) -> None:
+    """InputError unless ``dtype`` is one the renderer computes in (float32, float64)."""
+    try:
+        ok = jnp.dtype(dtype) in (jnp.float32, jnp.float64)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise InputError(f"dtype: expected 'float32' or 'float64', got {dtype!r}")
+
+
 def as_dtype(tree, dtype):
     """Cast every floating leaf of a pytree (material, lights, arrays) to ``dtype``."""
     dtype = DTYPES.get(dtype, dtype) if isinstance(dtype, str) else dtype
@@ -67,7 +77,14 @@ def _cached_gbuffer(geometry, camera, width, height, spp, local_viewer) -> GBuff
 
 
 def compute_gbuffer(scene: Scene) -> GBuffer:
-    """The scene's G-buffer (cached per geometry, camera, image size and viewer mode)."""
+    """The scene's G-buffer (cached per geometry, camera, image size and viewer mode).
+
+    The memory it and its shading need is checked first (:mod:`phongfit.limits`)."""
+    from .limits import check_scene
+
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene: expected a phongfit Scene, got {type(scene).__name__}")
+    check_scene(scene)
     im = scene.image
     return _cached_gbuffer(scene.geometry, scene.camera, im.width, im.height,
                            im.samples_per_pixel, scene.local_viewer)
@@ -133,6 +150,7 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
     With ``prune`` (the default) terms whose colour is zero in the scene are not traced;
     calling the shader with lights that light such a term raises ``InputError`` (use
     ``prune=False`` to vary them)."""
+    check_dtype(dtype)
     gb = compute_gbuffer(scene) if gbuffer is None else gbuffer
     dt = DTYPES[dtype] if isinstance(dtype, str) else dtype
     plan = scene_plan(scene, prune)
@@ -154,7 +172,18 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
 
 def render(scene: Scene, dtype="float32", material: Material | None = None,
            gbuffer: GBuffer | None = None) -> jnp.ndarray:
-    """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4)."""
+    """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4).
+
+    Raises:
+        TypeError: ``scene`` is not a Scene, ``material`` not a Material.
+        InputError: ``dtype`` is not "float32"/"float64"; the scene needs more memory than
+            the budget (:mod:`phongfit.limits`).
+    """
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene: expected a phongfit Scene, got {type(scene).__name__}")
+    if material is not None and not isinstance(material, Material):
+        raise TypeError(f"material: expected a phongfit Material, got {type(material).__name__}")
+    check_dtype(dtype)
     shader = make_shader(scene, dtype, gbuffer)
     mat = as_dtype(scene.material if material is None else material, shader.dtype)
     values = shader(mat)

@@ -45,6 +45,22 @@ class Material(eqx.Module):
     shininess: Any = field(default_factory=lambda: np.array(0.0))
     emission: Any = field(default_factory=lambda: np.zeros(3))
 
+    def __check_init__(self) -> None:
+        """RGBA colours (last axis 4), RGB emission (3), real numbers: a Material with 7
+        diffuse entries or complex values is refused, not rendered."""
+        for name, size in (("ambient", 4), ("diffuse", 4), ("specular", 4), ("emission", 3)):
+            value = getattr(self, name)
+            if value is None or type(value) is object:  # equinox sentinels (tree_at, …)
+                continue
+            shape = np.shape(value)
+            if len(shape) == 0 or shape[-1] != size:
+                raise InputError(f"Material.{name}: expected {size} values "
+                                 f"({'RGBA' if size == 4 else 'RGB'}), got shape {shape}")
+        for name in ("ambient", "diffuse", "specular", "shininess", "emission"):
+            dt = getattr(getattr(self, name), "dtype", None)
+            if dt is not None and (np.issubdtype(dt, np.complexfloating) or dt == np.dtype(object)):
+                raise TypeError(f"Material.{name}: expected real numbers, got {dt}")
+
     def to_dict(self) -> dict:
         return {
             "ambient": _tolist(self.ambient),
@@ -189,16 +205,35 @@ def _tolist(x) -> list[float]:
     return [float(v) for v in np.asarray(x).reshape(-1)]
 
 
+MAX_MAGNITUDE = 1e12  # no scene quantity is larger: beyond it products overflow (1e308²)
+
+
 def _number(value, path: str, *, minimum: float | None = None, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{path}: expected a number, got {value!r}")
-    if not math.isfinite(value):
-        raise InputError(f"{path}: must be finite, got {value!r}")
+        raise InputError(f"{path}: expected a number, got {_short(value)}")
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an int too large for a float
+        finite = False
+    if not finite:
+        raise InputError(f"{path}: must be finite, got {_short(value)}")
+    if abs(value) > MAX_MAGNITUDE:
+        raise InputError(f"{path}: magnitude must be at most {MAX_MAGNITUDE:g}, got "
+                         f"{_short(value)}")
     if integer and int(value) != value:
         raise InputError(f"{path}: expected a whole number, got {value!r}")
     if minimum is not None and value < minimum:
         raise InputError(f"{path}: must be >= {minimum:g}, got {value!r}")
     return int(value) if integer else float(value)
+
+
+def _short(value) -> str:
+    """A value for a one-line message (a huge int or a long list cut short)."""
+    try:
+        text = repr(value)
+    except (ValueError, RecursionError):  # ints beyond str()'s digit limit, deep nesting
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _vector(value, path: str, sizes: tuple[int, ...], *, nonnegative: bool = False) -> np.ndarray:
@@ -234,8 +269,11 @@ def _check_fields(d: dict, allowed: set[str], path: str) -> None:
 def _transform(value, path: str) -> tuple | None:
     if value is None:
         return None
-    m = np.asarray(value, dtype=object)
-    if m.shape != (4, 4):
+    try:
+        m = np.asarray(value, dtype=object)
+    except (ValueError, TypeError, RecursionError):
+        m = np.empty(0)
+    if m.shape != (4, 4) or not all(isinstance(r, (list, tuple)) for r in value):
         raise InputError(f"{path}: expected a 4x4 matrix (row-major list of 4 rows)")
     rows = tuple(tuple(_number(x, f"{path}[{i}][{j}]") for j, x in enumerate(r))
                  for i, r in enumerate(value))
@@ -295,8 +333,9 @@ def light_from_dict(d: dict, path: str) -> Light:
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected an object")
     kind = d.get("type")
-    if kind not in LIGHT_TYPES:
-        raise InputError(f"{path}.type: expected one of {', '.join(LIGHT_TYPES)}, got {kind!r}")
+    if not isinstance(kind, str) or kind not in LIGHT_TYPES:
+        raise InputError(f"{path}.type: expected one of {', '.join(LIGHT_TYPES)}, got "
+                         f"{_short(kind)}")
     colours = {"ambient": [0.0, 0.0, 0.0], "diffuse": [1.0, 1.0, 1.0], "specular": [1.0, 1.0, 1.0]}
     common = {"type", "ambient", "diffuse", "specular"}
     extra = {
@@ -338,8 +377,9 @@ def geometry_from_dict(d: dict, base_dir: Path | None = None) -> Geometry:
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected an object")
     kind = d.get("type")
-    if kind not in GEOMETRY_TYPES:
-        raise InputError(f"{path}.type: expected one of {', '.join(GEOMETRY_TYPES)}, got {kind!r}")
+    if not isinstance(kind, str) or kind not in GEOMETRY_TYPES:
+        raise InputError(f"{path}.type: expected one of {', '.join(GEOMETRY_TYPES)}, got "
+                         f"{_short(kind)}")
     allowed = {"sphere": {"center", "radius"}, "teapot": {"size", "tessellation"},
                "mesh": {"path"}}[kind] | {"type", "transform"}
     _check_fields(d, allowed, path)
@@ -420,8 +460,8 @@ def scene_from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene
     if not isinstance(d["lights"], list):
         raise InputError("lights: expected a list")
     model = d.get("model", "blinn-phong")
-    if model not in MODELS:
-        raise InputError(f"model: expected 'blinn-phong' or 'phong', got {model!r}")
+    if not isinstance(model, str) or model not in MODELS:
+        raise InputError(f"model: expected 'blinn-phong' or 'phong', got {_short(model)}")
     for key in ("local_viewer", "clamp"):
         if key in d and not isinstance(d[key], bool):
             raise InputError(f"{key}: expected true or false, got {d[key]!r}")
@@ -444,15 +484,18 @@ def scene_from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene
 
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read a JSON or TOML scene file (by extension; ``.toml`` is TOML, anything else JSON)."""
+    from .limits import read_regular_text
+
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read scene file: {e.strerror or e}") from None
+    text = read_regular_text(p, "scene file")
     try:
         data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
-        raise InputError(f"{path}: malformed scene file: {e}") from None
+        raise InputError(f"{path}: malformed scene file: {' '.join(str(e).split())}") from None
+    except RecursionError:
+        raise InputError(f"{path}: malformed scene file: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer beyond the digit limit
+        raise InputError(f"{path}: malformed scene file: {' '.join(str(e).split())}") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: a scene file holds one object")
     return scene_from_dict(data, base_dir=p.parent)

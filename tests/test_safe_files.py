@@ -155,9 +155,18 @@ def test_output_onto_a_fifo_writes_into_it_and_keeps_it(tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ["pipe.mtl"]  # no temp file left
 
 
-def test_output_onto_dev_null_and_stdout(capsys, tmp_path):
-    assert main(["convert", "--material", "gold", "-o", "/dev/null"]) == 0
-    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+def test_output_onto_a_device_node_and_stdout(capsys, tmp_path):
+    # never the system's /dev/null: a regression would replace it (as root) for everyone;
+    # a private null device (c 1 3) in the test folder when we may create one
+    null = tmp_path / "null"
+    try:
+        os.mknod(null, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    except (PermissionError, OSError):
+        null = None
+    if null is not None:
+        assert main(["convert", "--material", "gold", "-o", str(null)]) == 0
+        assert stat.S_ISCHR(os.stat(null).st_mode)  # still the device
+        assert sorted(os.listdir(tmp_path)) == ["null"]
     capsys.readouterr()
     assert main(["convert", "--material", "gold", "-o", "-"]) == 0
     out = capsys.readouterr().out

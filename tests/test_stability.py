@@ -356,17 +356,19 @@ def test_varpro_fits_from_degenerate_starts():
         assert abs(row["fitted_shininess"] - 20.0) < 1e-3 * 20.0
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(reason="phongfit.fit: lm from n = 0 or n = 1e6 reports converged with the "
-                          "image not reproduced (see experiments/results/stability)",
-                   strict=False)
 def test_lm_from_degenerate_start_never_claims_false_convergence():
+    """Issue 13, defect 7: lm driven to ks = 0 (or a hidden highlight) from an extreme
+    start is a local minimum; its solution is checked against variable projection's
+    global search, so it is reported not converged with that reason, not "converged"
+    with n held by the circular reason "ks = 0 in every channel"."""
     from experiments.stability import fit_point
 
     case = case_by_name("baseline")
     for material, n in (("base", 0.0), ("base", 1e6), ("ks0", 0.5)):
         row = fit_point(case, "blinn-phong", "float32", "lm", material, n, "generic")
         assert row["outcome"] != "false convergence", row
+        if not row["converged"]:
+            assert row["outcome"] == "stopped"
 
 
 @pytest.mark.slow

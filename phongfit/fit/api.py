@@ -33,6 +33,7 @@ from ..errors import InputError
 from ..scene import Material, Scene
 from . import _aot
 from . import params as P
+from .adequacy import P_VALUE_LIMIT, assess
 from .identify import Identification, identify
 from .jacobian import Information, information
 from .objective import View, build_problem
@@ -187,13 +188,40 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
                                 seed, polish, model)
     views = settings.with_sigma(_as_views(target, scene))
     x0 = _start_vector(start, views)
-    problem, infos = build_problem(views, model, dtype)
+    from ..limits import check_fit_memory
+
+    check_fit_memory(views, settings.dtype, settings.count)
+    result = _fit_once(settings, views, x0, model)
+    if settings.dtype == "float32" and (not result.converged
+                                        or result.extra.get("lost_after_solve")):
+        # float32 stagnated, or the solution removed parameters (ks → 0 hides n, …):
+        # refine in float64 from it, so the verdict is not that of a float32 rounding floor
+        refined = _fit_once(dataclasses.replace(settings, dtype="float64", options=(
+            default_options(jnp.float64, max_steps, tol, settings.solver, polish))),
+            views, np.asarray(result.x, float), model)
+        if refined.converged or not result.converged:
+            result = dataclasses.replace(refined, extra={
+                **refined.extra, "refined": "float64 (the float32 fit "
+                + ("did not converge: " + str(result.convergence_reason) if not result.converged
+                   else "removed parameters at its solution") + ")"})
+    elapsed = time.perf_counter() - t_begin
+    compile_s = _aot.COMPILE_SECONDS[0] - compile_before
+    return dataclasses.replace(result, time_s=max(elapsed - compile_s, 0.0), compile_s=compile_s)
+
+
+def _fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model) -> FitResult:
+    """One fit at ``settings.dtype``: identify, solve, re-identify at the solution (see the
+    module docstring); a generic solver's solution is checked against variable
+    projection's global search before its parameters are held."""
+    problem, infos = build_problem(views, model, settings.dtype)
     cand = settings.candidates
 
     # identification before the fit, at a probe of the start
     probe = _probe(x0, cand)
     ident = identify_at(information(problem, probe), probe, infos, cand)
     rounds = 0
+    reason = None
+    lost_any = False
     while True:
         out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
                     ident.free_idx, settings.options)
@@ -201,17 +229,47 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         x = np.asarray(out.x[best], float)
         info = information(problem, x)
         post = identify_at(info, x, infos, ident.free)
-        if not (ident.free & ~post.free).any() or rounds >= P.NUM_PARAMS:
+        lost = bool((ident.free & ~post.free).any())
+        if settings.solver != "varpro" and (lost or bool(np.asarray(out.converged)[best])):
+            reason = _lower_minimum(problem, x, float(np.asarray(out.cost)[best]),
+                                    ident.free_idx, settings)
+            if reason is not None:  # a local minimum: its verdicts are not the images'
+                post = ident
+                break
+        if not lost or rounds >= P.NUM_PARAMS:
             break  # nothing lost (the free set shrinks every round, so this ends)
+        lost_any = True
         rounds += 1
         ident = merge_identification(ident, post)
     jax.block_until_ready(out)
-    compile_s = _aot.COMPILE_SECONDS[0] - compile_before
-    elapsed = time.perf_counter() - t_begin
     return make_result(settings, views, infos, jax.tree.map(lambda a: np.asarray(a)[best], out),
                        out if settings.count > 1 else None, best, x, info,
-                       merge_identification(ident, post), rounds,
-                       time_s=elapsed - compile_s, compile_s=compile_s)
+                       merge_identification(ident, post), rounds, time_s=0.0, compile_s=0.0,
+                       reason=reason, extra={"lost_after_solve": lost_any})
+
+
+def _lower_minimum(problem, x: np.ndarray, cost: float, free_idx, settings) -> str | None:
+    """Why a generic (local) solver's solution is not the minimum, or None: variable
+    projection (global in n, exact in the colours) on the same free set reaching a cost
+    lower beyond rounding."""
+    opts = default_options(jnp.dtype(settings.dtype), None, None, "varpro")
+    ref = solve("varpro", problem, x[None], free_idx, opts)
+    ref_cost = float(np.asarray(ref.cost)[0])
+    eps = float(jnp.finfo(jnp.dtype(settings.dtype)).eps)
+    floor = 64.0 * eps * eps * float(sum(np.sum(np.square(np.asarray(d.w) * np.asarray(d.y)))
+                                         for d in problem))
+    x_ref = np.asarray(ref.x, float)[0]
+    idx = np.asarray(free_idx, int)
+    apart = np.max(np.abs(x[idx] - x_ref[idx]) / np.maximum(np.abs(x_ref[idx]), 1e-3),
+                   initial=0.0)
+    # a different solution (not the same one to the local solver's tolerance) of a lower
+    # cost (beyond rounding)
+    if not np.isfinite(cost) or (apart > 1e-2 and ref_cost < cost * (1.0 - 1e-3) - floor):
+        n_ref = float(x_ref[P.SHININESS])
+        return (f"local minimum: the cost {cost:.3g} is above {ref_cost:.3g}, reached at "
+                f"shininess {n_ref:.4g} by variable projection (use --solver varpro or "
+                "--multistart)")
+    return None
 
 
 MIN_NOISE_SIGMA, MAX_NOISE_SIGMA = 1e-15, 1e15  # beyond: no image's noise (1/σ² overflows)
@@ -226,7 +284,10 @@ def _checked_number(name: str, value, *, lo: float, hi: float, open_lo: bool = F
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise InputError(f"{name}: expected a number, got {type(value).__name__}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        v = float("inf")
     ok = np.isfinite(v) and (v > lo if open_lo else v >= lo) and (v < hi if open_hi else v <= hi)
     if not ok:
         lo_s, hi_s = ("(" if open_lo else "[") + f"{lo:g}", f"{hi:g}" + (")" if open_hi else "]")
@@ -315,18 +376,37 @@ def best_start(out: SolveOutput) -> int:
 def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutput,
                 starts: SolveOutput | None, best: int, x: np.ndarray, info: Information,
                 final: Identification, rounds: int, *, time_s: float, compile_s: float,
-                extra: dict | None = None, unc: Uncertainty | None = None) -> FitResult:
+                extra: dict | None = None, unc: Uncertainty | None = None,
+                reason: str | None = None) -> FitResult:
     """The :class:`FitResult` of a solved fit: ``row`` is the best start's output,
     ``starts`` every start's (multi-start only), ``info`` the information at ``x``,
-    ``unc`` its uncertainty when already computed (a batch computes them together)."""
+    ``unc`` its uncertainty when already computed (a batch computes them together),
+    ``reason`` why it is not converged when the caller knows better than the solver."""
     sigma_known = all(i.sigma_known for i in infos)
+    given = any(v.sigma is not None for v in views)
     if unc is None:
         unc = gauss_newton(np.asarray(info.F), final.free, x, rss=float(info.rss),
                            entries=int(info.entries), inv_w2=float(info.inv_w2),
-                           sigma_known=sigma_known)
-    source = ("estimated" if not sigma_known
-              else "given" if any(v.sigma is not None for v in views) else "quantisation")
+                           sigma_known=sigma_known, at_least_known=sigma_known and not given)
+    source = ("estimated" if not sigma_known else "given" if given else "quantisation")
+    if sigma_known and not given and unc.noise_sigma > np.sqrt(float(info.inv_w2)
+                                                              / max(int(info.entries), 1)):
+        source = "estimated"  # the residual is above the quantisation noise
     rms = float(np.sqrt(float(info.rss_unweighted) / max(int(info.entries), 1)))
+    adequacy = assess(float(info.rss), int(unc.dof), sigma_known)
+    converged = bool(row.converged) and reason is None
+    finite = bool(np.all(np.isfinite(x)) and np.isfinite(float(info.rss)) and np.isfinite(rms))
+    if not finite:
+        converged = False
+        reason = ("non-finite result: the fit produced NaN or Inf (values beyond the "
+                  f"{settings.dtype} range?)")
+    elif not converged and reason is None:
+        if int(row.iterations) >= settings.options.max_steps:
+            reason = (f"step budget exhausted: {int(row.iterations)} iterations "
+                      f"(max_steps = {settings.options.max_steps}) without meeting the "
+                      "tolerance")
+        else:
+            reason = f"{settings.solver} stopped without meeting its tolerance"
     return FitResult(
         material=P.to_material(x), x=x,
         stderr=per_field_optional(unc.stderr, final.free),
@@ -336,7 +416,7 @@ def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutpu
         correlation={"names": list(unc.names), "matrix": unc.correlation.tolist()},
         condition_number=unc.condition_number,
         model=settings.model or views[0].scene.model, solver=settings.solver,
-        converged=bool(row.converged), iterations=int(row.iterations),
+        converged=converged, iterations=int(row.iterations),
         evaluations=int(row.evaluations),
         residual_rms=rms, noise_sigma=unc.noise_sigma, noise_sigma_source=source,
         time_s=time_s, compile_s=compile_s,
@@ -346,6 +426,11 @@ def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutpu
         phongfit_version=__version__,
         extra={"post_fit_rounds": rounds, "column_norm": final.column_norm.tolist(),
                **(extra or {})},
+        convergence_reason=None if converged else reason,
+        model_adequate=adequacy.adequate, residual_to_noise=adequacy.residual_to_noise,
+        adequacy=None if adequacy.adequate is None else {
+            "test": "chi-squared", "statistic": adequacy.statistic, "dof": adequacy.dof,
+            "p_value": adequacy.p_value, "p_value_limit": P_VALUE_LIMIT},
     )
 
 

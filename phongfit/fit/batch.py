@@ -319,6 +319,20 @@ def _chunk_limit(item: _Item, chunk_size: int, max_bytes: int, ndev: int) -> int
     return ndev * _buckets_per_device(per)[-1]  # the largest bucket within the limit
 
 
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line: phongfit's own messages as they are, others with their
+    type (a RecursionError, MemoryError, TypeError from a malformed item)."""
+    try:
+        text = " ".join(str(exc).split())
+    except Exception:  # noqa: BLE001
+        text = ""
+    if isinstance(exc, RecursionError):
+        text = "nested too deeply"
+    if not isinstance(exc, (PhongfitError, OSError)):
+        text = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return (text or type(exc).__name__)[:500]
+
+
 def _label(entry, index: int) -> str:
     return getattr(entry, "label", None) or f"item {index}"
 
@@ -389,11 +403,38 @@ def _build(index: int, entry, settings: FitSettings, start) -> _Item | BatchErro
         if not isinstance(view, View):
             raise PhongfitError(f"expected a View, got {type(view).__name__}")
         view = settings.with_sigma([view])[0]
+        from ..limits import check_fit_memory
+
+        check_fit_memory([view], settings.dtype, settings.count)
         problem, infos = build_problem([view], settings.model, settings.dtype, host=True)
         return _Item(index, view, problem, infos, _start_vector(start, [view]))
-    except (PhongfitError, OSError, ValueError) as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        return BatchError(index, _label(entry, index), message)
+    except Exception as exc:  # noqa: BLE001 — every per-item failure is that item's record
+        return BatchError(index, _label(entry, index), _one_line(exc))
+
+
+def _refined(item: _Item, result: FitResult, settings: FitSettings) -> FitResult:
+    """A float32 item that did not converge, or lost parameters at its solution, refitted
+    alone in float64 from its solution (as :func:`~phongfit.fit.api.fit` does)."""
+    lost = result.extra.get("post_fit_rounds", 0) > 0
+    if settings.dtype != "float32" or (result.converged and not lost):
+        return result
+    from .api import _fit_once
+    from .solvers import default_options
+
+    s64 = dataclasses.replace(settings, dtype="float64", options=default_options(
+        jnp.float64, None if settings.options is None else settings.options.max_steps, None,
+        settings.solver, settings.options.polish))
+    try:
+        refined = _fit_once(s64, [item.view], np.asarray(result.x, float), settings.model)
+    except Exception:  # noqa: BLE001 (the float32 result stands)
+        return result
+    if not (refined.converged or not result.converged):
+        return result
+    why = ("did not converge: " + str(result.convergence_reason) if not result.converged
+           else "removed parameters at its solution")
+    return dataclasses.replace(refined, time_s=result.time_s + refined.time_s,
+                               compile_s=result.compile_s, extra={
+                                   **result.extra, "refined": f"float64 (the float32 fit {why})"})
 
 
 def _fit_window(window, settings, start, runner: _Runner, chunk_size: int, max_bytes: int,
@@ -410,6 +451,6 @@ def _fit_window(window, settings, start, runner: _Runner, chunk_size: int, max_b
         for k in range(0, len(members), limit):
             chunk = members[k:k + limit]
             for item, result in zip(chunk, _fit_chunk(chunk, settings, runner), strict=True):
-                emit(item.index, result)
+                emit(item.index, _refined(item, result, settings))
             if on_chunk is not None:
                 on_chunk()

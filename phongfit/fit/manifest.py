@@ -139,14 +139,16 @@ def _item(raw: Any, base: Path, where: str) -> ManifestItem:
 def read_manifest(path: str | os.PathLike) -> list[ManifestItem]:
     """The items of a JSON or CSV manifest (see the module docstring); ``InputError``
     for a missing or malformed file, an item without an image or duplicate ids."""
+    from ..limits import read_regular_text
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read the manifest ({exc.strerror or exc})") from None
+    text = read_regular_text(p, "manifest")
     base = p.parent
     if p.suffix.lower() == ".csv":
-        rows = list(csv.DictReader(text.splitlines()))
+        try:
+            rows = list(csv.DictReader(text.splitlines()))
+        except csv.Error as exc:
+            raise InputError(f"{p}: malformed CSV ({exc})") from None
         if not rows:
             raise InputError(f"{p}: the CSV manifest has no items")
         if "image" not in rows[0]:
@@ -158,6 +160,10 @@ def read_manifest(path: str | os.PathLike) -> list[ManifestItem]:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:
             raise InputError(f"{p}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        except RecursionError:
+            raise InputError(f"{p}: not valid JSON (nested too deeply)") from None
+        except ValueError as exc:  # an integer beyond the digit limit
+            raise InputError(f"{p}: not valid JSON ({' '.join(str(exc).split())})") from None
         raws = doc.get("items") if isinstance(doc, dict) else doc
         if not isinstance(raws, list):
             raise InputError(f"{p}: expected a list of items or {{\"items\": [...]}}")

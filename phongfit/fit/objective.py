@@ -377,9 +377,23 @@ def check_view(view: View) -> tuple[np.ndarray, bool]:
     scene = view.scene
     if not isinstance(scene, Scene):
         raise InputError(f"{label}: expected a phongfit Scene, got {type(scene).__name__}")
+    raw = view.target
+    kind = getattr(getattr(raw, "dtype", None), "kind", None)
+    if kind is None:
+        try:
+            kind = np.asarray(raw).dtype.kind
+        except (TypeError, ValueError, RecursionError):
+            kind = "O"
+    if kind in "biu":
+        raise InputError(f"{label}: target: an integer/bool array ({np.asarray(raw).dtype}) "
+                         "holds codes, not linear values; decode it first (phongfit.read_image "
+                         "reads the file, or divide by 255 and decode sRGB, giving the View "
+                         "quantization_step=1/255)")
+    if kind == "c":
+        raise InputError(f"{label}: target: complex values are not an image")
     try:
-        target = np.asarray(view.target, dtype=float)
-    except (TypeError, ValueError):
+        target = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"{label}: the target is not a numeric image") from None
     if target.ndim != 3 or target.shape[2] not in (3, 4):
         raise InputError(f"{label}: expected an (H, W, 3) or (H, W, 4) image, got shape "
@@ -426,6 +440,12 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
     if not np.all(np.isfinite(y)):
         bad = int(np.sum(~np.all(np.isfinite(y), axis=1)))
         raise InputError(f"{label}: {bad} visible pixel(s) are NaN or infinite")
+    # sums of squares over every pixel must stay finite in the fit's dtype
+    limit = float(np.sqrt(np.finfo(npdt).max)) / (1e3 * max(int(y.size), 1))
+    if y.size and float(np.max(np.abs(y))) > limit:
+        raise InputError(f"{label}: pixel values up to {float(np.max(np.abs(y))):.3g} overflow "
+                         f"{npdt.name} sums (limit {limit:.3g}); fit with dtype float64 or "
+                         "rescale the image")
 
     # noise, quantisation and saturation
     sigma = _entry_sigma(view.sigma, (h, w, 4), label)

@@ -17,6 +17,17 @@ def _num(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _finite(obj):
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
+    if isinstance(obj, (float, np.floating)):
+        return _num(obj)
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 @dataclass(frozen=True)
 class FitResult:
     """A fitted material with its uncertainty, identifiability and convergence record.
@@ -40,6 +51,13 @@ class FitResult:
         noise_sigma_source: "given", "estimated" or "quantisation".
         time_s: wall time of the fit after compilation; compile_s: compilation time.
         multistart: the multi-start record, or None.
+        convergence_reason: None when converged, else why not (every non-convergence
+            has one: step budget, local minimum, non-finite values, …).
+        model_adequate: whether the residual is consistent with the noise the fit assumed
+            (given σ or the quantisation noise; a χ² test with the degrees of freedom,
+            :mod:`~phongfit.fit.adequacy`); None when σ was estimated from the residual.
+        residual_to_noise: √(χ²/dof) of that test (1: the model fits to the noise).
+        adequacy: the test's statistic, dof and p-value (or None).
         pixels, saturated: fitted pixels and RGB entries excluded as saturated (all views).
         phongfit_version: the package version.
     """
@@ -67,6 +85,10 @@ class FitResult:
     multistart: dict | None = None
     phongfit_version: str = ""
     extra: dict = field(default_factory=dict)
+    convergence_reason: str | None = None
+    model_adequate: bool | None = None
+    residual_to_noise: float | None = None
+    adequacy: dict | None = None
 
     def value(self, name: str) -> float:
         """The fitted value of one parameter (``"kd.r"``, ``"shininess"``)."""
@@ -76,12 +98,12 @@ class FitResult:
         """FIT.json (DESIGN.md's keys, plus ``emission``, ``free``, ``reasons``,
         ``condition_number``, ``evaluations``, ``compile_s``, ``noise_sigma_source``,
         ``pixels``, ``saturated_entries`` and ``multistart``)."""
-        mat = {k: v for k, v in P.per_field([float(v) for v in self.x]).items()}
+        mat = {k: v for k, v in P.per_field([_num(v) for v in self.x]).items()}
         return {
             "material": mat,
-            "stderr": self.stderr,
+            "stderr": _finite(self.stderr),
             "identifiable": self.identifiable,
-            "correlation": self.correlation,
+            "correlation": _finite(self.correlation),
             "model": self.model,
             "solver": self.solver,
             "converged": bool(self.converged),
@@ -98,7 +120,12 @@ class FitResult:
             "noise_sigma_source": self.noise_sigma_source,
             "pixels": int(self.pixels),
             "saturated_entries": int(self.saturated),
-            "multistart": self.multistart,
+            "multistart": _finite(self.multistart),
+            "convergence_reason": self.convergence_reason,
+            "model_adequate": self.model_adequate,
+            "residual_to_noise": None if self.residual_to_noise is None
+            else _num(self.residual_to_noise),
+            "adequacy": _finite(self.adequacy),
         }
 
     def summary(self) -> str:

@@ -484,11 +484,20 @@ def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, star
     lo = jnp.where(kk == 0, jnp.asarray(np.log(HARD_MIN), dtype), t0 - step)
     hi = jnp.where(kk == opts.grid_size - 1, jnp.asarray(np.log(HARD_MAX), dtype), t0 + step)
     tol = opts.rtol * jnp.maximum(1.0, jnp.abs(t0))
+    # Precision-aware stop: φ is a sum of squares of residuals r = W(y − Mβ) whose terms
+    # carry rounding errors ~ε|Wy|, so φ itself is uncertain by about
+    # 2ε√(φ·Σ(Wy)²) + ε²Σ(Wy)² (Cauchy-Schwarz); once Newton's predicted decrease
+    # φ'²/(2φ'') is below that, no step can reduce the objective at working precision.
+    eps = 8.0 * jnp.finfo(dtype).eps  # (a margin for the summation order)
+    yy_total = jnp.sum(const.yy0)
 
     def body(state):
         t, lo, hi, done, it, _, _ = state
         n = jnp.where(frozen, 0.0, jnp.exp(t))
         lin = _solve_linear(views, const, n, x_lin, free_lin)
+        predicted = 0.5 * lin.dphi ** 2 / jnp.where(lin.d2phi > 0, lin.d2phi, jnp.inf)
+        floor = 2.0 * eps * jnp.sqrt(jnp.maximum(lin.phi, 0.0) * yy_total) + eps ** 2 * yy_total
+        resolved = (lin.d2phi > 0) & (predicted <= floor)
         lo = jnp.where(lin.dphi < 0, t, lo)
         hi = jnp.where(lin.dphi > 0, t, hi)
         newton = t - lin.dphi / jnp.where(lin.d2phi > 0, lin.d2phi, 1.0)
@@ -503,7 +512,7 @@ def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, star
         # is O(tol²)
         beta = lin.beta + lin.dbeta * (t_new - t)[:, None]
         beta = jnp.where(free_lin[:, None, :], jnp.maximum(beta, 0.0), beta)
-        done = done | frozen | (jnp.abs(t_new - t) <= tol)
+        done = done | frozen | (jnp.abs(t_new - t) <= tol) | resolved
         return t_new, lo, hi, done, it, beta, lin.phi
 
     def cond(state):

@@ -71,7 +71,8 @@ def _inverse_and_condition(F: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray
     inv = np.einsum("...ik,...k,...jk->...ij", V, np.where(ok, 1.0 / np.where(ok, lam, 1.0),
                                                             0.0), V)
     sd = scale / d
-    inv = inv * (sd[..., :, None] * sd[..., None, :])  # F⁻¹ = S (S F S)⁻¹ S
+    with np.errstate(over="ignore", invalid="ignore"):  # a dead column: inf, reported None
+        inv = inv * (sd[..., :, None] * sd[..., None, :])  # F⁻¹ = S (S F S)⁻¹ S
     ev = np.linalg.eigvalsh(Fs)
     with np.errstate(invalid="ignore", divide="ignore"):
         cond = np.where(ev[..., 0] > 0, np.sqrt(ev[..., -1] / ev[..., 0]), np.inf)
@@ -87,28 +88,39 @@ def condition_number(F: np.ndarray, free: np.ndarray, x: np.ndarray) -> float:
 
 
 def gauss_newton(F: np.ndarray, free: np.ndarray, x: np.ndarray, *, rss: float,
-                 entries: int, inv_w2: float, sigma_known: bool) -> Uncertainty:
+                 entries: int, inv_w2: float, sigma_known: bool,
+                 at_least_known: bool = False) -> Uncertainty:
     """The Gauss-Newton covariance at the solution x (see the module docstring)."""
     return gauss_newton_batch(np.asarray(F, float)[None], free, np.asarray(x, float)[None],
                               rss=np.array([rss]), entries=np.array([entries]),
-                              inv_w2=np.array([inv_w2]), sigma_known=sigma_known)[0]
+                              inv_w2=np.array([inv_w2]), sigma_known=sigma_known,
+                              at_least_known=at_least_known)[0]
 
 
 def gauss_newton_batch(F: np.ndarray, free: np.ndarray, x: np.ndarray, *, rss, entries,
-                       inv_w2, sigma_known: bool) -> list[Uncertainty]:
-    """:func:`gauss_newton` for a batch of fits with one free set: F (B, 16, 16),
-    x (B, 16), rss, entries, inv_w2 (B,); the linear algebra batched."""
+                       inv_w2, sigma_known: bool, at_least_known: bool = False
+                       ) -> list[Uncertainty]:
+    r""":func:`gauss_newton` for a batch of fits with one free set: F (B, 16, 16),
+    x (B, 16), rss, entries, inv_w2 (B,); the linear algebra batched.
+
+    ``at_least_known`` (weights from a *floor* on the noise, the quantisation width of
+    an 8/16-bit target, σ not given): :math:`s^2 = \max(1, \mathrm{RSS}/(m-p))`, the
+    larger of the quantisation noise and the noise the residual shows (compression,
+    sensor noise, a model that does not fit all pixels), so the errors are not
+    understated."""
     free = np.asarray(free, bool)
     idx = np.flatnonzero(free)
     p = idx.size
     rss, entries, inv_w2 = (np.asarray(a, float) for a in (rss, entries, inv_w2))
     dof = entries.astype(int) - p
-    if sigma_known:
+    estimated = np.where(dof > 0, rss / np.where(dof > 0, dof, 1), np.nan)
+    if sigma_known and at_least_known:
+        s2 = np.where(np.isfinite(estimated), np.maximum(estimated, 1.0), 1.0)
+    elif sigma_known:
         s2 = np.ones_like(rss)
-        sigma = np.sqrt(inv_w2 / np.maximum(entries, 1))
     else:
-        s2 = np.where(dof > 0, rss / np.where(dof > 0, dof, 1), np.nan)
-        sigma = np.sqrt(s2 * inv_w2 / np.maximum(entries, 1))
+        s2 = estimated
+    sigma = np.sqrt(s2 * inv_w2 / np.maximum(entries, 1))
     B = F.shape[0]
     if p == 0:
         return [Uncertainty((), np.full(P.NUM_PARAMS, np.nan), np.zeros((0, 0)),
