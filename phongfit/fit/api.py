@@ -245,7 +245,22 @@ def _fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model) -
     return make_result(settings, views, infos, jax.tree.map(lambda a: np.asarray(a)[best], out),
                        out if settings.count > 1 else None, best, x, info,
                        merge_identification(ident, post), rounds, time_s=0.0, compile_s=0.0,
-                       reason=reason, extra={"lost_after_solve": lost_any})
+                       reason=reason, extra={"lost_after_solve": lost_any},
+                       area=_correlation_area(problem, infos, views, x))
+
+
+def _correlation_area(problem, infos, views: list[View], x: np.ndarray) -> float:
+    """The residual's correlation area (:func:`~phongfit.fit.uncertainty.correlation_area`),
+    the largest over the views."""
+    from .uncertainty import correlation_area
+
+    area = 1.0
+    for d, info, v in zip(problem, infos, views, strict=True):
+        w = np.asarray(d.w[:3], float)
+        r = np.where(w > 0, np.asarray(d.residual(x)[:3], float), np.nan)
+        area = max(area, correlation_area(r, info.pixel_index, v.scene.image.width,
+                                          v.scene.image.height))
+    return area
 
 
 def _lower_minimum(problem, x: np.ndarray, cost: float, free_idx, settings) -> str | None:
@@ -377,7 +392,7 @@ def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutpu
                 starts: SolveOutput | None, best: int, x: np.ndarray, info: Information,
                 final: Identification, rounds: int, *, time_s: float, compile_s: float,
                 extra: dict | None = None, unc: Uncertainty | None = None,
-                reason: str | None = None) -> FitResult:
+                reason: str | None = None, area: float = 1.0) -> FitResult:
     """The :class:`FitResult` of a solved fit: ``row`` is the best start's output,
     ``starts`` every start's (multi-start only), ``info`` the information at ``x``,
     ``unc`` its uncertainty when already computed (a batch computes them together),
@@ -389,6 +404,11 @@ def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutpu
                            entries=int(info.entries), inv_w2=float(info.inv_w2),
                            sigma_known=sigma_known, at_least_known=sigma_known and not given)
     source = ("estimated" if not sigma_known else "given" if given else "quantisation")
+    if area > 1.0 and not given:
+        # σ not given: the residual is the noise model, and its spatial correlation
+        # inflates the variance of the estimates by the correlation area
+        unc = dataclasses.replace(unc, stderr=unc.stderr * np.sqrt(area),
+                                  covariance=unc.covariance * area)
     if sigma_known and not given and unc.noise_sigma > np.sqrt(float(info.inv_w2)
                                                               / max(int(info.entries), 1)):
         source = "estimated"  # the residual is above the quantisation noise
@@ -425,7 +445,7 @@ def make_result(settings: FitSettings, views: list[View], infos, row: SolveOutpu
                     _multistart_record(starts, best, final.free_idx, settings.dtype)),
         phongfit_version=__version__,
         extra={"post_fit_rounds": rounds, "column_norm": final.column_norm.tolist(),
-               **(extra or {})},
+               "correlation_area": area, **(extra or {})},
         convergence_reason=None if converged else reason,
         model_adequate=adequacy.adequate, residual_to_noise=adequacy.residual_to_noise,
         adequacy=None if adequacy.adequate is None else {

@@ -169,3 +169,37 @@ def cramer_rao(views, material, noise_sigma: float, *, free=None, model: str | N
     idx = np.flatnonzero(ident.free)
     cov = _inverse_and_condition(F[np.ix_(idx, idx)], _log_scale(x, idx))[0]
     return {P.NAMES[i]: float(np.sqrt(cov[k, k])) for k, i in enumerate(idx)}
+
+
+CORRELATION_LAG = 4  # pixels: JPEG's 8×8 blocks and 2×2 chroma subsampling
+
+
+def correlation_area(residual: np.ndarray, pixels: np.ndarray, width: int, height: int,
+                     lag: int = CORRELATION_LAG) -> float:
+    r"""The variance inflation of spatially correlated residuals, :math:`A = \sum_{\delta}
+    \rho(\delta)` over the lags :math:`|\delta_x|, |\delta_y| \le` ``lag`` (at least 1).
+
+    Standard errors from :math:`s^2 F^{-1}` assume independent entries.  When the residual
+    is correlated over a few pixels (JPEG blocks, demosaicing, a model error that varies
+    smoothly) and the Jacobian varies slowly on that scale,
+    :math:`J^TCJ \approx A\,\sigma^2 J^TJ`, so the covariance is :math:`A\,s^2F^{-1}`.
+    ``residual`` (c, P) over the fitted pixels ``pixels`` (flat indices) of a
+    ``width`` × ``height`` image; entries with weight 0 are passed as NaN."""
+    r = np.asarray(residual, float)
+    grid = np.full((r.shape[0], height, width), np.nan)
+    grid.reshape(r.shape[0], -1)[:, pixels] = r
+    grid -= np.nanmean(grid, axis=(1, 2), keepdims=True)
+    var = np.nanmean(grid ** 2, axis=(1, 2))
+    ok = var > 0
+    if not ok.any():
+        return 1.0
+    g = grid[ok] / np.sqrt(var[ok])[:, None, None]
+    total = 0.0
+    for dy in range(-lag, lag + 1):
+        for dx in range(-lag, lag + 1):
+            a = g[:, max(dy, 0):height + min(dy, 0), max(dx, 0):width + min(dx, 0)]
+            b = g[:, max(-dy, 0):height + min(-dy, 0), max(-dx, 0):width + min(-dx, 0)]
+            prod = a * b
+            if np.isfinite(prod).any():
+                total += float(np.nanmean(prod))
+    return max(1.0, total)
