@@ -35,13 +35,20 @@ Conventions
     - every other format (.tif, .hdr, .jpg, whose OpenImageIO writers drop custom attributes):
       a sidecar ``<image path>.json`` (e.g. ``render.jpg.json``), the plain JSON dict, so it can
       be passed as a scene file directly.
-  After :func:`write_image`, ``<image path>.json`` exists exactly when metadata was given and
-  the format cannot hold it in its header: a stale sidecar from an earlier write is removed.
+  After :func:`write_image`, ``<image path>.json`` exists when metadata was given and the
+  format cannot hold it in its header.  Only a sidecar phongfit wrote is ever replaced or
+  removed (one whose text is exactly phongfit's serialisation of the JSON object it holds);
+  a user's file of that name (a scene file called ``render.tif.json``) is kept, and a write
+  that would need to replace it is refused. Header formats (.exr, .png) never touch it.
   :func:`read_metadata` looks in the header first, then for the sidecar.
 * Every file is written atomically: to a temporary file beside the target (``.name.tmp*.ext``,
   keeping the extension so OpenImageIO picks the format), fsync'ed, then ``os.replace``d onto the
   target (through a symlink to its target). On any failure the temporary file is removed and
-  :class:`~phongfit.errors.InputError` is raised; the target is left untouched.
+  :class:`~phongfit.errors.InputError` is raised; the target is left untouched. Special
+  targets — ``-`` (standard output), device nodes (/dev/null, /dev/stdout), FIFOs — are
+  written to directly, never renamed over (that would replace the device).
+  :func:`atomic_write_texts` writes several files as one operation (all staged, then all
+  renamed).
 * MTL: ``Ka``/``Kd``/``Ks`` RGB, ``Ns`` the shininess as is (OpenGL's exponent, no rescaling),
   ``d`` the diffuse alpha, optional ``Ke`` emission, ``illum 2``. Reading takes ``d`` (or
   ``1 - Tr``) as the diffuse alpha; ambient and specular alpha read as 1.

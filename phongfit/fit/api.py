@@ -192,6 +192,8 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
 
     check_fit_memory(views, settings.dtype, settings.count)
     result = _fit_once(settings, views, x0, model)
+    if result.model_adequate is False and result.noise_sigma_source == "estimated":
+        result = _refit_with_residual_noise(settings, views, result, model)
     if settings.dtype == "float32" and (not result.converged
                                         or result.extra.get("lost_after_solve")):
         # float32 stagnated, or the solution removed parameters (ks → 0 hides n, …):
@@ -207,6 +209,56 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     elapsed = time.perf_counter() - t_begin
     compile_s = _aot.COMPILE_SECONDS[0] - compile_before
     return dataclasses.replace(result, time_s=max(elapsed - compile_s, 0.0), compile_s=compile_s)
+
+
+def _refit_with_residual_noise(settings: FitSettings, views: list[View], first: FitResult,
+                               model) -> FitResult:
+    r"""Quantised targets whose residual is above the quantisation noise: the noise per
+    entry is :math:`\sigma_i^2 = \sigma_{q,i}^2 + \tau^2` (quantisation plus a uniform
+    excess estimated from the residual, :math:`\tau^2 = \max(0, \sum_i (r_i^2 -
+    \sigma_{q,i}^2)/(m - p))`), not the quantisation noise scaled: dark sRGB codes are
+    narrow but carry the same sensor noise.  The fit is repeated with those weights (so
+    the estimates are efficient and the standard errors right); the adequacy verdict
+    stays the first fit's, against the noise it assumed."""
+    from .objective import _quantisation_width
+
+    problem, infos = build_problem(views, model, settings.dtype)
+    x = np.asarray(first.x, float)
+    excess, m = 0.0, 0
+    for d in problem:
+        w = np.asarray(d.w, float)
+        used = w > 0
+        r = np.asarray(d.rgba(x) - d.y, float)
+        excess += float(np.sum(np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)))
+        m += int(used.sum())
+    dof = m - sum(v is not None for v in _flat_stderr(first))
+    tau2 = max(excess / max(dof, 1), 0.0)
+    if not (tau2 > 0 and all(v.quantization_step is not None and v.sigma is None
+                             for v in views)):
+        return first
+    noisy = []
+    for v in views:
+        target = np.asarray(v.target, float)
+        if target.shape[2] == 3:
+            target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
+        sq = _quantisation_width(target, float(v.quantization_step), v.encoding) / np.sqrt(12)
+        noisy.append(dataclasses.replace(v, sigma=np.sqrt(sq ** 2 + tau2)))
+    second = _fit_once(settings, noisy, x, model)
+    area = float(second.extra.get("correlation_area", 1.0))  # σ came from the residual
+    scale = np.sqrt(max(area, 1.0))
+    stderr = {k: (None if v is None else v * scale) if not isinstance(v, list)
+              else [None if e is None else e * scale for e in v]
+              for k, v in second.stderr.items()}
+    return dataclasses.replace(
+        second, noise_sigma_source="estimated", stderr=stderr, model_adequate=first.model_adequate,
+        residual_to_noise=first.residual_to_noise, adequacy=first.adequacy,
+        extra={**second.extra, "noise_excess_sigma": float(np.sqrt(tau2))})
+
+
+def _flat_stderr(r: FitResult) -> list:
+    from .result import flat_fields
+
+    return flat_fields(r.stderr)
 
 
 def _fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model) -> FitResult:

@@ -36,7 +36,6 @@ points to +x.  Normals rotate with ``Rx(270°)``.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Callable
 from functools import lru_cache
 from importlib import resources
@@ -511,16 +510,10 @@ def export_teapot(path: str | os.PathLike, size: float = 1.0, tessellation: int 
     target = Path(os.fspath(path))
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_normals=mesh.normals, process=False)
     text = trimesh.exchange.obj.export_obj(tm, include_normals=True, include_texture=False)
-    folder = target.parent if str(target.parent) else Path(".")
-    tmp = None
+    from ..io import atomic_write_text
+
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; give the usual file mode
-        os.replace(tmp, target)
-    except OSError as exc:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
-        raise InputError(f"output path: cannot write '{target}': {exc.strerror or exc}") from None
+        atomic_write_text(target, text)  # atomic; a device or FIFO is written to directly
+    except InputError as exc:
+        raise InputError(f"output path: {exc}") from None
     return target

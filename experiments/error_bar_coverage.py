@@ -1,0 +1,163 @@
+r"""Coverage of the reported standard errors: do the 95 % intervals contain the truth?
+
+For each kind of target, ``SEEDS`` noisy copies of one render are fitted with
+``phongfit.fit`` exactly as a user would (σ **not** given), and for every fitted
+parameter we count how often :math:`|\hat x - x| \le 1.96\,\mathrm{se}` (the 95 %
+normal interval of the reported standard error).  Honest error bars cover the truth
+about 95 % of the time; issue 13 asks for 90-98 % per parameter.
+
+Targets (a 32 × 32 unit sphere, camera at (0, 0, 3), a directional and a point light,
+global ambient 0.2, the table's jade, Blinn-Phong; every fit float32, varpro, neutral
+start):
+
+* ``gaussian``: the float64 render plus N(0, 0.01²) per entry (RGB and alpha), kept as
+  floats (σ estimated from the residual);
+* ``8-bit``: render + N(0, 0.004²), clipped, written as an sRGB PNG and read back (the
+  quantisation width is the noise floor; the residual shows the noise above it);
+* ``jpeg``: render + N(0, 0.004²), written as JPEG (quality 95, 4:2:0 chroma) and read
+  back: compression artefacts are correlated over blocks, which the standard errors
+  account for through the residual's correlation area
+  (:func:`phongfit.fit.uncertainty.correlation_area`), and the background's colour bleeds
+  a few pixels into the object (4:2:0 chroma), a bias, so a lossy target's pixels within
+  3 px of the silhouette are not fitted (``View.lossy``; before that rule kd.r was 5
+  standard errors off and no interval of kd covered the truth).
+
+Usage (from the repository root; about 2-4 minutes on 2 cores)::
+
+    PYTHONPATH=. python experiments/error_bar_coverage.py [--seeds N] [--out DIR]
+
+writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
+to DIR (default ``experiments/results/error_bar_coverage``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SEEDS = 80
+Z95 = 1.959964
+SCENE = {
+    "image": {"width": 32, "height": 32},
+    "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
+    "geometry": {"type": "sphere", "radius": 1},
+    "global_ambient": [0.2, 0.2, 0.2],
+    "lights": [{"type": "directional", "direction": [-1, -1, -1],
+                "diffuse": [0.8, 0.8, 0.8], "specular": [1, 1, 1]},
+               {"type": "point", "position": [-2, 1, 2], "attenuation": [1, 0, 0.1]}],
+    "material": {"name": "jade"},
+}
+KINDS = ("gaussian", "8-bit", "jpeg")
+PARAMS = ("ka.r", "ka.g", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "shininess")
+
+
+def _target(kind: str, clean: np.ndarray, rng: np.random.Generator, folder: Path):
+    """(pixels, quantization_step, encoding) of one noisy target of ``kind``."""
+    from phongfit.io import read_image, write_image
+
+    if kind == "gaussian":
+        return clean + rng.normal(0.0, 0.01, clean.shape), None, "linear", False
+    noisy = np.clip(clean + rng.normal(0.0, 0.004, clean.shape), 0.0, 1.0)
+    path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
+    write_image(path, noisy)
+    im = read_image(path)
+    return np.array(im.pixels), im.quantization_step, im.encoding, im.format == "jpeg"
+
+
+def run(seeds: int, out: Path) -> list[dict]:
+    from phongfit.fit import View, fit
+    from phongfit.fit.api import NEUTRAL_START
+    from phongfit.render import render
+    from phongfit.scene import scene_from_dict
+
+    scene = scene_from_dict(SCENE)
+    truth = {"ka.r": scene.material.ambient[0], "ka.g": scene.material.ambient[1],
+             "kd.r": scene.material.diffuse[0], "kd.g": scene.material.diffuse[1],
+             "kd.b": scene.material.diffuse[2], "ks.r": scene.material.specular[0],
+             "ks.g": scene.material.specular[1], "shininess": scene.material.shininess}
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for kind in KINDS:
+            t0 = time.perf_counter()
+            for seed in range(seeds):
+                rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
+                pixels, step, enc, lossy = _target(kind, clean, rng, Path(d))
+                view = View(pixels, scene, quantization_step=step, encoding=enc, lossy=lossy)
+                r = fit(view, start=NEUTRAL_START)
+                flat = {**{f"ka.{c}": r.stderr["ambient"][i] for i, c in enumerate("rgb")},
+                        **{f"kd.{c}": r.stderr["diffuse"][i] for i, c in enumerate("rgb")},
+                        **{f"ks.{c}": r.stderr["specular"][i] for i, c in enumerate("rgb")},
+                        "shininess": r.stderr["shininess"]}
+                for name in PARAMS:
+                    se = flat[name]
+                    value = r.value(name)
+                    err = value - float(truth[name])
+                    rows.append({"kind": kind, "seed": seed, "param": name,
+                                 "truth": float(truth[name]), "value": value,
+                                 "stderr": se, "z": None if not se else err / se,
+                                 "covered": bool(se) and abs(err) <= Z95 * se,
+                                 "converged": r.converged, "model_adequate": r.model_adequate,
+                                 "noise_source": r.noise_sigma_source,
+                                 "correlation_area": r.extra.get("correlation_area")})
+            print(f"{kind}: {seeds} fits in {time.perf_counter() - t0:.1f} s", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "coverage.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
+def summarise(rows: list[dict], seeds: int) -> str:
+    lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
+             f"{seeds} noisy fits per target kind ({seeds * len(KINDS)} in all), "
+             "32×32 jade sphere, float32 varpro, σ not given. "
+             "Cell: share of fits whose interval contains the truth "
+             "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
+             "and the median correlation area.", "",
+             "| parameter | " + " | ".join(KINDS) + " |", "|---|" + "---|" * len(KINDS)]
+    for name in PARAMS:
+        cells = []
+        for kind in KINDS:
+            sel = [r for r in rows if r["kind"] == kind and r["param"] == name]
+            cells.append(f"{100 * np.mean([r['covered'] for r in sel]):.1f} %")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    zs = []
+    for kind in KINDS:
+        z = [r["z"] for r in rows if r["kind"] == kind and r["z"] is not None]
+        zs.append(f"{np.sqrt(np.mean(np.square(z))):.2f}")
+    lines.append("| RMS z (all parameters) | " + " | ".join(zs) + " |")
+    areas = [f"{np.median([r['correlation_area'] for r in rows if r['kind'] == k]):.2f}"
+             for k in KINDS]
+    lines.append("| correlation area (median) | " + " | ".join(areas) + " |")
+    adequate = [
+        f"{100 * np.mean([bool(r['model_adequate']) for r in rows if r['kind'] == k]):.0f} %"
+        if k != "gaussian" else "n/a (σ estimated)" for k in KINDS]
+    lines.append("| model_adequate true | " + " | ".join(adequate) + " |")
+    conv = [f"{100 * np.mean([r['converged'] for r in rows if r['kind'] == k]):.0f} %"
+            for k in KINDS]
+    lines.append("| converged | " + " | ".join(conv) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=SEEDS)
+    ap.add_argument("--out", type=Path,
+                    default=Path(__file__).parent / "results" / "error_bar_coverage")
+    args = ap.parse_args(argv)
+    rows = run(args.seeds, args.out)
+    text = summarise(rows, args.seeds)
+    (args.out / "summary.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
