@@ -2,7 +2,9 @@
 
 Exit codes: 0 done (and converged); 3 finished without converging (results still
 written; for ``fit-batch``: some item of the manifest failed or did not converge); 2
-invalid input (one line on stderr, nothing written); 1 unexpected failure.
+invalid input (one line on stderr, nothing written; also a full disk, "no space left");
+1 unexpected failure; 130 interrupted.  Every option is validated before any output is
+created or truncated; a closed stdout pipe (``| head``) ends the output quietly.
 """
 
 from __future__ import annotations

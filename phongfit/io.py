@@ -165,8 +165,11 @@ def is_special(path: str | os.PathLike) -> bool:
     """``-`` (standard output) or an existing file that is not a regular file or folder
     (a device node such as /dev/null or /dev/stdout, a FIFO, a socket).  Such targets are
     written to directly: renaming a temporary file over them would replace the device."""
-    if os.fspath(path) == STDOUT:
+    text = os.fspath(path)
+    if text == STDOUT:
         return True
+    if os.path.abspath(text).startswith(("/dev/", "/proc/")):
+        return True  # /dev/stdout of a shell redirect resolves to a regular file: not ours
     try:
         st = os.stat(path)
     except OSError:

@@ -230,3 +230,21 @@ def test_multi_file_write_is_all_or_nothing(tmp_path):
     with pytest.raises(InputError):
         atomic_write_texts([(a, "new"), (tmp_path / "missing" / "b.mtl", "x")])
     assert a.read_text() == "old" and os.listdir(tmp_path) == ["a.json"]
+
+
+def test_dev_stdout_redirected_to_a_file_gets_the_output(tmp_path):
+    """/dev/stdout of a shell redirect resolves to a regular file; a rename over it would
+    leave the shell's descriptor on the old, deleted file (the output lost)."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "captured.txt"
+    with open(out, "w") as f:
+        run = subprocess.run([sys.executable, "-m", "phongfit", "convert", "--material", "gold",
+                              "-o", "/dev/stdout"], stdout=f, stderr=subprocess.PIPE,
+                             text=True, timeout=120, cwd=root)
+    assert run.returncode == 0, run.stderr
+    text = out.read_text()
+    assert text.count("\"shininess\"") >= 1 and "\"shininess_out\"" in text
+    assert sorted(os.listdir(tmp_path)) == ["captured.txt"]

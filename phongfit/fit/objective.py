@@ -353,7 +353,7 @@ def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *
     (many targets of one scene — a batch, a noise study — share them)."""
     leaves, tree = jax.tree.flatten(lights)
     key = ("terms", model, spp, tree, ambient.dtype.str, ambient.tobytes(),
-           tuple(a.tobytes() for a in leaves))
+           tuple(a.tobytes() for a in leaves), int(geo.pixels.size))  # (lossy: fewer)
     per_gb = _GEOMETRY_CACHE.setdefault(gb, {}) if cache else {}
     if key not in per_gb:
         stale = [k for k in per_gb if isinstance(k, tuple) and k[0] == "terms"]
