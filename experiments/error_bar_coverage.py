@@ -17,10 +17,9 @@ start):
 * ``jpeg``: render + N(0, 0.004²), written as JPEG (quality 95, 4:2:0 chroma) and read
   back: compression artefacts are correlated over blocks, which the standard errors
   account for through the residual's correlation area
-  (:func:`phongfit.fit.uncertainty.correlation_area`), and the background's colour bleeds
-  a few pixels into the object (4:2:0 chroma), a bias, so a lossy target's pixels within
-  3 px of the silhouette are not fitted (``View.lossy``; before that rule kd.r was 5
-  standard errors off and no interval of kd covered the truth).
+  (:func:`phongfit.fit.uncertainty.correlation_area`); but the codec also shifts colours
+  systematically (4:2:0 chroma bleeds the black background into the silhouette), a bias
+  no residual-based error bar covers.
 
 Usage (from the repository root; about 2-4 minutes on 2 cores)::
 
@@ -61,12 +60,12 @@ def _target(kind: str, clean: np.ndarray, rng: np.random.Generator, folder: Path
     from phongfit.io import read_image, write_image
 
     if kind == "gaussian":
-        return clean + rng.normal(0.0, 0.01, clean.shape), None, "linear", False
+        return clean + rng.normal(0.0, 0.01, clean.shape), None, "linear"
     noisy = np.clip(clean + rng.normal(0.0, 0.004, clean.shape), 0.0, 1.0)
     path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
     write_image(path, noisy)
     im = read_image(path)
-    return np.array(im.pixels), im.quantization_step, im.encoding, im.format == "jpeg"
+    return np.array(im.pixels), im.quantization_step, im.encoding
 
 
 def run(seeds: int, out: Path) -> list[dict]:
@@ -87,8 +86,8 @@ def run(seeds: int, out: Path) -> list[dict]:
             t0 = time.perf_counter()
             for seed in range(seeds):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
-                pixels, step, enc, lossy = _target(kind, clean, rng, Path(d))
-                view = View(pixels, scene, quantization_step=step, encoding=enc, lossy=lossy)
+                pixels, step, enc = _target(kind, clean, rng, Path(d))
+                view = View(pixels, scene, quantization_step=step, encoding=enc)
                 r = fit(view, start=NEUTRAL_START)
                 flat = {**{f"ka.{c}": r.stderr["ambient"][i] for i, c in enumerate("rgb")},
                         **{f"kd.{c}": r.stderr["diffuse"][i] for i, c in enumerate("rgb")},

@@ -234,3 +234,4 @@ def test_residual_to_noise_is_the_rms_weighted_residual(scene, image):
     assert dof == r.pixels * 4 - sum(v is not None for v in r.stderr["ambient"]
                                      + r.stderr["diffuse"] + r.stderr["specular"]
                                      + [r.stderr["shininess"]] + r.stderr["emission"])
+

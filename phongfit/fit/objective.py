@@ -84,8 +84,6 @@ class View:
         encoding: "srgb" or "linear": how a quantised target was encoded (``target``
             itself is always linear).
         name: a label for messages.
-        lossy: the target went through lossy compression (JPEG): pixels within
-            ``LOSSY_EDGE_PIXELS`` of the silhouette are not fitted.
     """
 
     target: Any
@@ -95,13 +93,11 @@ class View:
     quantization_step: float | None = None
     encoding: str = "linear"
     name: str = ""
-    lossy: bool = False
 
     @classmethod
     def from_image(cls, image, scene: Scene, **kw) -> View:
         """A view of a :class:`phongfit.io.ImageData` (its pixels, quantisation, encoding)."""
         kw.setdefault("name", getattr(image, "path", ""))
-        kw.setdefault("lossy", getattr(image, "format", "") == "jpeg")
         return cls(target=image.pixels, scene=scene,
                    quantization_step=getattr(image, "quantization_step", None),
                    encoding=getattr(image, "encoding", "linear"), **kw)
@@ -289,39 +285,14 @@ class _Geometry(NamedTuple):
 _GEOMETRY_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-LOSSY_EDGE_PIXELS = 3  # lossy (JPEG) targets: silhouette pixels left out of the fit
-
-
-def _eroded(mask: np.ndarray, pixels: int) -> np.ndarray:
-    """``mask`` (H, W) without the pixels within ``pixels`` (4-connected steps) of its edge."""
-    m = np.asarray(mask, bool).copy()
-    for _ in range(pixels):
-        inner = m.copy()
-        inner[1:, :] &= m[:-1, :]
-        inner[:-1, :] &= m[1:, :]
-        inner[:, 1:] &= m[:, :-1]
-        inner[:, :-1] &= m[:, 1:]
-        inner[0, :] = inner[-1, :] = False
-        inner[:, 0] = inner[:, -1] = False
-        m = inner
-    return m
-
-
-def _geometry(gb: GBuffer, npdt: np.dtype, mask, label: str, lossy: bool = False
-              ) -> _Geometry:
+def _geometry(gb: GBuffer, npdt: np.dtype, mask, label: str) -> _Geometry:
     """The fitted pixels of a G-buffer and their samples on the device (cached when
     there is no user mask: fits change materials, never geometry)."""
     if mask is None:
         per_gb = _GEOMETRY_CACHE.setdefault(gb, {})
-        if (npdt, lossy) in per_gb:
-            return per_gb[(npdt, lossy)]
+        if npdt in per_gb:
+            return per_gb[npdt]
     use = gb.mask.reshape(-1)
-    if lossy:
-        # JPEG's chroma subsampling and block transform bleed the background's colour a
-        # few pixels into the object: a systematic error (measured in
-        # experiments/error_bar_coverage.py: kd.r biased by 5 standard errors), not noise
-        eroded = _eroded(gb.mask.reshape(gb.height, gb.width), LOSSY_EDGE_PIXELS).reshape(-1)
-        use = use & eroded if eroded.any() else use
     if mask is not None:
         m = np.asarray(mask, bool)
         if m.shape != (gb.height, gb.width):
@@ -343,7 +314,7 @@ def _geometry(gb: GBuffer, npdt: np.dtype, mask, label: str, lossy: bool = False
                    for a in (gb.normal, gb.view, gb.position))
     geo = _Geometry(pixels, fields)
     if mask is None:
-        _GEOMETRY_CACHE[gb][(npdt, lossy)] = geo
+        _GEOMETRY_CACHE[gb][npdt] = geo
     return geo
 
 
@@ -353,7 +324,7 @@ def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *
     (many targets of one scene — a batch, a noise study — share them)."""
     leaves, tree = jax.tree.flatten(lights)
     key = ("terms", model, spp, tree, ambient.dtype.str, ambient.tobytes(),
-           tuple(a.tobytes() for a in leaves), int(geo.pixels.size))  # (lossy: fewer)
+           tuple(a.tobytes() for a in leaves))
     per_gb = _GEOMETRY_CACHE.setdefault(gb, {}) if cache else {}
     if key not in per_gb:
         stale = [k for k in per_gb if isinstance(k, tuple) and k[0] == "terms"]
@@ -462,7 +433,7 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
 
     gb = compute_gbuffer(scene)
     npdt = np.dtype(DTYPES[dtype] if isinstance(dtype, str) else dtype)
-    geo = _geometry(gb, npdt, view.mask, label, lossy=view.lossy)
+    geo = _geometry(gb, npdt, view.mask, label)
     pixels = geo.pixels
     flat = target.reshape(h * w, 4)
     y = flat[pixels]

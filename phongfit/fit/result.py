@@ -126,6 +126,7 @@ class FitResult:
             "residual_to_noise": None if self.residual_to_noise is None
             else _num(self.residual_to_noise),
             "adequacy": _finite(self.adequacy),
+            "refined": self.extra.get("refined"),
         }
 
     def summary(self) -> str:
