@@ -2,13 +2,16 @@
 
 Exit codes: 0 done (and converged); 3 finished without converging (results still
 written; for ``fit-batch``: some item of the manifest failed or did not converge); 2
-invalid input (one line on stderr, nothing written); 1 unexpected failure.
+invalid input (one line on stderr, nothing written; also a full disk, "no space left");
+1 unexpected failure; 130 interrupted.  Every option is validated before any output is
+created or truncated; a closed stdout pipe (``| head``) ends the output quietly.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -31,8 +34,28 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{where}: {message}" if where else message)
 
 
+def _max_memory(text: str) -> int:
+    """--max-memory: parsed and applied at once (before anything is allocated)."""
+    from .limits import parse_bytes, set_budget
+
+    try:
+        value = parse_bytes(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    set_budget(value)
+    return value
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress or status on stderr")
+    p.add_argument("--max-memory", type=_max_memory, metavar="BYTES",
+                   help="memory budget, e.g. 4G (default: half the available memory, or "
+                   "PHONGFIT_MAX_MEMORY); larger requests are refused (exit 2)")
+
+
+def _positive_size(value, flag: str, limit: int = 1 << 16) -> None:
+    if value is not None and not 1 <= value <= limit:
+        raise InputError(f"{flag}: must be between 1 and {limit}, got {value}")
 
 
 # --------------------------------------------------------------------------- scene handling
@@ -53,13 +76,15 @@ def _scene_from_args(args) -> object:
         from .scene import check_shading
 
         changes["shading"] = check_shading(args.shading, scene.geometry)
-    if getattr(args, "width", None) or getattr(args, "height", None):
+    width, height = getattr(args, "width", None), getattr(args, "height", None)
+    _positive_size(width, "--width")
+    _positive_size(height, "--height")
+    if width is not None or height is not None:
         from dataclasses import replace
 
         im = scene.image
-        w, h = args.width or im.width, args.height or im.height
-        if w < 1 or h < 1:
-            raise InputError("--width/--height: must be positive")
+        w = width if width is not None else im.width
+        h = height if height is not None else im.height
         changes["image"] = replace(im, width=w, height=h)
     return scene.replace(**changes) if changes else scene
 
@@ -80,8 +105,8 @@ def cmd_render(args) -> int:
     from .render import render
     from .scene import scene_to_dict
 
-    scene = _scene_from_args(args)
     out = _check_output(args.output)
+    scene = _scene_from_args(args)
     with Progress("rendering", quiet=args.quiet):
         image = render(scene, dtype=args.dtype)
     metadata = {"phongfit_version": __version__, "scene": scene_to_dict(scene)}
@@ -93,6 +118,14 @@ def cmd_render(args) -> int:
 
 
 def cmd_materials(args) -> int:
+    try:
+        _print_materials(args)
+    except BrokenPipeError:  # `phongfit materials | head -1`: the reader has gone
+        _stdout_gone()
+    return EXIT_OK
+
+
+def _print_materials(args) -> None:
     from .materials import material_table
 
     rows = material_table()
@@ -118,7 +151,7 @@ def cmd_materials(args) -> int:
         print("\nPlain names are the Red Book's teapots.c set; 'stenseth/<name>' is Stenseth's "
               "list (translucent gems).\nSources: phongfit/data/materials.csv "
               "('phongfit materials --format csv' shows them).")
-    return EXIT_OK
+    sys.stdout.flush()
 
 
 def cmd_schema(args) -> int:
@@ -141,16 +174,30 @@ def cmd_mesh(args) -> int:
         raise InputError(f"mesh: unknown built-in mesh {args.name!r} (available: teapot, "
                          "sphere)")
     out = _check_output(args.output)
+    import math
+
+    from .limits import TRIANGLE_BYTES, check
+
     if args.name == "sphere":
         from .geometry.uvsphere import uv_sphere, write_obj
 
+        if not (2 <= args.stacks <= 4096 and 3 <= args.slices <= 4096
+                and math.isfinite(args.radius) and 0 < args.radius <= 1e12):
+            raise InputError("mesh sphere: --stacks must be in [2, 4096], --slices in "
+                             "[3, 4096] and --radius a finite number > 0")
+        check(2 * args.stacks * args.slices * TRIANGLE_BYTES * 2,
+              f"the UV sphere of {args.stacks} x {args.slices}")
         mesh = uv_sphere(args.stacks, args.slices, args.radius)
         write_obj(mesh, out)
         note(f"wrote {out} (UV sphere, {args.stacks} stacks x {args.slices} slices, "
              f"{mesh.num_faces} triangles)", args.quiet)
         return EXIT_OK
-    if args.tessellation < 1 or args.size <= 0:
-        raise InputError("mesh: --tessellation must be >= 1 and --size > 0")
+    if not 1 <= args.tessellation <= 4096 or not (math.isfinite(args.size)
+                                                  and 0 < args.size <= 1e12):
+        raise InputError("mesh: --tessellation must be in [1, 4096] and --size a finite "
+                         "number > 0")
+    check(32 * 2 * args.tessellation ** 2 * TRIANGLE_BYTES * 2,
+          f"the teapot at --tessellation {args.tessellation}")
     export_teapot(out, size=args.size, tessellation=args.tessellation)
     note(f"wrote {out}", args.quiet)
     return EXIT_OK
@@ -161,6 +208,14 @@ def cmd_plate(args) -> int:
     from .plate import render_plate
 
     out = _check_output(args.output)
+    _positive_size(args.width, "--width")
+    if not 1 <= args.tessellation <= 4096:
+        raise InputError(f"--tessellation: must be between 1 and 4096, got {args.tessellation}")
+    from .limits import TRIANGLE_BYTES, check
+
+    w, h = args.width, round(1.2 * args.width)
+    check(w * h * 4 * 8 * 3 + 24 * (w * h / 24 * 600 + 64 * args.tessellation ** 2
+                                    * TRIANGLE_BYTES), f"plate 17 at --width {args.width}")
     with Progress("plate 17", total=24, quiet=args.quiet) as progress:
         image = render_plate(width=args.width, tessellation=args.tessellation,
                              on_teapot=lambda name: progress.advance(note=name))
@@ -201,18 +256,45 @@ def _start_material(spec: str | None):
     return material_from_dict({"name": spec})[0]
 
 
+_CLI_NAMES = {"max_steps": "--max-steps", "tol": "--tol", "noise_sigma": "--noise-sigma",
+              "multistart": "--multistart", "free": "--free", "dtype": "--dtype",
+              "model": "--model", "seed": "--seed"}
+
+
+def _free_list(spec: str | None) -> list[str] | None:
+    if spec is None:
+        return None
+    free = [x.strip() for x in spec.split(",") if x.strip()]
+    if not free:
+        raise InputError(f"--free: no parameter names in {spec!r}")
+    return free
+
+
+def _validate_fit_options(args, *, solver: str, dtype: str, multistart: int = 0) -> None:
+    """Every fit option checked before anything is read or written (exit 2, one line)."""
+    from .fit.api import FitSettings
+
+    try:
+        FitSettings.make(solver, _free_list(args.free), dtype, args.noise_sigma, multistart,
+                         args.max_steps, args.tol, 0, True, args.model)
+    except InputError as e:
+        msg = str(e)
+        key = msg.split(":", 1)[0]
+        raise InputError(_CLI_NAMES[key] + msg[len(key):] if key in _CLI_NAMES
+                         else msg) from None
+
+
 def cmd_fit(args) -> int:
     from .fit import fit
-    from .io import atomic_write_text, write_mtl
+    from .io import atomic_write_texts, mtl_text
 
     out = _check_output(args.output)
     mtl = _check_output(args.mtl) if args.mtl else None
-    views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
-    for target, scene in args.view or []:
-        views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
-    if args.shading:
-        views = [_with_shading(v, args.shading) for v in views]
-    free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
+    if mtl is not None:
+        mtl_text(mtl, {}, name=args.mtl_name)  # the name is checked before the fit
+        if os.fspath(mtl) == os.fspath(out) and os.fspath(out) != "-":
+            raise InputError(f"--mtl {mtl}: is also the -o output")
+    free = _free_list(args.free)
     if args.preset is not None:
         given = [flag for flag, v in (("--solver", args.solver), ("--dtype", args.dtype),
                                       ("--tol", args.tol), ("--max-steps", args.max_steps))
@@ -221,43 +303,122 @@ def cmd_fit(args) -> int:
             raise InputError(f"fit: --preset sets the solver, dtype, tolerance and step "
                              f"budget; drop {', '.join(given)}")
         options = {"preset": args.preset}
+        _validate_fit_options(args, solver="varpro", dtype="float32",
+                              multistart=args.multistart)
     else:
-        options = {"solver": args.solver or "varpro", "dtype": args.dtype or "float32",
-                   "max_steps": args.max_steps, "tol": args.tol}
+        options = {"solver": "varpro" if args.solver is None else args.solver,
+                   "dtype": args.dtype or "float32", "max_steps": args.max_steps,
+                   "tol": args.tol}
+        _validate_fit_options(args, solver=options["solver"], dtype=options["dtype"],
+                              multistart=args.multistart)
+    start = _start_material(args.start)
+    views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
+    for target, scene in args.view or []:
+        views.append(_load_view(target, scene, args.noise_sigma, args.encoding))
+    if args.shading:
+        views = [_with_shading(v, args.shading) for v in views]
+    _encoding_note(views, args)
     with Progress("fitting", quiet=args.quiet):
-        result = fit(views, model=args.model, free=free, start=_start_material(args.start),
+        result = fit(views, model=args.model, free=free, start=start,
                      multistart=args.multistart, history=args.history, **options)
     d = result.to_dict()
-    text = json.dumps(d, indent=2) + "\n"
-    atomic_write_text(out, text)
+    text = json.dumps(d, indent=2, allow_nan=False) + "\n"
+    outputs = [(out, text)]
     if mtl is not None:
-        write_mtl(mtl, d["material"], name=args.mtl_name)
+        outputs.append((mtl, mtl_text(mtl, d["material"], name=args.mtl_name,
+                                      model=d["model"])))
+    atomic_write_texts(outputs)  # both validated and staged before either is replaced
     if args.json:
-        sys.stdout.write(text)
+        _print_stdout(text, end="")
     if not args.quiet:
         m = d["material"]
         note(f"wrote {out}: shininess {m['shininess']:.6g}, converged {d['converged']}, "
-             f"residual rms {d['residual_rms']:.3g}", args.quiet)
+             f"residual rms {d['residual_rms']:.3g}"
+             + ("" if d["converged"] else f" ({d.get('convergence_reason')})"), args.quiet)
         fixed = [k for k, v in d.get("reasons", {}).items() if v]
         if fixed:
             note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
+        _adequacy_warning(d, views, args.quiet)
     return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
+
+
+def _encoding_note(views, args) -> None:
+    """Say which encoding an 8/16-bit target without phongfit metadata was read with."""
+    from .io import read_metadata
+
+    if args.quiet or args.encoding is not None:
+        return
+    for v in views:
+        if v.quantization_step is not None and read_metadata(v.label) is None:
+            note(f"{v.label}: no phongfit metadata; decoded as {v.encoding} "
+                 f"({'sRGB-encoded, as most saved images' if v.encoding == 'srgb' else 'linear'}"
+                 "); raw framebuffer captures (glReadPixels) are linear: pass --encoding "
+                 f"{'linear' if v.encoding == 'srgb' else 'srgb'} if that is wrong", False)
+
+
+def _adequacy_warning(d: dict, views, quiet: bool) -> None:
+    """One line when the residual is far above the noise the fit assumed."""
+    if quiet or d.get("model_adequate") is not False:
+        return
+    causes = ["the shading mode (per-vertex or flat shading fitted per pixel?)",
+              "the encoding (sRGB vs linear)", "a wrong scene (camera, lights, geometry)"]
+    if any(str(v.label).lower().endswith((".jpg", ".jpeg")) for v in views):
+        causes.insert(0, "lossy compression (JPEG)")
+    note(f"warning: the model does not explain the image: residual {d['residual_to_noise']:.3g}"
+         f"x the assumed noise (chi-squared test); likely causes: {'; '.join(causes)}", False)
+
+
+def _print_stdout(text: str, end: str = "\n") -> None:
+    """Print to stdout; a closed pipe (``| head``) ends the output quietly, as Unix tools do."""
+    try:
+        sys.stdout.write(text + end)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_gone()
+
+
+def _stdout_gone() -> None:
+    """After a broken pipe: point stdout at /dev/null so the exit flush stays silent."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError):
+        pass
 
 
 def cmd_fit_batch(args) -> int:
     """Fit every item of a manifest; results appended to a JSONL file, resumable."""
-    import time
-
     from .fit.batch import BatchError, fit_batch
     from .fit.manifest import ResultsFile, read_manifest
 
+    # every option is checked before the results file is opened, created or truncated
+    if args.chunk_size < 1 or args.chunk_size > 1_000_000:
+        raise InputError(f"--chunk-size: must be between 1 and 1000000, got {args.chunk_size}")
+    _validate_fit_options(args, solver=args.solver, dtype=args.dtype)
+    free = _free_list(args.free)
+    start = _start_material(args.start)
     items = read_manifest(args.manifest)
     out = Path(args.output)
-    free = None if args.free is None else [x.strip() for x in args.free.split(",") if x.strip()]
-    start = _start_material(args.start)
-    if args.chunk_size < 1:
-        raise InputError(f"--chunk-size: must be at least 1, got {args.chunk_size}")
-    with ResultsFile(out, overwrite=args.overwrite) as results:
+    if args.output != "-" and out.exists():
+        try:
+            if os.path.samefile(out, args.manifest):
+                raise InputError(f"-o {out}: is the manifest itself")
+        except OSError:
+            pass
+    try:
+        return _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile)
+    except KeyboardInterrupt:
+        # Ctrl-C: what is appended is durable (fsync per chunk); leave at once with 130,
+        # without the interpreter's teardown racing JAX's threads mid-computation
+        print("phongfit: interrupted", file=sys.stderr, flush=True)
+        os._exit(130)
+
+
+def _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile) -> int:
+    import time
+
+    with ResultsFile(args.output, overwrite=args.overwrite) as results:
         done = results.done(retry_errors=args.retry_errors)
         todo = [it for it in items if it.id not in done]
         skipped = len(items) - len(todo)
@@ -408,7 +569,7 @@ def cmd_convert(args) -> int:
                               + "\n")
     for w in report["warnings"]:
         note(f"phongfit: warning: convert: {w}", args.quiet)
-    print(json.dumps(result))
+    _print_stdout(json.dumps(result, allow_nan=False))
     return EXIT_OK
 
 

@@ -35,13 +35,20 @@ Conventions
     - every other format (.tif, .hdr, .jpg, whose OpenImageIO writers drop custom attributes):
       a sidecar ``<image path>.json`` (e.g. ``render.jpg.json``), the plain JSON dict, so it can
       be passed as a scene file directly.
-  After :func:`write_image`, ``<image path>.json`` exists exactly when metadata was given and
-  the format cannot hold it in its header: a stale sidecar from an earlier write is removed.
+  After :func:`write_image`, ``<image path>.json`` exists when metadata was given and the
+  format cannot hold it in its header.  Only a sidecar phongfit wrote is ever replaced or
+  removed (one whose text is exactly phongfit's serialisation of the JSON object it holds);
+  a user's file of that name (a scene file called ``render.tif.json``) is kept, and a write
+  that would need to replace it is refused. Header formats (.exr, .png) never touch it.
   :func:`read_metadata` looks in the header first, then for the sidecar.
 * Every file is written atomically: to a temporary file beside the target (``.name.tmp*.ext``,
   keeping the extension so OpenImageIO picks the format), fsync'ed, then ``os.replace``d onto the
   target (through a symlink to its target). On any failure the temporary file is removed and
-  :class:`~phongfit.errors.InputError` is raised; the target is left untouched.
+  :class:`~phongfit.errors.InputError` is raised; the target is left untouched. Special
+  targets — ``-`` (standard output), device nodes (/dev/null, /dev/stdout), FIFOs — are
+  written to directly, never renamed over (that would replace the device).
+  :func:`atomic_write_texts` writes several files as one operation (all staged, then all
+  renamed).
 * MTL: ``Ka``/``Kd``/``Ks`` RGB, ``Ns`` the shininess as is (OpenGL's exponent, no rescaling),
   ``d`` the diffuse alpha, optional ``Ke`` emission, ``illum 2``. Reading takes ``d`` (or
   ``1 - Tr``) as the diffuse alpha; ambient and specular alpha read as 1.
@@ -55,6 +62,7 @@ import contextlib
 import json
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -69,6 +77,8 @@ from .errors import InputError
 __all__ = [
     "ImageData",
     "atomic_write_text",
+    "atomic_write_texts",
+    "is_special",
     "read_image",
     "read_metadata",
     "read_mtl",
@@ -77,6 +87,7 @@ __all__ = [
     "srgb_encode",
     "write_image",
     "write_mtl",
+    "mtl_text",
 ]
 
 METADATA_ATTRIBUTE = "phongfit:scene"
@@ -154,6 +165,50 @@ def _target(path: str | os.PathLike) -> Path:
     return Path(os.path.realpath(p)) if p.is_symlink() else p
 
 
+STDOUT = "-"
+
+
+def is_special(path: str | os.PathLike) -> bool:
+    """``-`` (standard output) or an existing file that is not a regular file or folder
+    (a device node such as /dev/null or /dev/stdout, a FIFO, a socket).  Such targets are
+    written to directly: renaming a temporary file over them would replace the device."""
+    text = os.fspath(path)
+    if text == STDOUT:
+        return True
+    if os.path.abspath(text).startswith(("/dev/", "/proc/")):
+        return True  # /dev/stdout of a shell redirect resolves to a regular file: not ours
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode))
+
+
+def _write_special(path: str | os.PathLike, write: Callable[[str], None], suffix: str) -> None:
+    """Fill a private temporary file with ``write(tmp)`` and copy its bytes to ``path``
+    (``-``: standard output), opened for writing without truncation or rename."""
+    with tempfile.TemporaryDirectory(prefix=".phongfit-") as folder:
+        tmp = os.path.join(folder, "out" + suffix)
+        write(tmp)
+        with open(tmp, "rb") as src:
+            data = src.read()
+    if os.fspath(path) == STDOUT:
+        import sys
+
+        sys.stdout.flush()
+        out = sys.stdout.buffer
+        out.write(data)
+        out.flush()
+        return
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+    finally:
+        os.close(fd)
+
+
 def _stage(target: Path, write: Callable[[str], None]) -> str:
     """Create a temp file beside ``target``, fill it with ``write(tmp)``, fsync; return its path.
 
@@ -210,29 +265,48 @@ def _write_files(files: list[tuple[Path, Callable[[str], None]]], what: str,
     become ``InputError("<first path>: cannot write <what>: <reason>")``.
     """
     staged: list[tuple[str, Path]] = []
+    special = [(p, w) for p, w in files if is_special(p)]
+    where = files[0][0]
     try:
         for path, write in files:
-            target = _target(path)
-            staged.append((_stage(target, write), target))
+            if not is_special(path):
+                where = path
+                target = _target(path)
+                staged.append((_stage(target, write), target))
+        for path, write in special:  # after every regular file is staged (validated)
+            where = path
+            _write_special(path, write, Path(os.fspath(path)).suffix)
+        where = files[0][0]
         _commit(staged)
-        if remove is not None:
-            try:
-                os.unlink(remove)
-            except FileNotFoundError:
-                pass
+        if remove is not None and _is_own_sidecar(remove):
+            _unlink_quiet(remove)
     except (OSError, _WriteFailed) as e:
         for tmp, _ in staged:
             _unlink_quiet(tmp)
-        raise InputError(f"{files[0][0]}: cannot write {what}: {_reason(e)}") from e
+        raise InputError(f"{where}: cannot write {what}: {_reason(e)}") from e
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically; ``InputError`` if it cannot be written."""
+def _text_writer(text: str) -> Callable[[str], None]:
     def write(tmp: str) -> None:
         with open(tmp, "w", encoding="utf-8", newline="") as f:
             f.write(text)
 
-    _write_files([(Path(path), write)], "file")
+    return write
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically; ``InputError`` if it cannot be written.
+
+    ``-`` writes to standard output; a device node or FIFO is written to directly."""
+    atomic_write_texts([(path, text)])
+
+
+def atomic_write_texts(outputs: list[tuple[str | os.PathLike, str]]) -> None:
+    """Write several text files as one operation: every one is staged (written to its
+    temporary file) before any is renamed into place, so a failure leaves none of them
+    changed."""
+    _write_files([(p if os.fspath(p) == STDOUT else Path(p), _text_writer(t))
+                  for p, t in outputs], "file")
 
 
 # --------------------------------------------------------------------------- images
@@ -388,17 +462,43 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
 
     sidecar = _sidecar_path(p)
     files: list[tuple[Path, Callable[[str], None]]] = [(p, write_pixels)]
-    if meta_text is not None and not in_header:
-        text = json.dumps(dict(metadata), indent=2, allow_nan=False) + "\n"
+    remove = None
+    if is_special(p):
+        if meta_text is not None and not in_header:
+            raise InputError(f"{p}: a {p.suffix} image written to a device or pipe cannot "
+                             "carry its scene (it needs a sidecar file); use .exr or .png")
+    elif meta_text is not None and not in_header:
+        if (sidecar.exists() or sidecar.is_symlink()) and not _is_own_sidecar(sidecar):
+            raise InputError(f"{sidecar}: exists and is not a sidecar phongfit wrote; not "
+                             "overwriting it (move it, or write .exr/.png, which keep the "
+                             "scene in the header)")
+        text = _sidecar_text(metadata)
         files.append((sidecar, lambda tmp: Path(tmp).write_text(text, encoding="utf-8")))
-        remove = None
-    else:
-        remove = sidecar
+    elif not in_header:
+        remove = sidecar  # a stale sidecar of an earlier write of this format
     _write_files(files, "image", remove=remove)
 
 
 def _sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + SIDECAR_SUFFIX)
+
+
+def _sidecar_text(metadata: Mapping) -> str:
+    return json.dumps(dict(metadata), indent=2, allow_nan=False) + "\n"
+
+
+def _is_own_sidecar(path: Path) -> bool:
+    """Whether ``path`` is a sidecar phongfit wrote: a regular file (not a link) whose
+    text is exactly :func:`write_image`'s serialisation of the JSON object it holds.
+    Anything else (a hand-written scene file of that name, a link) is the user's."""
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > 64 * 2**20:
+            return False
+        text = path.read_text(encoding="utf-8")
+        meta = json.loads(text)
+        return isinstance(meta, dict) and text == _sidecar_text(meta)
+    except (OSError, ValueError, RecursionError):
+        return False
 
 
 def _first_line(msg: str, fallback: str) -> str:
@@ -426,11 +526,9 @@ def _native_stderr_muted():
 
 
 def _open_input(path: str | Path) -> oiio.ImageInput:
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, not an image")
+    from .limits import require_regular
+
+    p = require_regular(path, "image")  # a FIFO would block the decoder
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight alpha as stored
     inp = oiio.ImageInput.open(str(p), config)
@@ -496,6 +594,10 @@ def _read_image(p: Path, enc_req: str | None) -> ImageData:
     try:
         spec = inp.spec()
         fmt_name = inp.format_name()
+        from .limits import check_image
+
+        check_image(spec.width, spec.height, spec.nchannels, p)  # from the header, pre-decode
+        check_image(spec.full_width, spec.full_height, 4, p)
         if spec.deep or spec.depth > 1:
             raise InputError(f"{p}: cannot read image: deep and volume images are not supported")
         base = spec.format.basetype
@@ -600,6 +702,15 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
     ``statements`` extra numeric statements (e.g. ``{"Pr": 0.3}``), ``comments`` lines
     written as ``# ...``.
     """
+    atomic_write_text(path, mtl_text(path, material, name, model=model,
+                                     statements=statements, comments=comments))
+
+
+def mtl_text(path: str | os.PathLike, material: Mapping[str, Any],
+             name: str | None = "phongfit", *, model: str | None = None,
+             statements: Mapping[str, float] | None = None,
+             comments: tuple[str, ...] = ()) -> str:
+    """The text :func:`write_mtl` writes (validated; ``path`` only names errors)."""
     if name is None:
         name = str(material.get("name") or "phongfit")
     if not name or any(c.isspace() for c in name):
@@ -631,7 +742,7 @@ def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
     for key, value in (statements or {}).items():
         lines.append(f"{key} {_num(value, f'{path}: {key}')!r}")
     lines.append("illum 2")
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
 
 def read_mtl_model(path: str | os.PathLike) -> str | None:
@@ -657,7 +768,9 @@ def read_mtl(path: str | os.PathLike, name: str | None = None) -> dict:
     ``1 - Tr``, else 1), ambient/specular alpha 1; emission is RGB. ``InputError`` for a missing
     file, an unknown material or a malformed line (named by line number).
     """
-    p = Path(path)
+    from .limits import require_regular
+
+    p = require_regular(path, "MTL")
     try:
         text = p.read_text(encoding="utf-8", errors="replace")
     except OSError as e:

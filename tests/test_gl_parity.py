@@ -90,3 +90,23 @@ def test_fit_of_an_8bit_opengl_screenshot_three_lights(scene):
     result = fit(view, free=["ambient", "diffuse", "specular", "shininess"])
     assert result.converged
     _check_material(result.material.to_dict(), scene.material)
+
+
+@pytest.mark.parametrize("shading,adequate", [("vertex", True), ("pixel", False)])
+def test_model_adequacy_of_an_8bit_opengl_screenshot(tmp_path, shading, adequate):
+    """The Gouraud screenshot explains itself only with the right shading frequency: fitted
+    per pixel, the residual is far above the 8-bit quantisation noise and the fit says so
+    (``model_adequate: false``, with the residual-to-noise ratio), although it converges."""
+    import json
+
+    from phongfit.cli import main
+
+    out = tmp_path / "fit.json"
+    code = main(["fit", str(DATA / "one_light_screenshot_vertex_8bit.png"), "--scene",
+                 str(DATA / "one_light_scene.json"), "--encoding", "linear", "--shading",
+                 shading, "-o", str(out), "--quiet"])
+    assert code in (0, 3)
+    result = json.loads(out.read_text())
+    assert result["model_adequate"] is adequate
+    ratio = result["residual_to_noise"]
+    assert (ratio < 2.0) if adequate else (ratio > 3.0)

@@ -55,7 +55,10 @@ def test_gauss_newton_rows_are_the_solver_iterates(data):
     (no polish), and each row's loss is ½‖r‖² computed here from a render of its x."""
     target, scene = data
     start = get_material("pewter")
-    r = fit(target, scene, solver="gauss-newton", start=start, history=True, noise_sigma=1.0)
+    # float64: a float32 fit that stops unconverged (the k-step one below) is refined in
+    # float64 from where it stopped, and would no longer be the k-th iterate
+    r = fit(target, scene, solver="gauss-newton", start=start, history=True, noise_sigma=1.0,
+            dtype="float64")
     rows = _rows(r)
     assert rows[0]["kind"] == "start" and rows[-1]["kind"] == "polish"
     np.testing.assert_allclose(rows[0]["x"], to_vector(start), rtol=1e-6)
@@ -63,7 +66,7 @@ def test_gauss_newton_rows_are_the_solver_iterates(data):
     assert len(rows) == r.iterations + 2  # start, one row per step, polish
     k = 3
     stopped = fit(target, scene, solver="gauss-newton", start=start, max_steps=k, polish=False,
-                  noise_sigma=1.0)
+                  noise_sigma=1.0, dtype="float64")
     np.testing.assert_allclose(rows[k]["x"], stopped.x, rtol=1e-5, atol=1e-7)
     # loss of row k from an independent render: σ = 1, every entry of the covered pixels
     from phongfit.fit import to_material
