@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT.parent))
 
 from phongfit.io import atomic_write_text, write_image  # noqa: E402
-from phongfit.materials import material_table  # noqa: E402
+from phongfit.material import material_table  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import render  # noqa: E402
 from phongfit.scene import scene_from_dict  # noqa: E402

@@ -144,7 +144,7 @@ class GLRenderer:
                 GL.glLightf(n, GL.GL_SPOT_EXPONENT, light.get("exponent", 0.0))
             else:
                 GL.glLightf(n, GL.GL_SPOT_CUTOFF, 180.0)
-        from phongfit.materials import get_material
+        from phongfit.material import get_material
 
         m = get_material(scene["material"]["name"])
         face = GL.GL_FRONT_AND_BACK

@@ -122,7 +122,7 @@ from phongfit.fit.identify import identify  # noqa: E402
 from phongfit.fit.jacobian import information  # noqa: E402
 from phongfit.fit.params import mask_of  # noqa: E402
 from phongfit.io import srgb_decode, srgb_encode  # noqa: E402
-from phongfit.materials import get_entry, material_table  # noqa: E402
+from phongfit.material import get_entry, material_table  # noqa: E402
 from phongfit.plate import teapots_c_light  # noqa: E402
 from phongfit.render import compute_gbuffer, render  # noqa: E402
 from phongfit.scene import Material, Scene, scene_from_dict  # noqa: E402

@@ -120,7 +120,7 @@ from phongfit.fit.bench import w1_scene, w1_start  # noqa: E402
 from phongfit.fit.presets import PRESETS, apply_preset, get_preset  # noqa: E402
 from phongfit.fit.sampling import clear_cache, sample_mask  # noqa: E402
 from phongfit.io import atomic_write_text  # noqa: E402
-from phongfit.materials import get_material  # noqa: E402
+from phongfit.material import get_material  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import render  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402

@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from phongfit.fit import NEUTRAL_START, View, fit  # noqa: E402
 from phongfit.fit import params as P  # noqa: E402
 from phongfit.io import read_image  # noqa: E402
-from phongfit.materials import get_material  # noqa: E402
+from phongfit.material import get_material  # noqa: E402
 from phongfit.scene import scene_from_dict  # noqa: E402
 
 

@@ -24,22 +24,30 @@ _LAZY = {
     "InputError": "errors",
     "PhongfitError": "errors",
     "GBuffer": "geometry.gbuffer",
-    "get_material": "materials",
-    "material_table": "materials",
+    "Material": "material",
+    "get_material": "material",
+    "material_table": "material",
     "compute_gbuffer": "render",
     "make_shader": "render",
     "render": "render",
     **{name: "scene" for name in (
-        "DirectionalLight", "ImageSpec", "Material", "Mesh", "PointLight", "Scene", "Sphere",
+        "DirectionalLight", "ImageSpec", "Mesh", "PointLight", "Scene", "Sphere",
         "SpotLight", "Teapot", "TubeLight", "default_scene", "load_scene", "save_scene",
         "scene_from_dict", "scene_to_dict")},
     **{name: "shading" for name in (
         "blinn_phong_specular", "phong_specular", "shade", "spot_factor")},
+    "fit": "fit.api",
     "fit_batch": "fit.batch",
+    "View": "fit.objective",
+    "FitResult": "fit.result",
+    "PRESETS": "fit.presets",
+    "apply_preset": "fit.presets",
+    "read_image": "io",
+    "write_image": "io",
     "enable_cache": "_cache",
 }
 
-__all__ = sorted(n for n in _LAZY if n != "fit_batch") + ["__version__"]
+__all__ = sorted(_LAZY) + ["__version__"]
 
 
 def __getattr__(name: str):
@@ -56,13 +64,17 @@ def __dir__() -> list[str]:
 
 
 
+_FUNCTIONS_OVER_MODULES = frozenset({"render", "fit"})
+
+
 class _Package(types.ModuleType):
-    """``phongfit.render`` is the function, as it was when this file imported it eagerly:
-    importing the submodule ``phongfit.render`` (which sets the package attribute of
-    that name) must not replace it.  The submodule stays in ``sys.modules``."""
+    """``phongfit.render`` and ``phongfit.fit`` are the functions: importing the submodule
+    or subpackage of that name (which sets the package attribute) must not replace them.
+    The modules stay importable by name (``from phongfit.fit import View``) and in
+    ``sys.modules``."""
 
     def __setattr__(self, name: str, value) -> None:
-        if name == "render" and isinstance(value, types.ModuleType):
+        if name in _FUNCTIONS_OVER_MODULES and isinstance(value, types.ModuleType):
             return
         super().__setattr__(name, value)
 

@@ -126,7 +126,7 @@ def cmd_materials(args) -> int:
 
 
 def _print_materials(args) -> None:
-    from .materials import material_table
+    from .material import material_table
 
     rows = material_table()
     if args.format == "json":

@@ -247,7 +247,7 @@ def _image_spec(scene, size: int):
 def demo_scene(geometry: str = "teapot", material: str = DEFAULT_MATERIAL,
                size: int = DEFAULT_SIZE):
     """The demo's scene: the built-in default scene (teapot or a unit sphere), resized."""
-    from .materials import get_material
+    from .material import get_material
     from .scene import Sphere, default_scene
 
     if geometry not in GEOMETRIES:

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ._x64 import scoped
-from .materials import material_table
+from .material import material_table
 from .render import compute_gbuffer, render
 from .scene import Camera, DirectionalLight, ImageSpec, Scene, Teapot
 

@@ -25,54 +25,13 @@ import numpy as np
 
 from .camera import Camera
 from .errors import InputError
+from .material import Material, get_material
 
 MODELS = ("blinn-phong", "phong")
 SHADING_MODES = ("pixel", "vertex", "flat")
 SPHERE_SHADING_HINT = ("the analytic sphere has no vertices; make a mesh with "
                        "'phongfit mesh sphere --stacks T --slices S -o s.obj' and use "
                        '{"type": "mesh", "path": "s.obj"}')
-
-
-# --------------------------------------------------------------------------- material
-
-
-class Material(eqx.Module):
-    """ADS material (glMaterial).  RGBA coefficients, scalar shininess, RGB emission.
-
-    Defaults are OpenGL's: ambient 0.2, diffuse 0.8, specular 0, emission 0,
-    shininess 0 (alphas 1).
-    """
-
-    ambient: Any = field(default_factory=lambda: np.array([0.2, 0.2, 0.2, 1.0]))
-    diffuse: Any = field(default_factory=lambda: np.array([0.8, 0.8, 0.8, 1.0]))
-    specular: Any = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
-    shininess: Any = field(default_factory=lambda: np.array(0.0))
-    emission: Any = field(default_factory=lambda: np.zeros(3))
-
-    def __check_init__(self) -> None:
-        """RGBA colours (last axis 4), RGB emission (3), real numbers: a Material with 7
-        diffuse entries or complex values is refused, not rendered."""
-        for name, size in (("ambient", 4), ("diffuse", 4), ("specular", 4), ("emission", 3)):
-            value = getattr(self, name)
-            if value is None or type(value) is object:  # equinox sentinels (tree_at, …)
-                continue
-            shape = np.shape(value)
-            if len(shape) == 0 or shape[-1] != size:
-                raise InputError(f"Material.{name}: expected {size} values "
-                                 f"({'RGBA' if size == 4 else 'RGB'}), got shape {shape}")
-        for name in ("ambient", "diffuse", "specular", "shininess", "emission"):
-            dt = getattr(getattr(self, name), "dtype", None)
-            if dt is not None and (np.issubdtype(dt, np.complexfloating) or dt == np.dtype(object)):
-                raise TypeError(f"Material.{name}: expected real numbers, got {dt}")
-
-    def to_dict(self) -> dict:
-        return {
-            "ambient": _tolist(self.ambient),
-            "diffuse": _tolist(self.diffuse),
-            "specular": _tolist(self.specular),
-            "shininess": float(self.shininess),
-            "emission": _tolist(self.emission),
-        }
 
 
 # --------------------------------------------------------------------------- lights
@@ -294,8 +253,6 @@ def _transform(value, path: str) -> tuple | None:
 
 def material_from_dict(d: dict | None, path: str = "material") -> tuple[Material, str | None]:
     """A material from ``{"name": ...}`` and/or explicit fields; returns (material, name)."""
-    from .materials import get_material
-
     d = {} if d is None else d
     _check_fields(d, {"name", "ambient", "diffuse", "specular", "shininess", "emission"}, path)
     name = d.get("name")

@@ -62,7 +62,7 @@ def _attenuation() -> dict:
 
 def scene_schema() -> dict:
     """The JSON Schema of a scene file (a JSON object; TOML files hold the same object)."""
-    from .materials import material_names
+    from .material import material_names
     from .scene import GEOMETRY_TYPES, LIGHT_TYPES, MODELS, SHADING_MODES
 
     def light(kind: str, props: dict, required: tuple[str, ...], description: str) -> dict:

@@ -22,7 +22,7 @@ from phongfit.fit import NEUTRAL_START, View, fit
 from phongfit.fit.batch import BatchError, _bucket, fit_batch
 from phongfit.fit.manifest import ResultsFile, read_manifest
 from phongfit.io import write_image
-from phongfit.materials import get_material
+from phongfit.material import get_material
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 
@@ -94,7 +94,9 @@ def test_batch_equals_single_fits():
                                        atol=1e-9)
             assert abs(res.condition_number / single.condition_number - 1) < 1e-9
         assert res.extra["batch"]["items"] == (4 if view.scene.model == "blinn-phong" else 2)
-    truth = phongfit.fit.to_vector(get_material("ruby"))
+    from phongfit.fit import to_vector
+
+    truth = to_vector(get_material("ruby"))
     fitted = out[3].x
     assert max_rel(fitted[[0, 1, 2, 4, 5, 6, 8, 9, 10, 12]],
                    truth[[0, 1, 2, 4, 5, 6, 8, 9, 10, 12]]) < 1e-6

@@ -12,7 +12,7 @@ import pytest
 
 from phongfit.cli import main
 from phongfit.io import read_image, read_metadata
-from phongfit.materials import get_entry, material_table
+from phongfit.material import get_entry, material_table
 
 SPHERE = {
     "image": {"width": 48, "height": 40},

@@ -10,7 +10,7 @@ import pytest
 
 from phongfit.cli import main
 from phongfit.io import read_mtl, write_image
-from phongfit.materials import get_entry
+from phongfit.material import get_entry
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 

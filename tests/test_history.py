@@ -10,7 +10,7 @@ import pytest
 from phongfit.errors import InputError
 from phongfit.fit import fit, to_vector
 from phongfit.fit.params import SHININESS
-from phongfit.materials import get_material
+from phongfit.material import get_material
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from phongfit.io import read_image, write_image
-from phongfit.materials import get_entry
+from phongfit.material import get_entry
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 

@@ -70,7 +70,7 @@ def material_values(scene: dict) -> dict[str, np.ndarray]:
         "emission": np.zeros(3),
     }
     if "name" in spec:
-        from phongfit.materials import get_entry
+        from phongfit.material import get_entry
 
         entry = get_entry(spec["name"])
         out["ambient"] = np.array(entry.ambient, float)

@@ -723,7 +723,7 @@ def scaling_sweeps(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, An
     import jax
     import jax.numpy as jnp
 
-    from ..materials import material_table
+    from ..material import material_table
     from ..render import as_dtype, make_shader
     from ..scene import scene_from_dict
 

@@ -144,7 +144,7 @@ def w2_scene_dict(size: int | None = None) -> dict[str, Any]:
 def w3_scene_dicts(size: int = 64, limit: int | None = None) -> list[dict[str, Any]]:
     """W3: one scene-file object per row of the material table (first ``limit`` rows),
     W1's sphere and lights at ``size``²."""
-    from ..materials import material_table
+    from ..material import material_table
 
     base, _ = w1_scene_dict(size)
     rows = material_table()[:limit] if limit is not None else material_table()

@@ -37,7 +37,7 @@ from . import params as P
 from .adequacy import P_VALUE_LIMIT, assess
 from .identify import Identification, identify
 from .jacobian import Information, information
-from .objective import View, build_problem, censor_vertex_clamp
+from .objective import View, as_views, build_problem, censor_vertex_clamp
 from .result import FitResult, per_field_bool, per_field_optional
 from .solvers import Options, SolveOutput, check_solver, default_options, solve
 from .uncertainty import Uncertainty, gauss_newton
@@ -50,36 +50,20 @@ NEUTRAL_START = Material(
 MULTISTART_SPREAD = 0.5  # generic solvers: extra starts are start·(1 + 0.5u), u ~ U(−1, 1)
 
 
-def _as_views(target, scene) -> list[View]:
-    if scene is not None:
-        return [View(target, scene)]
-    if isinstance(target, View):
-        return [target]
-    if (isinstance(target, tuple) and len(target) == 2 and isinstance(target[1], Scene)):
-        return [View(*target)]
-    if isinstance(target, Sequence) and not isinstance(target, (str, bytes)):
-        views = []
-        for item in target:
-            views.extend(_as_views(item, None))
-        if views:
-            return views
-    raise InputError("fit: expected a View, a list of Views or (target, scene)")
-
-
 @functools.cache
 def _opengl_default() -> np.ndarray:
     """The vector of ``Material()`` (OpenGL's default material)."""
     return P.to_vector(Material())
 
 
-def _start_vector(start, views: list[View]) -> np.ndarray:
+def start_vector(start, views: list[View]) -> np.ndarray:
     if start is None:
         scene = views[0].scene
         mat = scene.material
         if scene.material_name is None and np.allclose(P.to_vector(mat), _opengl_default()):
             mat = NEUTRAL_START
     elif isinstance(start, str):
-        from ..materials import get_material
+        from ..material import get_material
 
         mat = get_material(start)
     elif isinstance(start, Material):
@@ -93,7 +77,7 @@ def _start_vector(start, views: list[View]) -> np.ndarray:
     return x0
 
 
-def _probe(x0: np.ndarray, cand: np.ndarray) -> np.ndarray:
+def probe_point(x0: np.ndarray, cand: np.ndarray) -> np.ndarray:
     """The start, with what would hide a parameter's influence there made generic: a free
     n is probed at 1 (b¹: every lit pixel shows specular light), ks = 0 at 0.5."""
     x = x0.copy()
@@ -185,7 +169,7 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         if given:
             raise InputError(f"preset {preset!r} sets the solver, dtype, tol and max_steps; "
                              f"do not also give {', '.join(given)}")
-        target, kw = apply_preset(_as_views(target, scene), preset, seed=seed, model=model)
+        target, kw = apply_preset(as_views(target, scene), preset, seed=seed, model=model)
         scene = None
         solver, dtype, tol, max_steps = kw["solver"], kw["dtype"], kw["tol"], kw["max_steps"]
     settings = FitSettings.make(solver, free, dtype, noise_sigma, multistart, max_steps, tol,
@@ -194,12 +178,12 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
         from .history import check_history
 
         check_history(settings.solver, settings.count)
-    views = settings.with_sigma(_as_views(target, scene))
-    x0 = _start_vector(start, views)
+    views = settings.with_sigma(as_views(target, scene))
+    x0 = start_vector(start, views)
     from ..limits import check_fit_memory
 
     check_fit_memory(views, settings.dtype, settings.count)
-    result = _fit_once(settings, views, x0, model, history)
+    result = fit_once(settings, views, x0, model, history)
     chain = [result]  # the fits that led to the returned result (for its history)
     if result.model_adequate is False and result.noise_sigma_source == "estimated":
         result = _refit_with_residual_noise(settings, views, result, model, history)
@@ -209,7 +193,7 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
                                         or result.extra.get("lost_after_solve")):
         # float32 stagnated, or the solution removed parameters (ks → 0 hides n, …):
         # refine in float64 from it, so the verdict is not that of a float32 rounding floor
-        refined = _fit_once(dataclasses.replace(settings, dtype="float64", options=(
+        refined = fit_once(dataclasses.replace(settings, dtype="float64", options=(
             default_options(jnp.float64, max_steps, tol, settings.solver, polish))),
             views, np.asarray(result.x, float), model, history)
         if refined.converged or not result.converged:
@@ -234,7 +218,7 @@ def _refit_with_residual_noise(settings: FitSettings, views: list[View], first: 
     narrow but carry the same sensor noise.  The fit is repeated with those weights (so
     the estimates are efficient and the standard errors right); the adequacy verdict
     stays the first fit's, against the noise it assumed."""
-    from .objective import _quantisation_width
+    from .objective import quantisation_width
 
     problem, infos = build_problem(views, model, settings.dtype)
     x = np.asarray(first.x, float)
@@ -255,9 +239,9 @@ def _refit_with_residual_noise(settings: FitSettings, views: list[View], first: 
         target = np.asarray(v.target, float)
         if target.shape[2] == 3:
             target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
-        sq = _quantisation_width(target, float(v.quantization_step), v.encoding) / np.sqrt(12)
+        sq = quantisation_width(target, float(v.quantization_step), v.encoding) / np.sqrt(12)
         noisy.append(dataclasses.replace(v, sigma=np.sqrt(sq ** 2 + tau2)))
-    second = _fit_once(settings, noisy, x, model, history)
+    second = fit_once(settings, noisy, x, model, history)
     area = float(second.extra.get("correlation_area", 1.0))  # σ came from the residual
     scale = np.sqrt(max(area, 1.0))
     stderr = {k: (None if v is None else v * scale) if not isinstance(v, list)
@@ -275,7 +259,7 @@ def _flat_stderr(r: FitResult) -> list:
     return flat_fields(r.stderr)
 
 
-def _fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model,
+def fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model,
               history: bool = False) -> FitResult:
     """One fit at ``settings.dtype``: identify, solve, re-identify at the solution (see the
     module docstring); a generic solver's solution is checked against variable
@@ -286,7 +270,7 @@ def _fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model,
         problem, infos = settle_vertex_clamp(settings, problem, infos, x0, cand)
 
     # identification before the fit, at a probe of the start
-    probe = _probe(x0, cand)
+    probe = probe_point(x0, cand)
     ident = identify_at(information(problem, probe), probe, infos, cand)
     rounds = 0
     reason = None
@@ -570,7 +554,7 @@ def settle_vertex_clamp(settings: FitSettings, problem, infos, x0: np.ndarray,
     entries out at that solution (:func:`~phongfit.fit.objective.censor_vertex_clamp`),
     and repeat until none is added; returns the censored problem and infos."""
     for _ in range(max_rounds):
-        probe = _probe(x0, cand)
+        probe = probe_point(x0, cand)
         ident = identify_at(information(problem, probe), probe, infos, cand)
         out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
                     ident.free_idx, settings.options)

@@ -52,15 +52,15 @@ from . import _aot
 from . import params as P
 from .api import (
     FitSettings,
-    _probe,
-    _start_vector,
     best_start,
     make_result,
     merge_identification,
+    probe_point,
     settle_vertex_clamp,
+    start_vector,
 )
 from .identify import Identification, identify_batch
-from .jacobian import Information, _information
+from .jacobian import Information, information_matrix
 from .objective import Problem, View, build_problem
 from .result import FitResult
 from .solvers import SolveOutput, check_solver, compiled_solver
@@ -192,7 +192,7 @@ def _vmapped(kind: str, tree_def, axes: tuple, size: int, solver=None) -> Callab
     """``fn(*leaves, rows)`` = ``vmap(f)(problem, rows)`` for ``f`` the information
     (``kind`` "information") or a solver (``solver`` = (name, free_idx, options)), with
     the leaves' vmap axes ``axes``."""
-    f = _information if kind == "information" else compiled_solver(*solver)
+    f = information_matrix if kind == "information" else compiled_solver(*solver)
 
     def one(*args):
         return f(jax.tree.unflatten(tree_def, args[:-1]), args[-1])
@@ -240,7 +240,7 @@ def _fit_chunk(items: list[_Item], settings: FitSettings, runner: _Runner) -> li
     t_begin = time.perf_counter()
     compile_before = _aot.COMPILE_SECONDS[0]
     cand = settings.candidates
-    probes = np.stack([_probe(it.x0, cand) for it in items])
+    probes = np.stack([probe_point(it.x0, cand) for it in items])
     _, idents = runner.identify([it.problem for it in items], probes, items, cand)
     rounds = [0] * len(items)
     done: dict[int, tuple] = {}
@@ -378,7 +378,7 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None =
     settings = FitSettings.make(check_solver(solver), free, dtype, noise_sigma, multistart,
                                 max_steps, tol, seed, polish, model)
     if start is not None:  # validated once, up front
-        _start_vector(start, [])
+        start_vector(start, [])
     mesh = batch_mesh(devices)
     runner = _Runner(settings, mesh)
     results: dict[int, FitResult | BatchError] = {}
@@ -410,7 +410,7 @@ def _build(index: int, entry, settings: FitSettings, start) -> _Item | BatchErro
 
         check_fit_memory([view], settings.dtype, settings.count)
         problem, infos = build_problem([view], settings.model, settings.dtype, host=True)
-        x0 = _start_vector(start, [view])
+        x0 = start_vector(start, [view])
         if infos[0].vertex_clamp is not None:  # clamped Gouraud: censor before batching
             problem, infos = settle_vertex_clamp(settings, problem, infos, x0,
                                                  settings.candidates)
@@ -425,14 +425,14 @@ def _refined(item: _Item, result: FitResult, settings: FitSettings) -> FitResult
     lost = result.extra.get("post_fit_rounds", 0) > 0
     if settings.dtype != "float32" or (result.converged and not lost):
         return result
-    from .api import _fit_once
+    from .api import fit_once
     from .solvers import default_options
 
     s64 = dataclasses.replace(settings, dtype="float64", options=default_options(
         jnp.float64, None if settings.options is None else settings.options.max_steps, None,
         settings.solver, settings.options.polish))
     try:
-        refined = _fit_once(s64, [item.view], np.asarray(result.x, float), settings.model)
+        refined = fit_once(s64, [item.view], np.asarray(result.x, float), settings.model)
     except Exception:  # noqa: BLE001 (the float32 result stands)
         return result
     if not (refined.converged or not result.converged):

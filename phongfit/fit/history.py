@@ -42,12 +42,12 @@ from .objective import Problem, cost
 from .solvers import (
     Options,
     SolveOutput,
-    _alpha,
-    _assemble,
-    _generic_one,
-    _polish,
-    _varpro,
+    assemble_vectors,
     check_solver,
+    generic_solve_one,
+    polish_colours,
+    varpro_solve,
+    weighted_alpha,
 )
 
 KINDS = ("start", "grid", "newton", "bisection", "evaluate", "accepted", "rejected", "step",
@@ -131,7 +131,7 @@ def _kind_id(name: str) -> int:
 
 def _varpro_history(problem, x0, free_idx, opts):
     rec = Recorder(lambda s: (s[0], s[1], s[2], s[5]), opts.max_steps)  # t, lo, hi, β
-    out = _varpro(problem, x0, free_idx, opts, 1, while_loop=rec.while_loop)
+    out = varpro_solve(problem, x0, free_idx, opts, 1, while_loop=rec.while_loop)
     if rec.buffer is None:  # no free shininess: one exact linear solve, no loop
         return out, out.x, jnp.asarray([_kind_id("polish")], jnp.int32), jnp.asarray(1)
     (t, lo, hi, beta), count = rec.buffer
@@ -139,9 +139,9 @@ def _varpro_history(problem, x0, free_idx, opts):
     free_mask[list(free_idx)] = True
     n = jnp.where(out.x[0, P.SHININESS] == 0, 0.0, jnp.exp(t[:, 0]))  # n = 0 stays 0
     beta = jnp.transpose(beta[:, :, 0, :], (1, 0, 2))  # (3, R, 4)
-    xs = _assemble(x0.astype(beta.dtype), beta, n, _alpha(problem), free_mask)
+    xs = assemble_vectors(x0.astype(beta.dtype), beta, n, weighted_alpha(problem), free_mask)
     # row 0 is the grid point, whose β the loop has not solved yet: solve it exactly
-    xs = xs.at[0].set(_polish(problem, xs[0], x0, free_idx, opts)[0])
+    xs = xs.at[0].set(polish_colours(problem, xs[0], x0, free_idx, opts)[0])
     bisect = t[:, 0] == 0.5 * (lo[:, 0] + hi[:, 0])
     kind = jnp.where(bisect, _kind_id("bisection"), _kind_id("newton")).astype(jnp.int32)
     return out, xs, kind.at[0].set(_kind_id("grid")), count
@@ -155,7 +155,7 @@ def _generic_history(name, problem, x0, free_idx, opts):
         rec = None
         loop = {"adjoint": _recording_adjoint_cls()(max_steps=opts.max_steps)}
     x0 = x0.astype(problem[0].dtype)
-    x, ok, steps, c, evals = _generic_one(name, problem, x0, free_idx, opts, **loop)
+    x, ok, steps, c, evals = generic_solve_one(name, problem, x0, free_idx, opts, **loop)
     out = SolveOutput(x[None], ok[None], steps[None], c[None], evals[None])
     theta, count = rec.buffer if rec is not None else _LAST_OPTX[0]
     _LAST_OPTX[0] = None

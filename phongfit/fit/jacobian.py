@@ -55,7 +55,7 @@ for _c in range(3):
         _PLACE[_c, _k, _j] = 1.0
 
 
-def _information(problem: Problem, x) -> Information:
+def information_matrix(problem: Problem, x) -> Information:
     f64 = jnp.float64
     x = jnp.asarray(x)
     F = jnp.zeros((P.NUM_PARAMS, P.NUM_PARAMS), f64)
@@ -94,7 +94,7 @@ def _information(problem: Problem, x) -> Information:
     return Information(F, rss, rss_u, entries, inv_w2, jnp.stack(max_spec).astype(f64))
 
 
-_information_jit = jax.jit(_information)
+_information_jit = jax.jit(information_matrix)
 
 
 def information(problem: Problem, x) -> Information:

@@ -58,6 +58,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -251,6 +252,24 @@ def cost(problem: Problem, x):
 
 
 # --------------------------------------------------------------------------- view → design
+
+
+def as_views(target, scene: Scene | None = None) -> list[View]:
+    """The views ``fit`` was given: a :class:`View`, a list of them, a ``(target, scene)``
+    pair, or a target image with ``scene``."""
+    if scene is not None:
+        return [View(target, scene)]
+    if isinstance(target, View):
+        return [target]
+    if (isinstance(target, tuple) and len(target) == 2 and isinstance(target[1], Scene)):
+        return [View(*target)]
+    if isinstance(target, Sequence) and not isinstance(target, (str, bytes)):
+        views = []
+        for item in target:
+            views.extend(as_views(item, None))
+        if views:
+            return views
+    raise InputError("fit: expected a View, a list of Views or (target, scene)")
 
 
 @dataclass(frozen=True)
@@ -452,7 +471,7 @@ def _ones(rows: int, cols: int, npdt: np.dtype):
     return jnp.ones((rows, cols), npdt)
 
 
-def _quantisation_width(target: np.ndarray, step: float, encoding: str) -> np.ndarray:
+def quantisation_width(target: np.ndarray, step: float, encoding: str) -> np.ndarray:
     """Linear width of one code at each entry (H, W, 4) (alpha is never encoded)."""
     width = np.full(target.shape, float(step))
     if encoding == "srgb":
@@ -564,7 +583,7 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
         qstep = float(view.quantization_step)
         if not (0 < qstep < 1):
             raise InputError(f"{label}: quantization_step must be in (0, 1), got {qstep}")
-        width = _quantisation_width(target, qstep, view.encoding).reshape(h * w, 4)[pixels]
+        width = quantisation_width(target, qstep, view.encoding).reshape(h * w, 4)[pixels]
         if sigma is None:
             sigma_p = width / np.sqrt(12.0)
         else:

@@ -29,7 +29,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import InputError
-from .objective import View
+from .objective import View, as_views
 from .sampling import check_fraction, check_strategy, sample_mask
 
 
@@ -131,10 +131,8 @@ def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
     Raises:
         InputError: an unknown preset, or views that are not Views / (target, scene).
     """
-    from .api import _as_views
-
     preset = get_preset(name)
-    views = _as_views(view_or_views, None)
+    views = as_views(view_or_views, None)
     if preset.pixel_fraction < 1.0:
         out = []
         for i, v in enumerate(views):

@@ -388,14 +388,14 @@ def _solve_linear(views: list[_View], const: _Const, n, x_lin, free_lin) -> _Lin
                    phi, dphi, d2phi)
 
 
-def _alpha(problem: Problem):
+def weighted_alpha(problem: Problem):
     """Weighted mean of the target alpha (kd.a), clipped at 0."""
     num = sum(jnp.einsum("p,p->", d.w[3] ** 2, d.y[3]) for d in problem)
     den = sum(jnp.einsum("p,p->", d.w[3], d.w[3]) for d in problem)
     return jnp.maximum(num / jnp.where(den > 0, den, 1.0), 0.0)
 
 
-def _assemble(x0, beta, n, kd_alpha, free_mask):
+def assemble_vectors(x0, beta, n, kd_alpha, free_mask):
     """Batched (B, 16) vectors from β (3, B, 4) and n (B,)."""
     B = n.shape[0]
     x = jnp.broadcast_to(x0, (B, P.NUM_PARAMS))
@@ -434,7 +434,7 @@ def _grid_subset(d: Design) -> Design:
                   num_pixels=GRID_PIXELS, spp=d.spp)
 
 
-def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
+def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
             while_loop=jax.lax.while_loop):
     """``while_loop`` runs the Newton refinement (:mod:`~phongfit.fit.history` passes one
     that also records every iterate)."""
@@ -444,7 +444,7 @@ def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, star
     free_mask[list(free_idx)] = True
     free_lin = jnp.asarray(free_mask[P.LINEAR_INDEX])
     x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
-    kd_alpha = _alpha(problem)
+    kd_alpha = weighted_alpha(problem)
     views, const = _prepare(problem, x_lin, free_lin)
     ks_fixed = jnp.where(free_lin[:, 3], 0.0, x_lin[:, 3])
 
@@ -452,7 +452,7 @@ def _varpro(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, star
                            for d in problem)
 
     def finish(beta, n, phi, converged, it, evals):
-        x = _assemble(x0, beta, n, kd_alpha, free_mask)
+        x = assemble_vectors(x0, beta, n, kd_alpha, free_mask)
         return SolveOutput(x, converged, it, 0.5 * phi + alpha_cost, evals)
 
     if not (free_mask[P.SHININESS] and any(d.has_specular for d in problem)):
@@ -673,7 +673,7 @@ def _jaxopt_lbfgs(problem, x0, free_idx, opts: Options):
 def _adam(problem, x0, free_idx, opts: Options, while_loop=jax.lax.while_loop):
     """Adam (the first-order baseline) on ½ mean(r²), learning rate 0.05 decaying to
     5·10⁻⁵ over ``max_steps``; stops early when max|∇| ≤ :func:`_gtol`.  (``while_loop``:
-    as in :func:`_varpro`.)"""
+    as in :func:`varpro_solve`.)"""
     import optax
 
     f = _theta_cost(free_idx)
@@ -710,7 +710,7 @@ _GENERIC: dict[str, Callable] = {
 }
 
 
-def _polish(problem: Problem, x, x0, free_idx, opts: Options):
+def polish_colours(problem: Problem, x, x0, free_idx, opts: Options):
     """The exact projection of a generic solver's result: the free colours re-solved by
     bounded least squares at its shininess (:func:`_solve_linear`), kd.a as the weighted
     alpha mean.  Returns (x, converged) where converged is the first-order test of the
@@ -724,7 +724,7 @@ def _polish(problem: Problem, x, x0, free_idx, opts: Options):
     views, const = _prepare(problem, x_lin, free_lin)
     n = x[P.SHININESS][None]
     lin = _solve_linear(views, const, n, x_lin, free_lin)
-    out = _assemble(x, lin.beta, n, _alpha(problem), free_mask)[0]
+    out = assemble_vectors(x, lin.beta, n, weighted_alpha(problem), free_mask)[0]
     if free_mask[P.SHININESS] and any(d.has_specular for d in problem):
         step = jnp.abs(lin.dphi[0] / jnp.where(lin.d2phi[0] > 0, lin.d2phi[0], jnp.inf))
         t = jnp.log(jnp.maximum(n[0], jnp.finfo(n.dtype).tiny))
@@ -734,14 +734,14 @@ def _polish(problem: Problem, x, x0, free_idx, opts: Options):
     return out, ok
 
 
-def _generic_one(name: str, problem: Problem, x0, free_idx, opts: Options, **loop):
-    """One start of a generic solver (``loop``: the recording hook of :func:`_varpro`'s
+def generic_solve_one(name: str, problem: Problem, x0, free_idx, opts: Options, **loop):
+    """One start of a generic solver (``loop``: the recording hook of :func:`varpro_solve`'s
     ``while_loop`` or optimistix's ``adjoint``, from :mod:`~phongfit.fit.history`)."""
     x0 = x0.astype(problem[0].dtype)
     theta, ok, steps, evals = _GENERIC[name](problem, x0, free_idx, opts, **loop)
     x = P.x_from_theta(theta, x0, free_idx)
     if opts.polish:  # the first-order test of the bounded problem decides convergence
-        x, ok = _polish(problem, x, x0, free_idx, opts)
+        x, ok = polish_colours(problem, x, x0, free_idx, opts)
     return x, ok, jnp.asarray(steps, jnp.int32), cost(problem, x), jnp.asarray(evals, jnp.int32)
 
 
@@ -769,11 +769,11 @@ def compiled_solver(name: str, free_idx: tuple[int, ...], opts: Options):
     name = check_solver(name)
     if name == "varpro":
         def run(problem, x0s):
-            return _varpro(problem, x0s[0], free_idx, opts, x0s.shape[0])
+            return varpro_solve(problem, x0s[0], free_idx, opts, x0s.shape[0])
     else:
         def run(problem, x0s):
             def one(x0):
-                return _generic_one(name, problem, x0, free_idx, opts)
+                return generic_solve_one(name, problem, x0, free_idx, opts)
 
             if x0s.shape[0] == 1:
                 out = jax.tree.map(lambda a: a[None], one(x0s[0]))

@@ -1,7 +1,8 @@
-"""The built-in table of classic ADS materials, with provenance.
+"""Materials: the ADS :class:`Material` (glMaterial) and the built-in table, with provenance.
 
-Shipped as package data (``phongfit/data/materials.csv``, a copy of
-``shared/data/materials.csv``).  Two lists share names, so entries are keyed by
+:class:`Material` is an immutable pytree (``equinox.Module``) whose array leaves are what
+shading differentiates.  The table ships as package data (``phongfit/data/materials.csv``;
+sources in ``phongfit/data/SOURCES.md``).  Two lists share names, so entries are keyed by
 (name, source):
 
 * ``teapots.c`` — the OpenGL Programming Guide's 24 materials of Plate 17
@@ -11,19 +12,67 @@ Shipped as package data (``phongfit/data/materials.csv``, a copy of
   p. 423) with translucent gem alphas and five extra metals.  Written
   ``stenseth/<name>`` (``stenseth/pearl``); names found only there
   (``pewter``, ``polished_gold``, …) also resolve without the prefix.
+
+This module imports nothing of :mod:`phongfit.scene` (scenes hold a material, not the
+other way round).
 """
 
 from __future__ import annotations
 
 import csv
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
+from typing import Any
 
+import equinox as eqx
 import numpy as np
 
 from .errors import InputError
-from .scene import Material
+
+# --------------------------------------------------------------------------- material
+
+
+class Material(eqx.Module):
+    """ADS material (glMaterial).  RGBA coefficients, scalar shininess, RGB emission.
+
+    Defaults are OpenGL's: ambient 0.2, diffuse 0.8, specular 0, emission 0,
+    shininess 0 (alphas 1).
+    """
+
+    ambient: Any = field(default_factory=lambda: np.array([0.2, 0.2, 0.2, 1.0]))
+    diffuse: Any = field(default_factory=lambda: np.array([0.8, 0.8, 0.8, 1.0]))
+    specular: Any = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    shininess: Any = field(default_factory=lambda: np.array(0.0))
+    emission: Any = field(default_factory=lambda: np.zeros(3))
+
+    def __check_init__(self) -> None:
+        """RGBA colours (last axis 4), RGB emission (3), real numbers: a Material with 7
+        diffuse entries or complex values is refused, not rendered."""
+        for name, size in (("ambient", 4), ("diffuse", 4), ("specular", 4), ("emission", 3)):
+            value = getattr(self, name)
+            if value is None or type(value) is object:  # equinox sentinels (tree_at, …)
+                continue
+            shape = np.shape(value)
+            if len(shape) == 0 or shape[-1] != size:
+                raise InputError(f"Material.{name}: expected {size} values "
+                                 f"({'RGBA' if size == 4 else 'RGB'}), got shape {shape}")
+        for name in ("ambient", "diffuse", "specular", "shininess", "emission"):
+            dt = getattr(getattr(self, name), "dtype", None)
+            if dt is not None and (np.issubdtype(dt, np.complexfloating) or dt == np.dtype(object)):
+                raise TypeError(f"Material.{name}: expected real numbers, got {dt}")
+
+    def to_dict(self) -> dict:
+        return {
+            "ambient": _floats_list(self.ambient),
+            "diffuse": _floats_list(self.diffuse),
+            "specular": _floats_list(self.specular),
+            "shininess": float(self.shininess),
+            "emission": _floats_list(self.emission),
+        }
+
+def _floats_list(x) -> list[float]:
+    return [float(v) for v in np.asarray(x).reshape(-1)]
 
 
 @dataclass(frozen=True)
