@@ -36,7 +36,6 @@ _LAZY = {
         "scene_from_dict", "scene_to_dict")},
     **{name: "shading" for name in (
         "blinn_phong_specular", "phong_specular", "shade", "spot_factor")},
-    "fit": "fit.api",
     "fit_batch": "fit.batch",
     "View": "fit.objective",
     "FitResult": "fit.result",
@@ -47,10 +46,12 @@ _LAZY = {
     "enable_cache": "_cache",
 }
 
-__all__ = sorted(_LAZY) + ["__version__"]
+__all__ = sorted([*_LAZY, "fit"]) + ["__version__"]
 
 
 def __getattr__(name: str):
+    if name == "fit":  # the callable subpackage (see _Package)
+        return importlib.import_module(".fit", __name__)
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'phongfit' has no attribute {name!r}")
@@ -64,14 +65,14 @@ def __dir__() -> list[str]:
 
 
 
-_FUNCTIONS_OVER_MODULES = frozenset({"render", "fit"})
+_FUNCTIONS_OVER_MODULES = frozenset({"render"})
 
 
 class _Package(types.ModuleType):
-    """``phongfit.render`` and ``phongfit.fit`` are the functions: importing the submodule
-    or subpackage of that name (which sets the package attribute) must not replace them.
-    The modules stay importable by name (``from phongfit.fit import View``) and in
-    ``sys.modules``."""
+    """``phongfit.render`` is the function: importing the submodule of that name (which
+    sets the package attribute) must not replace it; the submodule stays importable by
+    name and in ``sys.modules``.  ``phongfit.fit`` is the fitting subpackage, which is
+    callable: ``phongfit.fit(...)`` is :func:`phongfit.fit.fit`."""
 
     def __setattr__(self, name: str, value) -> None:
         if name in _FUNCTIONS_OVER_MODULES and isinstance(value, types.ModuleType):

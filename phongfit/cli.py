@@ -410,9 +410,12 @@ def cmd_fit_batch(args) -> int:
         return _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile)
     except KeyboardInterrupt:
         # Ctrl-C: what is appended is durable (fsync per chunk); leave at once with 130,
-        # without the interpreter's teardown racing JAX's threads mid-computation
-        print("phongfit: interrupted", file=sys.stderr, flush=True)
-        os._exit(130)
+        # without the interpreter's teardown racing JAX's threads mid-computation, unless
+        # this runs inside `phongfit server` (main(serve=False) there), which must live on
+        if not _IN_SERVER[0]:
+            print("phongfit: interrupted", file=sys.stderr, flush=True)
+            os._exit(130)
+        raise
 
 
 def _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile) -> int:
@@ -764,6 +767,7 @@ scene's own render, unless --light K picks one. Prints one JSON line.""")
 
 #: commands a running server takes over (the thin client forwards them)
 SERVED = frozenset({"fit", "render", "fit-batch", "convert"})
+_IN_SERVER = [False]  # set by the server around the requests it runs (see phongfit.server)
 #: commands that run JAX: in-process they use the compilation cache and JAX's 64-bit mode
 #: (scoped to the command: :mod:`phongfit._x64`)
 HEAVY = SERVED | {"plate", "bench", "demo"}

@@ -21,6 +21,7 @@ from phongfit.cli import main
 from phongfit.fit import NEUTRAL_START, View, fit
 from phongfit.fit.batch import BatchError, _bucket, fit_batch
 from phongfit.fit.manifest import ResultsFile, read_manifest
+from phongfit.fit.result import flat_fields
 from phongfit.io import write_image
 from phongfit.material import get_material
 from phongfit.render import render
@@ -85,8 +86,8 @@ def test_batch_equals_single_fits():
         assert res.reasons == single.reasons and res.free == single.free
         assert res.stderr.keys() == single.stderr.keys()
         if view.sigma is not None:
-            se = [(a, b) for a, b in zip(phongfit.fit.result.flat_fields(res.stderr),
-                                         phongfit.fit.result.flat_fields(single.stderr),
+            se = [(a, b) for a, b in zip(flat_fields(res.stderr),
+                                         flat_fields(single.stderr),
                                          strict=True) if b is not None]
             assert len(se) >= 10
             assert max(abs(a / b - 1) for a, b in se) < 1e-9
@@ -269,6 +270,6 @@ def test_data_synthetic_batch_equals_single_fits(tmp_path):
     worst = 0.0
     for item in read_manifest(manifest):
         single = fit(item.load(), dtype="float64")
-        batch = np.array(phongfit.fit.result.flat_fields(recs[item.id]["result"]["material"]))
+        batch = np.array(flat_fields(recs[item.id]["result"]["material"]))
         worst = max(worst, max_rel(batch, single.x))
     assert worst < 1e-6, worst

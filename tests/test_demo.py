@@ -112,7 +112,9 @@ def test_within_wording_never_contradicts_itself():
     from phongfit.demo import FREE, FitRun, _iterations_to_within
 
     truth = np.zeros(16)
-    idx = [__import__("phongfit").fit.NAMES.index(n) for n in FREE]
+    from phongfit.fit.params import NAMES
+
+    idx = [NAMES.index(n) for n in FREE]
     truth[idx] = 0.5
     last = truth.copy()
     last[idx[2]] = 0.5 * 1.0104  # ka.b 1.04 % off: above 1 %, rounds to "1.0 %"

@@ -321,34 +321,33 @@ def test_other_users_connection_is_refused(tmp_path):
         thread.join(10)
 
 
-def test_client_ctrl_c_cancels_its_request(server, tmp_path):
+def test_client_ctrl_c_cancels_its_request(server, target, tmp_path):
     """Ctrl-C in the client interrupts the request on the server (exit 130, as in-process),
-    and the server goes on serving.  The request reads its scene from a FIFO that the test
-    holds open without writing, so it is certainly still running when the SIGINT comes."""
-    fifo = tmp_path / "scene.json"
-    os.mkfifo(fifo)
-    proc = subprocess.Popen([sys.executable, "-m", "phongfit", "render", "scene.json",
-                             "-o", "r.exr"], cwd=tmp_path, env=env(XDG_RUNTIME_DIR=server),
+    and the server goes on serving.  The request is a fit-batch of 200 one-item chunks; the
+    SIGINT comes once its first result is on disk, so it is certainly still running."""
+    import shutil
+
+    shutil.copy(target / "target.exr", tmp_path / "a.exr")
+    (tmp_path / "m.json").write_text(json.dumps([{"id": f"i{k}", "image": "a.exr"}
+                                                 for k in range(200)]))
+    results = tmp_path / "r.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit-batch", "m.json", "-o",
+                             "r.jsonl", "--chunk-size", "1"], cwd=tmp_path,
+                            env=env(XDG_RUNTIME_DIR=server),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    writer = None
     try:
-        deadline = time.monotonic() + 120
-        while writer is None:  # ENXIO until the server opens the FIFO for reading
+        deadline = time.monotonic() + 300
+        while not (results.exists() and results.read_text().count("\n") >= 1):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            try:
-                writer = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
-            except OSError:
-                time.sleep(0.05)
+            time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=120)
     finally:
-        if writer is not None:
-            os.close(writer)
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "phongfit: interrupted"
-    assert not (tmp_path / "r.exr").exists()
+    assert results.read_text().count("\n") < 200
     assert phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=server).returncode == 0
 
 

@@ -219,7 +219,11 @@ class Server:
                 self.running = True
             watcher.start()
             try:
-                code = cli.main(list(req["argv"]), serve=False)
+                cli._IN_SERVER[0] = True
+                try:
+                    code = cli.main(list(req["argv"]), serve=False)
+                finally:
+                    cli._IN_SERVER[0] = False
             except SystemExit as e:  # argparse's --help / --version
                 code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
                 if not isinstance(e.code, int | None):
