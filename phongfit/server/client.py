@@ -75,15 +75,16 @@ def _write(stream, data: bytes) -> None:
         stream.flush()
 
 
-def ping(timeout: float = 2.0) -> dict | None:
-    """The server's status (pid, uptime, requests, identity), or None when none answers."""
+def _control(op: str, timeout: float) -> dict | None:
+    """Send the control request ``op`` ("ping", "stop"); the server's reply, or None when
+    none answers (or it refuses this user)."""
     sock = W.connect(timeout=timeout)
     if sock is None:
         return None
     with sock:
         sock.settimeout(timeout)
         try:
-            W.send_json(sock, W.REQUEST, {"op": "ping"})
+            W.send_json(sock, W.REQUEST, {"op": op})
             frame = W.recv(sock)
         except OSError:
             return None
@@ -93,16 +94,11 @@ def ping(timeout: float = 2.0) -> dict | None:
     return None if "refused" in reply else reply
 
 
+def ping(timeout: float = 2.0) -> dict | None:
+    """The server's status (pid, uptime, requests, identity), or None when none answers."""
+    return _control("ping", timeout)
+
+
 def stop(timeout: float = 10.0) -> bool:
     """Ask the server to exit; True when one answered."""
-    sock = W.connect(timeout=timeout)
-    if sock is None:
-        return False
-    with sock:
-        sock.settimeout(timeout)
-        try:
-            W.send_json(sock, W.REQUEST, {"op": "stop"})
-            frame = W.recv(sock)
-        except OSError:
-            return False
-    return frame is not None and frame[0] == W.EXIT and "refused" not in json.loads(frame[1])
+    return _control("stop", timeout) is not None
