@@ -41,10 +41,21 @@ from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import (  # noqa: E402
+    ROOT,
+    add_output_options,
+    bootstrap,
+    output_folder,
+)
+
+bootstrap(x64=False)
+
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "experiments" / "results" / "gl_parity"
+STUDY = "gl_parity"
 TEST_DATA = ROOT / "tests" / "data" / "gl_reference"
 
 LIGHTS_ONE = [{"type": "point", "position": [2.0, 2.5, 4.0], "diffuse": [1, 1, 1],
@@ -283,11 +294,10 @@ def run_case(name, stacks, slices, size, material, lights, folder: Path, gl_floa
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="two cases at 128²")
+    add_output_options(ap, "two cases at 128² (written to the quick/ scratch folder)")
     ap.add_argument("--write-test-data", action="store_true",
                     help=f"also write the small reference case to {TEST_DATA}")
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(ROOT))
     cases = [("16x32 gold", 16, 32, 256, "gold", LIGHTS_ONE),
              ("16x32 red_plastic", 16, 32, 256, "red_plastic", LIGHTS_ONE),
              ("12x24 jade rich", 12, 24, 256, "jade", LIGHTS_RICH),
@@ -319,8 +329,10 @@ def main(argv=None) -> int:
                        TEST_DATA, gf, gb, keep_png=True, prefix="one_light_", keep_refs=False)
         info["test_data_one_light"] = row
         print(json.dumps(row))
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "summary.json").write_text(json.dumps(info, indent=1) + "\n")
+    from phongfit.io import atomic_write_text
+
+    out = output_folder(args, STUDY)
+    atomic_write_text(out / "summary.json", json.dumps(info, indent=1) + "\n")
     lines = [f"# Parity with fixed-function OpenGL ({info['renderer']})", "",
              "`python experiments/gl_reference.py" + (" --quick" if args.quick else "") + "`", "",
              "| case | size | vertex: interior ≤1e-3 | max diff | flat: interior ≤2e-3 | "
@@ -340,7 +352,7 @@ def main(argv=None) -> int:
             f"{r['fit_vertex_no_emission']['within_2pct']} | "
             f"{100 * fp['specular_max_rel_err']:.1f} % | "
             f"{100 * fp['shininess_rel_err']:.1f} % |")
-    (RESULTS / "summary.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(out / "summary.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -27,21 +27,33 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import phongfit as pf
-from phongfit.fit import View, fit
-from phongfit.fit.sampling import max_specular_base
-from phongfit.geometry.teapot import tessellate_teapot
-from phongfit.geometry.uvsphere import uv_sphere, write_obj
-from phongfit.render import compute_gbuffer
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    output_folder,
+    write_csv,
+)
 
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "experiments" / "results" / "shading_frequency"
+bootstrap(x64=False)
+
+import numpy as np  # noqa: E402
+
+import phongfit as pf  # noqa: E402
+from phongfit.fit import View, fit  # noqa: E402
+from phongfit.fit.sampling import max_specular_base  # noqa: E402
+from phongfit.geometry.teapot import tessellate_teapot  # noqa: E402
+from phongfit.geometry.uvsphere import uv_sphere, write_obj  # noqa: E402
+from phongfit.render import compute_gbuffer  # noqa: E402
+
+STUDY = "shading_frequency"
 MATERIALS = ("gold", "red_plastic", "jade", "silver")
 SPHERE_STACKS = (8, 16, 32, 64, 128)
 TEAPOT_TESS = (2, 4, 8)
@@ -116,11 +128,7 @@ def run(quick: bool, out: Path) -> list[dict]:
                   f"{100 * row['pixel_ks_err']:+7.2f}% n {100 * row['pixel_n_err']:+7.2f}%  "
                   f"vertex ks {row['vertex_ks_err']:+.1e} n {row['vertex_n_err']:+.1e}",
                   flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "runs.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(out / "runs.csv", rows, list(rows[0]))
     return rows
 
 
@@ -187,16 +195,15 @@ def summary(rows: list[dict], path: Path, quick: bool) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", type=Path, default=None)
+    add_output_options(ap, "a smaller grid (written to the quick/ scratch folder)")
     ap.add_argument("--plot-only", action="store_true", help="redraw from DIR/runs.csv")
     args = ap.parse_args(argv)
-    out = args.out or (OUT / "quick" if args.quick else OUT)
+    out = output_folder(args, STUDY)
     t0 = time.perf_counter()
     if args.plot_only:
         with open(out / "runs.csv") as fh:
             rows = [{k: (v if k in ("geometry", "tessellation", "material") else
-                         (v == "True" if v in ("True", "False") else float(v)))
+                         (v == "true" if v in ("true", "false") else float(v or "nan")))
                      for k, v in r.items()} for r in csv.DictReader(fh)]
         figure(rows, out / "bias.png")
         return 0

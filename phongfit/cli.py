@@ -412,7 +412,7 @@ def cmd_fit_batch(args) -> int:
         # Ctrl-C: what is appended is durable (fsync per chunk); leave at once with 130,
         # without the interpreter's teardown racing JAX's threads mid-computation, unless
         # this runs inside `phongfit server` (main(serve=False) there), which must live on
-        if not _IN_SERVER[0]:
+        if args.own_process:
             print("phongfit: interrupted", file=sys.stderr, flush=True)
             os._exit(130)
         raise
@@ -767,7 +767,6 @@ scene's own render, unless --light K picks one. Prints one JSON line.""")
 
 #: commands a running server takes over (the thin client forwards them)
 SERVED = frozenset({"fit", "render", "fit-batch", "convert"})
-_IN_SERVER = [False]  # set by the server around the requests it runs (see phongfit.server)
 #: commands that run JAX: in-process they use the compilation cache and JAX's 64-bit mode
 #: (scoped to the command: :mod:`phongfit._x64`)
 HEAVY = SERVED | {"plate", "bench", "demo"}
@@ -834,6 +833,9 @@ def main(argv: list[str] | None = None, *, serve: bool = True) -> int:
             return code
     try:
         args = build_parser().parse_args(argv)
+        # the process is this command's own (it may leave at once on Ctrl-C), unless it
+        # runs inside `phongfit server`, which calls main(serve=False) and must live on
+        args.own_process = serve
         if args.command not in HEAVY:
             return args.func(args)
         from . import _cache

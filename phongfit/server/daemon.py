@@ -219,11 +219,7 @@ class Server:
                 self.running = True
             watcher.start()
             try:
-                cli._IN_SERVER[0] = True
-                try:
-                    code = cli.main(list(req["argv"]), serve=False)
-                finally:
-                    cli._IN_SERVER[0] = False
+                code = cli.main(list(req["argv"]), serve=False)
             except SystemExit as e:  # argparse's --help / --version
                 code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
                 if not isinstance(e.code, int | None):
