@@ -203,7 +203,8 @@ def main(argv=None) -> int:
     if args.plot_only:
         with open(out / "runs.csv") as fh:
             rows = [{k: (v if k in ("geometry", "tessellation", "material") else
-                         (v == "true" if v in ("true", "false") else float(v or "nan")))
+                         (v.lower() == "true" if v.lower() in ("true", "false")
+                          else float(v or "nan")))
                      for k, v in r.items()} for r in csv.DictReader(fh)]
         figure(rows, out / "bias.png")
         return 0
