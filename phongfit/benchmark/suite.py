@@ -49,7 +49,6 @@ import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -1034,26 +1033,9 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def write_results(result: dict[str, Any], out: Path, png: bytes | None) -> list[Path]:
     """results.json, table.md and scaling.png (each written atomically) in ``out``."""
-    from ..io import atomic_write_text
+    from ..io import atomic_write_bytes, atomic_write_text
 
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -1064,10 +1046,7 @@ def write_results(result: dict[str, Any], out: Path, png: bytes | None) -> list[
     atomic_write_text(written[0], json.dumps(result, indent=2) + "\n")
     atomic_write_text(written[1], format_report(result))
     if png is not None:
-        try:
-            _atomic_write_bytes(out / "scaling.png", png)
-        except OSError as e:
-            raise InputError(f"{out / 'scaling.png'}: cannot write file: {e.strerror}") from e
+        atomic_write_bytes(out / "scaling.png", png)  # (InputError when it cannot)
         written.append(out / "scaling.png")
     return written
 

@@ -1,4 +1,4 @@
-"""Images through OpenImageIO, colour encodings through colour-science, Wavefront MTL files.
+"""Images through OpenImageIO, with their colour encoding and phongfit metadata.
 
 Conventions
 -----------
@@ -41,29 +41,15 @@ Conventions
   a user's file of that name (a scene file called ``render.tif.json``) is kept, and a write
   that would need to replace it is refused. Header formats (.exr, .png) never touch it.
   :func:`read_metadata` looks in the header first, then for the sidecar.
-* Every file is written atomically: to a temporary file beside the target (``.name.tmp*.ext``,
-  keeping the extension so OpenImageIO picks the format), fsync'ed, then ``os.replace``d onto the
-  target (through a symlink to its target). On any failure the temporary file is removed and
-  :class:`~phongfit.errors.InputError` is raised; the target is left untouched. Special
-  targets — ``-`` (standard output), device nodes (/dev/null, /dev/stdout), FIFOs — are
-  written to directly, never renamed over (that would replace the device).
-  :func:`atomic_write_texts` writes several files as one operation (all staged, then all
-  renamed).
-* MTL: ``Ka``/``Kd``/``Ks`` RGB, ``Ns`` the shininess as is (OpenGL's exponent, no rescaling),
-  ``d`` the diffuse alpha, optional ``Ke`` emission, ``illum 2``. Reading takes ``d`` (or
-  ``1 - Tr``) as the diffuse alpha; ambient and specular alpha read as 1.
-
-colour-science is imported lazily (it takes seconds), only when sRGB is actually needed.
+* Files are written atomically (:mod:`.files`): the image and its sidecar are staged
+  together, then renamed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
-import stat
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,23 +58,9 @@ from typing import Any
 import numpy as np
 import OpenImageIO as oiio
 
-from .errors import InputError
-
-__all__ = [
-    "ImageData",
-    "atomic_write_text",
-    "atomic_write_texts",
-    "is_special",
-    "read_image",
-    "read_metadata",
-    "read_mtl",
-    "read_mtl_model",
-    "srgb_decode",
-    "srgb_encode",
-    "write_image",
-    "write_mtl",
-    "mtl_text",
-]
+from ..errors import InputError
+from .encoding import ENCODINGS, srgb_decode, srgb_encode
+from .files import WriteFailed, is_special, reason_of, unlink_quiet, write_files
 
 METADATA_ATTRIBUTE = "phongfit:scene"
 SIDECAR_SUFFIX = ".json"
@@ -105,211 +77,7 @@ _NO_ALPHA = {"hdr", "jpeg"}
 _ALWAYS_FLOAT = {"openexr", "hdr"}
 # Formats whose OpenImageIO writer/reader round-trip a custom string attribute (tested).
 _HEADER_METADATA = {"openexr", "png"}
-_ENCODINGS = ("srgb", "linear")
 
-
-# --------------------------------------------------------------------------- colour encoding
-
-def srgb_encode(x: Any) -> np.ndarray:
-    """Linear -> sRGB-encoded (IEC 61966-2-1 inverse EOTF, colour-science), float64."""
-    from colour.models import eotf_inverse_sRGB
-
-    return np.asarray(eotf_inverse_sRGB(np.asarray(x, dtype=np.float64)), dtype=np.float64)
-
-
-def srgb_decode(x: Any) -> np.ndarray:
-    """sRGB-encoded -> linear (IEC 61966-2-1 EOTF, colour-science), float64."""
-    from colour.models import eotf_sRGB
-
-    return np.asarray(eotf_sRGB(np.asarray(x, dtype=np.float64)), dtype=np.float64)
-
-
-# --------------------------------------------------------------------------- atomic writes
-
-class _WriteFailed(Exception):
-    """A writer callback failed for a reason other than an OSError (e.g. OpenImageIO)."""
-
-
-_umask: int | None = None
-
-
-def _new_file_mode() -> int:
-    """Mode for a newly created file: 0o666 less the process umask (mkstemp uses 0o600)."""
-    global _umask
-    if _umask is None:
-        try:  # Linux: read it without changing it
-            with open("/proc/self/status") as f:
-                _umask = next(int(ln.split()[1], 8) for ln in f if ln.startswith("Umask:"))
-        except (OSError, StopIteration, ValueError, IndexError):
-            _umask = os.umask(0o022)
-            os.umask(_umask)
-    return 0o666 & ~_umask
-
-
-def new_folder_mode() -> int:
-    """Mode for a newly created folder: 0o777 less the process umask (mkdtemp uses 0o700)."""
-    _new_file_mode()  # reads the umask once
-    return 0o777 & ~(_umask or 0)
-
-
-def _unlink_quiet(p: str | Path) -> None:
-    try:
-        os.unlink(p)
-    except OSError:
-        pass
-
-
-def _target(path: str | os.PathLike) -> Path:
-    """The file actually replaced: a symlink is written through to its target."""
-    p = Path(path)
-    return Path(os.path.realpath(p)) if p.is_symlink() else p
-
-
-STDOUT = "-"
-
-
-def is_special(path: str | os.PathLike) -> bool:
-    """``-`` (standard output) or an existing file that is not a regular file or folder
-    (a device node such as /dev/null or /dev/stdout, a FIFO, a socket).  Such targets are
-    written to directly: renaming a temporary file over them would replace the device."""
-    text = os.fspath(path)
-    if text == STDOUT:
-        return True
-    if os.path.abspath(text).startswith(("/dev/", "/proc/")):
-        return True  # /dev/stdout of a shell redirect resolves to a regular file: not ours
-    try:
-        st = os.stat(path)
-    except OSError:
-        return False
-    return not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode))
-
-
-def _write_special(path: str | os.PathLike, write: Callable[[str], None], suffix: str) -> None:
-    """Fill a private temporary file with ``write(tmp)`` and copy its bytes to ``path``
-    (``-``: standard output), opened for writing without truncation or rename."""
-    with tempfile.TemporaryDirectory(prefix=".phongfit-") as folder:
-        tmp = os.path.join(folder, "out" + suffix)
-        write(tmp)
-        with open(tmp, "rb") as src:
-            data = src.read()
-    if os.fspath(path) == STDOUT:
-        import sys
-
-        sys.stdout.flush()
-        out = sys.stdout.buffer
-        out.write(data)
-        out.flush()
-        return
-    fd = os.open(path, os.O_WRONLY)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-    finally:
-        os.close(fd)
-
-
-def _stage(target: Path, write: Callable[[str], None]) -> str:
-    """Create a temp file beside ``target``, fill it with ``write(tmp)``, fsync; return its path.
-
-    The temp name keeps ``target``'s extension last. On failure the temp file is removed and the
-    error re-raised.
-    """
-    directory = target.parent
-    if not directory.is_dir():
-        raise FileNotFoundError(f"no such directory: {directory}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.tmp", suffix=target.suffix,
-                               dir=directory)
-    os.close(fd)
-    try:
-        write(tmp)
-        try:
-            mode = os.stat(target).st_mode & 0o7777
-        except OSError:
-            mode = _new_file_mode()
-        os.chmod(tmp, mode)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except BaseException:
-        _unlink_quiet(tmp)
-        raise
-    return tmp
-
-
-def _commit(staged: list[tuple[str, Path]]) -> None:
-    """``os.replace`` each staged temp file onto its target; on failure remove remaining temps."""
-    for i, (tmp, target) in enumerate(staged):
-        try:
-            os.replace(tmp, target)
-        except BaseException:
-            for t, _ in staged[i:]:
-                _unlink_quiet(t)
-            raise
-
-
-def _reason(e: BaseException) -> str:
-    """One line saying why; an OSError's strerror without our temp file's name."""
-    if isinstance(e, OSError) and e.strerror:
-        return e.strerror
-    return " ".join(str(e).split()) or type(e).__name__
-
-
-def _write_files(files: list[tuple[Path, Callable[[str], None]]], what: str,
-                 remove: Path | None = None) -> None:
-    """Atomically write each (path, writer) — all staged first, then all renamed.
-
-    ``remove``, if given and present, is deleted after the renames (a stale sidecar). Errors
-    become ``InputError("<first path>: cannot write <what>: <reason>")``.
-    """
-    staged: list[tuple[str, Path]] = []
-    special = [(p, w) for p, w in files if is_special(p)]
-    where = files[0][0]
-    try:
-        for path, write in files:
-            if not is_special(path):
-                where = path
-                target = _target(path)
-                staged.append((_stage(target, write), target))
-        for path, write in special:  # after every regular file is staged (validated)
-            where = path
-            _write_special(path, write, Path(os.fspath(path)).suffix)
-        where = files[0][0]
-        _commit(staged)
-        if remove is not None and _is_own_sidecar(remove):
-            _unlink_quiet(remove)
-    except (OSError, _WriteFailed) as e:
-        for tmp, _ in staged:
-            _unlink_quiet(tmp)
-        raise InputError(f"{where}: cannot write {what}: {_reason(e)}") from e
-
-
-def _text_writer(text: str) -> Callable[[str], None]:
-    def write(tmp: str) -> None:
-        with open(tmp, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-
-    return write
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically; ``InputError`` if it cannot be written.
-
-    ``-`` writes to standard output; a device node or FIFO is written to directly."""
-    atomic_write_texts([(path, text)])
-
-
-def atomic_write_texts(outputs: list[tuple[str | os.PathLike, str]]) -> None:
-    """Write several text files as one operation: every one is staged (written to its
-    temporary file) before any is renamed into place, so a failure leaves none of them
-    changed."""
-    _write_files([(p if os.fspath(p) == STDOUT else Path(p), _text_writer(t))
-                  for p, t in outputs], "file")
-
-
-# --------------------------------------------------------------------------- images
 
 @dataclass(frozen=True, eq=False)
 class ImageData:
@@ -374,7 +142,7 @@ def _check_encoding(path: str | Path, encoding: str | None) -> str | None:
     if encoding is None:
         return None
     enc = str(encoding).lower()
-    if enc not in _ENCODINGS:
+    if enc not in ENCODINGS:
         raise InputError(f"{path}: unknown encoding {encoding!r} (use 'srgb' or 'linear')")
     return enc
 
@@ -453,10 +221,10 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
     def write_pixels(tmp: str) -> None:
         out = oiio.ImageOutput.create(str(p))  # plugin from the real extension
         if out is None:
-            raise _WriteFailed(oiio.geterror() or f"no OpenImageIO writer for {p.suffix}")
+            raise WriteFailed(oiio.geterror() or f"no OpenImageIO writer for {p.suffix}")
         try:
             if not out.open(tmp, spec) or not out.write_image(data):
-                raise _WriteFailed(out.geterror() or oiio.geterror() or "OpenImageIO error")
+                raise WriteFailed(out.geterror() or oiio.geterror() or "OpenImageIO error")
         finally:
             out.close()
 
@@ -476,7 +244,11 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
         files.append((sidecar, lambda tmp: Path(tmp).write_text(text, encoding="utf-8")))
     elif not in_header:
         remove = sidecar  # a stale sidecar of an earlier write of this format
-    _write_files(files, "image", remove=remove)
+    def drop_stale_sidecar() -> None:
+        if remove is not None and _is_own_sidecar(remove):
+            unlink_quiet(remove)
+
+    write_files(files, "image", after=drop_stale_sidecar)
 
 
 def _sidecar_path(path: Path) -> Path:
@@ -526,7 +298,7 @@ def _native_stderr_muted():
 
 
 def _open_input(path: str | Path) -> oiio.ImageInput:
-    from .limits import require_regular
+    from ..limits import require_regular
 
     p = require_regular(path, "image")  # a FIFO would block the decoder
     config = oiio.ImageSpec()
@@ -550,7 +322,7 @@ def _metadata_from(path: Path, spec: oiio.ImageSpec) -> dict | None:
         try:
             text = sidecar.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as e:
-            raise InputError(f"{path}: cannot read metadata {where}: {_reason(e)}") from e
+            raise InputError(f"{path}: cannot read metadata {where}: {reason_of(e)}") from e
     try:
         meta = json.loads(text)
     except json.JSONDecodeError as e:
@@ -594,7 +366,7 @@ def _read_image(p: Path, enc_req: str | None) -> ImageData:
     try:
         spec = inp.spec()
         fmt_name = inp.format_name()
-        from .limits import check_image
+        from ..limits import check_image
 
         check_image(spec.width, spec.height, spec.nchannels, p)  # from the header, pre-decode
         check_image(spec.full_width, spec.full_height, 4, p)
@@ -668,163 +440,3 @@ def _read_image(p: Path, enc_req: str | None) -> ImageData:
         quantization_step=None if is_float else 1.0 / ((1 << bits) - 1),
         metadata=metadata, has_alpha=ia is not None, channels=nch, format=fmt_name,
     )
-
-
-# --------------------------------------------------------------------------- MTL
-
-_MTL_COLOURS = (("Ka", "ambient"), ("Kd", "diffuse"), ("Ks", "specular"), ("Ke", "emission"))
-
-
-def _num(v: Any, what: str) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: expected a number, got {v!r}") from None
-    if not math.isfinite(x):
-        raise InputError(f"{what}: expected a finite number, got {v!r}")
-    return x
-
-
-#: The comment line naming the shading model of an MTL's ``Ns``/``Ks`` (``phongfit convert``).
-MTL_MODEL_COMMENT = "# phongfit model:"
-
-
-def write_mtl(path: str | os.PathLike, material: Mapping[str, Any],
-              name: str | None = "phongfit", *, model: str | None = None,
-              statements: Mapping[str, float] | None = None,
-              comments: tuple[str, ...] = ()) -> None:
-    """Write ``material`` as a one-material Wavefront MTL, atomically.
-
-    ``material`` has :func:`read_mtl`'s keys: ambient/diffuse/specular (RGB or RGBA),
-    shininess, optional emission (RGB); missing keys are left out. ``d`` is the diffuse alpha
-    (1 when absent). ``name=None`` takes ``material["name"]``, else "phongfit".
-    ``model`` adds the line ``# phongfit model: MODEL`` (read by :func:`read_mtl_model`),
-    ``statements`` extra numeric statements (e.g. ``{"Pr": 0.3}``), ``comments`` lines
-    written as ``# ...``.
-    """
-    atomic_write_text(path, mtl_text(path, material, name, model=model,
-                                     statements=statements, comments=comments))
-
-
-def mtl_text(path: str | os.PathLike, material: Mapping[str, Any],
-             name: str | None = "phongfit", *, model: str | None = None,
-             statements: Mapping[str, float] | None = None,
-             comments: tuple[str, ...] = ()) -> str:
-    """The text :func:`write_mtl` writes (validated; ``path`` only names errors)."""
-    if name is None:
-        name = str(material.get("name") or "phongfit")
-    if not name or any(c.isspace() for c in name):
-        raise InputError(f"{path}: MTL material name must be one non-empty word, got {name!r}")
-    unknown = set(material) - {"ambient", "diffuse", "specular", "emission", "shininess",
-                               "name"}
-    if unknown:
-        raise InputError(f"{path}: unknown material field(s) {', '.join(sorted(unknown))}")
-    lines = ["# Wavefront MTL written by phongfit"]
-    lines += [f"# {c}" for c in comments]
-    if model is not None:
-        lines.append(f"{MTL_MODEL_COMMENT} {model}")
-    lines.append(f"newmtl {name}")
-    alpha = 1.0
-    for key, field in _MTL_COLOURS:
-        if field not in material or material[field] is None:
-            continue
-        v = list(np.ravel(np.asarray(material[field], dtype=object)))
-        if np.ndim(material[field]) != 1 or len(v) not in (3, 4):
-            raise InputError(f"{path}: material.{field}: expected 3 or 4 numbers, got {len(v)}")
-        vals = [_num(x, f"{path}: material.{field}[{i}]") for i, x in enumerate(v)]
-        lines.append(f"{key} " + " ".join(repr(x) for x in vals[:3]))
-        if field == "diffuse" and len(vals) == 4:
-            alpha = vals[3]
-    if material.get("shininess") is not None:
-        lines.append(f"Ns {_num(material['shininess'], f'{path}: material.shininess')!r}")
-    if "diffuse" in material:
-        lines.append(f"d {alpha!r}")
-    for key, value in (statements or {}).items():
-        lines.append(f"{key} {_num(value, f'{path}: {key}')!r}")
-    lines.append("illum 2")
-    return "\n".join(lines) + "\n"
-
-
-def read_mtl_model(path: str | os.PathLike) -> str | None:
-    """The model named by a ``# phongfit model: MODEL`` line of an MTL file, else None (a
-    plain MTL's ``Ns`` is Blinn-Phong's exponent: the Wavefront spec's ``illum 2`` highlight
-    is (N·H)^Ns)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError as e:
-        raise InputError(f"{path}: cannot read MTL: {_reason(e)}") from e
-    for raw in text.splitlines():
-        line = raw.strip()
-        if line.startswith(MTL_MODEL_COMMENT):
-            return line[len(MTL_MODEL_COMMENT):].strip() or None
-    return None
-
-
-def read_mtl(path: str | os.PathLike, name: str | None = None) -> dict:
-    """Read one material (``name``, or the first) from a Wavefront MTL file.
-
-    Returns ``{"name", "ambient", "diffuse", "specular", "emission", "shininess"}`` with only
-    the fields the file has; colours are RGBA lists, the diffuse alpha from ``d`` (or
-    ``1 - Tr``, else 1), ambient/specular alpha 1; emission is RGB. ``InputError`` for a missing
-    file, an unknown material or a malformed line (named by line number).
-    """
-    from .limits import require_regular
-
-    p = require_regular(path, "MTL")
-    try:
-        text = p.read_text(encoding="utf-8", errors="replace")
-    except OSError as e:
-        raise InputError(f"{p}: cannot read MTL: {_reason(e)}") from e
-
-    materials: dict[str, dict] = {}
-    current: dict | None = None
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        key, *args = line.split()
-        where = f"{p}:{lineno}"
-        if key == "newmtl":
-            if not args:
-                raise InputError(f"{where}: newmtl without a name")
-            mname = " ".join(args)
-            current = {"name": mname}
-            materials.setdefault(mname, current)  # a repeated name: the first definition wins
-            continue
-        if key not in ("Ka", "Kd", "Ks", "Ke", "Ns", "d", "Tr"):
-            continue  # illum, Ni, maps, ... are not ours
-        if current is None:
-            raise InputError(f"{where}: {key} before any newmtl")
-        if key in ("Ka", "Kd", "Ks", "Ke"):
-            if args and args[0] in ("spectral", "xyz"):
-                raise InputError(f"{where}: {key} {args[0]} colours are not supported")
-            if len(args) not in (1, 3):
-                raise InputError(f"{where}: {key} expects 3 numbers, got {len(args)}")
-            vals = [_num(a, f"{where}: {key}") for a in args]
-            current[key] = vals * 3 if len(vals) == 1 else vals
-        else:
-            nums = [a for a in args if a != "-halo"]  # "d -halo 0.5"
-            if len(nums) != 1:
-                raise InputError(f"{where}: {key} expects one number")
-            current[key] = _num(nums[0], f"{where}: {key}")
-
-    if not materials:
-        raise InputError(f"{p}: no materials (no newmtl line)")
-    if name is None:
-        m = next(iter(materials.values()))
-    elif name in materials:
-        m = materials[name]
-    else:
-        raise InputError(f"{p}: no material named {name!r} (have: {', '.join(materials)})")
-
-    alpha = m["d"] if "d" in m else (1.0 - m["Tr"] if "Tr" in m else 1.0)
-    out: dict[str, Any] = {"name": m["name"]}
-    for key, field in _MTL_COLOURS:
-        if key in m:
-            if field == "emission":
-                out[field] = list(m[key])
-            else:
-                out[field] = list(m[key]) + [alpha if field == "diffuse" else 1.0]
-    if "Ns" in m:
-        out["shininess"] = m["Ns"]
-    return out
