@@ -23,14 +23,20 @@ import csv
 import functools
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Any
 
 import equinox as eqx
 import numpy as np
+from jax.typing import ArrayLike
 
 from .errors import InputError
 
 # --------------------------------------------------------------------------- material
+
+# Array leaves (NumPy or JAX arrays, tracers under jit/grad); the shapes are the contract.
+RGBA = ArrayLike  #: a colour with alpha, (..., 4)
+RGB = ArrayLike  #: a colour without alpha, (..., 3)
+Vec3 = ArrayLike  #: a point or direction in world space, (3,)
+Scalar = ArrayLike  #: a number, () (or a batch of them)
 
 
 class Material(eqx.Module):
@@ -40,11 +46,11 @@ class Material(eqx.Module):
     shininess 0 (alphas 1).
     """
 
-    ambient: Any = field(default_factory=lambda: np.array([0.2, 0.2, 0.2, 1.0]))
-    diffuse: Any = field(default_factory=lambda: np.array([0.8, 0.8, 0.8, 1.0]))
-    specular: Any = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
-    shininess: Any = field(default_factory=lambda: np.array(0.0))
-    emission: Any = field(default_factory=lambda: np.zeros(3))
+    ambient: RGBA = field(default_factory=lambda: np.array([0.2, 0.2, 0.2, 1.0]))
+    diffuse: RGBA = field(default_factory=lambda: np.array([0.8, 0.8, 0.8, 1.0]))
+    specular: RGBA = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    shininess: Scalar = field(default_factory=lambda: np.array(0.0))
+    emission: RGB = field(default_factory=lambda: np.zeros(3))
 
     def __check_init__(self) -> None:
         """RGBA colours (last axis 4), RGB emission (3), real numbers: a Material with 7

@@ -25,7 +25,7 @@ import numpy as np
 
 from .camera import Camera
 from .errors import InputError
-from .material import Material, get_material
+from .material import RGB, Material, Scalar, Vec3, get_material
 
 MODELS = ("blinn-phong", "phong")
 SHADING_MODES = ("pixel", "vertex", "flat")
@@ -40,20 +40,20 @@ SPHERE_SHADING_HINT = ("the analytic sphere has no vertices; make a mesh with "
 class DirectionalLight(eqx.Module):
     """A light at infinity; ``direction`` is where its light travels: L = −direction/|direction|."""
 
-    direction: Any
-    ambient: Any
-    diffuse: Any
-    specular: Any
+    direction: Vec3
+    ambient: RGB
+    diffuse: RGB
+    specular: RGB
 
 
 class PointLight(eqx.Module):
     """A positional light with attenuation 1 / (kc + kl·d + kq·d²)."""
 
-    position: Any
-    attenuation: Any
-    ambient: Any
-    diffuse: Any
-    specular: Any
+    position: Vec3
+    attenuation: Vec3  # (kc, kl, kq)
+    ambient: RGB
+    diffuse: RGB
+    specular: RGB
 
 
 class SpotLight(eqx.Module):
@@ -63,13 +63,13 @@ class SpotLight(eqx.Module):
     everywhere), and 180 means "no cone" so the spot code is not traced at all.
     """
 
-    position: Any
-    direction: Any
-    exponent: Any
-    attenuation: Any
-    ambient: Any
-    diffuse: Any
-    specular: Any
+    position: Vec3
+    direction: Vec3
+    exponent: Scalar
+    attenuation: Vec3  # (kc, kl, kq)
+    ambient: RGB
+    diffuse: RGB
+    specular: RGB
     cutoff_deg: float = eqx.field(static=True, default=180.0)
 
 
@@ -81,12 +81,12 @@ class TubeLight(eqx.Module):
     colours; its error falls as O(samples⁻²) (measured in ``tests/test_render.py``).
     """
 
-    start: Any
-    end: Any
-    attenuation: Any
-    ambient: Any
-    diffuse: Any
-    specular: Any
+    start: Vec3
+    end: Vec3
+    attenuation: Vec3  # (kc, kl, kq)
+    ambient: RGB
+    diffuse: RGB
+    specular: RGB
     samples: int = eqx.field(static=True, default=16)
 
 

@@ -114,6 +114,26 @@ def test_w1_every_solver_unpolished(solver):
     assert max_relative_error(r, scene.material) <= tol
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_every_solver_on_a_tiny_problem(solver):
+    """Every solver in the default suite (the W1 runs above are slow): a 12² gold sphere
+    under W1's lights, float64, from the truth scaled by 1.3 (shininess 0.7), against the
+    material that rendered it.  The generic solvers end with the exact bounded linear
+    solve of the colours (``polish``), so their error is that of their shininess."""
+    scene = sphere_scene("gold", size=12)
+    truth = scene.material
+    start = Material(ambient=np.asarray(truth.ambient) * 1.3,
+                     diffuse=np.asarray(truth.diffuse) * 1.3,
+                     specular=np.asarray(truth.specular) * 1.3,
+                     shininess=float(truth.shininess) * 0.7,
+                     emission=np.asarray(truth.emission))
+    r = fit(target_of(scene), scene, solver=solver, dtype="float64", start=start,
+            free=list(W1_PARAMS))
+    assert r.converged, r.convergence_reason
+    tol = {"adam": 1e-2}.get(solver, 1e-5)
+    assert max_relative_error(r, truth) <= tol, (solver, r.x)
+
+
 # --------------------------------------------------------------------------- table materials
 
 
