@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import JADE_TWO_LIGHTS
 
 from phongfit.cli import main
 from phongfit.io import read_mtl, write_image
@@ -14,16 +15,7 @@ from phongfit.material import get_entry
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 
-SCENE = {
-    "image": {"width": 40, "height": 40},
-    "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
-    "geometry": {"type": "sphere", "radius": 1},
-    "global_ambient": [0.2, 0.2, 0.2],
-    "lights": [{"type": "directional", "direction": [-1, -1, -1],
-                "diffuse": [0.8, 0.8, 0.8], "specular": [0.8, 0.8, 0.8]},
-               {"type": "point", "position": [-2, 1, 2], "attenuation": [1, 0, 0.1]}],
-    "material": {"name": "jade"},
-}
+SCENE = JADE_TWO_LIGHTS
 
 
 @pytest.fixture(scope="module")
