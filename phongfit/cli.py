@@ -270,13 +270,23 @@ def _free_list(spec: str | None) -> list[str] | None:
     return free
 
 
-def _validate_fit_options(args, *, solver: str, dtype: str, multistart: int = 0) -> None:
-    """Every fit option checked before anything is read or written (exit 2, one line)."""
-    from .fit.api import FitSettings
+def _fit_settings(args, *, multistart: int = 0):
+    """The fit's settings from the flags, every one checked before anything is read or
+    written (exit 2, one line naming the flag); a preset beside a flag it sets is refused
+    by the API's own check, worded for the CLI."""
+    from .fit.presets import check_preset_conflicts
+    from .fit.settings import FitSettings
 
+    given = {"solver": args.solver, "dtype": args.dtype, "tol": args.tol,
+             "max_steps": args.max_steps}
+    preset = args.preset
+    if preset is not None:
+        check_preset_conflicts(preset, given, where=f"{args.command}: --preset",
+                               spell=lambda k: "--" + k.replace("_", "-"))
     try:
-        FitSettings.make(solver, _free_list(args.free), dtype, args.noise_sigma, multistart,
-                         args.max_steps, args.tol, 0, True, args.model)
+        return FitSettings.make(free=_free_list(args.free), noise_sigma=args.noise_sigma,
+                                multistart=multistart, model=args.model, preset=preset,
+                                **given)
     except InputError as e:
         msg = str(e)
         key = msg.split(":", 1)[0]
@@ -294,23 +304,7 @@ def cmd_fit(args) -> int:
         mtl_text(mtl, {}, name=args.mtl_name)  # the name is checked before the fit
         if os.fspath(mtl) == os.fspath(out) and os.fspath(out) != "-":
             raise InputError(f"--mtl {mtl}: is also the -o output")
-    free = _free_list(args.free)
-    if args.preset is not None:
-        given = [flag for flag, v in (("--solver", args.solver), ("--dtype", args.dtype),
-                                      ("--tol", args.tol), ("--max-steps", args.max_steps))
-                 if v is not None]
-        if given:
-            raise InputError(f"fit: --preset sets the solver, dtype, tolerance and step "
-                             f"budget; drop {', '.join(given)}")
-        options = {"preset": args.preset}
-        _validate_fit_options(args, solver="varpro", dtype="float32",
-                              multistart=args.multistart)
-    else:
-        options = {"solver": "varpro" if args.solver is None else args.solver,
-                   "dtype": args.dtype or "float32", "max_steps": args.max_steps,
-                   "tol": args.tol}
-        _validate_fit_options(args, solver=options["solver"], dtype=options["dtype"],
-                              multistart=args.multistart)
+    settings = _fit_settings(args, multistart=args.multistart)
     start = _start_material(args.start)
     views = [_load_view(args.target, args.scene, args.noise_sigma, args.encoding)]
     for target, scene in args.view or []:
@@ -319,8 +313,7 @@ def cmd_fit(args) -> int:
         views = [_with_shading(v, args.shading) for v in views]
     _encoding_note(views, args)
     with Progress("fitting", quiet=args.quiet):
-        result = fit(views, model=args.model, free=free, start=start,
-                     multistart=args.multistart, history=args.history, **options)
+        result = fit(views, start=start, history=args.history, settings=settings)
     d = result.to_dict()
     text = json.dumps(d, indent=2, allow_nan=False) + "\n"
     outputs = [(out, text)]
@@ -395,8 +388,7 @@ def cmd_fit_batch(args) -> int:
     # every option is checked before the results file is opened, created or truncated
     if args.chunk_size < 1 or args.chunk_size > 1_000_000:
         raise InputError(f"--chunk-size: must be between 1 and 1000000, got {args.chunk_size}")
-    _validate_fit_options(args, solver=args.solver, dtype=args.dtype)
-    free = _free_list(args.free)
+    settings = _fit_settings(args)
     start = _start_material(args.start)
     items = read_manifest(args.manifest)
     out = Path(args.output)
@@ -407,7 +399,8 @@ def cmd_fit_batch(args) -> int:
         except OSError:
             pass
     try:
-        return _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile)
+        return _fit_batch_run(args, items, out, settings, start, BatchError, fit_batch,
+                              ResultsFile)
     except KeyboardInterrupt:
         # Ctrl-C: what is appended is durable (fsync per chunk); leave at once with 130,
         # without the interpreter's teardown racing JAX's threads mid-computation, unless
@@ -418,7 +411,8 @@ def cmd_fit_batch(args) -> int:
         raise
 
 
-def _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, ResultsFile) -> int:
+def _fit_batch_run(args, items, out, settings, start, BatchError, fit_batch,
+                   ResultsFile) -> int:
     import time
 
     with ResultsFile(args.output, overwrite=args.overwrite) as results:
@@ -444,9 +438,7 @@ def _fit_batch_run(args, items, out, free, start, BatchError, fit_batch, Results
                 results.append(rec)
                 bar.advance(1)
 
-            fit_batch(todo, model=args.model, solver=args.solver,
-                      free=free, dtype=args.dtype, start=start, noise_sigma=args.noise_sigma,
-                      max_steps=args.max_steps, tol=args.tol, chunk_size=args.chunk_size,
+            fit_batch(todo, start=start, settings=settings, chunk_size=args.chunk_size,
                       on_result=record, on_chunk=results.sync)
         elapsed = time.perf_counter() - t0
         # the exit status describes the whole file: every item fitted and converged?
@@ -727,11 +719,13 @@ scene's own render, unless --light K picks one. Prints one JSON line.""")
     p.add_argument("-o", "--output", required=True, help="results file (JSON Lines, one "
                    "record per item, appended as chunks finish; a rerun skips done items)")
     p.add_argument("--model", choices=["blinn-phong", "phong"], help="default: each scene's")
-    p.add_argument("--solver", default="varpro", help="as for fit (default varpro)")
+    p.add_argument("--preset", choices=["fast", "balanced", "accurate"],
+                   help="as for fit; not with --solver/--dtype/--tol/--max-steps")
+    p.add_argument("--solver", help="as for fit (default varpro)")
     p.add_argument("--free", help="comma-separated parameters to fit (as for fit)")
     p.add_argument("--start", help="starting material for every item: a table name or .mtl "
                    "(the manifest's materials are ignored: they are the answers)")
-    p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    p.add_argument("--dtype", choices=["float32", "float64"], help="default float32")
     p.add_argument("--noise-sigma", type=float, help="noise σ of items without their own")
     p.add_argument("--max-steps", type=int, help="solver step budget (default per solver)")
     p.add_argument("--tol", type=float, help="relative tolerance (default per dtype)")

@@ -3,9 +3,11 @@ over every device.
 
 Each item is one target of one scene (a :class:`~phongfit.fit.objective.View`, or a
 zero-argument loader returning one, so a folder of captures is read a window at a
-time).  The items are fitted exactly as :func:`~phongfit.fit.api.fit` fits each alone —
-identification at a probe of the start, the solve, identification again at the solution,
-repeated while parameters are lost — but every step runs on a whole *chunk* of items:
+time).  The items are fitted by the same engine as :func:`~phongfit.fit.fit` fits one
+(:mod:`~phongfit.fit.engine`: the rounds, the local-minimum check, the uncertainty, the
+refit with the residual's noise and the float64 refinement), so each result is that of
+``fit()`` on the item alone; this module adds how the engine's calls run on a whole
+*chunk* of items (:class:`BatchedCalls`):
 
 * **Groups.**  Items whose designs have the same pytree structure and shapes (the same
   light types and plan, pixel count, supersampling, dtype) and the same candidate set can
@@ -25,8 +27,8 @@ repeated while parameters are lost — but every step runs on a whole *chunk* of
 
 ``on_result(index, result)`` is called as each chunk completes (the CLI appends the
 results to a JSONL file there, see :mod:`phongfit.fit.manifest`).  An item that cannot
-be loaded or built (unreadable image, bad scene, wrong size) yields a
-:class:`BatchError` and the batch goes on.
+be loaded or built (unreadable image, bad scene, wrong size), or whose fit fails, yields
+a :class:`BatchError` and the batch goes on.
 
 Timing fields: a batched item's ``time_s`` and ``compile_s`` are its chunk's wall time
 and compile time divided by the chunk's items (amortised); ``extra["batch"]`` records
@@ -47,24 +49,15 @@ import numpy as np
 
 from .._x64 import scoped
 from ..errors import PhongfitError
+from ..limits import check_fit_memory
 from ..scene import Material
 from . import _aot
-from . import params as P
-from .api import (
-    FitSettings,
-    best_start,
-    make_result,
-    merge_identification,
-    probe_point,
-    settle_vertex_clamp,
-    start_vector,
-)
-from .identify import Identification, identify_batch
-from .jacobian import Information, information_matrix
-from .objective import Problem, View, build_problem
+from .engine import Item, fit_items, prepare
+from .jacobian import information_matrix
+from .objective import Problem, View
 from .result import FitResult
-from .solvers import SolveOutput, check_solver, compiled_solver
-from .uncertainty import gauss_newton_batch
+from .settings import FitSettings, check_start, settings_of, start_vector
+from .solvers import compiled_solver
 
 DEFAULT_CHUNK_SIZE = 64
 DEFAULT_CHUNK_BYTES = 512 * 2**20
@@ -87,13 +80,13 @@ class BatchError:
         return {"status": "error", "error": self.error}
 
 
-@dataclasses.dataclass
-class _Item:
+@dataclasses.dataclass(frozen=True)
+class _Pending:
+    """An item built and waiting for its chunk: its input index and label."""
+
     index: int
-    view: View
-    problem: Problem
-    infos: tuple
-    x0: np.ndarray
+    label: str
+    item: Item
 
 
 # --------------------------------------------------------------------------- devices
@@ -184,7 +177,7 @@ def _pad_rows(rows: np.ndarray, size: int) -> np.ndarray:
     return np.concatenate([rows, np.repeat(rows[-1:], size - rows.shape[0], axis=0)])
 
 
-# --------------------------------------------------------------------------- batched steps
+# --------------------------------------------------------------------------- batched calls
 
 
 @functools.lru_cache(maxsize=128)
@@ -200,122 +193,85 @@ def _vmapped(kind: str, tree_def, axes: tuple, size: int, solver=None) -> Callab
     return jax.jit(jax.vmap(one, in_axes=axes, axis_size=size))
 
 
-class _Runner:
-    """The batched information and solve calls of one run, on one mesh."""
+class BatchedCalls:
+    """The engine's calls (:class:`~phongfit.fit.engine.Calls`) on many items at once:
+    items of one design structure stacked (shared leaves once), padded to a bucket size,
+    vmapped and sharded over ``mesh``.  ``buckets``: the solve sizes used (per chunk)."""
 
-    def __init__(self, settings: FitSettings, mesh: jax.sharding.Mesh):
-        self.settings, self.mesh = settings, mesh
+    host = True
+
+    def __init__(self, mesh: jax.sharding.Mesh):
+        self.mesh = mesh
         self.ndev = mesh.devices.size
+        self.buckets: set[int] = set()
 
-    def _run(self, kind: str, problems, rows: np.ndarray, solver=None):
-        size = _bucket(len(problems), self.ndev)
-        tree_def = jax.tree.structure(problems[0])
-        args, axes = _batch_args(problems, rows, size, problems[0][0].dtype)
-        fn = _vmapped(kind, tree_def, axes, size, solver)
-        key = (kind, solver, tree_def, axes, size)
-        out = _gather(_aot.call(key, fn, *_place(args, axes, self.mesh)))
-        return jax.tree.map(lambda a: a[: len(problems)], out), size
+    def _run(self, kind: str, problems: Sequence[Problem], rows: np.ndarray, solver=None
+             ) -> list:
+        out: list = [None] * len(problems)
+        groups: dict[tuple, list[int]] = {}
+        for i, p in enumerate(problems):
+            groups.setdefault(_group_key(p), []).append(i)
+        for members in groups.values():
+            sub = [problems[i] for i in members]
+            size = _bucket(len(sub), self.ndev)
+            tree_def = jax.tree.structure(sub[0])
+            args, axes = _batch_args(sub, np.asarray(rows)[members], size, sub[0][0].dtype)
+            fn = _vmapped(kind, tree_def, axes, size, solver)
+            key = (kind, solver, tree_def, axes, size)
+            res = _gather(_aot.call(key, fn, *_place(args, axes, self.mesh)))
+            if kind == "solve":
+                self.buckets.add(size)
+            for j, i in enumerate(members):
+                out[i] = jax.tree.map(lambda a, j=j: a[j], res)
+        return out
 
-    def information(self, problems, xs: np.ndarray) -> Information:
-        """The information of every item (leaves with a leading batch axis)."""
-        return self._run("information", problems, xs)[0]
+    def information(self, problems, xs):
+        return self._run("information", problems, xs)
 
-    def identify(self, problems, xs: np.ndarray, items: list[_Item], candidates
-                 ) -> tuple[Information, list[Identification]]:
-        info = self.information(problems, xs)
-        idents = identify_batch(info.F, xs, [it.infos for it in items], candidates=candidates,
-                                max_specular=info.max_specular.max(axis=1))
-        return info, idents
-
-    def solve(self, problems, x0s: np.ndarray, free_idx) -> tuple[SolveOutput, int]:
-        s = self.settings
-        return self._run("solve", problems, x0s, (s.solver, free_idx, s.options))
+    def solve(self, solver, problems, x0s, free_idx, options, history=False):
+        if history:
+            raise PhongfitError("fit_batch: no history (record it with fit(history=True))")
+        return self._run("solve", problems, x0s, (solver, tuple(free_idx), options)), None
 
 
-# --------------------------------------------------------------------------- the engine
+# --------------------------------------------------------------------------- chunks
 
 
-def _fit_chunk(items: list[_Item], settings: FitSettings, runner: _Runner) -> list[FitResult]:
-    """Fit the items of one group chunk (see the module docstring)."""
+def _fit_chunk(chunk: list[_Pending], settings: FitSettings, calls: BatchedCalls
+               ) -> list[FitResult | BatchError]:
+    """Fit the items of one group chunk with the engine (:func:`~phongfit.fit.engine.
+    fit_items`, every step batched); times amortised over the chunk.  Should the chunk
+    fail as a whole, each item is fitted alone, so a failure is only its own item's."""
     t_begin = time.perf_counter()
     compile_before = _aot.COMPILE_SECONDS[0]
-    cand = settings.candidates
-    probes = np.stack([probe_point(it.x0, cand) for it in items])
-    _, idents = runner.identify([it.problem for it in items], probes, items, cand)
-    rounds = [0] * len(items)
-    done: dict[int, tuple] = {}
-    buckets: set[int] = set()
-    pending = list(range(len(items)))
-    while pending:
-        by_free: dict[tuple[int, ...], list[int]] = {}
-        for i in pending:
-            by_free.setdefault(idents[i].free_idx, []).append(i)
-        pending = []
-        for free_idx, members in by_free.items():
-            problems = [items[i].problem for i in members]
-            x0s = np.stack([settings.starts(items[i].x0, free_idx) for i in members])
-            outs, size = runner.solve(problems, x0s, free_idx)
-            buckets.add(size)
-            best = [best_start(_row(outs, j)) for j in range(len(members))]
-            xs = np.asarray(outs.x[np.arange(len(members)), best], float)
-            infos, posts = runner.identify(problems, xs, [items[i] for i in members],
-                                           idents[members[0]].free)
-            for j, i in enumerate(members):
-                post = posts[j]
-                if (idents[i].free & ~post.free).any() and rounds[i] < P.NUM_PARAMS:
-                    rounds[i] += 1
-                    idents[i] = merge_identification(idents[i], post)
-                    pending.append(i)
-                else:
-                    done[i] = (_row(outs, j), best[j], xs[j], _row(infos, j), post)
-    per_item = (time.perf_counter() - t_begin) / len(items)
-    compile_s = (_aot.COMPILE_SECONDS[0] - compile_before) / len(items)
-    batch = {"items": len(items), "buckets": sorted(buckets), "devices": runner.ndev}
-    finals = [merge_identification(idents[i], done[i][4]) for i in range(len(items))]
-    uncs = _uncertainties(items, finals, [done[i][2] for i in range(len(items))],
-                          [done[i][3] for i in range(len(items))])
-    results = []
-    for i, it in enumerate(items):
-        out, best, x, info, _ = done[i]
-        row = jax.tree.map(lambda a, b=best: a[b], out)
-        results.append(make_result(
-            settings, [it.view], it.infos, row, out if settings.count > 1 else None, best, x,
-            info, finals[i], rounds[i], time_s=max(per_item - compile_s, 0.0),
-            compile_s=compile_s, extra={"batch": batch}, unc=uncs[i]))
-    return results
+    calls.buckets = set()
+    results: list[FitResult | BatchError]
+    try:
+        results = list(fit_items([p.item for p in chunk], settings, calls))
+    except Exception:  # noqa: BLE001 — one item's failure must not be the chunk's
+        results = []
+        for p in chunk:
+            try:
+                results.append(fit_items([p.item], settings, calls)[0])
+            except Exception as exc:  # noqa: BLE001 — every per-item failure is a record
+                results.append(BatchError(p.index, p.label, _one_line(exc)))
+    per_item = (time.perf_counter() - t_begin) / len(chunk)
+    compile_s = (_aot.COMPILE_SECONDS[0] - compile_before) / len(chunk)
+    batch = {"items": len(chunk), "buckets": sorted(calls.buckets), "devices": calls.ndev}
+    return [r if isinstance(r, BatchError) else dataclasses.replace(
+        r, time_s=max(per_item - compile_s, 0.0), compile_s=compile_s,
+        extra={**r.extra, "batch": batch}) for r in results]
 
 
-def _uncertainties(items: list[_Item], finals: list[Identification], xs, infos) -> list:
-    """The Gauss-Newton uncertainty of every item, batched over items with one free set."""
-    out: list = [None] * len(items)
-    groups: dict[tuple, list[int]] = {}
-    for i, (item, final) in enumerate(zip(items, finals, strict=True)):
-        known = all(v.sigma_known for v in item.infos)
-        groups.setdefault((final.free_idx, known), []).append(i)
-    for (_, known), members in groups.items():
-        uncs = gauss_newton_batch(
-            np.stack([infos[i].F for i in members]), finals[members[0]].free,
-            np.stack([xs[i] for i in members]), rss=[infos[i].rss for i in members],
-            entries=[infos[i].entries for i in members],
-            inv_w2=[infos[i].inv_w2 for i in members], sigma_known=known)
-        for i, u in zip(members, uncs, strict=True):
-            out[i] = u
-    return out
-
-
-def _row(tree, j: int):
-    """Item j of a batched result."""
-    return jax.tree.map(lambda a: a[j], tree)
-
-
-def _group_key(item: _Item) -> tuple:
-    leaves, tree = jax.tree.flatten(item.problem)
+def _group_key(problem: Problem) -> tuple:
+    """Problems of one key share the executables (pytree structure, shapes, dtypes)."""
+    leaves, tree = jax.tree.flatten(problem)
     return (tree, tuple((a.shape, a.dtype.str) for a in leaves))
 
 
-def _chunk_limit(item: _Item, chunk_size: int, max_bytes: int, ndev: int) -> int:
+def _chunk_limit(problem: Problem, chunk_size: int, max_bytes: int, ndev: int) -> int:
     """Items per chunk: ≤ chunk_size, within max_bytes of stacked design, a bucket size."""
-    nbytes = sum(a.nbytes for a in jax.tree.leaves(item.problem))
+    nbytes = sum(a.nbytes for a in jax.tree.leaves(problem))
     limit = max(1, min(chunk_size, max_bytes // max(nbytes, 1)))
     per = max(1, limit // ndev)
     return ndev * _buckets_per_device(per)[-1]  # the largest bucket within the limit
@@ -340,25 +296,25 @@ def _label(entry, index: int) -> str:
 
 
 @scoped
-def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None = None,
-              solver: str = "varpro", free: Sequence[str] | str | None = None,
-              dtype: str = "float32", start: Material | str | None = None,
-              noise_sigma: float | None = None, multistart: int = 0,
-              max_steps: int | None = None, tol: float | None = None, seed: int = 0,
-              polish: bool = True, chunk_size: int = DEFAULT_CHUNK_SIZE,
-              max_chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+def fit_batch(items: Iterable[View | Callable[[], View]], *,
+              start: Material | str | None = None, settings: FitSettings | None = None,
+              chunk_size: int = DEFAULT_CHUNK_SIZE, max_chunk_bytes: int = DEFAULT_CHUNK_BYTES,
               devices: Sequence[jax.Device] | None = None,
               on_result: Callable[[int, FitResult | BatchError], None] | None = None,
               on_chunk: Callable[[], None] | None = None,
-              ) -> list[FitResult | BatchError]:
+              **options: Any) -> list[FitResult | BatchError]:
     """Fit one material per item, many items per compiled call.
 
     Args:
         items: Views (one target of one scene each) or zero-argument callables that load
             one (called a window of ``WINDOW_CHUNKS × chunk_size`` items at a time, so the
             whole set is never held in memory).
-        model, solver, free, dtype, start, noise_sigma, multistart, max_steps, tol, seed,
-            polish: as for :func:`~phongfit.fit.api.fit`, applied to every item.
+        start: the starting material of every item, as for :func:`~phongfit.fit.fit`.
+        settings, **options: the fit's options, as for :func:`~phongfit.fit.fit`
+            (``model``, ``solver``, ``free``, ``dtype``, ``noise_sigma``, ``multistart``,
+            ``max_steps``, ``tol``, ``seed``, ``polish``, ``preset``), applied to every
+            item (a preset's pixel sample is drawn per item with ``seed``, as ``fit()``
+            draws it for a single view).
         chunk_size: the most items per compiled call (rounded down to a bucket size).
         max_chunk_bytes: the most bytes of stacked design per call (large images get
             smaller chunks).
@@ -370,17 +326,15 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None =
         One :class:`FitResult` or :class:`BatchError` per item, in input order.
 
     Raises:
-        InputError: bad options (solver, dtype, free names, start, noise_sigma); errors
-            of single items are returned as :class:`BatchError` instead.
+        InputError: bad options (solver, dtype, free names, start, noise_sigma, a preset
+            with an option it sets); errors of single items are returned as
+            :class:`BatchError` instead.
     """
     if int(chunk_size) < 1:
         raise PhongfitError(f"chunk_size: must be at least 1, got {chunk_size}")
-    settings = FitSettings.make(check_solver(solver), free, dtype, noise_sigma, multistart,
-                                max_steps, tol, seed, polish, model)
-    if start is not None:  # validated once, up front
-        start_vector(start, [])
-    mesh = batch_mesh(devices)
-    runner = _Runner(settings, mesh)
+    settings = settings_of(settings, options)
+    check_start(start)  # validated once, up front
+    calls = BatchedCalls(batch_mesh(devices))
     results: dict[int, FitResult | BatchError] = {}
 
     def emit(index: int, result) -> None:
@@ -392,72 +346,41 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *, model: str | None =
     for index, entry in enumerate(items):
         window.append((index, entry))
         if len(window) >= WINDOW_CHUNKS * chunk_size:
-            _fit_window(window, settings, start, runner, chunk_size, max_chunk_bytes, emit,
+            _fit_window(window, settings, start, calls, chunk_size, max_chunk_bytes, emit,
                         on_chunk)
             window = []
     if window:
-        _fit_window(window, settings, start, runner, chunk_size, max_chunk_bytes, emit, on_chunk)
+        _fit_window(window, settings, start, calls, chunk_size, max_chunk_bytes, emit, on_chunk)
     return [results[i] for i in sorted(results)]
 
 
-def _build(index: int, entry, settings: FitSettings, start) -> _Item | BatchError:
+def _build(index: int, entry, settings: FitSettings, start) -> _Pending | BatchError:
     try:
         view = entry() if callable(entry) and not isinstance(entry, View) else entry
         if not isinstance(view, View):
             raise PhongfitError(f"expected a View, got {type(view).__name__}")
-        view = settings.with_sigma([view])[0]
-        from ..limits import check_fit_memory
-
-        check_fit_memory([view], settings.dtype, settings.count)
-        problem, infos = build_problem([view], settings.model, settings.dtype, host=True)
-        x0 = start_vector(start, [view])
-        if infos[0].vertex_clamp is not None:  # clamped Gouraud: censor before batching
-            problem, infos = settle_vertex_clamp(settings, problem, infos, x0,
-                                                 settings.candidates)
-        return _Item(index, view, problem, infos, x0)
+        views = settings.views([view])
+        check_fit_memory(views, settings.dtype, settings.count)
+        item = prepare(views, settings, start_vector(start, views), host=True)
+        return _Pending(index, _label(entry, index), item)
     except Exception as exc:  # noqa: BLE001 — every per-item failure is that item's record
         return BatchError(index, _label(entry, index), _one_line(exc))
 
 
-def _refined(item: _Item, result: FitResult, settings: FitSettings) -> FitResult:
-    """A float32 item that did not converge, or lost parameters at its solution, refitted
-    alone in float64 from its solution (as :func:`~phongfit.fit.api.fit` does)."""
-    lost = result.extra.get("post_fit_rounds", 0) > 0
-    if settings.dtype != "float32" or (result.converged and not lost):
-        return result
-    from .api import fit_once
-    from .solvers import default_options
-
-    s64 = dataclasses.replace(settings, dtype="float64", options=default_options(
-        jnp.float64, None if settings.options is None else settings.options.max_steps, None,
-        settings.solver, settings.options.polish))
-    try:
-        refined = fit_once(s64, [item.view], np.asarray(result.x, float), settings.model)
-    except Exception:  # noqa: BLE001 (the float32 result stands)
-        return result
-    if not (refined.converged or not result.converged):
-        return result
-    why = ("did not converge: " + str(result.convergence_reason) if not result.converged
-           else "removed parameters at its solution")
-    return dataclasses.replace(refined, time_s=result.time_s + refined.time_s,
-                               compile_s=result.compile_s, extra={
-                                   **result.extra, "refined": f"float64 (the float32 fit {why})"})
-
-
-def _fit_window(window, settings, start, runner: _Runner, chunk_size: int, max_bytes: int,
-                emit, on_chunk) -> None:
-    groups: dict[tuple, list[_Item]] = {}
+def _fit_window(window, settings: FitSettings, start, calls: BatchedCalls, chunk_size: int,
+                max_bytes: int, emit, on_chunk) -> None:
+    groups: dict[tuple, list[_Pending]] = {}
     for index, entry in window:
-        item = _build(index, entry, settings, start)
-        if isinstance(item, BatchError):
-            emit(index, item)
+        built = _build(index, entry, settings, start)
+        if isinstance(built, BatchError):
+            emit(index, built)
         else:
-            groups.setdefault(_group_key(item), []).append(item)
+            groups.setdefault(_group_key(built.item.problem), []).append(built)
     for members in groups.values():
-        limit = _chunk_limit(members[0], chunk_size, max_bytes, runner.ndev)
+        limit = _chunk_limit(members[0].item.problem, chunk_size, max_bytes, calls.ndev)
         for k in range(0, len(members), limit):
             chunk = members[k:k + limit]
-            for item, result in zip(chunk, _fit_chunk(chunk, settings, runner), strict=True):
-                emit(item.index, _refined(item, result, settings))
+            for pending, result in zip(chunk, _fit_chunk(chunk, settings, calls), strict=True):
+                emit(pending.index, result)
             if on_chunk is not None:
                 on_chunk()

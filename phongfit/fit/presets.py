@@ -26,6 +26,7 @@ faster than ``balanced``; the saving grows with the image (2.9–3.8× at 1024²
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from ..errors import InputError
@@ -115,6 +116,29 @@ def get_preset(name: str | Preset) -> Preset:
                          f"{', '.join(PRESETS)})") from None
 
 
+PRESET_OPTIONS = ("solver", "dtype", "tol", "max_steps")
+"""The options a preset sets (they may not be given beside it)."""
+
+
+def check_preset_conflicts(preset: str | Preset, given: Mapping[str, object], *,
+                           where: str | None = None,
+                           spell: Callable[[str], str] = str) -> None:
+    """Refuse a preset combined with an option it sets: any of :data:`PRESET_OPTIONS`
+    in ``given`` that is not None (the one check of the API and the CLI).
+
+    ``where`` and ``spell`` word the message for the caller: by default
+    "preset 'fast' sets …; drop solver", the CLI's "fit: --preset sets …; drop --solver".
+
+    Raises:
+        InputError: naming the options to drop.
+    """
+    clash = [spell(k) for k in PRESET_OPTIONS if given.get(k) is not None]
+    if clash:
+        name = preset.name if isinstance(preset, Preset) else preset
+        raise InputError(f"{where or f'preset {name!r}'} sets the solver, dtype, tolerance "
+                         f"and step budget; drop {', '.join(clash)}")
+
+
 def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
                  model: str | None = None) -> tuple[list[View], dict]:
     """The views a preset fits and the keyword arguments of :func:`~phongfit.fit.fit`.
@@ -144,4 +168,5 @@ def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
     return views, preset.fit_kwargs()
 
 
-__all__ = ["Preset", "PRESETS", "DEFAULT_PRESET", "get_preset", "apply_preset"]
+__all__ = ["Preset", "PRESETS", "DEFAULT_PRESET", "PRESET_OPTIONS", "get_preset",
+           "apply_preset", "check_preset_conflicts"]

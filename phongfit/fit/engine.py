@@ -1,0 +1,545 @@
+r"""The fit engine: the identify → solve → re-identify rounds and every policy around
+them, for B ≥ 1 independent fits at once.
+
+:func:`~phongfit.fit.fit` runs it on one item; :func:`~phongfit.fit.batch.fit_batch`
+on chunks of many (it adds the grouping, size buckets and sharding).  An *item*
+(:class:`Item`) is one fit: its views (one material), their designs and its start.
+How the compiled calls run is the caller's :class:`Calls`: :class:`SingleCalls` (one
+jitted call per item) or the batch's vmapped, padded, sharded calls; the engine decides
+*what* is computed, identically for both, so a batch item's result is that of ``fit()``
+on it alone (to the solver's tolerance: a vmapped sum may round differently).
+
+Rounds (:func:`solve_rounds`), each step on every item still pending:
+
+1. :mod:`~phongfit.fit.identify` at a probe of the start (:func:`probe_point`): which
+   of the candidate parameters the images can constrain;
+2. the solve, one call per free set (a static argument of the solvers), every start of
+   a multi-start vmapped;
+3. identification again at the solution: a parameter that lost its influence there (ks
+   → 0 makes n irrelevant, a fitted n that hides every highlight makes ks irrelevant) is
+   held at its start and the item solved again, until nothing more is lost;
+4. a generic (local) solver's solution is checked against variable projection's global
+   search (:func:`_lower_minima`): a local minimum is reported as not converged, with
+   the identification of the start (its verdicts are not the images');
+5. :mod:`~phongfit.fit.uncertainty` (standard errors inflated by the residual's
+   correlation area when σ was not given), :mod:`~phongfit.fit.adequacy`, and a reason
+   for every non-convergence (:func:`_result`).
+
+Then the policies (:func:`fit_items`):
+
+* quantised targets whose residual is above the quantisation noise are refitted with
+  the noise the residual shows (:func:`_residual_noise_views`);
+* a float32 fit that stagnated, or lost parameters at its solution, is refined in
+  float64 from its solution (so the verdict is not that of a float32 rounding floor);
+* with ``history``, the recorded iterates of the fits that led to each result, chained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._version import __version__
+from . import params as P
+from .adequacy import P_VALUE_LIMIT, assess
+from .history import KINDS, solve_with_history
+from .identify import Identification, identify_batch
+from .jacobian import Information, information
+from .objective import (
+    Problem,
+    View,
+    ViewInfo,
+    build_problem,
+    censor_vertex_clamp,
+    quantisation_width,
+)
+from .result import FitResult, flat_fields, per_field_bool, per_field_optional
+from .settings import FitSettings
+from .solvers import Options, SolveOutput, default_options, solve
+from .uncertainty import Uncertainty, correlation_area, gauss_newton_batch
+
+# --------------------------------------------------------------------------- items and calls
+
+
+@dataclasses.dataclass(frozen=True)
+class Item:
+    """One fit: its views (sharing one material), their designs (``problem``, ``infos``)
+    at the settings' dtype, and its start ``x0`` (16,)."""
+
+    views: tuple[View, ...]
+    problem: Problem
+    infos: tuple[ViewInfo, ...]
+    x0: np.ndarray
+
+
+class Calls(Protocol):
+    """How the engine's compiled calls run on a list of items' problems.  Both return one
+    host (NumPy) result per problem, in order."""
+
+    host: bool  # designs are built as host arrays (to be stacked)
+
+    def information(self, problems: Sequence[Problem], xs: np.ndarray) -> list[Information]:
+        """The information of each problem at its ``xs`` row (16,)."""
+        ...
+
+    def solve(self, solver: str, problems: Sequence[Problem], x0s: np.ndarray,
+              free_idx: tuple[int, ...], options: Options, history: bool = False
+              ) -> tuple[list[SolveOutput], list | None]:
+        """Each problem solved from its starts ``x0s[i]`` (S, 16); with ``history`` also
+        each one's recorded iterates."""
+        ...
+
+
+def _host(tree):
+    return jax.tree.map(np.asarray, tree)
+
+
+class SingleCalls:
+    """One jitted call per item (:func:`~phongfit.fit.fit`: one item, device arrays)."""
+
+    host = False
+
+    def information(self, problems, xs):
+        return [_host(information(p, x)) for p, x in zip(problems, xs, strict=True)]
+
+    def solve(self, solver, problems, x0s, free_idx, options, history=False):
+        outs, rows = [], []
+        for p, x0 in zip(problems, x0s, strict=True):
+            if history:
+                out, h = solve_with_history(solver, p, x0, free_idx, options)
+                rows.append(h)
+            else:
+                out = solve(solver, p, x0, free_idx, options)
+            outs.append(_host(out))
+        return outs, rows if history else None
+
+
+def prepare(views: Sequence[View], settings: FitSettings, x0: np.ndarray, *,
+            host: bool = False) -> Item:
+    """An :class:`Item`: the views' designs at ``settings.dtype`` (clamped ``"vertex"``
+    views censored at their solution, :func:`settle_vertex_clamp`)."""
+    problem, infos = build_problem(list(views), settings.model, settings.dtype, host=host)
+    if any(i.vertex_clamp is not None for i in infos):
+        problem, infos = settle_vertex_clamp(settings, problem, infos, x0)
+    return Item(tuple(views), problem, infos, np.asarray(x0, float))
+
+
+def probe_point(x0: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """The start, with what would hide a parameter's influence there made generic: a free
+    n is probed at 1 (b¹: every lit pixel shows specular light), ks = 0 at 0.5."""
+    x = x0.copy()
+    ks = list(P.KS)
+    x[ks] = np.where(x[ks] > 0, x[ks], 0.5)
+    if cand[P.SHININESS]:
+        x[P.SHININESS] = 1.0
+    return x
+
+
+def best_start(out: SolveOutput) -> int:
+    """The converged start of lowest cost (the lowest cost when none converged)."""
+    cost = np.asarray(out.cost, float)
+    conv = np.asarray(out.converged, bool)
+    return int(np.argmin(np.where(conv, cost, np.inf))) if conv.any() else int(np.argmin(cost))
+
+
+def settle_vertex_clamp(settings: FitSettings, problem, infos, x0: np.ndarray,
+                        max_rounds: int = 5):
+    """Clamped ``"vertex"`` views: OpenGL clamps each vertex colour before interpolating,
+    so a pixel next to a vertex at the clip is not the linear model.  Fit, leave those
+    entries out at that solution (:func:`~phongfit.fit.objective.censor_vertex_clamp`),
+    and repeat until none is added; returns the censored problem and infos."""
+    cand = settings.candidates
+    for _ in range(max_rounds):
+        probe = probe_point(x0, cand)
+        ident = _identify([_host(information(problem, probe))], probe[None], [infos], cand)[0]
+        out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
+                    ident.free_idx, settings.options)
+        x = np.asarray(out.x[best_start(out)], float)
+        problem, infos, added = censor_vertex_clamp(problem, infos, x)
+        if not added:
+            break
+    return problem, infos
+
+
+def merge_identification(pre: Identification, post: Identification) -> Identification:
+    """Pre-fit decisions, updated with what the solution showed (held stays held)."""
+    ident = pre.identifiable & post.identifiable
+    free = pre.free & post.free
+    reasons = tuple(a if a is not None else b for a, b in zip(pre.reasons, post.reasons,
+                                                              strict=True))
+    reasons = tuple(None if f else r for f, r in zip(free, reasons, strict=True))
+    return Identification(identifiable=ident, free=free, reasons=reasons,
+                          column_norm=post.column_norm, sine=post.sine)
+
+
+def _identify(infos: Sequence[Information], xs: np.ndarray, view_infos, candidates
+              ) -> list[Identification]:
+    """:func:`~phongfit.fit.identify.identify_batch` from per-item information."""
+    return identify_batch(np.stack([np.asarray(i.F) for i in infos]), xs, list(view_infos),
+                          candidates=candidates,
+                          max_specular=[float(np.max(i.max_specular)) for i in infos])
+
+
+# --------------------------------------------------------------------------- the rounds
+
+
+class _Solved(NamedTuple):
+    """One item after its rounds."""
+
+    out: SolveOutput  # every start's output
+    best: int
+    x: np.ndarray
+    info: Information  # at x
+    final: Identification
+    rounds: int
+    reason: str | None  # why it is not converged, when the solver cannot know (local minimum)
+    recorded: list  # (round, history) per solve, with history
+
+
+def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
+                 history: bool = False) -> list[FitResult]:
+    """The rounds of every item (steps 1–5 of the module docstring), without the
+    refit/refinement policies of :func:`fit_items`; time fields 0."""
+    cand = settings.candidates
+    probes = np.stack([probe_point(it.x0, cand) for it in items])
+    idents = _identify(calls.information([it.problem for it in items], probes), probes,
+                       [it.infos for it in items], cand)
+    rounds = [0] * len(items)
+    recorded: list[list] = [[] for _ in items]
+    done: list[_Solved | None] = [None] * len(items)
+    pending = list(range(len(items)))
+    while pending:
+        by_free: dict[tuple[int, ...], list[int]] = {}
+        for i in pending:
+            by_free.setdefault(idents[i].free_idx, []).append(i)
+        pending = []
+        for free_idx, members in by_free.items():
+            problems = [items[i].problem for i in members]
+            x0s = np.stack([settings.starts(items[i].x0, free_idx) for i in members])
+            outs, rows = calls.solve(settings.solver, problems, x0s, free_idx,
+                                     settings.options, history)
+            best = [best_start(o) for o in outs]
+            xs = np.stack([np.asarray(o.x[b], float) for o, b in zip(outs, best, strict=True)])
+            infos = calls.information(problems, xs)
+            posts = _identify(infos, xs, [items[i].infos for i in members],
+                              idents[members[0]].free)
+            lost = [bool((idents[i].free & ~post.free).any())
+                    for i, post in zip(members, posts, strict=True)]
+            reasons: list[str | None] = [None] * len(members)
+            if settings.solver != "varpro":
+                check = [j for j, o in enumerate(outs)
+                         if lost[j] or bool(np.asarray(o.converged)[best[j]])]
+                if check:
+                    found = _lower_minima(
+                        calls, [problems[j] for j in check], xs[check],
+                        [float(np.asarray(outs[j].cost)[best[j]]) for j in check], free_idx,
+                        settings)
+                    for j, why in zip(check, found, strict=True):
+                        reasons[j] = why
+            for j, i in enumerate(members):
+                if rows is not None:
+                    recorded[i].append((rounds[i], rows[j]))
+                if reasons[j] is None and lost[j] and rounds[i] < P.NUM_PARAMS:
+                    rounds[i] += 1  # held what it lost; again (the free set shrinks: ends)
+                    idents[i] = merge_identification(idents[i], posts[j])
+                    pending.append(i)
+                    continue
+                # a local minimum's verdicts are not the images': keep the start's
+                post = idents[i] if reasons[j] is not None else posts[j]
+                done[i] = _Solved(outs[j], best[j], xs[j], infos[j],
+                                  merge_identification(idents[i], post), rounds[i], reasons[j],
+                                  recorded[i])
+    solved: list[_Solved] = [d for d in done if d is not None]
+    uncs = _uncertainties(items, solved)
+    results = []
+    for item, s, unc in zip(items, solved, uncs, strict=True):
+        r = _result(settings, item, s, unc, _correlation_area(item, s.x))
+        results.append(dataclasses.replace(r, history=history_record(s.recorded))
+                       if history else r)
+    return results
+
+
+def _lower_minima(calls: Calls, problems: Sequence[Problem], xs: np.ndarray,
+                  costs: Sequence[float], free_idx, settings: FitSettings) -> list[str | None]:
+    r"""Why each generic (local) solver's solution is not the minimum, or None: variable
+    projection (global in n, exact in the colours) on the same free set reaching a cost
+    lower beyond rounding (:math:`64\varepsilon^2\sum (w y)^2`)."""
+    opts = default_options(jnp.dtype(settings.dtype), None, None, "varpro")
+    refs, _ = calls.solve("varpro", problems, xs[:, None], free_idx, opts)
+    eps = float(jnp.finfo(jnp.dtype(settings.dtype)).eps)
+    idx = np.asarray(free_idx, int)
+    out = []
+    for problem, x, cost, ref in zip(problems, xs, costs, refs, strict=True):
+        ref_cost = float(np.asarray(ref.cost)[0])
+        floor = 64.0 * eps * eps * float(sum(np.sum(np.square(np.asarray(d.w) * np.asarray(d.y)))
+                                             for d in problem))
+        x_ref = np.asarray(ref.x, float)[0]
+        apart = np.max(np.abs(x[idx] - x_ref[idx]) / np.maximum(np.abs(x_ref[idx]), 1e-3),
+                       initial=0.0)
+        # a different solution (not the same one to the local solver's tolerance) of a
+        # lower cost (beyond rounding)
+        if not np.isfinite(cost) or (apart > 1e-2 and ref_cost < cost * (1.0 - 1e-3) - floor):
+            n_ref = float(x_ref[P.SHININESS])
+            out.append(f"local minimum: the cost {cost:.3g} is above {ref_cost:.3g}, reached "
+                       f"at shininess {n_ref:.4g} by variable projection (use --solver varpro "
+                       "or --multistart)")
+        else:
+            out.append(None)
+    return out
+
+
+def _sigma_given(item: Item) -> bool:
+    return any(v.sigma is not None for v in item.views)
+
+
+def _uncertainties(items: Sequence[Item], solved: Sequence[_Solved]) -> list[Uncertainty]:
+    """The Gauss-Newton uncertainty of every item, batched over the items with one free
+    set and noise model (:func:`~phongfit.fit.uncertainty.gauss_newton_batch`)."""
+    out: list = [None] * len(items)
+    groups: dict[tuple, list[int]] = {}
+    for i, (item, s) in enumerate(zip(items, solved, strict=True)):
+        known = all(v.sigma_known for v in item.infos)
+        groups.setdefault((s.final.free_idx, known, known and not _sigma_given(item)),
+                          []).append(i)
+    for (_, known, at_least), members in groups.items():
+        uncs = gauss_newton_batch(
+            np.stack([np.asarray(solved[i].info.F, float) for i in members]),
+            solved[members[0]].final.free, np.stack([solved[i].x for i in members]),
+            rss=[float(solved[i].info.rss) for i in members],
+            entries=[int(solved[i].info.entries) for i in members],
+            inv_w2=[float(solved[i].info.inv_w2) for i in members],
+            sigma_known=known, at_least_known=at_least)
+        for i, u in zip(members, uncs, strict=True):
+            out[i] = u
+    return out
+
+
+def _correlation_area(item: Item, x: np.ndarray) -> float:
+    """The residual's correlation area (:func:`~phongfit.fit.uncertainty.correlation_area`),
+    the largest over the views."""
+    area = 1.0
+    for d, info, v in zip(item.problem, item.infos, item.views, strict=True):
+        w = np.asarray(d.w[:3], float)
+        r = np.where(w > 0, np.asarray(d.residual(x)[:3], float), np.nan)
+        area = max(area, correlation_area(r, info.pixel_index, v.scene.image.width,
+                                          v.scene.image.height))
+    return area
+
+
+def _multistart_record(out: SolveOutput, best: int, free_idx, dtype: str) -> dict:
+    x = np.asarray(out.x, float)
+    conv = np.asarray(out.converged, bool)
+    idx = np.asarray(free_idx, int)
+    ref = x[best, idx]
+    tol = 1e-4 if dtype == "float32" else 1e-6
+    diff = np.abs(x[:, idx] - ref) / np.maximum(np.abs(ref), 1e-6)
+    same = np.all(diff <= tol, axis=1)
+    return {
+        "starts": int(x.shape[0]),
+        "converged": [bool(c) for c in conv],
+        "cost": [float(c) for c in np.asarray(out.cost)],
+        "same_solution": [bool(s) for s in same],
+        "agree": bool(np.all(same[conv])) if conv.any() else False,
+        "max_relative_spread": float(diff[conv].max()) if conv.any() else float("nan"),
+    }
+
+
+def _result(settings: FitSettings, item: Item, s: _Solved, unc: Uncertainty,
+            area: float) -> FitResult:
+    """The :class:`FitResult` of a solved item: noise source, correlation-area inflation,
+    adequacy, and a reason for every non-convergence."""
+    infos, info, x, final = item.infos, s.info, s.x, s.final
+    row = jax.tree.map(lambda a: np.asarray(a)[s.best], s.out)
+    sigma_known = all(i.sigma_known for i in infos)
+    given = _sigma_given(item)
+    source = ("estimated" if not sigma_known else "given" if given else "quantisation")
+    if area > 1.0 and not given:
+        # σ not given: the residual is the noise model, and its spatial correlation
+        # inflates the variance of the estimates by the correlation area
+        unc = dataclasses.replace(unc, stderr=unc.stderr * np.sqrt(area),
+                                  covariance=unc.covariance * area)
+    if sigma_known and not given and unc.noise_sigma > np.sqrt(float(info.inv_w2)
+                                                              / max(int(info.entries), 1)):
+        source = "estimated"  # the residual is above the quantisation noise
+    rms = float(np.sqrt(float(info.rss_unweighted) / max(int(info.entries), 1)))
+    adequacy = assess(float(info.rss), int(unc.dof), sigma_known)
+    reason = s.reason
+    converged = bool(row.converged) and reason is None
+    finite = bool(np.all(np.isfinite(x)) and np.isfinite(float(info.rss)) and np.isfinite(rms))
+    if not finite:
+        converged = False
+        reason = ("non-finite result: the fit produced NaN or Inf (values beyond the "
+                  f"{settings.dtype} range?)")
+    elif not converged and reason is None:
+        if int(row.iterations) >= settings.options.max_steps:
+            reason = (f"step budget exhausted: {int(row.iterations)} iterations "
+                      f"(max_steps = {settings.options.max_steps}) without meeting the "
+                      "tolerance")
+        else:
+            reason = f"{settings.solver} stopped without meeting its tolerance"
+    return FitResult(
+        material=P.to_material(x), x=x,
+        stderr=per_field_optional(unc.stderr, final.free),
+        identifiable=per_field_bool(final.identifiable),
+        free=per_field_bool(final.free),
+        reasons=final.reasons_dict(),
+        correlation={"names": list(unc.names), "matrix": unc.correlation.tolist()},
+        condition_number=unc.condition_number,
+        model=settings.model or item.views[0].scene.model, solver=settings.solver,
+        converged=converged, iterations=int(row.iterations),
+        evaluations=int(row.evaluations),
+        residual_rms=rms, noise_sigma=unc.noise_sigma, noise_sigma_source=source,
+        time_s=0.0, compile_s=0.0,
+        pixels=sum(i.num_pixels for i in infos), saturated=sum(i.saturated for i in infos),
+        multistart=(None if settings.count == 1 else
+                    _multistart_record(s.out, s.best, final.free_idx, settings.dtype)),
+        phongfit_version=__version__,
+        extra={"post_fit_rounds": s.rounds, "column_norm": final.column_norm.tolist(),
+               "correlation_area": area, "lost_after_solve": s.rounds > 0},
+        convergence_reason=None if converged else reason,
+        model_adequate=adequacy.adequate, residual_to_noise=adequacy.residual_to_noise,
+        adequacy=None if adequacy.adequate is None else {
+            "test": "chi-squared", "statistic": adequacy.statistic, "dof": adequacy.dof,
+            "p_value": adequacy.p_value, "p_value_limit": P_VALUE_LIMIT},
+    )
+
+
+# --------------------------------------------------------------------------- the policies
+
+
+def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
+              history: bool = False) -> list[FitResult]:
+    """Fit every item: :func:`solve_rounds`, then the refit with the residual's noise and
+    the float64 refinement where they apply (the module docstring), each batched over
+    the items it applies to.  Time fields are 0 (the caller times)."""
+    items = list(items)
+    results = solve_rounds(items, settings, calls, history)
+    chains = [[r] for r in results]  # the fits that led to each result (for its history)
+
+    refits = []
+    for i, r in enumerate(results):
+        if r.model_adequate is False and r.noise_sigma_source == "estimated":
+            plan = _residual_noise_views(settings, items[i], r)
+            if plan is not None:
+                refits.append((i, *plan))
+    if refits:
+        seconds = solve_rounds([prepare(noisy, settings, results[i].x, host=calls.host)
+                                for i, noisy, _ in refits], settings, calls, history)
+        for (i, _, tau2), second in zip(refits, seconds, strict=True):
+            results[i] = _with_residual_noise(second, results[i], tau2)
+            chains[i].append(results[i])
+
+    if settings.dtype == "float32":
+        # float32 stagnated, or the solution removed parameters (ks → 0 hides n, …):
+        # refine in float64 from it, so the verdict is not that of a float32 rounding floor
+        redo = [i for i, r in enumerate(results)
+                if not r.converged or r.extra.get("lost_after_solve")]
+        if redo:
+            s64 = settings.at_dtype("float64")
+            refined = solve_rounds([prepare(items[i].views, s64, results[i].x, host=calls.host)
+                                    for i in redo], s64, calls, history)
+            for i, ref in zip(redo, refined, strict=True):
+                first = results[i]
+                if ref.converged or not first.converged:
+                    why = ("did not converge: " + str(first.convergence_reason)
+                           if not first.converged else "removed parameters at its solution")
+                    results[i] = dataclasses.replace(ref, extra={
+                        **ref.extra, "refined": f"float64 (the float32 fit {why})"})
+                    chains[i].append(results[i])
+    if history:
+        results = [dataclasses.replace(r, history=_chained_history(c))
+                   for r, c in zip(results, chains, strict=True)]
+    return results
+
+
+def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult
+                          ) -> tuple[list[View], float] | None:
+    r"""Quantised targets whose residual is above the quantisation noise: the noise per
+    entry is :math:`\sigma_i^2 = \sigma_{q,i}^2 + \tau^2` (quantisation plus a uniform
+    excess estimated from the residual, :math:`\tau^2 = \max(0, \sum_i (r_i^2 -
+    \sigma_{q,i}^2)/(m - p))`), not the quantisation noise scaled: dark sRGB codes are
+    narrow but carry the same sensor noise.  Returns the views with those σ (to fit again,
+    so the estimates are efficient and the standard errors right) and τ², or None when
+    there is no excess or a view is not a quantised target without a given σ."""
+    views = list(item.views)
+    if all(i.vertex_clamp is None for i in item.infos):
+        problem = item.problem  # the designs as built (the same as building them again)
+    else:
+        problem, _ = build_problem(views, settings.model, settings.dtype)
+    x = np.asarray(first.x, float)
+    excess, m = 0.0, 0
+    for d in problem:
+        w = np.asarray(d.w, float)
+        used = w > 0
+        r = np.asarray(d.rgba(x) - d.y, float)
+        excess += float(np.sum(np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)))
+        m += int(used.sum())
+    dof = m - sum(v is not None for v in flat_fields(first.stderr))
+    tau2 = max(excess / max(dof, 1), 0.0)
+    if not (tau2 > 0 and all(v.quantization_step is not None and v.sigma is None
+                             for v in views)):
+        return None
+    noisy = []
+    for v in views:
+        target = np.asarray(v.target, float)
+        if target.shape[2] == 3:
+            target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
+        sq = quantisation_width(target, float(v.quantization_step), v.encoding) / np.sqrt(12)
+        noisy.append(dataclasses.replace(v, sigma=np.sqrt(sq ** 2 + tau2)))
+    return noisy, tau2
+
+
+def _with_residual_noise(second: FitResult, first: FitResult, tau2: float) -> FitResult:
+    """The refit with the residual's noise: its σ came from the residual, so its standard
+    errors are inflated by the correlation area; the adequacy verdict stays the first
+    fit's, against the noise it assumed."""
+    area = float(second.extra.get("correlation_area", 1.0))
+    scale = np.sqrt(max(area, 1.0))
+    stderr = {k: (None if v is None else v * scale) if not isinstance(v, list)
+              else [None if e is None else e * scale for e in v]
+              for k, v in second.stderr.items()}
+    return dataclasses.replace(
+        second, noise_sigma_source="estimated", stderr=stderr, model_adequate=first.model_adequate,
+        residual_to_noise=first.residual_to_noise, adequacy=first.adequacy,
+        extra={**second.extra, "noise_excess_sigma": float(np.sqrt(tau2))})
+
+
+# --------------------------------------------------------------------------- history
+
+
+def history_record(recorded) -> dict:
+    """FIT.json's ``history``: one entry per recorded iterate of every fitting round (a
+    round repeats the fit with fewer free parameters, see the module docstring)."""
+    rows = []
+    for rnd, h in recorded:
+        for k, (kind, loss, x) in enumerate(zip(h["kind"], h["loss"], h["x"], strict=True)):
+            rows.append({"round": rnd, "step": k, "kind": kind,
+                         "loss": loss if np.isfinite(loss) else None,
+                         "x": [float(v) for v in x]})
+    return {"parameters": list(P.NAMES), "kinds": list(KINDS),
+            "loss": "½‖W(model − target)‖² over the fitted entries (the solver's objective)",
+            "iterations": rows}
+
+
+def _chained_history(results: list[FitResult]) -> dict | None:
+    """The histories of the fits that led to the returned result (a first fit, then its
+    refit with residual noise and/or its float64 refinement), one after the other with
+    their rounds numbered on."""
+    parts = [r.history for r in results if r.history is not None]
+    if not parts:
+        return None
+    rows, offset = [], 0
+    for h in parts:
+        rows += [{**row, "round": row["round"] + offset} for row in h["iterations"]]
+        offset = 1 + max((row["round"] for row in rows), default=-1)
+    return {**parts[-1], "iterations": rows}
+
+
+__all__ = ["Item", "Calls", "SingleCalls", "prepare", "fit_items", "solve_rounds",
+           "probe_point", "best_start", "merge_identification", "settle_vertex_clamp",
+           "history_record"]
