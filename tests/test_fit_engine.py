@@ -48,15 +48,23 @@ def scene_dict(size: int = SIZE) -> dict:
             "model": "blinn-phong", "global_ambient": [0.2, 0.2, 0.2], "lights": LIGHTS}
 
 
-def view_of(material: Material | str, noise: float = 0.0, seed: int = 0) -> View:
+def view_of(material: Material | str, noise: float = 0.0, seed: int = 0,
+            smooth: bool = False) -> View:
     """A render of ``material`` (plus Gaussian noise of σ ``noise``, σ not given to the
-    fit), its scene carrying the neutral start."""
+    fit; ``smooth``: averaged over 3 × 3 pixels, correlated), its scene carrying the
+    neutral start."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
     scene = scene_from_dict(scene_dict())
     mat = get_material(material) if isinstance(material, str) else material
     target = np.asarray(render(scene, dtype="float64", material=mat))
     if noise:
         rng = np.random.default_rng(seed)
-        target = target + np.where(target[..., 3:] > 0, rng.normal(0, noise, target.shape), 0)
+        e = rng.normal(0, noise * (3 if smooth else 1), target.shape)
+        if smooth:
+            e = sliding_window_view(np.pad(e, ((1, 1), (1, 1), (0, 0))), (3, 3),
+                                    axis=(0, 1)).mean(axis=(-1, -2))
+        target = target + np.where(target[..., 3:] > 0, e, 0)
     return View(target, scene.replace(material=NEUTRAL), name=f"{material}")
 
 
@@ -84,18 +92,20 @@ def assert_same_fit(batch, single, *, x_tol: float, se_tol: float | None) -> Non
     if se_tol is None:
         return
     assert all(abs(a - b) <= se_tol * abs(b) for a, b in se if b is not None)
-    assert batch.extra["correlation_area"] == pytest.approx(single.extra["correlation_area"],
-                                                            rel=se_tol)
+    if single.noise_sigma_source != "given":  # (with σ given the area is not used)
+        assert batch.extra["correlation_area"] == pytest.approx(
+            single.extra["correlation_area"], rel=se_tol)
 
 
 def test_batch_items_equal_fit_alone_with_refinement_and_correlation_area():
-    """float32 varpro: gold and jade with noise 0.01, σ estimated from the residual (and
-    inflated by its correlation area), and a noise-free ks = 0 material (σ given) whose
-    float32 fit loses the shininess at its solution, so it is refined in float64 — in the
-    batch as in fit()."""
+    """float32 varpro: gold with white noise, jade with noise averaged over 3 × 3 pixels
+    (area 9; about 3.6 in this small image's residual), σ estimated from the residual and
+    the errors inflated by √area; and a noise-free ks = 0 material (σ given) whose float32
+    fit loses the shininess at its solution, so it is refined in float64 — in the batch
+    as in fit()."""
     matte = view_of(MATTE)
     matte = View(matte.target, matte.scene, sigma=0.01, name="matte")
-    views = [view_of("gold", 0.01, 1), matte, view_of("jade", 0.01, 3)]
+    views = [view_of("gold", 0.01, 1), matte, view_of("jade", 0.01, 3, smooth=True)]
     batch = fit_batch(views)
     for view, b in zip(views, batch, strict=True):
         single = fit(view)
@@ -106,7 +116,7 @@ def test_batch_items_equal_fit_alone_with_refinement_and_correlation_area():
     assert matte.extra["refined"] == "float64 (the float32 fit removed parameters at its solution)"
     assert matte.reasons["shininess"].startswith("shininess has no influence")
     assert "refined" not in batch[0].extra and "refined" not in batch[2].extra
-    assert all(b.extra["correlation_area"] >= 1.0 for b in batch)
+    assert batch[0].extra["correlation_area"] < 1.5 < 2.5 < batch[2].extra["correlation_area"]
     truth = np.asarray(get_material("gold").diffuse[:3], float)
     kd = batch[0].x[4:7]
     se = np.array(flat_fields(batch[0].stderr)[4:7], float)
@@ -194,3 +204,50 @@ def test_cli_fit_batch_preset_conflict_exits_2_and_writes_nothing(tmp_path, caps
     rec = json.loads(out.read_text().splitlines()[0])
     assert rec["status"] == "ok" and rec["result"]["material"]["shininess"] == pytest.approx(
         51.2, rel=1e-6)
+
+
+def _direct_area(residual, pixels, width, height, lag=4) -> float:
+    """The correlation area by its definition, one lag at a time: the mean product of the
+    standardised residual over the pairs of fitted pixels at each lag, summed (≥ 1)."""
+    r = np.asarray(residual, float)
+    grid = np.full((r.shape[0], height, width), np.nan)
+    grid.reshape(r.shape[0], -1)[:, pixels] = r
+    grid -= np.nanmean(grid, axis=(1, 2), keepdims=True)
+    var = np.nanmean(grid ** 2, axis=(1, 2))
+    g = grid[var > 0] / np.sqrt(var[var > 0])[:, None, None]
+    total = 0.0
+    for dy in range(-lag, lag + 1):
+        for dx in range(-lag, lag + 1):
+            a = g[:, max(dy, 0):height + min(dy, 0), max(dx, 0):width + min(dx, 0)]
+            b = g[:, max(-dy, 0):height + min(-dy, 0), max(-dx, 0):width + min(-dx, 0)]
+            if np.isfinite(a * b).any():
+                total += float(np.nanmean(a * b))
+    return max(1.0, total)
+
+
+def test_correlation_area_by_fft_equals_the_sum_over_lags():
+    """White noise has area 1; noise averaged over 3 × 3 pixels has
+    Σ_δ ρ(δ) = (Σ_{|d|≤2} (3 − |d|)/3)² = 9.  The FFT computation (batched) equals the
+    direct sum over lags, with holes (NaN entries, unfitted pixels) and odd sizes."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    from phongfit.fit.uncertainty import correlation_area, correlation_areas
+
+    rng = np.random.default_rng(5)
+    h, w = 96, 131
+    pixels = np.flatnonzero(rng.random(h * w) < 0.7)
+    white = rng.normal(size=(3, h, w))
+    box = sliding_window_view(np.pad(white, ((0, 0), (1, 1), (1, 1))), (3, 3),
+                              axis=(1, 2)).mean(axis=(-1, -2))
+    residuals = []
+    for field in (white, box):
+        r = field.reshape(3, -1)[:, pixels].copy()
+        r[1, ::5] = np.nan  # entries left out (weight 0)
+        residuals.append(r)
+    areas = correlation_areas(np.stack(residuals), [pixels, pixels], w, h)
+    for r, a in zip(residuals, areas, strict=True):
+        assert a == pytest.approx(_direct_area(r, pixels, w, h), rel=1e-12)
+        assert correlation_area(r, pixels, w, h) == pytest.approx(a, rel=1e-12)
+    assert areas[0] == pytest.approx(1.0, abs=0.15)
+    assert areas[1] == pytest.approx(9.0, rel=0.1)
+    assert correlation_area(np.zeros((3, pixels.size)), pixels, w, h) == 1.0

@@ -8,9 +8,11 @@
 Modules: :mod:`.params` (the parameter vector and transforms), :mod:`.objective` (views,
 residuals, saturation and noise weights), :mod:`.jacobian` (the information matrix),
 :mod:`.identify` (free vs held), :mod:`.solvers` (variable projection and the generic
-solvers), :mod:`.uncertainty` (standard errors, Cramér–Rao), :mod:`.result`, :mod:`.api`;
-:mod:`.batch` (many fits per compiled call, sharded) and :mod:`.manifest` (batch inputs
-and the resumable results file).
+solvers), :mod:`.uncertainty` (standard errors, Cramér–Rao), :mod:`.result`,
+:mod:`.settings` (the validated options and the start), :mod:`.engine` (the fit's rounds
+and policies, for one item or many), :mod:`.api` (``fit``); :mod:`.batch` (many fits
+per compiled call, sharded) and :mod:`.manifest` (batch inputs and the resumable
+results file).
 """
 
 import sys

@@ -52,7 +52,7 @@ from ..errors import PhongfitError
 from ..limits import check_fit_memory
 from ..scene import Material
 from . import _aot
-from .engine import Item, fit_items, prepare
+from .engine import Item, fit_items, prepare, rgb_residuals
 from .jacobian import information_matrix
 from .objective import Problem, View
 from .result import FitResult
@@ -183,9 +183,10 @@ def _pad_rows(rows: np.ndarray, size: int) -> np.ndarray:
 @functools.lru_cache(maxsize=128)
 def _vmapped(kind: str, tree_def, axes: tuple, size: int, solver=None) -> Callable:
     """``fn(*leaves, rows)`` = ``vmap(f)(problem, rows)`` for ``f`` the information
-    (``kind`` "information") or a solver (``solver`` = (name, free_idx, options)), with
-    the leaves' vmap axes ``axes``."""
-    f = information_matrix if kind == "information" else compiled_solver(*solver)
+    (``kind`` "information"), the RGB residuals ("residuals") or a solver (``solver`` =
+    (name, free_idx, options)), with the leaves' vmap axes ``axes``."""
+    f = {"information": information_matrix, "residuals": rgb_residuals}.get(kind)
+    f = compiled_solver(*solver) if f is None else f
 
     def one(*args):
         return f(jax.tree.unflatten(tree_def, args[:-1]), args[-1])
@@ -227,6 +228,9 @@ class BatchedCalls:
 
     def information(self, problems, xs):
         return self._run("information", problems, xs)
+
+    def residuals(self, problems, xs):
+        return self._run("residuals", problems, xs)
 
     def solve(self, solver, problems, x0s, free_idx, options, history=False):
         if history:

@@ -61,7 +61,7 @@ from .objective import (
 from .result import FitResult, flat_fields, per_field_bool, per_field_optional
 from .settings import FitSettings
 from .solvers import Options, SolveOutput, default_options, solve
-from .uncertainty import Uncertainty, correlation_area, gauss_newton_batch
+from .uncertainty import Uncertainty, correlation_areas, gauss_newton_batch
 
 # --------------------------------------------------------------------------- items and calls
 
@@ -94,6 +94,15 @@ class Calls(Protocol):
         each one's recorded iterates."""
         ...
 
+    def residuals(self, problems: Sequence[Problem], xs: np.ndarray) -> list[tuple]:
+        """Each problem's weighted RGB residual at its ``xs`` row: (3, P) per view."""
+        ...
+
+
+def rgb_residuals(problem: Problem, x) -> tuple:
+    """The weighted RGB residual (3, P) of every view of ``problem`` at ``x``."""
+    return tuple(d.residual(x)[:3] for d in problem)
+
 
 def _host(tree):
     return jax.tree.map(np.asarray, tree)
@@ -117,6 +126,9 @@ class SingleCalls:
                 out = solve(solver, p, x0, free_idx, options)
             outs.append(_host(out))
         return outs, rows if history else None
+
+    def residuals(self, problems, xs):
+        return [_host(rgb_residuals(p, x)) for p, x in zip(problems, xs, strict=True)]
 
 
 def prepare(views: Sequence[View], settings: FitSettings, x0: np.ndarray, *,
@@ -256,9 +268,10 @@ def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
                                   recorded[i])
     solved: list[_Solved] = [d for d in done if d is not None]
     uncs = _uncertainties(items, solved)
+    areas = _correlation_areas(items, solved, calls)
     results = []
-    for item, s, unc in zip(items, solved, uncs, strict=True):
-        r = _result(settings, item, s, unc, _correlation_area(item, s.x))
+    for item, s, unc, area in zip(items, solved, uncs, areas, strict=True):
+        r = _result(settings, item, s, unc, area)
         results.append(dataclasses.replace(r, history=history_record(s.recorded))
                        if history else r)
     return results
@@ -319,15 +332,26 @@ def _uncertainties(items: Sequence[Item], solved: Sequence[_Solved]) -> list[Unc
     return out
 
 
-def _correlation_area(item: Item, x: np.ndarray) -> float:
-    """The residual's correlation area (:func:`~phongfit.fit.uncertainty.correlation_area`),
-    the largest over the views."""
-    area = 1.0
-    for d, info, v in zip(item.problem, item.infos, item.views, strict=True):
-        w = np.asarray(d.w[:3], float)
-        r = np.where(w > 0, np.asarray(d.residual(x)[:3], float), np.nan)
-        area = max(area, correlation_area(r, info.pixel_index, v.scene.image.width,
-                                          v.scene.image.height))
+def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved], calls: Calls
+                       ) -> list[float]:
+    """Each item's residual correlation area
+    (:func:`~phongfit.fit.uncertainty.correlation_area`), the largest over its views;
+    computed for all views of one image size and channel count at once."""
+    residuals = calls.residuals([it.problem for it in items], np.stack([s.x for s in solved]))
+    groups: dict[tuple, list[tuple[int, int, np.ndarray]]] = {}
+    for i, (item, res) in enumerate(zip(items, residuals, strict=True)):
+        for k, (d, r, v) in enumerate(zip(item.problem, res, item.views, strict=True)):
+            w = np.asarray(d.w[:3], float)
+            r = np.where(w > 0, np.asarray(r, float), np.nan)
+            groups.setdefault((v.scene.image.width, v.scene.image.height, r.shape),
+                              []).append((i, k, r))
+    area = [1.0] * len(items)
+    for (width, height, _), members in groups.items():
+        found = correlation_areas(np.stack([r for _, _, r in members]),
+                                  [items[i].infos[k].pixel_index for i, k, _ in members],
+                                  width, height)
+        for (i, _, _), a in zip(members, found, strict=True):
+            area[i] = max(area[i], float(a))
     return area
 
 

@@ -2,8 +2,12 @@ r"""Fit presets: named speed/accuracy trade-offs, measured in ``experiments/spee
 
 A :class:`Preset` fixes the solver, the dtype, the tolerance and step budget, and the
 share of the covered pixels the fit uses (with the sampling strategy of
-:mod:`phongfit.fit.sampling`).  :func:`apply_preset` turns views into the sampled views
-and the keyword arguments of :func:`phongfit.fit.fit`::
+:mod:`phongfit.fit.sampling`).  ``fit(view, preset="fast")`` and
+``fit_batch(views, preset="fast")`` use one (resolved in
+:meth:`~phongfit.fit.settings.FitSettings.make`; giving an option it sets as well is
+refused by :func:`check_preset_conflicts`, the one check of the API and the CLI);
+:func:`apply_preset` turns views into the sampled views and the keyword arguments of
+:func:`phongfit.fit.fit`::
 
     views, kwargs = apply_preset(View(target, scene), "fast")
     result = fit(views, **kwargs)

@@ -61,7 +61,7 @@ class FitResult:
         pixels, saturated: fitted pixels and RGB entries excluded as saturated (all views).
         phongfit_version: the package version.
         history: with ``fit(..., history=True)``, every iterate the solver took
-            (:func:`~phongfit.fit.api.history_record`); else None.
+            (:func:`~phongfit.fit.engine.history_record`); else None.
     """
 
     material: Material

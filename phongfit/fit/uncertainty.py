@@ -187,21 +187,63 @@ def correlation_area(residual: np.ndarray, pixels: np.ndarray, width: int, heigh
     :math:`J^TCJ \approx A\,\sigma^2 J^TJ`, so the covariance is :math:`A\,s^2F^{-1}`.
     ``residual`` (c, P) over the fitted pixels ``pixels`` (flat indices) of a
     ``width`` × ``height`` image; entries with weight 0 are passed as NaN."""
-    r = np.asarray(residual, float)
-    grid = np.full((r.shape[0], height, width), np.nan)
-    grid.reshape(r.shape[0], -1)[:, pixels] = r
-    grid -= np.nanmean(grid, axis=(1, 2), keepdims=True)
-    var = np.nanmean(grid ** 2, axis=(1, 2))
-    ok = var > 0
-    if not ok.any():
-        return 1.0
-    g = grid[ok] / np.sqrt(var[ok])[:, None, None]
-    total = 0.0
-    for dy in range(-lag, lag + 1):
-        for dx in range(-lag, lag + 1):
-            a = g[:, max(dy, 0):height + min(dy, 0), max(dx, 0):width + min(dx, 0)]
-            b = g[:, max(-dy, 0):height + min(-dy, 0), max(-dx, 0):width + min(-dx, 0)]
-            prod = a * b
-            if np.isfinite(prod).any():
-                total += float(np.nanmean(prod))
-    return max(1.0, total)
+    return float(correlation_areas(np.asarray(residual, float)[None], [pixels], width,
+                                   height, lag)[0])
+
+
+def _fast_length(n: int) -> int:
+    """The smallest 2^a·3^b·5^c ≥ n (a fast FFT length)."""
+    best = 1 << max(n - 1, 0).bit_length()
+    p5 = 1
+    while p5 < best:
+        p3 = p5
+        while p3 < best:
+            p2 = p3
+            while p2 < n:
+                p2 *= 2
+            best = min(best, p2)
+            p3 *= 3
+        p5 *= 5
+    return best
+
+
+def correlation_areas(residuals: np.ndarray, pixels, width: int, height: int,
+                      lag: int = CORRELATION_LAG) -> np.ndarray:
+    r""":func:`correlation_area` of B residuals of one image size: ``residuals`` (B, c, P),
+    ``pixels`` one index array (P,) per item.
+
+    Per channel the residual is centred and scaled to unit variance on its fitted pixels
+    (g, 0 elsewhere; m the indicator of the fitted pixels), and
+    :math:`
+ho(\delta) = \sum_c\sum_p g_c(p)\,g_c(p+\delta) / \sum_c\sum_p m_c(p)\,m_c(p+\delta)`
+    (the mean product over the pairs of fitted pixels at that lag).  Both sums are
+    autocorrelations, computed for every lag at once by FFT (zero-padded by ``lag``, so
+    no lag wraps around): O(N log N) per image instead of O(N) per lag."""
+    r = np.asarray(residuals, float)
+    B, c = r.shape[:2]
+    out = np.ones(B)
+    lags = np.arange(-lag, lag + 1)
+    shape = (_fast_length(height + lag), _fast_length(width + lag))
+    for lo in range(0, B, 8):  # a few items at a time: bounded memory for large images
+        hi = min(B, lo + 8)
+        grid = np.full((hi - lo, c, height, width), np.nan)
+        flat = grid.reshape(hi - lo, c, -1)
+        for b in range(lo, hi):
+            flat[b - lo][:, pixels[b]] = r[b]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            grid -= np.nanmean(grid, axis=(2, 3), keepdims=True)
+            var = np.nanmean(grid ** 2, axis=(2, 3))
+        ok = var > 0  # (b, c): the channels that vary
+        mask = np.isfinite(grid) & ok[..., None, None]
+        g = np.where(mask, grid / np.sqrt(np.where(ok, var, 1.0))[..., None, None], 0.0)
+
+        def autocorrelation(a):
+            f = np.fft.rfft2(a, s=shape)
+            full = np.fft.irfft2(f.real ** 2 + f.imag ** 2, s=shape).sum(axis=1)
+            return full[:, lags[:, None] % shape[0], lags[None, :] % shape[1]]
+
+        num = autocorrelation(g)
+        count = np.rint(autocorrelation(mask.astype(float)))
+        rho = np.where(count > 0, num / np.maximum(count, 1.0), 0.0)
+        out[lo:hi] = np.where(ok.any(axis=1), np.maximum(1.0, rho.sum(axis=(1, 2))), 1.0)
+    return out
