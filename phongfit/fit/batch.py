@@ -219,11 +219,12 @@ class BatchedCalls:
             args, axes = _batch_args(sub, np.asarray(rows)[members], size, sub[0][0].dtype)
             fn = _vmapped(kind, tree_def, axes, size, solver)
             key = (kind, solver, tree_def, axes, size)
-            res = _gather(_aot.call(key, fn, *_place(args, axes, self.mesh)))
+            leaves, tree = jax.tree.flatten(_gather(_aot.call(key, fn, *_place(args, axes,
+                                                                               self.mesh))))
             if kind == "solve":
                 self.buckets.add(size)
             for j, i in enumerate(members):
-                out[i] = jax.tree.map(lambda a, j=j: a[j], res)
+                out[i] = jax.tree.unflatten(tree, [a[j] for a in leaves])
         return out
 
     def information(self, problems, xs):
