@@ -2,8 +2,12 @@ r"""Fit presets: named speed/accuracy trade-offs, measured in ``experiments/spee
 
 A :class:`Preset` fixes the solver, the dtype, the tolerance and step budget, and the
 share of the covered pixels the fit uses (with the sampling strategy of
-:mod:`phongfit.fit.sampling`).  :func:`apply_preset` turns views into the sampled views
-and the keyword arguments of :func:`phongfit.fit.fit`::
+:mod:`phongfit.fit.sampling`).  ``fit(view, preset="fast")`` and
+``fit_batch(views, preset="fast")`` use one (resolved in
+:meth:`~phongfit.fit.settings.FitSettings.make`; giving an option it sets as well is
+refused by :func:`check_preset_conflicts`, the one check of the API and the CLI);
+:func:`apply_preset` turns views into the sampled views and the keyword arguments of
+:func:`phongfit.fit.fit`::
 
     views, kwargs = apply_preset(View(target, scene), "fast")
     result = fit(views, **kwargs)
@@ -26,6 +30,7 @@ faster than ``balanced``; the saving grows with the image (2.9–3.8× at 1024²
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from ..errors import InputError
@@ -115,6 +120,29 @@ def get_preset(name: str | Preset) -> Preset:
                          f"{', '.join(PRESETS)})") from None
 
 
+PRESET_OPTIONS = ("solver", "dtype", "tol", "max_steps")
+"""The options a preset sets (they may not be given beside it)."""
+
+
+def check_preset_conflicts(preset: str | Preset, given: Mapping[str, object], *,
+                           where: str | None = None,
+                           spell: Callable[[str], str] = str) -> None:
+    """Refuse a preset combined with an option it sets: any of :data:`PRESET_OPTIONS`
+    in ``given`` that is not None (the one check of the API and the CLI).
+
+    ``where`` and ``spell`` word the message for the caller: by default
+    "preset 'fast' sets …; drop solver", the CLI's "fit: --preset sets …; drop --solver".
+
+    Raises:
+        InputError: naming the options to drop.
+    """
+    clash = [spell(k) for k in PRESET_OPTIONS if given.get(k) is not None]
+    if clash:
+        name = preset.name if isinstance(preset, Preset) else preset
+        raise InputError(f"{where or f'preset {name!r}'} sets the solver, dtype, tolerance "
+                         f"and step budget; drop {', '.join(clash)}")
+
+
 def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
                  model: str | None = None) -> tuple[list[View], dict]:
     """The views a preset fits and the keyword arguments of :func:`~phongfit.fit.fit`.
@@ -144,4 +172,5 @@ def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
     return views, preset.fit_kwargs()
 
 
-__all__ = ["Preset", "PRESETS", "DEFAULT_PRESET", "get_preset", "apply_preset"]
+__all__ = ["Preset", "PRESETS", "DEFAULT_PRESET", "PRESET_OPTIONS", "get_preset",
+           "apply_preset", "check_preset_conflicts"]
