@@ -6,6 +6,12 @@ structure, shapes and dtypes of the arguments) and adds the seconds spent to
 :data:`COMPILE_SECONDS`, so a fit can report its time after compilation.  While the
 persistent cache is on, programs compiled by an earlier process are loaded instead
 (:mod:`._stored`).
+
+Compiler options (:func:`._stored.compiler_options`): on XLA:CPU the programs are compiled with
+XLA's classic loop emitters (``xla_cpu_use_fusion_emitters=False``) instead of the
+MLIR fusion emitters: the solve compiles in about 0.6× the CPU time, and the compiled fit
+runs as fast (``docs/benchmarks.md``, "Compile time of a W1 fit").  Other backends keep
+their defaults (the option is XLA:CPU's).
 """
 
 from __future__ import annotations

@@ -75,6 +75,19 @@ def _folder() -> Path | None:
     return None if xla is None else xla.parent / SUBDIR
 
 
+#: XLA:CPU's options for phongfit's programs: the classic loop emitters instead of the
+#: MLIR fusion emitters (the solve compiles in about 0.6× the CPU time and runs as fast;
+#: docs/benchmarks.md, "Compile time of a W1 fit")
+CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def compiler_options() -> dict[str, Any] | None:
+    """The XLA options phongfit compiles its programs with on this process's backend
+    (:data:`CPU_OPTIONS` on XLA:CPU; other backends keep their defaults)."""
+    return dict(CPU_OPTIONS) if jax.default_backend() == "cpu" else None
+
+
 def _single_device(leaves) -> bool:
     single = (type(None), jax.sharding.SingleDeviceSharding)
     return all(isinstance(getattr(x, "sharding", None), single) for x in leaves)
@@ -110,7 +123,7 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     leaves, in_tree = jax.tree.flatten(args)
     folder = _folder()
     if folder is None or not _single_device(leaves):
-        return jitted.lower(*args).compile()
+        return jitted.lower(*args).compile(compiler_options=compiler_options())
     from jax.experimental import serialize_executable as se
 
     path = folder / f"{_key(sig)}.program"
@@ -131,7 +144,7 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     def flat(*xs):
         return jitted(*jax.tree.unflatten(in_tree, list(xs)))
 
-    exe = jax.jit(flat).lower(*leaves).compile()
+    exe = jax.jit(flat).lower(*leaves).compile(compiler_options=compiler_options())
     if _self_contained(exe):
         try:
             blob, flat_tree, out_tree = se.serialize(exe)

@@ -223,10 +223,10 @@ def _refit_with_residual_noise(settings: FitSettings, views: list[View], first: 
     problem, infos = build_problem(views, model, settings.dtype)
     x = np.asarray(first.x, float)
     excess, m = 0.0, 0
-    for d in problem:
+    for d, diff in zip(problem, information(problem, x).difference, strict=True):
         w = np.asarray(d.w, float)
         used = w > 0
-        r = np.asarray(d.rgba(x) - d.y, float)
+        r = np.asarray(diff, float)
         excess += float(np.sum(np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)))
         m += int(used.sum())
     dof = m - sum(v is not None for v in _flat_stderr(first))
@@ -287,7 +287,7 @@ def fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model,
         else:
             out = solve(*args)
         best = best_start(out)
-        x = np.asarray(out.x[best], float)
+        x = np.asarray(out.x, float)[best]
         info = information(problem, x)
         post = identify_at(info, x, infos, ident.free)
         lost = bool((ident.free & ~post.free).any())
@@ -308,7 +308,7 @@ def fit_once(settings: FitSettings, views: list[View], x0: np.ndarray, model,
                          out if settings.count > 1 else None, best, x, info,
                          merge_identification(ident, post), rounds, time_s=0.0, compile_s=0.0,
                          reason=reason, extra={"lost_after_solve": lost_any},
-                         area=_correlation_area(problem, infos, views, x))
+                         area=_correlation_area(problem, infos, views, info))
     return dataclasses.replace(result, history=history_record(recorded)) if history else result
 
 
@@ -342,15 +342,16 @@ def _chained_history(results: list[FitResult]) -> dict | None:
     return {**parts[-1], "iterations": rows}
 
 
-def _correlation_area(problem, infos, views: list[View], x: np.ndarray) -> float:
+def _correlation_area(problem, infos, views: list[View], at: Information) -> float:
     """The residual's correlation area (:func:`~phongfit.fit.uncertainty.correlation_area`),
-    the largest over the views."""
+    the largest over the views, from the differences in ``at`` (the information at the
+    solution)."""
     from .uncertainty import correlation_area
 
     area = 1.0
-    for d, info, v in zip(problem, infos, views, strict=True):
-        w = np.asarray(d.w[:3], float)
-        r = np.where(w > 0, np.asarray(d.residual(x)[:3], float), np.nan)
+    for d, diff, info, v in zip(problem, at.difference, infos, views, strict=True):
+        w = np.asarray(d.w, float)[:3]
+        r = np.where(w > 0, w * np.asarray(diff, float)[:3], np.nan)
         area = max(area, correlation_area(r, info.pixel_index, v.scene.image.width,
                                           v.scene.image.height))
     return area
@@ -558,7 +559,7 @@ def settle_vertex_clamp(settings: FitSettings, problem, infos, x0: np.ndarray,
         ident = identify_at(information(problem, probe), probe, infos, cand)
         out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
                     ident.free_idx, settings.options)
-        x = np.asarray(out.x[best_start(out)], float)
+        x = np.asarray(out.x, float)[best_start(out)]
         problem, infos, added = censor_vertex_clamp(problem, infos, x)
         if not added:
             break

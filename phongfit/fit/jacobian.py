@@ -21,6 +21,7 @@ errors are not limited by float32 summation over 10⁵ entries.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -37,7 +38,10 @@ class Information(NamedTuple):
     residual sum of squares (``rss_unweighted``: of model − target, linear units);
     ``entries`` the number of fitted entries (w > 0);
     ``inv_w2`` Σ 1/w² over them (for the RMS per-entry noise of weighted fits);
-    ``max_specular`` the largest specular weight·base^n over all pixels (per view)."""
+    ``max_specular`` the largest specular weight·base^n over all pixels (per view);
+    ``difference`` model − target (4, P) per view (fit-dtype) when asked for
+    (``differences=True``; a single fit's post-processing reads it: the residual's
+    correlation area, the excess noise), else None."""
 
     F: jax.Array
     rss: jax.Array
@@ -45,6 +49,7 @@ class Information(NamedTuple):
     entries: jax.Array
     inv_w2: jax.Array
     max_specular: jax.Array
+    difference: tuple | None = None
 
 
 # _PLACE[c, k, j] = 1 where column k of channel c's Gram matrix (ke, ka, kd, ks, n) is
@@ -55,7 +60,7 @@ for _c in range(3):
         _PLACE[_c, _k, _j] = 1.0
 
 
-def information_matrix(problem: Problem, x) -> Information:
+def information_matrix(problem: Problem, x, differences: bool = False) -> Information:
     f64 = jnp.float64
     x = jnp.asarray(x)
     F = jnp.zeros((P.NUM_PARAMS, P.NUM_PARAMS), f64)
@@ -63,7 +68,7 @@ def information_matrix(problem: Problem, x) -> Information:
     rss_u = jnp.zeros((), f64)
     entries = jnp.zeros((), f64)
     inv_w2 = jnp.zeros((), f64)
-    max_spec = []
+    max_spec, diffs = [], []
     n = x[P.SHININESS].astype(problem[0].dtype)
     for d in problem:
         w = d.w[:3]
@@ -83,7 +88,9 @@ def information_matrix(problem: Problem, x) -> Information:
         r = d.residual(x).astype(f64)
         rss = rss + jnp.einsum("cp,cp->", r, r)
         used = d.w > 0
-        ru = jnp.where(used, (d.rgba(x) - d.y).astype(f64), 0.0)
+        diff = d.rgba(x) - d.y
+        diffs.append(diff)
+        ru = jnp.where(used, diff.astype(f64), 0.0)
         rss_u = rss_u + jnp.einsum("cp,cp->", ru, ru)
         entries = entries + jnp.sum(used)
         inv_w2 = inv_w2 + jnp.sum(jnp.where(used, 1.0 / jnp.where(used, d.w, 1.0) ** 2, 0.0))
@@ -91,16 +98,19 @@ def information_matrix(problem: Problem, x) -> Information:
             max_spec.append(d.max_specular(n))
         else:
             max_spec.append(jnp.zeros((), d.dtype))
-    return Information(F, rss, rss_u, entries, inv_w2, jnp.stack(max_spec).astype(f64))
+    return Information(F, rss, rss_u, entries, inv_w2, jnp.stack(max_spec).astype(f64),
+                       tuple(diffs) if differences else None)
 
 
-_information_jit = jax.jit(information_matrix)
+_information_jit = jax.jit(functools.partial(information_matrix, differences=True))
 
 
 def information(problem: Problem, x) -> Information:
-    """:class:`Information` of ``problem`` at the physical vector ``x`` (16,) (one jitted
-    call; compiled once per problem structure)."""
-    return _aot.call("information", _information_jit, problem, jnp.asarray(x, problem[0].dtype))
+    """:class:`Information` of ``problem`` at the physical vector ``x`` (16,), with the
+    per-view differences (one jitted call; compiled once per problem structure; ``x`` is
+    converted on the host: an eager conversion would compile a program of its own)."""
+    return _aot.call("information", _information_jit, problem,
+                     np.asarray(x, problem[0].dtype))
 
 
 def identification_scale(x) -> np.ndarray:

@@ -432,7 +432,7 @@ def _vertex_terms(gb: GBuffer, geo: _Geometry, mode: str, model: str, lights, am
     index, beta = index[geo.samples], beta[geo.samples]
     spp = gb.samples_per_pixel
     out = _aot.call(("vertex-interp", spp, index.shape[1]), _interp_fn(spp, index.shape[1]),
-                    amb, dif, sw, slogb, jnp.asarray(index), jnp.asarray(beta, npdt))
+                    amb, dif, sw, slogb, jax.device_put(index), jax.device_put(np.asarray(beta, npdt)))
     def host(a):
         return None if a is None else np.asarray(a, float)
 
@@ -467,8 +467,9 @@ def clamped_vertex_entries(vc: VertexClamp, x, margin: float = 2e-3) -> np.ndarr
 
 @functools.lru_cache(maxsize=32)
 def _ones(rows: int, cols: int, npdt: np.dtype):
-    """A device array of ones (cached: designs share it; arrays are immutable)."""
-    return jnp.ones((rows, cols), npdt)
+    """A device array of ones (cached: designs share it; arrays are immutable; made on the
+    host and transferred: an eager ``jnp.ones`` compiles two tiny XLA programs)."""
+    return jax.device_put(np.ones((rows, cols), npdt))
 
 
 def quantisation_width(target: np.ndarray, step: float, encoding: str) -> np.ndarray:

@@ -173,65 +173,52 @@ _SUBSETS = np.array([[(s >> j) & 1 for j in range(4)] for s in range(16)], bool)
 # fraction of a second of LLVM time.
 
 
-# Tiny (4×4) linear algebra is written as unrolled elementwise arithmetic: batched
-# 4×4 ``dot``s run orders of magnitude slower than fused elementwise loops on XLA:CPU.
-
-
-def mm4(A, B):
-    """Batched small matrix product (..., i, j) @ (..., j, k), unrolled over j."""
-    out = A[..., :, 0:1] * B[..., 0:1, :]
-    for j in range(1, A.shape[-1]):
-        out = out + A[..., :, j:j + 1] * B[..., j:j + 1, :]
-    return out
-
-
 def mv4(A, v):
-    """Batched small matrix–vector product (..., i, j) @ (..., j), unrolled over j."""
+    """Batched small matrix–vector product (..., i, j) @ (..., j), unrolled over j
+    (batched 4×4 ``dot``s run orders of magnitude slower than fused elementwise loops on
+    XLA:CPU)."""
     out = A[..., :, 0] * v[..., 0:1]
     for j in range(1, A.shape[-1]):
         out = out + A[..., :, j] * v[..., j:j + 1]
     return out
 
 
-def spd_inverse(G):
-    r"""Inverses of a batch of symmetric positive-definite matrices (..., k, k), k ≤ 4,
-    by a Cholesky factorisation :math:`G = LL^T` unrolled into elementwise arithmetic,
-    then :math:`G^{-1} = L^{-T}L^{-1}` (about 100 flops per 4 × 4 matrix; branch-free on
-    every backend, fast to compile, and no batched small ``dot``).  Matrices with a
-    pivot below ``16·eps`` (singular, or too ill-conditioned for the dtype: these are
-    Jacobi-scaled, unit-diagonal Gram matrices, so the pivots are bounded by the
-    eigenvalues) come back as NaN, and the caller treats their face as infeasible.
-    """
-    k = G.shape[-1]
-    thresh = 16.0 * jnp.finfo(G.dtype).eps
-    a = [[G[..., i, j] for j in range(k)] for i in range(k)]
-    L = [[None] * k for _ in range(k)]
-    ok = jnp.ones(G.shape[:-2], bool)
-    for j in range(k):
-        pivot = a[j][j] - sum((L[j][m] ** 2 for m in range(j)), jnp.zeros_like(a[j][j]))
-        good = pivot > thresh
-        ok = ok & good
-        L[j][j] = jnp.sqrt(jnp.where(good, pivot, 1.0))
-        for i in range(j + 1, k):
-            off = a[i][j] - sum((L[i][m] * L[j][m] for m in range(j)), jnp.zeros_like(a[i][j]))
-            L[i][j] = off / L[j][j]
-    M = [[None] * k for _ in range(k)]  # M = L⁻¹ (lower triangular)
-    for i in range(k):
-        M[i][i] = 1.0 / L[i][i]
-        for j in range(i):
-            M[i][j] = -sum(L[i][m] * M[m][j] for m in range(j, i)) * M[i][i]
-    inv = [[sum(M[m][i] * M[m][j] for m in range(max(i, j), k)) for j in range(k)]
-           for i in range(k)]
-    out = jnp.stack([jnp.stack(row, axis=-1) for row in inv], axis=-2)
-    return jnp.where(ok[..., None, None], out, jnp.nan)
+def sweep(A, pivots):
+    r"""The sweep operator (Goodnight 1979) on the symmetric matrices A (..., m, m) at the
+    pivots where ``pivots`` (..., k) is True (k ≤ m, in order).  Sweeping pivot j with
+    :math:`d = a_{jj}`: :math:`a_{jj} \gets -1/d`, :math:`a_{ij} \gets a_{ij}/d`,
+    :math:`a_{ji} \gets a_{ji}/d`, :math:`a_{il} \gets a_{il} - a_{ij}a_{jl}/d`.  Swept
+    on a set S, :math:`\begin{pmatrix}G & b\\ b^T & c\end{pmatrix}` becomes
+    :math:`G_{SS} \to -G_{SS}^{-1}`, :math:`b_S \to G_{SS}^{-1}b_S`,
+    :math:`c \to c - b_S^TG_{SS}^{-1}b_S`: the inverse, the least-squares solution and its
+    residual at once.  Each pivot d is the Schur complement's diagonal — the squared
+    Cholesky pivot — so Gauss-Jordan elimination without pivoting is as safe here as a
+    Cholesky factorisation (G is symmetric positive definite on S).  Pivots below
+    ``16·eps`` (these are Jacobi-scaled, unit-diagonal matrices, so the pivots are bounded
+    by the eigenvalues) are reported in the returned mask ``ok`` (...) as False.
 
-
-def _masked_inverse(Gs, mask):
-    """Inverse of the principal submatrix of the (unit-diagonal) Gs on ``mask``, zero-padded."""
-    mm = mask[..., :, None] & mask[..., None, :]
-    eye = jnp.eye(Gs.shape[-1], dtype=Gs.dtype)
-    inv = spd_inverse(jnp.where(mm, Gs, eye))
-    return jnp.where(mm, inv, 0.0)
+    Written as whole-matrix elementwise steps (one per pivot): a handful of small fused
+    kernels, where an unrolled scalar factorisation compiles to large ones (seconds of
+    XLA:CPU compile time)."""
+    m = A.shape[-1]
+    thresh = 16.0 * jnp.finfo(A.dtype).eps
+    ok = jnp.ones(A.shape[:-2], bool)
+    idx = np.arange(m)
+    for j in range(pivots.shape[-1]):
+        use = pivots[..., j]
+        d = A[..., j, j]
+        good = d > thresh
+        ok = ok & (good | ~use)
+        inv_d = 1.0 / jnp.where(good, d, 1.0)
+        col = A[..., :, j] * inv_d[..., None]  # a_ij / d
+        row = A[..., j, :]
+        on_row = jnp.asarray(idx == j)
+        upd = A - col[..., :, None] * row[..., None, :]  # i, l ≠ j
+        upd = jnp.where(on_row[:, None], row[..., None, :] * inv_d[..., None, None], upd)
+        upd = jnp.where(on_row[None, :], col[..., :, None], upd)
+        upd = jnp.where(on_row[:, None] & on_row[None, :], -inv_d[..., None, None], upd)
+        A = jnp.where(use[..., None, None], upd, A)
+    return A, ok
 
 
 def _jacobi(G, mask):
@@ -253,24 +240,34 @@ def nnls4(G, b, yy, free) -> NNLS:
 
     G (..., 4, 4), b (..., 4), yy (...,): normal equations of min ‖W(y − Mβ)‖²; free
     (..., 4) the columns allowed to be non-zero.  Every one of the 16 faces is solved
-    (Jacobi-scaled, :func:`spd_inverse`), and the feasible one of least cost is kept.
+    (Jacobi-scaled, the augmented normal equations swept on the face, :func:`sweep`), and
+    the feasible one of least cost is kept.
     """
+    k = G.shape[-1]
     d = jnp.diagonal(G, axis1=-2, axis2=-1)
     free = free & (d > jnp.finfo(G.dtype).tiny ** 0.5)
     scale, Gs = _jacobi(G, free)
     bs = b * scale
+    shape = jnp.broadcast_shapes(Gs.shape[:-2], bs.shape[:-1], yy.shape)
+    Gs = jnp.broadcast_to(Gs, (*shape, k, k))
+    bs = jnp.broadcast_to(bs, (*shape, k))
+    aug = jnp.concatenate([jnp.concatenate([Gs, bs[..., :, None]], axis=-1),
+                           jnp.concatenate([bs, jnp.broadcast_to(yy, shape)[..., None]],
+                                           axis=-1)[..., None, :]], axis=-2)  # (..., 5, 5)
     masks = jnp.asarray(_SUBSETS) & free[..., None, :]  # (..., 16, 4)
-    inv = _masked_inverse(Gs[..., None, :, :], masks)  # (..., 16, 4, 4)
-    z = mv4(inv, bs[..., None, :])  # (..., 16, 4)
-    c = yy[..., None] - jnp.sum(bs[..., None, :] * z, axis=-1)
-    feasible = jnp.all(z >= 0.0, axis=-1) & jnp.isfinite(c)
+    swept, ok = sweep(jnp.broadcast_to(aug[..., None, :, :], (*shape, 16, k + 1, k + 1)), masks)
+    z = jnp.where(masks, swept[..., :k, k], 0.0)  # (..., 16, 4)
+    c = swept[..., k, k]
+    feasible = ok & jnp.all(z >= 0.0, axis=-1) & jnp.isfinite(c)
     c = jnp.where(feasible, c, jnp.inf)
-    best = jnp.argmin(c, axis=-1)[..., None]
-    zb = jnp.take_along_axis(z, best[..., None], axis=-2)[..., 0, :]
-    ib = jnp.take_along_axis(inv, best[..., None, None], axis=-3)[..., 0, :, :]
-    active = jnp.take_along_axis(masks, best[..., None], axis=-2)[..., 0, :]
-    ib = ib * scale[..., :, None] * scale[..., None, :]
-    return NNLS(zb * scale, active, jnp.take_along_axis(c, best, axis=-1)[..., 0], ib)
+    best = jnp.argmin(c, axis=-1)
+    pick = jnp.arange(16) == best[..., None]  # (..., 16) one-hot
+    zb = jnp.sum(jnp.where(pick[..., None], z, 0.0), axis=-2)
+    active = jnp.any(pick[..., None] & masks, axis=-2)
+    mm = active[..., :, None] & active[..., None, :]
+    ib = jnp.sum(jnp.where(pick[..., None, None], -swept[..., :k, :k], 0.0), axis=-3)
+    ib = jnp.where(mm, ib, 0.0) * scale[..., :, None] * scale[..., None, :]
+    return NNLS(zb * scale, active, jnp.min(c, axis=-1), ib)
 
 
 class _View(NamedTuple):
@@ -412,15 +409,18 @@ def _grid_subset(d: Design) -> Design:
     """The pixels the coarse grid uses: all of them up to ``GRID_PIXELS``; else an even
     stride through them plus up to ``GRID_TOP`` pixels where some specular base exceeds
     ``GRID_TOP_BASE`` (the highlight cores, which decide large n; found by a
-    fixed-size ``nonzero``, unused slots get weight 0).  Only the bracket comes from the
+    fixed-size top-k, unused slots get weight 0).  Only the bracket comes from the
     grid; the refinement uses every pixel."""
     if d.num_pixels <= GRID_PIXELS or not d.has_specular:
         return d
     rest = GRID_PIXELS - GRID_TOP
     lit = (d.spec_weight > 0) & (d.spec_logb >= np.log(GRID_TOP_BASE))
     core = jnp.any(lit.reshape(lit.shape[0], d.num_pixels, d.spp), axis=(0, 2))
-    (top,) = jnp.nonzero(core, size=GRID_TOP, fill_value=0)
-    valid = jnp.arange(GRID_TOP) < jnp.sum(core)
+    # the first GRID_TOP core pixels: the largest keys P − p (one top-k kernel; a
+    # ``nonzero`` compiles to a cumulative sum and a scatter, some twenty kernels)
+    key = jnp.where(core, d.num_pixels - jnp.arange(d.num_pixels), 0).astype(jnp.float32)
+    vals, top = jax.lax.top_k(key, GRID_TOP)
+    valid = vals > 0
     idx = jnp.concatenate([top, jnp.asarray(np.linspace(0, d.num_pixels - 1, rest).astype(int))])
     keep = jnp.concatenate([valid, jnp.ones((rest,), bool)])
     samples = (idx[:, None] * d.spp + jnp.arange(d.spp)).reshape(-1)
@@ -790,4 +790,5 @@ def solve(name: str, problem: Problem, x0s, free_idx, opts: Options) -> SolveOut
     of time once per solver, free set, options and problem shapes)."""
     key = (check_solver(name), tuple(int(i) for i in free_idx), opts)
     fn = compiled_solver(*key)
-    return _aot.call(("solve", *key), fn, problem, jnp.asarray(x0s, problem[0].dtype))
+    # (x0s converted on the host: an eager conversion compiles a program of its own)
+    return _aot.call(("solve", *key), fn, problem, np.asarray(x0s, problem[0].dtype))
