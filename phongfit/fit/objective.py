@@ -432,7 +432,8 @@ def _vertex_terms(gb: GBuffer, geo: _Geometry, mode: str, model: str, lights, am
     index, beta = index[geo.samples], beta[geo.samples]
     spp = gb.samples_per_pixel
     out = _aot.call(("vertex-interp", spp, index.shape[1]), _interp_fn(spp, index.shape[1]),
-                    amb, dif, sw, slogb, jax.device_put(index), jax.device_put(np.asarray(beta, npdt)))
+                    amb, dif, sw, slogb, jax.device_put(index),
+                    jax.device_put(np.asarray(beta, npdt)))
     def host(a):
         return None if a is None else np.asarray(a, float)
 

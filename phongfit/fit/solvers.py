@@ -21,10 +21,12 @@ is a function of :math:`t = \log n` alone (the variable-projection functional).
 1. *Bounded linear least squares.*  With at most four columns per channel the
    non-negative least-squares problem is solved exactly by enumerating the
    :math:`2^4 = 16` active sets: the unconstrained minimiser on each face (normal
-   equations, Jacobi-scaled, inverted through an unrolled 4×4 Cholesky factorisation:
-   elementwise arithmetic only), keeping the feasible one of lowest cost — the optimum
-   lies in the relative interior of some face, where it is that face's unconstrained
-   minimiser.  Exact zeros are the active bounds.  One step of iterative refinement with
+   equations, Jacobi-scaled, augmented by the right-hand side and swept on the face —
+   Gauss-Jordan elimination, which gives the inverse, the solution and its cost at once
+   in a few small elementwise kernels), keeping the feasible one of lowest cost — the
+   optimum lies in the relative interior of some face, where it is that face's
+   unconstrained minimiser; among faces tied at rounding, the smallest.  Exact zeros are
+   the active bounds.  One step of iterative refinement with
    the directly computed residual (not the Gram-based one) removes the
    :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches ~3·10⁻⁷
    on W1.
@@ -118,6 +120,7 @@ GRID_TOP_BASE = 0.99  # … pixels where some specular base (N·H or R·V) is at
 BRACKET_STEPS = 2  # the refinement bracket: the best grid point ± this many grid steps
 GRID_MIN, GRID_MAX = 0.1, 1e4  # shininess range of the coarse grid
 HARD_MIN, HARD_MAX = 1e-3, 1e6  # how far the refinement may go beyond the grid's ends
+TIE_ULPS = 1  # NNLS faces whose costs differ by less than this many ε·‖Wy‖² are tied
 
 
 class Options(NamedTuple):
@@ -209,14 +212,16 @@ def sweep(A, pivots):
         d = A[..., j, j]
         good = d > thresh
         ok = ok & (good | ~use)
-        inv_d = 1.0 / jnp.where(good, d, 1.0)
-        col = A[..., :, j] * inv_d[..., None]  # a_ij / d
-        row = A[..., j, :]
-        on_row = jnp.asarray(idx == j)
-        upd = A - col[..., :, None] * row[..., None, :]  # i, l ≠ j
-        upd = jnp.where(on_row[:, None], row[..., None, :] * inv_d[..., None, None], upd)
-        upd = jnp.where(on_row[None, :], col[..., :, None], upd)
-        upd = jnp.where(on_row[:, None] & on_row[None, :], -inv_d[..., None, None], upd)
+        # 1/d per entry, not per matrix: a divide broadcast to its consumers would be a
+        # kernel of its own (XLA does not fuse an expensive op into a broadcast)
+        inv_d = 1.0 / jnp.broadcast_to(jnp.where(good, d, 1.0)[..., None, None], A.shape)
+        col = A[..., :, j:j + 1]  # a_ij
+        row = A[..., j:j + 1, :]  # a_jl
+        # (the masks as NumPy constants: built from jnp arrays they would be kernels)
+        line = np.logical_or.outer(idx == j, idx == j)  # row or column j
+        upd = A - col * row * inv_d  # i, l ≠ j
+        upd = jnp.where(line, A * inv_d, upd)
+        upd = jnp.where(np.logical_and.outer(idx == j, idx == j), -inv_d, upd)
         A = jnp.where(use[..., None, None], upd, A)
     return A, ok
 
@@ -241,7 +246,9 @@ def nnls4(G, b, yy, free) -> NNLS:
     G (..., 4, 4), b (..., 4), yy (...,): normal equations of min ‖W(y − Mβ)‖²; free
     (..., 4) the columns allowed to be non-zero.  Every one of the 16 faces is solved
     (Jacobi-scaled, the augmented normal equations swept on the face, :func:`sweep`), and
-    the feasible one of least cost is kept.
+    the feasible one of least cost is kept — the one of fewest columns among those within
+    ``TIE_ULPS``·ε·‖Wy‖² of it (a tie at rounding), so that a zero coefficient is an exact
+    zero.
     """
     k = G.shape[-1]
     d = jnp.diagonal(G, axis1=-2, axis2=-1)
@@ -260,14 +267,22 @@ def nnls4(G, b, yy, free) -> NNLS:
     c = swept[..., k, k]
     feasible = ok & jnp.all(z >= 0.0, axis=-1) & jnp.isfinite(c)
     c = jnp.where(feasible, c, jnp.inf)
-    best = jnp.argmin(c, axis=-1)
+    # the smallest face whose cost is within rounding of the least (a coefficient whose
+    # truth is 0 comes out as ±ε: its bound is then active, exactly 0)
+    c_min = jnp.min(c, axis=-1, keepdims=True)
+    tol = TIE_ULPS * jnp.finfo(G.dtype).eps * jnp.abs(jnp.broadcast_to(yy, shape))[..., None]
+    near = c <= c_min + tol
+    size = jnp.sum(masks, axis=-1).astype(G.dtype)
+    key = jnp.where(near, size + 0.5 * (c - c_min) / jnp.maximum(tol, jnp.finfo(G.dtype).tiny),
+                    jnp.inf)
+    best = jnp.argmin(key, axis=-1)
     pick = jnp.arange(16) == best[..., None]  # (..., 16) one-hot
     zb = jnp.sum(jnp.where(pick[..., None], z, 0.0), axis=-2)
     active = jnp.any(pick[..., None] & masks, axis=-2)
     mm = active[..., :, None] & active[..., None, :]
     ib = jnp.sum(jnp.where(pick[..., None, None], -swept[..., :k, :k], 0.0), axis=-3)
     ib = jnp.where(mm, ib, 0.0) * scale[..., :, None] * scale[..., None, :]
-    return NNLS(zb * scale, active, jnp.min(c, axis=-1), ib)
+    return NNLS(zb * scale, active, jnp.sum(jnp.where(pick, c, 0.0), axis=-1), ib)
 
 
 class _View(NamedTuple):
