@@ -128,8 +128,11 @@ def main() -> int:
             run(fit, env(src, PHONGFIT_CACHE_DIR=str(cache)))
             rows[name]["whole process, warm (s)"].append(
                 run(fit, env(src, PHONGFIT_CACHE_DIR=str(cache)))[0])
-            hot, _ = run([PY, "-c", HOT.format(hot=args.hot)], env(src, PHONGFIT_CACHE_DIR=""))
-            rows[name]["in-process hot W1 fit (ms)"].append(1e3 * float(hot.split()[0]))
+            _, hot = run([PY, "-c", HOT.format(hot=args.hot)], env(src, PHONGFIT_CACHE_DIR=""))
+            median_s, converged = hot.split()[-2:]
+            if converged != "True":
+                raise SystemExit(f"{name}: the hot W1 fit did not converge")
+            rows[name]["in-process hot W1 fit (ms)"].append(1e3 * float(median_s))
         print(f"round {rnd + 1}/{args.rounds} done", file=sys.stderr)
 
     def med(xs):

@@ -37,6 +37,7 @@ import hashlib
 import os
 import pickle
 import platform
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,10 @@ def _single_device(leaves) -> bool:
     single = (type(None), jax.sharding.SingleDeviceSharding)
     return all(isinstance(getattr(x, "sharding", None), single) for x in leaves)
 
+
+#: custom calls that XLA:CPU implements itself (no registration by a trace): the top-k of
+#: the variable-projection grid's highlight cores
+XLA_OWN_CUSTOM_CALLS = frozenset({"TopK"})
 
 #: JAX options that change what a trace produces (beside the 64-bit mode)
 _TRACE_OPTIONS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion",
@@ -159,7 +164,7 @@ def _self_contained(exe) -> bool:
     (function pointers of this process; JAX's own cache refuses them too), no effects,
     nothing kept alive, and no custom calls (e.g. LAPACK's, which the CPU plugin registers
     only when a trace uses them: a loaded program calling one crashes, measured with the
-    ``lm`` solver)."""
+    ``lm`` solver) other than XLA's own (:data:`XLA_OWN_CUSTOM_CALLS`)."""
     un = getattr(getattr(exe, "_executable", None), "_unloaded_executable", None)
     if un is None:
         return False
@@ -167,9 +172,12 @@ def _self_contained(exe) -> bool:
             or getattr(un, "ordered_effects", True) or getattr(un, "unordered_effects", True)):
         return False
     try:
-        return "custom-call" not in exe.as_text()
+        text = exe.as_text()
     except Exception:  # noqa: BLE001
         return False
+    calls = len(re.findall(r"\bcustom-call\(", text))
+    own = sum(text.count(f'custom_call_target="{t}"') for t in XLA_OWN_CUSTOM_CALLS)
+    return calls == own
 
 
 def _write(path: Path, data: bytes) -> None:
