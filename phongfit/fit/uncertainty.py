@@ -188,20 +188,30 @@ def correlation_area(residual: np.ndarray, pixels: np.ndarray, width: int, heigh
     ``residual`` (c, P) over the fitted pixels ``pixels`` (flat indices) of a
     ``width`` × ``height`` image; entries with weight 0 are passed as NaN."""
     r = np.asarray(residual, float)
-    grid = np.full((r.shape[0], height, width), np.nan)
-    grid.reshape(r.shape[0], -1)[:, pixels] = r
-    grid -= np.nanmean(grid, axis=(1, 2), keepdims=True)
-    var = np.nanmean(grid ** 2, axis=(1, 2))
+    c = r.shape[0]
+    finite = np.isfinite(r)
+    grid, mask = np.zeros((c, height * width)), np.zeros((c, height * width))
+    grid[:, pixels] = np.where(finite, r, 0.0)
+    mask[:, pixels] = finite
+    grid, mask = grid.reshape(c, height, width), mask.reshape(c, height, width)
+    count = mask.sum(axis=(1, 2))
+    mean = np.divide(grid.sum(axis=(1, 2)), count, out=np.zeros(c), where=count > 0)
+    grid = (grid - mean[:, None, None]) * mask
+    var = np.divide((grid ** 2).sum(axis=(1, 2)), count, out=np.zeros(c), where=count > 0)
     ok = var > 0
     if not ok.any():
         return 1.0
     g = grid[ok] / np.sqrt(var[ok])[:, None, None]
-    total = 0.0
-    for dy in range(-lag, lag + 1):
-        for dx in range(-lag, lag + 1):
-            a = g[:, max(dy, 0):height + min(dy, 0), max(dx, 0):width + min(dx, 0)]
-            b = g[:, max(-dy, 0):height + min(-dy, 0), max(-dx, 0):width + min(-dx, 0)]
-            prod = a * b
-            if np.isfinite(prod).any():
-                total += float(np.nanmean(prod))
+    # ρ(δ) = Σ g(p)g(p+δ) / #(pairs of fitted entries), summed over the channels; every
+    # lag's sums at once as autocorrelations by FFT (zero-padded by `lag`: no wrap-around)
+    shape = (height + lag, width + lag)
+
+    def autocorrelation(a):
+        f = np.fft.rfft2(a, s=shape)
+        return np.fft.irfft2(f * np.conj(f), s=shape).sum(axis=0)
+
+    lags = np.r_[0:lag + 1, -lag:0]
+    sums = autocorrelation(g)[np.ix_(lags, lags)]
+    pairs = np.rint(autocorrelation(mask[ok]))[np.ix_(lags, lags)]
+    total = float(np.sum(np.divide(sums, pairs, out=np.zeros_like(sums), where=pairs > 0)))
     return max(1.0, total)
