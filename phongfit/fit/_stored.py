@@ -37,6 +37,7 @@ import hashlib
 import os
 import pickle
 import platform
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -75,10 +76,27 @@ def _folder() -> Path | None:
     return None if xla is None else xla.parent / SUBDIR
 
 
+#: XLA:CPU's options for phongfit's programs: the classic loop emitters instead of the
+#: MLIR fusion emitters (the solve compiles in about 0.6× the CPU time and runs as fast;
+#: docs/benchmarks.md, "Compile time of a W1 fit")
+CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def compiler_options() -> dict[str, Any] | None:
+    """The XLA options phongfit compiles its programs with on this process's backend
+    (:data:`CPU_OPTIONS` on XLA:CPU; other backends keep their defaults)."""
+    return dict(CPU_OPTIONS) if jax.default_backend() == "cpu" else None
+
+
 def _single_device(leaves) -> bool:
     single = (type(None), jax.sharding.SingleDeviceSharding)
     return all(isinstance(getattr(x, "sharding", None), single) for x in leaves)
 
+
+#: custom calls that XLA:CPU implements itself (no registration by a trace): the top-k of
+#: the variable-projection grid's highlight cores
+XLA_OWN_CUSTOM_CALLS = frozenset({"TopK"})
 
 #: JAX options that change what a trace produces (beside the 64-bit mode)
 _TRACE_OPTIONS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion",
@@ -110,7 +128,7 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     leaves, in_tree = jax.tree.flatten(args)
     folder = _folder()
     if folder is None or not _single_device(leaves):
-        return jitted.lower(*args).compile()
+        return jitted.lower(*args).compile(compiler_options=compiler_options())
     from jax.experimental import serialize_executable as se
 
     path = folder / f"{_key(sig)}.program"
@@ -131,7 +149,7 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     def flat(*xs):
         return jitted(*jax.tree.unflatten(in_tree, list(xs)))
 
-    exe = jax.jit(flat).lower(*leaves).compile()
+    exe = jax.jit(flat).lower(*leaves).compile(compiler_options=compiler_options())
     if _self_contained(exe):
         try:
             blob, flat_tree, out_tree = se.serialize(exe)
@@ -146,7 +164,7 @@ def _self_contained(exe) -> bool:
     (function pointers of this process; JAX's own cache refuses them too), no effects,
     nothing kept alive, and no custom calls (e.g. LAPACK's, which the CPU plugin registers
     only when a trace uses them: a loaded program calling one crashes, measured with the
-    ``lm`` solver)."""
+    ``lm`` solver) other than XLA's own (:data:`XLA_OWN_CUSTOM_CALLS`)."""
     un = getattr(getattr(exe, "_executable", None), "_unloaded_executable", None)
     if un is None:
         return False
@@ -154,9 +172,12 @@ def _self_contained(exe) -> bool:
             or getattr(un, "ordered_effects", True) or getattr(un, "unordered_effects", True)):
         return False
     try:
-        return "custom-call" not in exe.as_text()
+        text = exe.as_text()
     except Exception:  # noqa: BLE001
         return False
+    calls = len(re.findall(r"\bcustom-call\(", text))
+    own = sum(text.count(f'custom_call_target="{t}"') for t in XLA_OWN_CUSTOM_CALLS)
+    return calls == own
 
 
 def _write(path: Path, data: bytes) -> None:

@@ -171,7 +171,7 @@ def settle_vertex_clamp(settings: FitSettings, problem, infos, x0: np.ndarray,
         ident = _identify([_host(information(problem, probe))], probe[None], [infos], cand)[0]
         out = solve(settings.solver, problem, settings.starts(x0, ident.free_idx),
                     ident.free_idx, settings.options)
-        x = np.asarray(out.x[best_start(out)], float)
+        x = np.asarray(out.x, float)[best_start(out)]
         problem, infos, added = censor_vertex_clamp(problem, infos, x)
         if not added:
             break
@@ -236,7 +236,7 @@ def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
             outs, rows = calls.solve(settings.solver, problems, x0s, free_idx,
                                      settings.options, history)
             best = [best_start(o) for o in outs]
-            xs = np.stack([np.asarray(o.x[b], float) for o, b in zip(outs, best, strict=True)])
+            xs = np.stack([np.asarray(o.x, float)[b] for o, b in zip(outs, best, strict=True)])
             infos = calls.information(problems, xs)
             posts = _identify(infos, xs, [items[i].infos for i in members],
                               idents[members[0]].free)
@@ -337,11 +337,19 @@ def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved], calls: 
     """Each item's residual correlation area
     (:func:`~phongfit.fit.uncertainty.correlation_area`), the largest over its views;
     computed for all views of one image size and channel count at once."""
-    residuals = calls.residuals([it.problem for it in items], np.stack([s.x for s in solved]))
+    if all(s.info.difference is not None for s in solved):
+        # the information at the solution carries model − target (a single fit: no
+        # further program to compile or run)
+        residuals = [[np.asarray(d.w, float)[:3] * np.asarray(diff, float)[:3]
+                      for d, diff in zip(it.problem, s.info.difference, strict=True)]
+                     for it, s in zip(items, solved, strict=True)]
+    else:
+        residuals = calls.residuals([it.problem for it in items],
+                                    np.stack([s.x for s in solved]))
     groups: dict[tuple, list[tuple[int, int, np.ndarray]]] = {}
     for i, (item, res) in enumerate(zip(items, residuals, strict=True)):
         for k, (d, r, v) in enumerate(zip(item.problem, res, item.views, strict=True)):
-            w = np.asarray(d.w[:3], float)
+            w = np.asarray(d.w, float)[:3]
             r = np.where(w > 0, np.asarray(r, float), np.nan)
             groups.setdefault((v.scene.image.width, v.scene.image.height, r.shape),
                               []).append((i, k, r))
@@ -497,10 +505,10 @@ def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult
         problem, _ = build_problem(views, settings.model, settings.dtype)
     x = np.asarray(first.x, float)
     excess, m = 0.0, 0
-    for d in problem:
+    for d, diff in zip(problem, information(problem, x).difference, strict=True):
         w = np.asarray(d.w, float)
         used = w > 0
-        r = np.asarray(d.rgba(x) - d.y, float)
+        r = np.asarray(diff, float)  # model − target (one compiled call, not eager ops)
         excess += float(np.sum(np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)))
         m += int(used.sum())
     dof = m - sum(v is not None for v in flat_fields(first.stderr))

@@ -214,8 +214,8 @@ def correlation_areas(residuals: np.ndarray, pixels, width: int, height: int,
 
     Per channel the residual is centred and scaled to unit variance on its fitted pixels
     (g, 0 elsewhere; m the indicator of the fitted pixels), and
-    :math:`
-ho(\delta) = \sum_c\sum_p g_c(p)\,g_c(p+\delta) / \sum_c\sum_p m_c(p)\,m_c(p+\delta)`
+    :math:`\rho(\delta) = \sum_c\sum_p g_c(p)\,g_c(p+\delta)
+    / \sum_c\sum_p m_c(p)\,m_c(p+\delta)`
     (the mean product over the pairs of fitted pixels at that lag).  Both sums are
     autocorrelations, computed for every lag at once by FFT (zero-padded by ``lag``, so
     no lag wraps around): O(N log N) per image instead of O(N) per lag."""
