@@ -55,21 +55,22 @@ KINDS = ("gaussian", "8-bit", "jpeg")
 PARAMS = ("ka.r", "ka.g", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "shininess")
 
 
-def _target(kind: str, clean: np.ndarray, rng: np.random.Generator, folder: Path):
-    """(pixels, quantization_step, encoding) of one noisy target of ``kind``."""
+def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path):
+    """The view of one noisy target of ``kind`` (files read back as a user's would be, with
+    :meth:`View.from_image`: a JPEG's view carries its codec)."""
+    from phongfit.fit import View
     from phongfit.io import read_image, write_image
 
     if kind == "gaussian":
-        return clean + rng.normal(0.0, 0.01, clean.shape), None, "linear"
+        return View(clean + rng.normal(0.0, 0.01, clean.shape), scene)
     noisy = np.clip(clean + rng.normal(0.0, 0.004, clean.shape), 0.0, 1.0)
     path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
     write_image(path, noisy)
-    im = read_image(path)
-    return np.array(im.pixels), im.quantization_step, im.encoding
+    return View.from_image(read_image(path), scene)
 
 
-def run(seeds: int, out: Path) -> list[dict]:
-    from phongfit.fit import View, fit
+def run(seeds: dict[str, int], out: Path) -> list[dict]:
+    from phongfit.fit import fit
     from phongfit.fit.api import NEUTRAL_START
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
@@ -84,10 +85,9 @@ def run(seeds: int, out: Path) -> list[dict]:
     with tempfile.TemporaryDirectory() as d:
         for kind in KINDS:
             t0 = time.perf_counter()
-            for seed in range(seeds):
+            for seed in range(seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
-                pixels, step, enc = _target(kind, clean, rng, Path(d))
-                view = View(pixels, scene, quantization_step=step, encoding=enc)
+                view = _target(kind, clean, scene, rng, Path(d))
                 r = fit(view, start=NEUTRAL_START)
                 flat = {**{f"ka.{c}": r.stderr["ambient"][i] for i, c in enumerate("rgb")},
                         **{f"kd.{c}": r.stderr["diffuse"][i] for i, c in enumerate("rgb")},
@@ -103,8 +103,12 @@ def run(seeds: int, out: Path) -> list[dict]:
                                  "covered": bool(se) and abs(err) <= Z95 * se,
                                  "converged": r.converged, "model_adequate": r.model_adequate,
                                  "noise_source": r.noise_sigma_source,
-                                 "correlation_area": r.extra.get("correlation_area")})
-            print(f"{kind}: {seeds} fits in {time.perf_counter() - t0:.1f} s", flush=True)
+                                 "correlation_area": r.extra.get("correlation_area"),
+                                 "lossy_corrected": "lossy" in r.extra})
+                if (seed + 1) % 10 == 0:
+                    print(f"  {kind}: {seed + 1}/{seeds[kind]} "
+                          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            print(f"{kind}: {seeds[kind]} fits in {time.perf_counter() - t0:.1f} s", flush=True)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "coverage.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -113,9 +117,10 @@ def run(seeds: int, out: Path) -> list[dict]:
     return rows
 
 
-def summarise(rows: list[dict], seeds: int) -> str:
+def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
     lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
-             f"{seeds} noisy fits per target kind ({seeds * len(KINDS)} in all), "
+             "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in KINDS)
+             + f" ({sum(seeds.values())} in all), "
              "32×32 jade sphere, float32 varpro, σ not given. "
              "Cell: share of fits whose interval contains the truth "
              "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
@@ -147,12 +152,18 @@ def summarise(rows: list[dict], seeds: int) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=SEEDS)
+    ap.add_argument("--seeds", type=int, default=SEEDS, help="fits per kind")
+    ap.add_argument("--jpeg-seeds", type=int, default=None,
+                    help="fits of the JPEG kind (default --seeds; each JPEG fit refits "
+                         "about 50 simulated replicates, see phongfit.fit.lossy)")
     ap.add_argument("--out", type=Path,
                     default=Path(__file__).parent / "results" / "error_bar_coverage")
     args = ap.parse_args(argv)
-    rows = run(args.seeds, args.out)
-    text = summarise(rows, args.seeds)
+    seeds = {k: args.seeds for k in KINDS}
+    if args.jpeg_seeds is not None:
+        seeds["jpeg"] = args.jpeg_seeds
+    rows = run(seeds, args.out)
+    text = summarise(rows, seeds)
     (args.out / "summary.md").write_text(text)
     print(text)
     return 0

@@ -183,6 +183,28 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
     from ..limits import check_fit_memory
 
     check_fit_memory(views, settings.dtype, settings.count)
+    budget = (max_steps, tol, polish)
+    result, chain = _fit_pipeline(settings, views, x0, model, budget, history)
+    if any(getattr(v, "lossy", None) is not None for v in views):
+        from .lossy import correct_lossy_bias  # the codec's bias (a lossy target)
+
+        result = correct_lossy_bias(
+            result, views, lambda vs, x: _fit_pipeline(settings, vs, x, model, budget)[0],
+            model=model, seed=settings.seed)
+        chain[-1] = result
+    if history:
+        result = dataclasses.replace(result, history=_chained_history(chain))
+    elapsed = time.perf_counter() - t_begin
+    compile_s = _aot.COMPILE_SECONDS[0] - compile_before
+    return dataclasses.replace(result, time_s=max(elapsed - compile_s, 0.0), compile_s=compile_s)
+
+
+def _fit_pipeline(settings: FitSettings, views: list[View], x0: np.ndarray, model,
+                  budget: tuple, history: bool = False) -> tuple[FitResult, list[FitResult]]:
+    """The fit of ``views`` from x0 (its refit with residual noise, its float64
+    refinement) and the chain of fits that led to it; ``budget`` = (max_steps, tol,
+    polish) as given to :func:`fit` (for the float64 refinement's options)."""
+    max_steps, tol, polish = budget
     result = fit_once(settings, views, x0, model, history)
     chain = [result]  # the fits that led to the returned result (for its history)
     if result.model_adequate is False and result.noise_sigma_source == "estimated":
@@ -202,11 +224,7 @@ def fit(target, scene: Scene | None = None, *, model: str | None = None,
                 + ("did not converge: " + str(result.convergence_reason) if not result.converged
                    else "removed parameters at its solution") + ")"})
             chain.append(result)
-    if history:
-        result = dataclasses.replace(result, history=_chained_history(chain))
-    elapsed = time.perf_counter() - t_begin
-    compile_s = _aot.COMPILE_SECONDS[0] - compile_before
-    return dataclasses.replace(result, time_s=max(elapsed - compile_s, 0.0), compile_s=compile_s)
+    return result, chain
 
 
 def _refit_with_residual_noise(settings: FitSettings, views: list[View], first: FitResult,

@@ -98,6 +98,9 @@ class View:
         encoding: "srgb" or "linear": how a quantised target was encoded (``target``
             itself is always linear).
         name: a label for messages.
+        lossy: the codec of a lossy file (:class:`phongfit.fit.lossy.JpegCodec` for a
+            JPEG, from :meth:`from_image`); None for lossless targets.  A fit of a lossy
+            view corrects the codec's bias (:mod:`phongfit.fit.lossy`).
     """
 
     target: Any
@@ -107,11 +110,16 @@ class View:
     quantization_step: float | None = None
     encoding: str = "linear"
     name: str = ""
+    lossy: Any = None
 
     @classmethod
     def from_image(cls, image, scene: Scene, **kw) -> View:
         """A view of a :class:`phongfit.io.ImageData` (its pixels, quantisation, encoding)."""
         kw.setdefault("name", getattr(image, "path", ""))
+        if "lossy" not in kw and getattr(image, "format", None) and getattr(image, "path", ""):
+            from .lossy import codec_of
+
+            kw["lossy"] = codec_of(image.path, image.format)
         return cls(target=image.pixels, scene=scene,
                    quantization_step=getattr(image, "quantization_step", None),
                    encoding=getattr(image, "encoding", "linear"), **kw)

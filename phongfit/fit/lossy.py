@@ -1,0 +1,403 @@
+r"""Lossy targets (JPEG): the codec's bias, estimated by re-encoding, and honest error bars.
+
+Why a lossy target needs more than a residual
+---------------------------------------------
+A JPEG stores the image after a colour transform to YCbCr, chroma subsampling (4:2:0
+averages each 2 × 2 block of Cb/Cr, so the black background bleeds into the silhouette),
+an 8 × 8 block DCT whose coefficients are divided by a quantisation table and rounded,
+and the round trip back to RGB.  The decoded target is therefore
+
+.. math:: y = C(\text{render}(x) + \varepsilon),
+
+where the codec :math:`C` is *deterministic* given its settings (the quantisation tables
+and the subsampling, both stored in the file).  Its error is not noise: it has a mean
+that depends on the image, so the least-squares estimate :math:`\hat x` is biased, and a
+standard error computed from the residual (however inflated for its spatial correlation)
+describes its scatter, not its offset.  On a 32 × 32 jade sphere at quality 95 the bias of
+kd is 3-6 standard errors (``experiments/error_bar_coverage.py``: 0-1.4 % coverage).
+
+The estimate used here: a parametric bootstrap through the file's own codec
+---------------------------------------------------------------------------
+Because :math:`C` is known, the bias can be *simulated* at the fitted material
+(Efron's bootstrap bias correction, the parametric form):
+
+1. render the scene at :math:`\hat x` (the target's own pixels are kept outside the
+   object, so the codec sees the same background and edges);
+2. add Gaussian noise of standard deviation :math:`\tau` per linear entry (the noise the
+   image carried before compression), encode with the **same quantisation tables and
+   chroma subsampling as the file** (read with Pillow, a dependency of matplotlib: exact,
+   also for an encoder with custom tables), decode, and fit the replicate as the target
+   was fitted (same settings, started at :math:`\hat x`);
+3. repeat K times: with :math:`\hat x^*_k` the replicate fits,
+
+.. math::
+
+    \hat b = \overline{\hat x^*} - \hat x, \qquad
+    \tilde x = \hat x - \hat b, \qquad
+    \operatorname{se}(\tilde x_j) = s^*_j\sqrt{1 + 1/K},
+
+where :math:`s^*_j` is the sample standard deviation of the replicates: the scatter of
+the estimator *through the codec* (noise that the DCT quantisation removes or spreads is
+accounted for exactly), plus the uncertainty of :math:`\hat b` itself (the mean of K
+replicates, variance :math:`s^{*2}/K`).  The bias is evaluated at :math:`\hat x`, not
+at the unknown truth; the error of that is second order (the bias's change over one
+standard error), and it is what the coverage experiment checks.  A corrected
+coefficient is kept at its bound (≥ 0).
+
+:math:`\tau` is calibrated so that the replicates leave the residual the target left:
+the residual variance of a replicate is, to first order, :math:`a + g\tau^2` (``a`` the
+codec's own error, seen in a noise-free replicate; ``g`` the share of the noise power
+the codec passes, from a second replicate), and :math:`\tau^2 = (s^2_\text{obs} - a)/g`.
+Both are measured on fits, so what the fit absorbs counts the same on both sides.
+
+Which formats
+-------------
+Every lossy codec fits this scheme (the bias is a function of the encoder settings,
+which the file records); phongfit reads JPEG (``.jpg``/``.jpeg``), the only lossy format
+among those it accepts (EXR, HDR, TIFF, PNG).  OpenImageIO also reads lossy WebP,
+JPEG 2000, HEIF/AVIF, JPEG XL and EXR with DWAA/DWAB/B44/PXR24 compression: each needs
+its own :class:`Codec` (its round trip with the file's settings) before it can be
+corrected; until then such files are refused at :func:`phongfit.io.read_image` (by
+extension), not silently treated as exact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import params as P
+
+REPLICATES = 16
+"""K, the bootstrap replicates: the standard error's own relative error is
+:math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which costs about 1 % of coverage at 95 %."""
+
+# The IJG (libjpeg) base tables, Annex K of ITU-T T.81, in natural (row-major) order.
+_IJG_LUMA = (16, 11, 10, 16, 24, 40, 51, 61, 12, 12, 14, 19, 26, 58, 60, 55,
+             14, 13, 16, 24, 40, 57, 69, 56, 14, 17, 22, 29, 51, 87, 80, 62,
+             18, 22, 37, 56, 68, 109, 103, 77, 24, 35, 55, 64, 81, 104, 113, 92,
+             49, 64, 78, 87, 103, 121, 120, 101, 72, 92, 95, 98, 112, 100, 103, 99)
+_SUBSAMPLING = {0: "4:4:4", 1: "4:2:2", 2: "4:2:0"}
+
+
+@dataclass(frozen=True)
+class JpegCodec:
+    """A JPEG file's encoder settings: ``qtables`` (Pillow's ``Image.quantization``, one
+    64-tuple per table), ``subsampling`` (Pillow's code: 0 = 4:4:4, 1 = 4:2:2,
+    2 = 4:2:0, -1 another layout, Pillow's default then), ``quality`` (the IJG quality
+    whose scaled tables these are, None for custom tables)."""
+
+    qtables: tuple[tuple[int, ...], ...]
+    subsampling: int
+    quality: int | None
+
+    @property
+    def name(self) -> str:
+        return "jpeg"
+
+    def describe(self) -> str:
+        q = f"quality {self.quality}" if self.quality is not None else "custom tables"
+        sub = _SUBSAMPLING.get(self.subsampling, "unknown subsampling")
+        return f"JPEG ({q}, {sub} chroma, the file's quantisation tables)"
+
+    def round_trip(self, codes: np.ndarray) -> np.ndarray:
+        """Encode and decode (H, W, 3) uint8 codes with these settings."""
+        from PIL import Image
+
+        buf = io.BytesIO()
+        kw = {"qtables": [list(t) for t in self.qtables]}
+        if self.subsampling >= 0:
+            kw["subsampling"] = self.subsampling
+        Image.fromarray(np.ascontiguousarray(codes, np.uint8), "RGB").save(buf, "JPEG", **kw)
+        buf.seek(0)
+        with Image.open(buf) as im:
+            return np.asarray(im.convert("RGB"), np.uint8)
+
+
+Codec = JpegCodec
+
+
+def ijg_quality(luma: Sequence[int]) -> int | None:
+    """The IJG quality 1..100 whose scaled luminance table is ``luma`` (natural order),
+    None when no quality gives it exactly (an encoder with its own tables).
+
+    libjpeg scales the base table by :math:`s = 5000/Q` (Q < 50) or :math:`200 - 2Q`:
+    :math:`\\lfloor (t\\,s + 50)/100 \\rfloor` clipped to 1..255."""
+    base = np.asarray(_IJG_LUMA)
+    table = np.asarray(luma)
+    for q in range(1, 101):
+        s = 5000 // q if q < 50 else 200 - 2 * q
+        if np.array_equal(np.clip((base * s + 50) // 100, 1, 255), table):
+            return q
+    return None
+
+
+def codec_of(path: str | Path, fmt: str) -> JpegCodec | None:
+    """The codec of an image file of OpenImageIO format ``fmt``: a :class:`JpegCodec` for a
+    JPEG (its tables and subsampling read with Pillow), None for a lossless format."""
+    if fmt != "jpeg":
+        return None
+    from PIL import Image, JpegImagePlugin
+
+    with Image.open(path) as im:
+        tables = tuple(tuple(int(v) for v in im.quantization[k])
+                       for k in sorted(im.quantization))
+        sub = int(JpegImagePlugin.get_sampling(im))
+    # Pillow returns the tables in natural order (it converts from zigzag on reading)
+    return JpegCodec(tables, sub, ijg_quality(tables[0]) if tables else None)
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def _encode(linear: np.ndarray, encoding: str) -> np.ndarray:
+    from ..io import srgb_encode
+
+    v = np.clip(linear, 0.0, 1.0)
+    return srgb_encode(v) if encoding == "srgb" else v
+
+
+def _decode(encoded: np.ndarray, encoding: str) -> np.ndarray:
+    from ..io import srgb_decode
+
+    return srgb_decode(encoded) if encoding == "srgb" else encoded
+
+
+def _rendered(view, x: np.ndarray, model: str | None) -> tuple[np.ndarray, np.ndarray]:
+    """(RGB (H, W, 3), object mask (H, W)) of the view's scene at material x, float64."""
+    from ..render import render
+
+    scene = view.scene if model is None else view.scene.replace(model=model)
+    img = np.asarray(render(scene, dtype="float64", material=P.to_material(x)), float)
+    return img[..., :3], img[..., 3] > 0
+
+
+def background(view, rendered: np.ndarray, inside: np.ndarray, spread: float) -> np.ndarray:
+    """The background a replicate is simulated on (H, W, 3): the scene's own (the render
+    outside the object) when the target's background agrees with it to within ``spread``
+    (RMS, twice the object's residual RMS: the file then shows the scene's background,
+    compressed), else the target's decoded background (a photograph's backdrop the scene
+    does not model; re-encoding it once more is then the best available copy)."""
+    target = np.asarray(view.target, float)[..., :3]
+    out = ~inside
+    if not out.any():
+        return rendered
+    rms = float(np.sqrt(np.mean((target[out] - rendered[out]) ** 2)))
+    return rendered if rms <= spread else np.where(inside[..., None], rendered, target)
+
+
+def simulate(view, clean: np.ndarray, tau: float, rng: np.random.Generator) -> np.ndarray:
+    """A replicate target (H, W, 4) of a lossy ``view``: ``clean`` (H, W, 3: the render at
+    the fitted material on its background, :func:`background`) plus N(0, τ²) per linear
+    entry (everywhere: the noise was in the image before it was compressed; clipped to
+    [0, 1] as the file's codes are), quantised to the file's 8-bit codes in its encoding
+    and put through its codec.  The target's alpha is kept (a JPEG has none)."""
+    target = np.asarray(view.target, float)
+    rgb = clean + rng.normal(0.0, tau, clean.shape) if tau > 0 else clean
+    codes = np.rint(_encode(rgb, view.encoding) * 255.0).astype(np.uint8)
+    decoded = _decode(view.lossy.round_trip(codes).astype(float) / 255.0, view.encoding)
+    out = target.copy() if target.shape[2] == 4 else np.concatenate(
+        [target, np.ones(target.shape[:2] + (1,))], axis=2)
+    out[..., :3] = decoded
+    return out
+
+
+def residual_variance(views, x: np.ndarray, model: str | None,
+                      targets: Sequence[np.ndarray] | None = None) -> float:
+    """Mean squared RGB residual (target − render at x) over the object pixels of the
+    lossy views (``targets`` replacing their targets when given)."""
+    total, count = 0.0, 0
+    k = 0
+    for v in views:
+        if v.lossy is None:
+            continue
+        rgb, inside = _rendered(v, x, model)
+        t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
+        k += 1
+        d = (t - rgb)[inside]
+        total += float(np.sum(d ** 2))
+        count += d.size
+    return total / max(count, 1)
+
+
+def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], object], *,
+                       model: str | None = None, replicates: int = REPLICATES,
+                       seed: int = 0):
+    """``result`` (a :class:`~phongfit.fit.result.FitResult` of ``views``, some lossy)
+    with the codec's bias removed and the standard errors of the module docstring.
+
+    ``refit(views, x0)`` fits replicate views exactly as ``result`` was fitted, started at
+    x0, and returns a FitResult (the caller's pipeline, without this step).  Lossless
+    views in a mixed fit are re-simulated as their fitted render plus Gaussian noise at
+    their own residual level (quantised when they are)."""
+    from .result import flat_fields, per_field_optional
+
+    x_hat = np.asarray(result.x, float)
+    free = np.asarray(flat_fields(result.free), bool)
+    lossy = [v for v in views if v.lossy is not None]
+    s_obs = residual_variance(views, x_hat, model)
+
+    def replicate(x: np.ndarray, tau: float, rng) -> tuple[np.ndarray, float]:
+        reps, lossy_targets = [], []
+        for v in views:
+            clean, inside = _rendered(v, x, model)
+            if v.lossy is not None:
+                t = simulate(v, background(v, clean, inside, 2.0 * float(np.sqrt(s_obs))),
+                             tau, rng)
+                lossy_targets.append(t)
+            else:
+                t = _plain_replicate(v, clean, inside, _plain_sigma(v, clean, inside), rng)
+            reps.append(dataclasses.replace(v, target=t, lossy=None))
+        xr = np.asarray(refit(reps, x).x, float)
+        return xr, residual_variance(views, xr, model, lossy_targets)
+
+    calib = np.random.default_rng([seed, 1])
+
+    def mean_fit(x: np.ndarray, tau: float, k: int):
+        # common random numbers: replicate i has the same noise at every x
+        out = [replicate(x, tau, np.random.default_rng([seed, 2, i])) for i in range(k)]
+        xs = np.array([o[0] for o in out])
+        return xs.mean(axis=0), xs, [o[1] for o in out]
+
+    # m(x) = E[fit of a replicate at x] = x + b(x); solve m(x̃) = x̂ (module docstring)
+    k_bias = max(2, int(replicates) // 2)
+    tau0 = _calibrate(lambda t: replicate(x_hat, t, calib), s_obs)
+    x1 = np.where(free, np.maximum(2.0 * x_hat - mean_fit(x_hat, tau0, k_bias)[0], 0.0),
+                  x_hat)
+    # the noise level again where the replicates are drawn (the codec's own error depends
+    # on the image), then the secant of m between x̂ and x1 at that one noise level
+    tau = max(tau0, _calibrate(lambda t: replicate(x1, t, calib), s_obs),
+              _quantisation_floor(lossy))
+    m0 = mean_fit(x_hat, tau, k_bias)[0]
+    m1, xs, rv = mean_fit(x1, tau, int(replicates))
+    # the secant and the correction in the coordinates the solvers search (t = log n):
+    # the shininess's bias and scatter are far closer to linear there
+    u_hat, u1, um0, us = (_to_search(a) for a in (x_hat, x1, m0, xs))
+    um1 = us.mean(axis=0)
+    slope = _slopes(u_hat, u1, um0, us[:k_bias].mean(axis=0),
+                    us.std(axis=0, ddof=1) / np.sqrt(k_bias))
+    corrected = np.where(free, np.maximum(_from_search(u1 - (um1 - u_hat) / slope), 0.0),
+                         x_hat)
+    spread = us.std(axis=0, ddof=1) / slope * np.sqrt(1.0 + 1.0 / len(xs))
+    spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
+    bias = x_hat - corrected
+    q = lossy[0].lossy
+    record = {
+        "codec": q.describe(),
+        "method": (f"lossy target: bias estimated by re-encoding simulated replicates at "
+                   f"the fitted material with the file's codec ({q.describe()}) and "
+                   "refitting them; the reported material solves mean(refit)(x) = fit, "
+                   "the standard errors are the replicates' spread through that map"),
+        "replicates": len(xs) + 2 * k_bias,
+        "noise_sigma_before_codec": tau,
+        "residual_rms_observed": float(np.sqrt(s_obs)),
+        "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
+        "bias": per_field_optional(bias, free),
+        "slope": per_field_optional(slope, free),
+        "uncorrected": per_field_optional(x_hat, np.ones_like(free)),
+        "uncorrected_stderr": result.stderr,
+    }
+    return dataclasses.replace(
+        result, x=corrected, material=P.to_material(corrected),
+        stderr=per_field_optional(spread, free), noise_sigma_source="estimated",
+        extra={**result.extra, "lossy": record})
+
+
+def _to_search(x: np.ndarray) -> np.ndarray:
+    """x (…, 16) with the shininess as log n (floored at 1e-3)."""
+    u = np.array(x, float)
+    u[..., P.SHININESS] = np.log(np.maximum(u[..., P.SHININESS], 1e-3))
+    return u
+
+
+def _from_search(u: np.ndarray) -> np.ndarray:
+    x = np.array(u, float)
+    x[..., P.SHININESS] = np.exp(x[..., P.SHININESS])
+    return x
+
+
+def _quantisation_floor(views) -> float:
+    """The RMS noise of rounding to the file's 8-bit codes (median over the views' RGB, in
+    linear units): a replicate is never given less noise than the rounding its image had
+    before the codec saw it (τ = 0 would make every replicate the same)."""
+    from .objective import quantisation_width
+
+    widths = [np.median(quantisation_width(np.asarray(v.target, float), 1.0 / 255.0,
+                                           v.encoding)[..., :3]) for v in views]
+    return float(np.median(widths)) / np.sqrt(12.0)
+
+
+SLOPE_RANGE = (0.25, 2.0)
+
+
+def _slopes(x0, x1, m0, m1, noise) -> np.ndarray:
+    r"""Per parameter, the secant slope :math:`\partial m_j/\partial x_j \approx
+    (m_1 - m_0)_j / (x_1 - x_0)_j` of the mean-fit map (1 where the step is within twice
+    the noise of the difference, clipped to ``SLOPE_RANGE``)."""
+    dx = x1 - x0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (m1 - m0) / dx
+    ok = np.isfinite(s) & (np.abs(dx) > 2.0 * np.maximum(noise, 1e-12))
+    return np.where(ok, np.clip(s, *SLOPE_RANGE), 1.0)
+
+
+CALIBRATION_POINTS = 4  # replicate pairs spent on finding τ
+
+
+def _calibrate(replicate: Callable[[float], tuple[np.ndarray, float]], s_obs: float) -> float:
+    r"""τ such that a replicate's refit residual variance v(τ²) equals the target's,
+    ``s_obs`` (see the module docstring).  v is increasing in τ² but not linear (noise
+    in a block raises the codec's own rounding error), so it is found by regula falsi on
+    τ² from v(0) (the codec alone), each point the mean of two replicates."""
+
+    def v(t2: float) -> float:
+        return 0.5 * sum(replicate(float(np.sqrt(t2)))[1] for _ in range(2))
+
+    lo, v_lo = 0.0, v(0.0)
+    if v_lo >= s_obs:
+        return 0.0
+    hi = s_obs - v_lo  # the excess, as if the codec passed the noise unchanged
+    cap = 4.0 * hi  # τ² beyond: the codec would pass under 1/4 of the noise power
+    v_hi = v(hi)
+    for _ in range(CALIBRATION_POINTS - 2):
+        if v_hi < s_obs:  # not bracketed yet: extrapolate along the secant
+            step = (s_obs - v_hi) * (hi - lo) / max(v_hi - v_lo, 1e-30)
+            lo, v_lo, hi = hi, v_hi, min(hi + step, cap)
+            v_hi = v(hi)
+            continue
+        mid = lo + (s_obs - v_lo) * (hi - lo) / max(v_hi - v_lo, 1e-30)
+        v_mid = v(mid)
+        if v_mid < s_obs:
+            lo, v_lo = mid, v_mid
+        else:
+            hi, v_hi = mid, v_mid
+    if v_hi <= v_lo:
+        return float(np.sqrt(hi))
+    t2 = lo + (s_obs - v_lo) * (hi - lo) / (v_hi - v_lo)
+    return float(np.sqrt(min(max(t2, 0.0), cap)))
+
+
+def _plain_sigma(view, clean: np.ndarray, inside: np.ndarray) -> float:
+    t = np.asarray(view.target, float)[..., :3]
+    d = (t - clean)[inside]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else 0.0
+
+
+def _plain_replicate(view, clean, inside, sigma: float, rng) -> np.ndarray:
+    """A lossless view's replicate: its render inside the object plus N(0, σ²), kept as is
+    outside; quantised to its codes when the target is quantised."""
+    target = np.asarray(view.target, float)
+    rgb = np.where(inside[..., None], clean + rng.normal(0.0, sigma, clean.shape),
+                   target[..., :3])
+    if view.quantization_step is not None:
+        q = float(view.quantization_step)
+        rgb = _decode(np.rint(_encode(rgb, view.encoding) / q) * q, view.encoding)
+    out = target.copy() if target.shape[2] == 4 else np.concatenate(
+        [target, np.ones(target.shape[:2] + (1,))], axis=2)
+    out[..., :3] = rgb
+    return out
