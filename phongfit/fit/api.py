@@ -47,6 +47,10 @@ NEUTRAL_START = Material(
     specular=np.array([0.5, 0.5, 0.5, 1.0]), shininess=np.array(10.0), emission=np.zeros(3))
 """The default start when no material is given: mid-grey diffuse and specular, n = 10."""
 
+FLOAT32_CONDITION_LIMIT = 1e3
+"""κ of the scaled Jacobian above which a float32 fit is refined in float64: the normal
+equations lose κ²·ε₃₂ ≈ 0.1 of relative accuracy there."""
+
 MULTISTART_SPREAD = 0.5  # generic solvers: extra starts are start·(1 + 0.5u), u ~ U(−1, 1)
 
 
@@ -211,10 +215,13 @@ def _fit_pipeline(settings: FitSettings, views: list[View], x0: np.ndarray, mode
         result = _refit_with_residual_noise(settings, views, result, model, history)
         if result is not chain[-1]:
             chain.append(result)
-    if settings.dtype == "float32" and (not result.converged
+    ill_conditioned = not result.condition_number <= FLOAT32_CONDITION_LIMIT
+    if settings.dtype == "float32" and (not result.converged or ill_conditioned
                                         or result.extra.get("lost_after_solve")):
-        # float32 stagnated, or the solution removed parameters (ks → 0 hides n, …):
-        # refine in float64 from it, so the verdict is not that of a float32 rounding floor
+        # float32 stagnated, the solution removed parameters (ks → 0 hides n, …), or the
+        # problem is too ill-conditioned for float32 to resolve (κ² ε₃₂ ≳ 0.1: a flat-shaded
+        # cube's few face colours): refine in float64 from it, so the verdict is not that of
+        # a float32 rounding floor
         refined = fit_once(dataclasses.replace(settings, dtype="float64", options=(
             default_options(jnp.float64, max_steps, tol, settings.solver, polish))),
             views, np.asarray(result.x, float), model, history)
@@ -222,7 +229,10 @@ def _fit_pipeline(settings: FitSettings, views: list[View], x0: np.ndarray, mode
             result = dataclasses.replace(refined, extra={
                 **refined.extra, "refined": "float64 (the float32 fit "
                 + ("did not converge: " + str(result.convergence_reason) if not result.converged
-                   else "removed parameters at its solution") + ")"})
+                   else "removed parameters at its solution"
+                   if result.extra.get("lost_after_solve") else
+                   f"was ill-conditioned: condition number {result.condition_number:.3g} > "
+                   f"{FLOAT32_CONDITION_LIMIT:g}") + ")"})
             chain.append(result)
     return result, chain
 

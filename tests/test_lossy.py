@@ -1,0 +1,83 @@
+"""Lossy targets (phongfit.fit.lossy): the JPEG codec read from the file, and its bias."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phongfit.fit import View
+from phongfit.fit.lossy import _IJG_LUMA, JpegCodec, codec_of, ijg_quality
+from phongfit.io import read_image, srgb_encode, write_image
+
+
+def test_ijg_quality_inverts_the_libjpeg_scaling_by_hand():
+    base = np.array(_IJG_LUMA)
+    assert ijg_quality(base) == 50  # scale 100: the Annex K table itself
+    q75 = (base * 50 + 50) // 100  # 200 - 2·75 = 50
+    assert ijg_quality(q75) == 75
+    assert ijg_quality(np.ones(64, int)) == 100  # scale 0 → every entry clipped to 1
+    custom = base.copy()
+    custom[0] += 1
+    assert ijg_quality(custom) is None
+
+
+def test_codec_of_a_file_written_at_quality_95(tmp_path):
+    path = tmp_path / "t.jpg"
+    write_image(path, np.random.default_rng(0).random((16, 16, 4)))
+    codec = codec_of(path, "jpeg")
+    assert isinstance(codec, JpegCodec)
+    assert codec.quality == 95  # io.write_image writes JPEG at quality 95
+    assert codec.subsampling == 2 and "4:2:0" in codec.describe()
+    assert codec_of(path, "png") is None
+
+
+def test_round_trip_reproduces_the_files_encoder(tmp_path):
+    """Pillow with the file's tables and subsampling gives the same codes that OpenImageIO's
+    writer produced for the same input (an independent encoder)."""
+    rng = np.random.default_rng(1)
+    rgba = np.clip(np.linspace(0, 1, 24 * 24 * 4).reshape(24, 24, 4)
+                   + rng.normal(0, 0.05, (24, 24, 4)), 0, 1)
+    path = tmp_path / "t.jpg"
+    write_image(path, rgba)
+    codes = np.rint(srgb_encode(rgba[..., :3]) * 255).astype(np.uint8)
+    from_file = np.rint(read_image(path, encoding="linear").pixels[..., :3] * 255)
+    assert np.array_equal(codec_of(path, "jpeg").round_trip(codes), from_file)
+    assert not np.array_equal(codes, from_file)  # the codec changed something
+
+
+def test_view_from_image_carries_the_codec(tmp_path):
+    import phongfit as pf
+
+    scene = pf.scene_from_dict({"image": {"width": 8, "height": 8},
+                                "camera": {"eye": [0, 0, 3]},
+                                "geometry": {"type": "sphere", "radius": 1},
+                                "lights": [{"type": "directional", "direction": [0, 0, -1]}]})
+    write_image(tmp_path / "a.jpg", np.full((8, 8, 4), 0.5))
+    write_image(tmp_path / "a.png", np.full((8, 8, 4), 0.5))
+    assert isinstance(View.from_image(read_image(tmp_path / "a.jpg"), scene).lossy, JpegCodec)
+    assert View.from_image(read_image(tmp_path / "a.png"), scene).lossy is None
+
+
+@pytest.mark.slow
+def test_jpeg_fit_removes_most_of_the_codec_bias(tmp_path):
+    """A JPEG of a jade sphere: the corrected diffuse is closer to the truth than the fit
+    of the decoded pixels, and fit.json's extra records what was done."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from experiments.error_bar_coverage import SCENE
+    from phongfit.fit import fit
+    from phongfit.render import render
+    from phongfit.scene import scene_from_dict
+
+    scene = scene_from_dict(SCENE)
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    write_image(tmp_path / "t.jpg", clean)
+    r = fit(View.from_image(read_image(tmp_path / "t.jpg"), scene))
+    rec = r.extra["lossy"]
+    assert "quality 95" in rec["method"]
+    truth = np.asarray(scene.material.diffuse[:3])
+    before = np.abs(np.asarray(rec["uncorrected"]["diffuse"][:3]) - truth)
+    after = np.abs(np.asarray(r.material.diffuse[:3]) - truth)
+    assert after.max() < 0.5 * before.max()
