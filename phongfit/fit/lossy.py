@@ -256,35 +256,47 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
         xr = np.asarray(refit(reps, x).x, float)
         return xr, residual_variance(views, xr, model, lossy_targets)
 
-    calib = np.random.default_rng([seed, 1])
+    def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float]]:
+        """Replicate fits at u (search coordinates), replicate i with noise τ_i; common
+        random numbers: replicate i has the same noise at every u."""
+        out = [replicate(_from_search(u), float(t), np.random.default_rng([seed, 2, i]))
+               for i, t in enumerate(taus)]
+        return _to_search(np.array([o[0] for o in out])), [o[1] for o in out]
 
-    def mean_fit(x: np.ndarray, tau: float, k: int):
-        # common random numbers: replicate i has the same noise at every x
-        out = [replicate(x, tau, np.random.default_rng([seed, 2, i])) for i in range(k)]
-        xs = np.array([o[0] for o in out])
-        return xs.mean(axis=0), xs, [o[1] for o in out]
+    def step(u: np.ndarray, m: np.ndarray, slope) -> np.ndarray:
+        """The secant step towards m(u) = û, colours kept ≥ 0."""
+        nxt = u - (m - u_hat) / slope
+        nxt = np.where(free, nxt, u_hat)
+        colours = np.arange(P.NUM_PARAMS) != P.SHININESS
+        return np.where(colours, np.maximum(nxt, 0.0), nxt)
 
-    # m(x) = E[fit of a replicate at x] = x + b(x); solve m(x̃) = x̂ (module docstring)
+    # m(u) = E[fit of a replicate at u] = u + b(u); solve m(ũ) = û (module docstring), in
+    # the coordinates the solvers search (t = log n: the shininess's bias and scatter are
+    # far closer to linear there)
     k_bias = max(2, int(replicates) // 2)
-    tau0 = _calibrate(lambda t: replicate(x_hat, t, calib), s_obs)
-    x1 = np.where(free, np.maximum(2.0 * x_hat - mean_fit(x_hat, tau0, k_bias)[0], 0.0),
-                  x_hat)
-    # the noise level again where the replicates are drawn (the codec's own error depends
-    # on the image), then the secant of m between x̂ and x1 at that one noise level
-    tau = max(tau0, _calibrate(lambda t: replicate(x1, t, calib), s_obs),
-              _quantisation_floor(lossy))
-    m0 = mean_fit(x_hat, tau, k_bias)[0]
-    m1, xs, rv = mean_fit(x1, tau, int(replicates))
-    # the secant and the correction in the coordinates the solvers search (t = log n):
-    # the shininess's bias and scatter are far closer to linear there
-    u_hat, u1, um0, us = (_to_search(a) for a in (x_hat, x1, m0, xs))
-    um1 = us.mean(axis=0)
-    slope = _slopes(u_hat, u1, um0, us[:k_bias].mean(axis=0),
-                    us.std(axis=0, ddof=1) / np.sqrt(k_bias))
-    corrected = np.where(free, np.maximum(_from_search(u1 - (um1 - u_hat) / slope), 0.0),
-                         x_hat)
-    spread = us.std(axis=0, ddof=1) / slope * np.sqrt(1.0 + 1.0 / len(xs))
+    floor = _quantisation_floor(lossy)
+    u_hat = _to_search(x_hat)
+    v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
+    rough = np.full(k_bias, float(np.sqrt(max(s_obs - v0, floor ** 2))))
+    u1 = step(u_hat, fits(u_hat, rough)[0].mean(axis=0), 1.0)  # the bias ~ does not need τ
+    v1 = replicate(_from_search(u1), 0.0, np.random.default_rng([seed, 4]))[1]
+    taus = _noise_levels(lambda t: fits(u1, np.full(k_bias, t))[1], v1, s_obs, floor,
+                         int(replicates), seed)
+    us0 = fits(u_hat, taus[:k_bias])[0]
+    us1 = fits(u1, taus[:k_bias])[0]
+    slope = _slopes(u_hat, u1, us0, us1, np.ones(P.NUM_PARAMS))
+    u2 = step(u1, us1.mean(axis=0), slope)
+    us, rv = fits(u2, taus)
+    slope = _slopes(u1, u2, us1, us[:k_bias], slope)
+    ut = step(u2, us.mean(axis=0), slope)
+    tau = float(np.sqrt(np.mean(np.square(taus))))
+    corrected = np.where(free, _from_search(ut), x_hat)
+    # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
+    # the last secant step: the fixed point is known only to about that step
+    spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
+                     + (ut - u2) ** 2)
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
+    xs = us
     bias = x_hat - corrected
     q = lossy[0].lossy
     record = {
@@ -293,12 +305,12 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + 2 * k_bias,
-        "noise_sigma_before_codec": tau,
+        "replicates": len(xs) + 4 * k_bias + 2,
+        "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "residual_rms_observed": float(np.sqrt(s_obs)),
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
         "bias": per_field_optional(bias, free),
-        "slope": per_field_optional(slope, free),
+        "slope": per_field_optional(slope, free),  # ∂m/∂u (u: log n)
         "uncorrected": per_field_optional(x_hat, np.ones_like(free)),
         "uncorrected_stderr": result.stderr,
     }
@@ -335,51 +347,51 @@ def _quantisation_floor(views) -> float:
 SLOPE_RANGE = (0.25, 2.0)
 
 
-def _slopes(x0, x1, m0, m1, noise) -> np.ndarray:
-    r"""Per parameter, the secant slope :math:`\partial m_j/\partial x_j \approx
-    (m_1 - m_0)_j / (x_1 - x_0)_j` of the mean-fit map (1 where the step is within twice
-    the noise of the difference, clipped to ``SLOPE_RANGE``)."""
-    dx = x1 - x0
+def _slopes(ua: np.ndarray, ub: np.ndarray, fa: np.ndarray, fb: np.ndarray,
+            fallback: np.ndarray) -> np.ndarray:
+    r"""Per parameter, the secant slope :math:`\partial m_j/\partial u_j \approx
+    \overline{(f_b - f_a)}_j / (u_b - u_a)_j` of the mean-fit map from paired replicate
+    fits ``fa``, ``fb`` (k, 16: the same noise at ``ua`` and ``ub``, so their difference
+    is nearly free of it); ``fallback`` where the slope is not known to ±0.25 (a step
+    within the noise), clipped to ``SLOPE_RANGE``."""
+    du = ub - ua
+    d = fb - fa
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = (m1 - m0) / dx
-    ok = np.isfinite(s) & (np.abs(dx) > 2.0 * np.maximum(noise, 1e-12))
-    return np.where(ok, np.clip(s, *SLOPE_RANGE), 1.0)
+        s = d.mean(axis=0) / du
+        se = d.std(axis=0, ddof=1) / np.sqrt(d.shape[0]) / np.abs(du)
+    ok = np.isfinite(s) & np.isfinite(se) & (se < 0.25)
+    return np.where(ok, np.clip(s, *SLOPE_RANGE), fallback)
 
 
-CALIBRATION_POINTS = 4  # replicate pairs spent on finding τ
+def _noise_levels(residuals: Callable[[float], list[float]], v0: float, s_obs: float,
+                  floor: float, count: int, seed: int) -> np.ndarray:
+    r"""The noise levels τ_i (count,) of the replicates: stratified draws from what the
+    target's residual says about τ.
 
+    The replicates' refit residual variance is :math:`v(\tau^2) \approx v_0 + g\tau^2`
+    (``v0``: the codec alone, τ = 0).  ``residuals(τ_a)`` returns the residual variances of
+    a few replicates at a trial :math:`\tau_a`: their mean gives g, their scatter
+    :math:`s_v` how far one image's residual strays from v by chance.  With a codec
+    error far above the noise (JPEG's rounding at quality 95 is ~5× an 8-bit sensor's
+    noise), one residual pins τ only loosely: :math:`\tau^2 \sim
+    N((s_\text{obs} - v_0)/g,\ (s_v/g)^2)` truncated at 0, floored at the 8-bit rounding
+    noise ``floor``².  Every replicate gets its own τ_i from that distribution (at
+    stratified quantiles, in a seeded order), so the spread of the replicates includes
+    the uncertainty of τ instead of betting on one value."""
+    from statistics import NormalDist
 
-def _calibrate(replicate: Callable[[float], tuple[np.ndarray, float]], s_obs: float) -> float:
-    r"""τ such that a replicate's refit residual variance v(τ²) equals the target's,
-    ``s_obs`` (see the module docstring).  v is increasing in τ² but not linear (noise
-    in a block raises the codec's own rounding error), so it is found by regula falsi on
-    τ² from v(0) (the codec alone), each point the mean of two replicates."""
-
-    def v(t2: float) -> float:
-        return 0.5 * sum(replicate(float(np.sqrt(t2)))[1] for _ in range(2))
-
-    lo, v_lo = 0.0, v(0.0)
-    if v_lo >= s_obs:
-        return 0.0
-    hi = s_obs - v_lo  # the excess, as if the codec passed the noise unchanged
-    cap = 4.0 * hi  # τ² beyond: the codec would pass under 1/4 of the noise power
-    v_hi = v(hi)
-    for _ in range(CALIBRATION_POINTS - 2):
-        if v_hi < s_obs:  # not bracketed yet: extrapolate along the secant
-            step = (s_obs - v_hi) * (hi - lo) / max(v_hi - v_lo, 1e-30)
-            lo, v_lo, hi = hi, v_hi, min(hi + step, cap)
-            v_hi = v(hi)
-            continue
-        mid = lo + (s_obs - v_lo) * (hi - lo) / max(v_hi - v_lo, 1e-30)
-        v_mid = v(mid)
-        if v_mid < s_obs:
-            lo, v_lo = mid, v_mid
-        else:
-            hi, v_hi = mid, v_mid
-    if v_hi <= v_lo:
-        return float(np.sqrt(hi))
-    t2 = lo + (s_obs - v_lo) * (hi - lo) / (v_hi - v_lo)
-    return float(np.sqrt(min(max(t2, 0.0), cap)))
+    tau_a = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
+    va = np.asarray(residuals(tau_a), float)
+    g = max((float(va.mean()) - v0) / tau_a ** 2, 0.1)
+    mu = (s_obs - v0) / g
+    sd = max(float(va.std(ddof=1)) / g, 1e-30)
+    unit = NormalDist()
+    p0 = unit.cdf(-mu / sd)
+    q = (np.arange(count) + 0.5) / count
+    t2 = np.array([mu + sd * unit.inv_cdf(min(max(p0 + qi * (1.0 - p0), 1e-12), 1 - 1e-12))
+                   for qi in q])
+    order = np.random.default_rng([seed, 3]).permutation(count)
+    return np.sqrt(np.maximum(t2[order], floor ** 2))
 
 
 def _plain_sigma(view, clean: np.ndarray, inside: np.ndarray) -> float:
