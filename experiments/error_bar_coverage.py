@@ -15,15 +15,20 @@ start):
 * ``8-bit``: render + N(0, 0.004²), clipped, written as an sRGB PNG and read back (the
   quantisation width is the noise floor; the residual shows the noise above it);
 * ``jpeg``: render + N(0, 0.004²), written as JPEG (quality 95, 4:2:0 chroma) and read
-  back: compression artefacts are correlated over blocks, which the standard errors
-  account for through the residual's correlation area
-  (:func:`phongfit.fit.uncertainty.correlation_area`); but the codec also shifts colours
-  systematically (4:2:0 chroma bleeds the black background into the silhouette), a bias
-  no residual-based error bar covers.
+  back with :meth:`View.from_image`, which reads the file's codec: the codec shifts
+  colours systematically (4:2:0 chroma bleeds the black background into the silhouette,
+  block DCT quantisation), a bias no residual-based error bar covers, so the fit
+  estimates it by re-encoding simulated replicates with the file's own quantisation
+  tables and refitting them (:mod:`phongfit.fit.lossy`), and reports the corrected
+  material with the replicates' standard errors.
 
-Usage (from the repository root; about 2-4 minutes on 2 cores)::
+Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
+0 % for ks.r (RMS z 2.88).
 
-    PYTHONPATH=. python experiments/error_bar_coverage.py [--seeds N] [--out DIR]
+Usage (from the repository root; the table committed here took about 17 minutes on one
+core: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits ~9 s each)::
+
+    PYTHONPATH=. python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).
@@ -39,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-SEEDS = 80
+SEEDS = 200
 Z95 = 1.959964
 SCENE = {
     "image": {"width": 32, "height": 32},

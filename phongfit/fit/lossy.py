@@ -18,47 +18,64 @@ kd is 3-6 standard errors (``experiments/error_bar_coverage.py``: 0-1.4 % covera
 
 The estimate used here: a parametric bootstrap through the file's own codec
 ---------------------------------------------------------------------------
-Because :math:`C` is known, the bias can be *simulated* at the fitted material
-(Efron's bootstrap bias correction, the parametric form):
+Because :math:`C` is known, the fit can be *repeated on simulated images*:
 
-1. render the scene at :math:`\hat x` (the target's own pixels are kept outside the
-   object, so the codec sees the same background and edges);
+1. render the scene at a material x on its background (the scene's own background when
+   the target's agrees with it, else the target's: :func:`background`);
 2. add Gaussian noise of standard deviation :math:`\tau` per linear entry (the noise the
-   image carried before compression), encode with the **same quantisation tables and
-   chroma subsampling as the file** (read with Pillow, a dependency of matplotlib: exact,
-   also for an encoder with custom tables), decode, and fit the replicate as the target
-   was fitted (same settings, started at :math:`\hat x`);
-3. repeat K times: with :math:`\hat x^*_k` the replicate fits,
+   image carried before compression, everywhere, clipped as codes are), encode with the
+   **same quantisation tables and chroma subsampling as the file** (read with Pillow, a
+   dependency of matplotlib: exact, also for an encoder with custom tables; it gives the
+   same codes as OpenImageIO's writer, ``tests/test_lossy.py``), decode, and fit the
+   replicate as the target was fitted (same settings, started at x).
+
+With :math:`m(x) = E[\text{fit of a replicate at } x] = x + b(x)` (b the bias), the
+corrected estimate solves :math:`m(\tilde x) = \hat x`.  The one-step bootstrap
+correction :math:`\tilde x = \hat x - b(\hat x)` is not enough: the bias changes with x
+(measured on the jade sphere: the shininess's bias at :math:`\hat x` is a third of that
+at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
+\hat u)/s` per coordinate, in the coordinates the solvers search (:math:`u` = x with
+:math:`\log n` for n), with the slopes :math:`s_j = \partial m_j/\partial u_j` from
+*paired* replicates (replicate i has the same noise at every u, common random numbers,
+so the difference of two means is nearly free of the noise).  The standard error is that
+of :math:`\tilde u = m^{-1}(\hat u)`:
 
 .. math::
 
-    \hat b = \overline{\hat x^*} - \hat x, \qquad
-    \tilde x = \hat x - \hat b, \qquad
-    \operatorname{se}(\tilde x_j) = s^*_j\sqrt{1 + 1/K},
+    \operatorname{se}(\tilde u_j) = \sqrt{\frac{s^{*2}_j}{s_j^2}\Bigl(1 + \frac1K\Bigr)
+    + (\tilde u_j - u_{2,j})^2},
 
-where :math:`s^*_j` is the sample standard deviation of the replicates: the scatter of
-the estimator *through the codec* (noise that the DCT quantisation removes or spreads is
-accounted for exactly), plus the uncertainty of :math:`\hat b` itself (the mean of K
-replicates, variance :math:`s^{*2}/K`).  The bias is evaluated at :math:`\hat x`, not
-at the unknown truth; the error of that is second order (the bias's change over one
-standard error), and it is what the coverage experiment checks.  A corrected
-coefficient is kept at its bound (≥ 0).
+:math:`s^*_j` the standard deviation of K replicate fits at the last point :math:`u_2`
+(the scatter of the estimator *through the codec*: noise that the DCT quantisation
+removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
+secant step (the fixed point is known to about that step), all times
+:math:`t_{K-1}/z` (:func:`student_factor`: the standard error is itself estimated from
+K replicates).  For n,
+:math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
+kept at its bound (≥ 0).
 
-:math:`\tau` is calibrated so that the replicates leave the residual the target left:
-the residual variance of a replicate is, to first order, :math:`a + g\tau^2` (``a`` the
-codec's own error, seen in a noise-free replicate; ``g`` the share of the noise power
-the codec passes, from a second replicate), and :math:`\tau^2 = (s^2_\text{obs} - a)/g`.
-Both are measured on fits, so what the fit absorbs counts the same on both sides.
+The noise level :math:`\tau` is the weak link: a replicate's refit residual variance is
+:math:`v(\tau^2) \approx v_0 + g\tau^2` (:math:`v_0` the codec alone), and at quality 95
+the codec's own error is several times an 8-bit sensor's noise and varies from one noise
+realisation to the next, so one image's residual pins :math:`\tau` only loosely.  The
+replicates therefore get *different* noise levels, drawn from what the residual allows
+(:func:`_noise_levels`), so their spread includes the uncertainty of :math:`\tau`.
+
+Cost: K + 4·8 + 2 = 58 refits (K = :data:`REPLICATES`) of the target's
+size, each started at the solution (a few tenths of a second on a 32 × 32 target).
+``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
+standard errors, the bias, the slopes and the noise level.
 
 Which formats
 -------------
 Every lossy codec fits this scheme (the bias is a function of the encoder settings,
-which the file records); phongfit reads JPEG (``.jpg``/``.jpeg``), the only lossy format
-among those it accepts (EXR, HDR, TIFF, PNG).  OpenImageIO also reads lossy WebP,
-JPEG 2000, HEIF/AVIF, JPEG XL and EXR with DWAA/DWAB/B44/PXR24 compression: each needs
-its own :class:`Codec` (its round trip with the file's settings) before it can be
-corrected; until then such files are refused at :func:`phongfit.io.read_image` (by
-extension), not silently treated as exact.
+which the file records).  Of the formats phongfit reads (EXR, HDR, TIFF, PNG, JPEG), JPEG
+is corrected.  Not yet handled: an EXR written with a lossy compression (DWAA/DWAB, B44,
+PXR24 — OpenImageIO reports it in the ``compression`` attribute) or a TIFF with JPEG
+compression is read and fitted as if exact; each needs its own codec (its round trip
+with the file's settings, e.g. OpenImageIO writing the same ``compression``) plugged into
+:func:`codec_of`.  OpenImageIO's other lossy formats (WebP, JPEG 2000, HEIF/AVIF, JPEG
+XL) are refused by extension at :func:`phongfit.io.read_image`.
 """
 
 from __future__ import annotations
@@ -73,9 +90,24 @@ import numpy as np
 
 from . import params as P
 
-REPLICATES = 16
-"""K, the bootstrap replicates: the standard error's own relative error is
-:math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which costs about 1 % of coverage at 95 %."""
+REPLICATES = 24
+"""K, the replicates at the last point: the standard error's own relative error is
+about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`student_factor` makes up for."""
+
+
+BIAS_REPLICATES = 8
+"""Paired replicates per point of the secant solve (their differences are nearly free of
+the noise, so few suffice)."""
+
+
+def student_factor(dof: int, z: float = 1.959964) -> float:
+    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated from ν + 1 replicates,
+    scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t quantile by
+    its Cornish–Fisher series :math:`t \approx z + \frac{z^3 + z}{4\nu} +
+    \frac{5z^5 + 16z^3 + 3z}{96\nu^2}`, within 0.2 % for ν ≥ 10: ν = 23 gives 2.069)."""
+    nu = float(max(dof, 1))
+    t = z + (z ** 3 + z) / (4 * nu) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * nu ** 2)
+    return t / z
 
 # The IJG (libjpeg) base tables, Annex K of ITU-T T.81, in natural (row-major) order.
 _IJG_LUMA = (16, 11, 10, 16, 24, 40, 51, 61, 12, 12, 14, 19, 26, 58, 60, 55,
@@ -234,7 +266,26 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
     ``refit(views, x0)`` fits replicate views exactly as ``result`` was fitted, started at
     x0, and returns a FitResult (the caller's pipeline, without this step).  Lossless
     views in a mixed fit are re-simulated as their fitted render plus Gaussian noise at
-    their own residual level (quantised when they are)."""
+    their own residual level (quantised when they are).  A fit that did not converge,
+    or whose replicates cannot be fitted, is returned uncorrected with the reason in
+    ``extra["lossy"]["not_corrected"]`` (its standard errors then do not include the
+    codec's bias)."""
+    from ..errors import InputError
+
+    codec = next(v.lossy for v in views if v.lossy is not None).describe()
+    why = None
+    if not result.converged:
+        why = "the fit did not converge"
+    else:
+        try:
+            return _corrected(result, views, refit, model, replicates, seed)
+        except (InputError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            why = f"a replicate could not be fitted: {exc}"
+    return dataclasses.replace(result, extra={**result.extra, "lossy": {
+        "codec": codec, "not_corrected": why}})
+
+
+def _corrected(result, views, refit, model, replicates: int, seed: int):
     from .result import flat_fields, per_field_optional
 
     x_hat = np.asarray(result.x, float)
@@ -273,7 +324,7 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
     # m(u) = E[fit of a replicate at u] = u + b(u); solve m(ũ) = û (module docstring), in
     # the coordinates the solvers search (t = log n: the shininess's bias and scatter are
     # far closer to linear there)
-    k_bias = max(2, int(replicates) // 2)
+    k_bias = max(2, min(BIAS_REPLICATES, int(replicates) // 2))
     floor = _quantisation_floor(lossy)
     u_hat = _to_search(x_hat)
     v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
@@ -294,7 +345,7 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
     # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
     # the last secant step: the fixed point is known only to about that step
     spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
-                     + (ut - u2) ** 2)
+                     + (ut - u2) ** 2) * student_factor(len(us) - 1)
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
     xs = us
     bias = x_hat - corrected
