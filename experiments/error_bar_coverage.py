@@ -23,10 +23,13 @@ start):
   material with the replicates' standard errors.
 
 Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
-0 % for ks.r (RMS z 2.88).
+0 % for ks.r (RMS z 2.88).  With it the biases are mostly removed (shininess +0.36 →
++0.08, kd.b +0.02 → +0.001); the shininess's interval still covers only 82-89 % (its
+standard error is ~25 % short: the secant slope of its bias map is poorly resolved).
 
-Usage (from the repository root; the table committed here took about 17 minutes on one
-core: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits ~9 s each)::
+Usage (from the repository root; the table committed here took about 23 minutes on a
+shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits
+~13 s each, 58 replicate refits per JPEG fit)::
 
     PYTHONPATH=. python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100
 

@@ -59,25 +59,29 @@ def test_view_from_image_carries_the_codec(tmp_path):
 
 
 @pytest.mark.slow
-def test_jpeg_fit_removes_most_of_the_codec_bias(tmp_path):
-    """A JPEG of a jade sphere: the corrected diffuse is closer to the truth than the fit
-    of the decoded pixels, and fit.json's extra records what was done."""
+def test_cli_fit_of_a_jpeg_removes_most_of_the_codec_bias(tmp_path):
+    """``phongfit fit SPHERE.jpg``: the corrected diffuse is closer to the truth (the table's
+    jade) than the fit of the decoded pixels, and fit.json records what was done."""
+    import json
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from experiments.error_bar_coverage import SCENE
-    from phongfit.fit import fit
+    from phongfit.cli import main
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
 
     scene = scene_from_dict(SCENE)
-    clean = np.asarray(render(scene, dtype="float64"), float)
-    write_image(tmp_path / "t.jpg", clean)
-    r = fit(View.from_image(read_image(tmp_path / "t.jpg"), scene))
-    rec = r.extra["lossy"]
-    assert "quality 95" in rec["method"]
+    (tmp_path / "s.json").write_text(json.dumps(SCENE))
+    write_image(tmp_path / "t.jpg", np.asarray(render(scene, dtype="float64"), float))
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(tmp_path / "t.jpg"), "--scene", str(tmp_path / "s.json"),
+                 "-o", str(out), "--quiet"]) == 0
+    result = json.loads(out.read_text())
+    rec = result["lossy"]
+    assert "quality 95" in rec["method"] and rec["replicates"] >= 24
     truth = np.asarray(scene.material.diffuse[:3])
     before = np.abs(np.asarray(rec["uncorrected"]["diffuse"][:3]) - truth)
-    after = np.abs(np.asarray(r.material.diffuse[:3]) - truth)
+    after = np.abs(np.asarray(result["material"]["diffuse"][:3]) - truth)
     assert after.max() < 0.5 * before.max()

@@ -130,6 +130,7 @@ class FitResult:
             else _num(self.residual_to_noise),
             "adequacy": _finite(self.adequacy),
             "refined": self.extra.get("refined"),
+            **({"lossy": _finite(self.extra["lossy"])} if "lossy" in self.extra else {}),
             **({"history": _finite(self.history)} if self.history is not None else {}),
         }
 
