@@ -15,15 +15,23 @@ start):
 * ``8-bit``: render + N(0, 0.004²), clipped, written as an sRGB PNG and read back (the
   quantisation width is the noise floor; the residual shows the noise above it);
 * ``jpeg``: render + N(0, 0.004²), written as JPEG (quality 95, 4:2:0 chroma) and read
-  back: compression artefacts are correlated over blocks, which the standard errors
-  account for through the residual's correlation area
-  (:func:`phongfit.fit.uncertainty.correlation_area`); but the codec also shifts colours
-  systematically (4:2:0 chroma bleeds the black background into the silhouette), a bias
-  no residual-based error bar covers.
+  back with :meth:`View.from_image`, which reads the file's codec: the codec shifts
+  colours systematically (4:2:0 chroma bleeds the black background into the silhouette,
+  block DCT quantisation), a bias no residual-based error bar covers, so the fit
+  estimates it by re-encoding simulated replicates with the file's own quantisation
+  tables and refitting them (:mod:`phongfit.fit.lossy`), and reports the corrected
+  material with the replicates' standard errors.
 
-Usage (from the repository root; about 2-4 minutes on 2 cores)::
+Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
+0 % for ks.r (RMS z 2.88).  With it the biases are mostly removed (shininess +0.36 →
++0.08, kd.b +0.02 → +0.001); the shininess's interval still covers only 82-89 % (its
+standard error is ~25 % short: the secant slope of its bias map is poorly resolved).
 
-    PYTHONPATH=. python experiments/error_bar_coverage.py [--seeds N] [--out DIR]
+Usage (from the repository root; the table committed here took about 23 minutes on a
+shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits
+~13 s each, 58 replicate refits per JPEG fit)::
+
+    PYTHONPATH=. python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).
@@ -39,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-SEEDS = 80
+SEEDS = 200
 Z95 = 1.959964
 SCENE = {
     "image": {"width": 32, "height": 32},
@@ -55,21 +63,22 @@ KINDS = ("gaussian", "8-bit", "jpeg")
 PARAMS = ("ka.r", "ka.g", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "shininess")
 
 
-def _target(kind: str, clean: np.ndarray, rng: np.random.Generator, folder: Path):
-    """(pixels, quantization_step, encoding) of one noisy target of ``kind``."""
+def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path):
+    """The view of one noisy target of ``kind`` (files read back as a user's would be, with
+    :meth:`View.from_image`: a JPEG's view carries its codec)."""
+    from phongfit.fit import View
     from phongfit.io import read_image, write_image
 
     if kind == "gaussian":
-        return clean + rng.normal(0.0, 0.01, clean.shape), None, "linear"
+        return View(clean + rng.normal(0.0, 0.01, clean.shape), scene)
     noisy = np.clip(clean + rng.normal(0.0, 0.004, clean.shape), 0.0, 1.0)
     path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
     write_image(path, noisy)
-    im = read_image(path)
-    return np.array(im.pixels), im.quantization_step, im.encoding
+    return View.from_image(read_image(path), scene)
 
 
-def run(seeds: int, out: Path) -> list[dict]:
-    from phongfit.fit import View, fit
+def run(seeds: dict[str, int], out: Path) -> list[dict]:
+    from phongfit.fit import fit
     from phongfit.fit.api import NEUTRAL_START
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
@@ -84,10 +93,9 @@ def run(seeds: int, out: Path) -> list[dict]:
     with tempfile.TemporaryDirectory() as d:
         for kind in KINDS:
             t0 = time.perf_counter()
-            for seed in range(seeds):
+            for seed in range(seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
-                pixels, step, enc = _target(kind, clean, rng, Path(d))
-                view = View(pixels, scene, quantization_step=step, encoding=enc)
+                view = _target(kind, clean, scene, rng, Path(d))
                 r = fit(view, start=NEUTRAL_START)
                 flat = {**{f"ka.{c}": r.stderr["ambient"][i] for i, c in enumerate("rgb")},
                         **{f"kd.{c}": r.stderr["diffuse"][i] for i, c in enumerate("rgb")},
@@ -103,8 +111,12 @@ def run(seeds: int, out: Path) -> list[dict]:
                                  "covered": bool(se) and abs(err) <= Z95 * se,
                                  "converged": r.converged, "model_adequate": r.model_adequate,
                                  "noise_source": r.noise_sigma_source,
-                                 "correlation_area": r.extra.get("correlation_area")})
-            print(f"{kind}: {seeds} fits in {time.perf_counter() - t0:.1f} s", flush=True)
+                                 "correlation_area": r.extra.get("correlation_area"),
+                                 "lossy_corrected": "lossy" in r.extra})
+                if (seed + 1) % 10 == 0:
+                    print(f"  {kind}: {seed + 1}/{seeds[kind]} "
+                          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            print(f"{kind}: {seeds[kind]} fits in {time.perf_counter() - t0:.1f} s", flush=True)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "coverage.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -113,9 +125,10 @@ def run(seeds: int, out: Path) -> list[dict]:
     return rows
 
 
-def summarise(rows: list[dict], seeds: int) -> str:
+def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
     lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
-             f"{seeds} noisy fits per target kind ({seeds * len(KINDS)} in all), "
+             "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in KINDS)
+             + f" ({sum(seeds.values())} in all), "
              "32×32 jade sphere, float32 varpro, σ not given. "
              "Cell: share of fits whose interval contains the truth "
              "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
@@ -147,12 +160,18 @@ def summarise(rows: list[dict], seeds: int) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=SEEDS)
+    ap.add_argument("--seeds", type=int, default=SEEDS, help="fits per kind")
+    ap.add_argument("--jpeg-seeds", type=int, default=None,
+                    help="fits of the JPEG kind (default --seeds; each JPEG fit refits "
+                         "about 50 simulated replicates, see phongfit.fit.lossy)")
     ap.add_argument("--out", type=Path,
                     default=Path(__file__).parent / "results" / "error_bar_coverage")
     args = ap.parse_args(argv)
-    rows = run(args.seeds, args.out)
-    text = summarise(rows, args.seeds)
+    seeds = {k: args.seeds for k in KINDS}
+    if args.jpeg_seeds is not None:
+        seeds["jpeg"] = args.jpeg_seeds
+    rows = run(seeds, args.out)
+    text = summarise(rows, seeds)
     (args.out / "summary.md").write_text(text)
     print(text)
     return 0

@@ -443,6 +443,10 @@ def _result(settings: FitSettings, item: Item, s: _Solved, unc: Uncertainty,
 
 # --------------------------------------------------------------------------- the policies
 
+FLOAT32_CONDITION_LIMIT = 1e3
+"""κ of the scaled Jacobian above which a float32 fit is refined in float64: the normal
+equations lose κ²·ε₃₂ ≈ 0.1 of relative accuracy there."""
+
 
 def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
               history: bool = False) -> list[FitResult]:
@@ -467,10 +471,13 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
             chains[i].append(results[i])
 
     if settings.dtype == "float32":
-        # float32 stagnated, or the solution removed parameters (ks → 0 hides n, …):
-        # refine in float64 from it, so the verdict is not that of a float32 rounding floor
+        # float32 stagnated, the solution removed parameters (ks → 0 hides n, …), or the
+        # problem is too ill-conditioned for float32 to resolve (κ²·ε₃₂ ≳ 0.1: a flat-shaded
+        # cube's few face colours, ka against a nearly constant emission): refine in float64
+        # from it, so the verdict is not that of a float32 rounding floor
         redo = [i for i, r in enumerate(results)
-                if not r.converged or r.extra.get("lost_after_solve")]
+                if not r.converged or r.extra.get("lost_after_solve")
+                or not r.condition_number <= FLOAT32_CONDITION_LIMIT]
         if redo:
             s64 = settings.at_dtype("float64")
             refined = solve_rounds([prepare(items[i].views, s64, results[i].x, host=calls.host)
@@ -479,10 +486,26 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
                 first = results[i]
                 if ref.converged or not first.converged:
                     why = ("did not converge: " + str(first.convergence_reason)
-                           if not first.converged else "removed parameters at its solution")
+                           if not first.converged else "removed parameters at its solution"
+                           if first.extra.get("lost_after_solve") else
+                           f"was ill-conditioned: condition number {first.condition_number:.3g}"
+                           f" > {FLOAT32_CONDITION_LIMIT:g}")
                     results[i] = dataclasses.replace(ref, extra={
                         **ref.extra, "refined": f"float64 (the float32 fit {why})"})
                     chains[i].append(results[i])
+    for i, item in enumerate(items):
+        if any(v.lossy is not None for v in item.views):
+            # a lossy (JPEG) target: the codec's bias, estimated by re-encoding (fits of
+            # lossless replicates, through this engine)
+            from .lossy import correct_lossy_bias
+
+            def refit(views, x, _calls=calls):
+                return fit_items([prepare(views, settings, x, host=_calls.host)], settings,
+                                 _calls)[0]
+
+            results[i] = correct_lossy_bias(results[i], list(item.views), refit,
+                                            model=settings.model, seed=settings.seed)
+            chains[i][-1] = results[i]
     if history:
         results = [dataclasses.replace(r, history=_chained_history(c))
                    for r, c in zip(results, chains, strict=True)]

@@ -1,0 +1,466 @@
+r"""Lossy targets (JPEG): the codec's bias, estimated by re-encoding, and honest error bars.
+
+Why a lossy target needs more than a residual
+---------------------------------------------
+A JPEG stores the image after a colour transform to YCbCr, chroma subsampling (4:2:0
+averages each 2 × 2 block of Cb/Cr, so the black background bleeds into the silhouette),
+an 8 × 8 block DCT whose coefficients are divided by a quantisation table and rounded,
+and the round trip back to RGB.  The decoded target is therefore
+
+.. math:: y = C(\text{render}(x) + \varepsilon),
+
+where the codec :math:`C` is *deterministic* given its settings (the quantisation tables
+and the subsampling, both stored in the file).  Its error is not noise: it has a mean
+that depends on the image, so the least-squares estimate :math:`\hat x` is biased, and a
+standard error computed from the residual (however inflated for its spatial correlation)
+describes its scatter, not its offset.  On a 32 × 32 jade sphere at quality 95 the bias of
+kd is 3-6 standard errors (``experiments/error_bar_coverage.py``: 0-1.4 % coverage).
+
+The estimate used here: a parametric bootstrap through the file's own codec
+---------------------------------------------------------------------------
+Because :math:`C` is known, the fit can be *repeated on simulated images*:
+
+1. render the scene at a material x on its background (the scene's own background when
+   the target's agrees with it, else the target's: :func:`background`);
+2. add Gaussian noise of standard deviation :math:`\tau` per linear entry (the noise the
+   image carried before compression, everywhere, clipped as codes are), encode with the
+   **same quantisation tables and chroma subsampling as the file** (read with Pillow, a
+   dependency of matplotlib: exact, also for an encoder with custom tables; it gives the
+   same codes as OpenImageIO's writer, ``tests/test_lossy.py``), decode, and fit the
+   replicate as the target was fitted (same settings, started at x).
+
+With :math:`m(x) = E[\text{fit of a replicate at } x] = x + b(x)` (b the bias), the
+corrected estimate solves :math:`m(\tilde x) = \hat x`.  The one-step bootstrap
+correction :math:`\tilde x = \hat x - b(\hat x)` is not enough: the bias changes with x
+(measured on the jade sphere: the shininess's bias at :math:`\hat x` is a third of that
+at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
+\hat u)/s` per coordinate, in the coordinates the solvers search (:math:`u` = x with
+:math:`\log n` for n), with the slopes :math:`s_j = \partial m_j/\partial u_j` from
+*paired* replicates (replicate i has the same noise at every u, common random numbers,
+so the difference of two means is nearly free of the noise).  The standard error is that
+of :math:`\tilde u = m^{-1}(\hat u)`:
+
+.. math::
+
+    \operatorname{se}(\tilde u_j) = \sqrt{\frac{s^{*2}_j}{s_j^2}\Bigl(1 + \frac1K\Bigr)
+    + (\tilde u_j - u_{2,j})^2},
+
+:math:`s^*_j` the standard deviation of K replicate fits at the last point :math:`u_2`
+(the scatter of the estimator *through the codec*: noise that the DCT quantisation
+removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
+secant step (the fixed point is known to about that step), all times
+:math:`t_{K-1}/z` (:func:`student_factor`: the standard error is itself estimated from
+K replicates).  For n,
+:math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
+kept at its bound (≥ 0).
+
+The noise level :math:`\tau` is the weak link: a replicate's refit residual variance is
+:math:`v(\tau^2) \approx v_0 + g\tau^2` (:math:`v_0` the codec alone), and at quality 95
+the codec's own error is several times an 8-bit sensor's noise and varies from one noise
+realisation to the next, so one image's residual pins :math:`\tau` only loosely.  The
+replicates therefore get *different* noise levels, drawn from what the residual allows
+(:func:`_noise_levels`), so their spread includes the uncertainty of :math:`\tau`.
+
+Cost: K + 4·8 + 2 = 58 refits (K = :data:`REPLICATES`) of the target's
+size, each started at the solution (a few tenths of a second on a 32 × 32 target).
+``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
+standard errors, the bias, the slopes and the noise level.
+
+Which formats
+-------------
+Every lossy codec fits this scheme (the bias is a function of the encoder settings,
+which the file records).  Of the formats phongfit reads (EXR, HDR, TIFF, PNG, JPEG), JPEG
+is corrected.  Not yet handled: an EXR written with a lossy compression (DWAA/DWAB, B44,
+PXR24 — OpenImageIO reports it in the ``compression`` attribute) or a TIFF with JPEG
+compression is read and fitted as if exact; each needs its own codec (its round trip
+with the file's settings, e.g. OpenImageIO writing the same ``compression``) plugged into
+:func:`codec_of`.  OpenImageIO's other lossy formats (WebP, JPEG 2000, HEIF/AVIF, JPEG
+XL) are refused by extension at :func:`phongfit.io.read_image`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import params as P
+
+REPLICATES = 24
+"""K, the replicates at the last point: the standard error's own relative error is
+about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`student_factor` makes up for."""
+
+
+BIAS_REPLICATES = 8
+"""Paired replicates per point of the secant solve (their differences are nearly free of
+the noise, so few suffice)."""
+
+
+def student_factor(dof: int, z: float = 1.959964) -> float:
+    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated from ν + 1 replicates,
+    scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t quantile by
+    its Cornish–Fisher series :math:`t \approx z + \frac{z^3 + z}{4\nu} +
+    \frac{5z^5 + 16z^3 + 3z}{96\nu^2}`, within 0.2 % for ν ≥ 10: ν = 23 gives 2.069)."""
+    nu = float(max(dof, 1))
+    t = z + (z ** 3 + z) / (4 * nu) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * nu ** 2)
+    return t / z
+
+# The IJG (libjpeg) base tables, Annex K of ITU-T T.81, in natural (row-major) order.
+_IJG_LUMA = (16, 11, 10, 16, 24, 40, 51, 61, 12, 12, 14, 19, 26, 58, 60, 55,
+             14, 13, 16, 24, 40, 57, 69, 56, 14, 17, 22, 29, 51, 87, 80, 62,
+             18, 22, 37, 56, 68, 109, 103, 77, 24, 35, 55, 64, 81, 104, 113, 92,
+             49, 64, 78, 87, 103, 121, 120, 101, 72, 92, 95, 98, 112, 100, 103, 99)
+_SUBSAMPLING = {0: "4:4:4", 1: "4:2:2", 2: "4:2:0"}
+
+
+@dataclass(frozen=True)
+class JpegCodec:
+    """A JPEG file's encoder settings: ``qtables`` (Pillow's ``Image.quantization``, one
+    64-tuple per table), ``subsampling`` (Pillow's code: 0 = 4:4:4, 1 = 4:2:2,
+    2 = 4:2:0, -1 another layout, Pillow's default then), ``quality`` (the IJG quality
+    whose scaled tables these are, None for custom tables)."""
+
+    qtables: tuple[tuple[int, ...], ...]
+    subsampling: int
+    quality: int | None
+
+    @property
+    def name(self) -> str:
+        return "jpeg"
+
+    def describe(self) -> str:
+        q = f"quality {self.quality}" if self.quality is not None else "custom tables"
+        sub = _SUBSAMPLING.get(self.subsampling, "unknown subsampling")
+        return f"JPEG ({q}, {sub} chroma, the file's quantisation tables)"
+
+    def round_trip(self, codes: np.ndarray) -> np.ndarray:
+        """Encode and decode (H, W, 3) uint8 codes with these settings."""
+        from PIL import Image
+
+        buf = io.BytesIO()
+        kw = {"qtables": [list(t) for t in self.qtables]}
+        if self.subsampling >= 0:
+            kw["subsampling"] = self.subsampling
+        Image.fromarray(np.ascontiguousarray(codes, np.uint8), "RGB").save(buf, "JPEG", **kw)
+        buf.seek(0)
+        with Image.open(buf) as im:
+            return np.asarray(im.convert("RGB"), np.uint8)
+
+
+Codec = JpegCodec
+
+
+def ijg_quality(luma: Sequence[int]) -> int | None:
+    """The IJG quality 1..100 whose scaled luminance table is ``luma`` (natural order),
+    None when no quality gives it exactly (an encoder with its own tables).
+
+    libjpeg scales the base table by :math:`s = 5000/Q` (Q < 50) or :math:`200 - 2Q`:
+    :math:`\\lfloor (t\\,s + 50)/100 \\rfloor` clipped to 1..255."""
+    base = np.asarray(_IJG_LUMA)
+    table = np.asarray(luma)
+    for q in range(1, 101):
+        s = 5000 // q if q < 50 else 200 - 2 * q
+        if np.array_equal(np.clip((base * s + 50) // 100, 1, 255), table):
+            return q
+    return None
+
+
+def codec_of(path: str | Path, fmt: str) -> JpegCodec | None:
+    """The codec of an image file of OpenImageIO format ``fmt``: a :class:`JpegCodec` for a
+    JPEG (its tables and subsampling read with Pillow), None for a lossless format."""
+    if fmt != "jpeg":
+        return None
+    from PIL import Image, JpegImagePlugin
+
+    with Image.open(path) as im:
+        tables = tuple(tuple(int(v) for v in im.quantization[k])
+                       for k in sorted(im.quantization))
+        sub = int(JpegImagePlugin.get_sampling(im))
+    # Pillow returns the tables in natural order (it converts from zigzag on reading)
+    return JpegCodec(tables, sub, ijg_quality(tables[0]) if tables else None)
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def _encode(linear: np.ndarray, encoding: str) -> np.ndarray:
+    from ..io import srgb_encode
+
+    v = np.clip(linear, 0.0, 1.0)
+    return srgb_encode(v) if encoding == "srgb" else v
+
+
+def _decode(encoded: np.ndarray, encoding: str) -> np.ndarray:
+    from ..io import srgb_decode
+
+    return srgb_decode(encoded) if encoding == "srgb" else encoded
+
+
+def _rendered(view, x: np.ndarray, model: str | None) -> tuple[np.ndarray, np.ndarray]:
+    """(RGB (H, W, 3), object mask (H, W)) of the view's scene at material x, float64."""
+    from ..render import render
+
+    scene = view.scene if model is None else view.scene.replace(model=model)
+    img = np.asarray(render(scene, dtype="float64", material=P.to_material(x)), float)
+    return img[..., :3], img[..., 3] > 0
+
+
+def background(view, rendered: np.ndarray, inside: np.ndarray, spread: float) -> np.ndarray:
+    """The background a replicate is simulated on (H, W, 3): the scene's own (the render
+    outside the object) when the target's background agrees with it to within ``spread``
+    (RMS, twice the object's residual RMS: the file then shows the scene's background,
+    compressed), else the target's decoded background (a photograph's backdrop the scene
+    does not model; re-encoding it once more is then the best available copy)."""
+    target = np.asarray(view.target, float)[..., :3]
+    out = ~inside
+    if not out.any():
+        return rendered
+    rms = float(np.sqrt(np.mean((target[out] - rendered[out]) ** 2)))
+    return rendered if rms <= spread else np.where(inside[..., None], rendered, target)
+
+
+def simulate(view, clean: np.ndarray, tau: float, rng: np.random.Generator) -> np.ndarray:
+    """A replicate target (H, W, 4) of a lossy ``view``: ``clean`` (H, W, 3: the render at
+    the fitted material on its background, :func:`background`) plus N(0, τ²) per linear
+    entry (everywhere: the noise was in the image before it was compressed; clipped to
+    [0, 1] as the file's codes are), quantised to the file's 8-bit codes in its encoding
+    and put through its codec.  The target's alpha is kept (a JPEG has none)."""
+    target = np.asarray(view.target, float)
+    rgb = clean + rng.normal(0.0, tau, clean.shape) if tau > 0 else clean
+    codes = np.rint(_encode(rgb, view.encoding) * 255.0).astype(np.uint8)
+    decoded = _decode(view.lossy.round_trip(codes).astype(float) / 255.0, view.encoding)
+    out = target.copy() if target.shape[2] == 4 else np.concatenate(
+        [target, np.ones(target.shape[:2] + (1,))], axis=2)
+    out[..., :3] = decoded
+    return out
+
+
+def residual_variance(views, x: np.ndarray, model: str | None,
+                      targets: Sequence[np.ndarray] | None = None) -> float:
+    """Mean squared RGB residual (target − render at x) over the object pixels of the
+    lossy views (``targets`` replacing their targets when given)."""
+    total, count = 0.0, 0
+    k = 0
+    for v in views:
+        if v.lossy is None:
+            continue
+        rgb, inside = _rendered(v, x, model)
+        t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
+        k += 1
+        d = (t - rgb)[inside]
+        total += float(np.sum(d ** 2))
+        count += d.size
+    return total / max(count, 1)
+
+
+def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], object], *,
+                       model: str | None = None, replicates: int = REPLICATES,
+                       seed: int = 0):
+    """``result`` (a :class:`~phongfit.fit.result.FitResult` of ``views``, some lossy)
+    with the codec's bias removed and the standard errors of the module docstring.
+
+    ``refit(views, x0)`` fits replicate views exactly as ``result`` was fitted, started at
+    x0, and returns a FitResult (the caller's pipeline, without this step).  Lossless
+    views in a mixed fit are re-simulated as their fitted render plus Gaussian noise at
+    their own residual level (quantised when they are).  A fit that did not converge,
+    or whose replicates cannot be fitted, is returned uncorrected with the reason in
+    ``extra["lossy"]["not_corrected"]`` (its standard errors then do not include the
+    codec's bias)."""
+    from ..errors import InputError
+
+    codec = next(v.lossy for v in views if v.lossy is not None).describe()
+    why = None
+    if not result.converged:
+        why = "the fit did not converge"
+    else:
+        try:
+            return _corrected(result, views, refit, model, replicates, seed)
+        except (InputError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            why = f"a replicate could not be fitted: {exc}"
+    return dataclasses.replace(result, extra={**result.extra, "lossy": {
+        "codec": codec, "not_corrected": why}})
+
+
+def _corrected(result, views, refit, model, replicates: int, seed: int):
+    from .result import flat_fields, per_field_optional
+
+    x_hat = np.asarray(result.x, float)
+    free = np.asarray(flat_fields(result.free), bool)
+    lossy = [v for v in views if v.lossy is not None]
+    s_obs = residual_variance(views, x_hat, model)
+
+    def replicate(x: np.ndarray, tau: float, rng) -> tuple[np.ndarray, float]:
+        reps, lossy_targets = [], []
+        for v in views:
+            clean, inside = _rendered(v, x, model)
+            if v.lossy is not None:
+                t = simulate(v, background(v, clean, inside, 2.0 * float(np.sqrt(s_obs))),
+                             tau, rng)
+                lossy_targets.append(t)
+            else:
+                t = _plain_replicate(v, clean, inside, _plain_sigma(v, clean, inside), rng)
+            reps.append(dataclasses.replace(v, target=t, lossy=None))
+        xr = np.asarray(refit(reps, x).x, float)
+        return xr, residual_variance(views, xr, model, lossy_targets)
+
+    def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float]]:
+        """Replicate fits at u (search coordinates), replicate i with noise τ_i; common
+        random numbers: replicate i has the same noise at every u."""
+        out = [replicate(_from_search(u), float(t), np.random.default_rng([seed, 2, i]))
+               for i, t in enumerate(taus)]
+        return _to_search(np.array([o[0] for o in out])), [o[1] for o in out]
+
+    def step(u: np.ndarray, m: np.ndarray, slope) -> np.ndarray:
+        """The secant step towards m(u) = û, colours kept ≥ 0."""
+        nxt = u - (m - u_hat) / slope
+        nxt = np.where(free, nxt, u_hat)
+        colours = np.arange(P.NUM_PARAMS) != P.SHININESS
+        return np.where(colours, np.maximum(nxt, 0.0), nxt)
+
+    # m(u) = E[fit of a replicate at u] = u + b(u); solve m(ũ) = û (module docstring), in
+    # the coordinates the solvers search (t = log n: the shininess's bias and scatter are
+    # far closer to linear there)
+    k_bias = max(2, min(BIAS_REPLICATES, int(replicates) // 2))
+    floor = _quantisation_floor(lossy)
+    u_hat = _to_search(x_hat)
+    v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
+    rough = np.full(k_bias, float(np.sqrt(max(s_obs - v0, floor ** 2))))
+    u1 = step(u_hat, fits(u_hat, rough)[0].mean(axis=0), 1.0)  # the bias ~ does not need τ
+    v1 = replicate(_from_search(u1), 0.0, np.random.default_rng([seed, 4]))[1]
+    taus = _noise_levels(lambda t: fits(u1, np.full(k_bias, t))[1], v1, s_obs, floor,
+                         int(replicates), seed)
+    us0 = fits(u_hat, taus[:k_bias])[0]
+    us1 = fits(u1, taus[:k_bias])[0]
+    slope = _slopes(u_hat, u1, us0, us1, np.ones(P.NUM_PARAMS))
+    u2 = step(u1, us1.mean(axis=0), slope)
+    us, rv = fits(u2, taus)
+    slope = _slopes(u1, u2, us1, us[:k_bias], slope)
+    ut = step(u2, us.mean(axis=0), slope)
+    tau = float(np.sqrt(np.mean(np.square(taus))))
+    corrected = np.where(free, _from_search(ut), x_hat)
+    # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
+    # the last secant step: the fixed point is known only to about that step
+    spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
+                     + (ut - u2) ** 2) * student_factor(len(us) - 1)
+    spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
+    xs = us
+    bias = x_hat - corrected
+    q = lossy[0].lossy
+    record = {
+        "codec": q.describe(),
+        "method": (f"lossy target: bias estimated by re-encoding simulated replicates at "
+                   f"the fitted material with the file's codec ({q.describe()}) and "
+                   "refitting them; the reported material solves mean(refit)(x) = fit, "
+                   "the standard errors are the replicates' spread through that map"),
+        "replicates": len(xs) + 4 * k_bias + 2,
+        "noise_sigma_before_codec": tau,  # RMS of the τ_i
+        "residual_rms_observed": float(np.sqrt(s_obs)),
+        "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
+        "bias": per_field_optional(bias, free),
+        "slope": per_field_optional(slope, free),  # ∂m/∂u (u: log n)
+        "uncorrected": per_field_optional(x_hat, np.ones_like(free)),
+        "uncorrected_stderr": result.stderr,
+    }
+    return dataclasses.replace(
+        result, x=corrected, material=P.to_material(corrected),
+        stderr=per_field_optional(spread, free), noise_sigma_source="estimated",
+        extra={**result.extra, "lossy": record})
+
+
+def _to_search(x: np.ndarray) -> np.ndarray:
+    """x (…, 16) with the shininess as log n (floored at 1e-3)."""
+    u = np.array(x, float)
+    u[..., P.SHININESS] = np.log(np.maximum(u[..., P.SHININESS], 1e-3))
+    return u
+
+
+def _from_search(u: np.ndarray) -> np.ndarray:
+    x = np.array(u, float)
+    x[..., P.SHININESS] = np.exp(x[..., P.SHININESS])
+    return x
+
+
+def _quantisation_floor(views) -> float:
+    """The RMS noise of rounding to the file's 8-bit codes (median over the views' RGB, in
+    linear units): a replicate is never given less noise than the rounding its image had
+    before the codec saw it (τ = 0 would make every replicate the same)."""
+    from .objective import quantisation_width
+
+    widths = [np.median(quantisation_width(np.asarray(v.target, float), 1.0 / 255.0,
+                                           v.encoding)[..., :3]) for v in views]
+    return float(np.median(widths)) / np.sqrt(12.0)
+
+
+SLOPE_RANGE = (0.25, 2.0)
+
+
+def _slopes(ua: np.ndarray, ub: np.ndarray, fa: np.ndarray, fb: np.ndarray,
+            fallback: np.ndarray) -> np.ndarray:
+    r"""Per parameter, the secant slope :math:`\partial m_j/\partial u_j \approx
+    \overline{(f_b - f_a)}_j / (u_b - u_a)_j` of the mean-fit map from paired replicate
+    fits ``fa``, ``fb`` (k, 16: the same noise at ``ua`` and ``ub``, so their difference
+    is nearly free of it); ``fallback`` where the slope is not known to ±0.25 (a step
+    within the noise), clipped to ``SLOPE_RANGE``."""
+    du = ub - ua
+    d = fb - fa
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = d.mean(axis=0) / du
+        se = d.std(axis=0, ddof=1) / np.sqrt(d.shape[0]) / np.abs(du)
+    ok = np.isfinite(s) & np.isfinite(se) & (se < 0.25)
+    return np.where(ok, np.clip(s, *SLOPE_RANGE), fallback)
+
+
+def _noise_levels(residuals: Callable[[float], list[float]], v0: float, s_obs: float,
+                  floor: float, count: int, seed: int) -> np.ndarray:
+    r"""The noise levels τ_i (count,) of the replicates: stratified draws from what the
+    target's residual says about τ.
+
+    The replicates' refit residual variance is :math:`v(\tau^2) \approx v_0 + g\tau^2`
+    (``v0``: the codec alone, τ = 0).  ``residuals(τ_a)`` returns the residual variances of
+    a few replicates at a trial :math:`\tau_a`: their mean gives g, their scatter
+    :math:`s_v` how far one image's residual strays from v by chance.  With a codec
+    error far above the noise (JPEG's rounding at quality 95 is ~5× an 8-bit sensor's
+    noise), one residual pins τ only loosely: :math:`\tau^2 \sim
+    N((s_\text{obs} - v_0)/g,\ (s_v/g)^2)` truncated at 0, floored at the 8-bit rounding
+    noise ``floor``².  Every replicate gets its own τ_i from that distribution (at
+    stratified quantiles, in a seeded order), so the spread of the replicates includes
+    the uncertainty of τ instead of betting on one value."""
+    from statistics import NormalDist
+
+    tau_a = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
+    va = np.asarray(residuals(tau_a), float)
+    g = max((float(va.mean()) - v0) / tau_a ** 2, 0.1)
+    mu = (s_obs - v0) / g
+    sd = max(float(va.std(ddof=1)) / g, 1e-30)
+    unit = NormalDist()
+    p0 = unit.cdf(-mu / sd)
+    q = (np.arange(count) + 0.5) / count
+    t2 = np.array([mu + sd * unit.inv_cdf(min(max(p0 + qi * (1.0 - p0), 1e-12), 1 - 1e-12))
+                   for qi in q])
+    order = np.random.default_rng([seed, 3]).permutation(count)
+    return np.sqrt(np.maximum(t2[order], floor ** 2))
+
+
+def _plain_sigma(view, clean: np.ndarray, inside: np.ndarray) -> float:
+    t = np.asarray(view.target, float)[..., :3]
+    d = (t - clean)[inside]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else 0.0
+
+
+def _plain_replicate(view, clean, inside, sigma: float, rng) -> np.ndarray:
+    """A lossless view's replicate: its render inside the object plus N(0, σ²), kept as is
+    outside; quantised to its codes when the target is quantised."""
+    target = np.asarray(view.target, float)
+    rgb = np.where(inside[..., None], clean + rng.normal(0.0, sigma, clean.shape),
+                   target[..., :3])
+    if view.quantization_step is not None:
+        q = float(view.quantization_step)
+        rgb = _decode(np.rint(_encode(rgb, view.encoding) / q) * q, view.encoding)
+    out = target.copy() if target.shape[2] == 4 else np.concatenate(
+        [target, np.ones(target.shape[:2] + (1,))], axis=2)
+    out[..., :3] = rgb
+    return out
