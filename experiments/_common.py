@@ -90,3 +90,20 @@ def write_csv(path: Path, rows: list[dict], columns: Sequence[str]) -> None:
     from phongfit.io import atomic_write_text
 
     atomic_write_text(path, csv_text(rows, columns))
+
+
+def extract_revision(revision: str, work: Path) -> Path:
+    """The ``phongfit`` package of git ``revision`` extracted into ``work/base`` (for a
+    before/after measurement in one run: put the returned folder first on PYTHONPATH)."""
+    import subprocess
+    import tarfile
+
+    base = work / "base"
+    base.mkdir(parents=True)
+    archive = subprocess.run(["git", "archive", revision, "phongfit"], cwd=ROOT, check=True,
+                             capture_output=True).stdout
+    (work / "base.tar").write_bytes(archive)
+    with tarfile.open(work / "base.tar") as tf:
+        tf.extractall(base, filter="data")
+    return base
+

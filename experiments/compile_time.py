@@ -26,12 +26,15 @@ import re
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import ROOT, extract_revision  # noqa: E402
+
 PY = sys.executable
 
 HOT = """
@@ -77,13 +80,7 @@ def main() -> int:
     ap.add_argument("--hot", type=int, default=9)
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="compile-time-"))
-    base = work / "base"
-    base.mkdir()
-    archive = subprocess.run(["git", "archive", args.base, "phongfit"], cwd=ROOT, check=True,
-                             capture_output=True).stdout
-    (work / "base.tar").write_bytes(archive)
-    with tarfile.open(work / "base.tar") as tf:
-        tf.extractall(base, filter="data")
+    base = extract_revision(args.base, work)
     srcs = {"before": base, "after": ROOT}
 
     def env(src: Path, **extra) -> dict:

@@ -20,12 +20,15 @@ import shutil
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import ROOT, extract_revision  # noqa: E402
+
 PY = sys.executable
 
 
@@ -35,13 +38,7 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="instant-start-"))
-    base = work / "base"
-    base.mkdir()
-    archive = subprocess.run(["git", "archive", args.base, "phongfit"], cwd=ROOT, check=True,
-                             capture_output=True).stdout
-    (work / "base.tar").write_bytes(archive)
-    with tarfile.open(work / "base.tar") as tf:
-        tf.extractall(base, filter="data")
+    base = extract_revision(args.base, work)
 
     def env(src: Path, cache: Path, run: Path) -> dict:
         run.mkdir(parents=True, exist_ok=True, mode=0o700)
