@@ -679,13 +679,9 @@ def read_csv(path: Path) -> list[dict]:
 def _write_figure(fig, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    from phongfit.io import _write_files
+    from phongfit.io import atomic_write_bytes
 
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            f.write(buf.getvalue())
-
-    _write_files([(path, write)], "figure")
+    atomic_write_bytes(path, buf.getvalue())
 
 
 KNOB_STYLE = {"base": ("k", "*"), "resolution": ("tab:blue", "o"),

@@ -59,7 +59,7 @@ PROGRESS: list[tuple[int, int | None]] = []  # (done, total) at every draw of th
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory) -> Path:
     """One demo build shared by the module (the progress bar's draws recorded)."""
-    import phongfit.io as pio
+    import phongfit.io.files as pio_files
     import phongfit.progress as progress
 
     class Recording(progress.Progress):
@@ -71,7 +71,8 @@ def demo_dir(tmp_path_factory) -> Path:
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(progress, "Progress", Recording)
-            mp.setattr(pio, "_umask", None)  # io caches the umask: read this one, then restore
+            # io caches the umask: read this one, then restore
+            mp.setattr(pio_files, "_umask", None)
             page = run_demo(out, quiet=True, size=SMALL, frames=8)
     finally:
         os.umask(old)
