@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import default_sigint
 from scenes import JADE_TWO_LIGHTS
 
 from phongfit.io import read_image, write_image
@@ -325,7 +326,7 @@ def test_client_ctrl_c_cancels_its_request(server, target, tmp_path):
     results = tmp_path / "r.jsonl"
     proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit-batch", "m.json", "-o",
                              "r.jsonl", "--chunk-size", "1"], cwd=tmp_path,
-                            env=env(XDG_RUNTIME_DIR=server),
+                            env=env(XDG_RUNTIME_DIR=server), preexec_fn=default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300

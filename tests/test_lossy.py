@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from phongfit.fit import View
-from phongfit.fit.lossy import _IJG_LUMA, JpegCodec, codec_of, ijg_quality
 from phongfit.io import read_image, srgb_encode, write_image
+from phongfit.io.codecs import _IJG_LUMA, JpegCodec, codec_of, ijg_quality
 
 
 def test_ijg_quality_inverts_the_libjpeg_scaling_by_hand():

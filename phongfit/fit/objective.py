@@ -98,7 +98,7 @@ class View:
         encoding: "srgb" or "linear": how a quantised target was encoded (``target``
             itself is always linear).
         name: a label for messages.
-        lossy: the codec of a lossy file (:class:`phongfit.fit.lossy.JpegCodec` for a
+        lossy: the codec of a lossy file (:class:`phongfit.io.codecs.JpegCodec` for a
             JPEG, from :meth:`from_image`); None for lossless targets.  A fit of a lossy
             view corrects the codec's bias (:mod:`phongfit.fit.lossy`).
     """
@@ -117,7 +117,7 @@ class View:
         """A view of a :class:`phongfit.io.ImageData` (its pixels, quantisation, encoding)."""
         kw.setdefault("name", getattr(image, "path", ""))
         if "lossy" not in kw and getattr(image, "format", None) and getattr(image, "path", ""):
-            from .lossy import codec_of
+            from ..io.codecs import codec_of
 
             kw["lossy"] = codec_of(image.path, image.format)
         return cls(target=image.pixels, scene=scene,
