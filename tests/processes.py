@@ -1,11 +1,20 @@
 """Helpers for tests that start phongfit processes."""
 
+import contextlib
 import signal
 
 
-def default_sigint() -> None:
-    """``preexec_fn`` for a child that a test interrupts with SIGINT: the default
-    disposition, so that Python installs its KeyboardInterrupt handler even when the test
-    run itself was started with SIGINT ignored (a shell's background job, ``nohup``),
-    which a child would otherwise inherit and keep (Ctrl-C then does nothing)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+@contextlib.contextmanager
+def interruptible_children():
+    """Start children that a test interrupts with SIGINT inside this block.
+
+    A test run started with SIGINT ignored (a shell's background job, ``nohup``) would pass
+    the ignored disposition on, and a Python child keeps it: Ctrl-C then does nothing.  A
+    *handled* signal is reset to its default at ``exec``, so while the block runs this
+    process handles SIGINT (Python's own KeyboardInterrupt handler) and its children start
+    with the default, without a ``preexec_fn`` (unsafe after a fork of a threaded process)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

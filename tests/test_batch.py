@@ -62,6 +62,7 @@ def test_bucket_sizes():
         assert n <= b and (b - n) <= max(b / 3, 1)
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_batch_equals_single_fits():
     """Two structure groups (Blinn-Phong, Phong), a broken item in the middle: every
     result equals fit() on that item alone."""
@@ -129,6 +130,7 @@ SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_sharded_over_four_host_devices_equals_unsharded():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
                JAX_PLATFORMS="cpu")

@@ -48,6 +48,7 @@ def _tiny_config(**overrides):
     return quick_config(**base)
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_quick_suite_on_tiny_sizes_is_well_formed(tmp_path):
     result = run_suite(_tiny_config())
     written = write_results(result, tmp_path, result["_png"])

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "identifiability.py"
 FIGURES = ("heatmap_sphere_teapots_c.png", "heatmap_sphere_rich.png", "cliff.png",
@@ -24,6 +26,7 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_quick_run_writes_results(tmp_path):
     done = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--out", str(tmp_path)],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)

@@ -3,11 +3,14 @@
 import csv
 import re
 
+import pytest
+
 from experiments.phong_vs_blinn import main
 
 FIGURES = ("ratio_vs_alpha.png", "ratio_vs_theta.png", "lobes.png")
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_quick_run_writes_results(tmp_path):
     assert main(["--quick", "--out", str(tmp_path)]) == 0
     for name in (*FIGURES, "runs.csv", "summary.md"):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from processes import default_sigint
+from processes import interruptible_children
 from scenes import JADE_TWO_LIGHTS
 
 from phongfit.io import read_image, write_image
@@ -147,6 +147,7 @@ def test_second_process_reuses_the_cache(target, tmp_path):
     assert empty.returncode == 0 and empty.stderr == ""
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_second_fit_process_loads_the_stored_programs(target, tmp_path):
     """The fit's programs are stored compiled: a second process neither traces nor
     compiles them, and fits the same."""
@@ -324,10 +325,11 @@ def test_client_ctrl_c_cancels_its_request(server, target, tmp_path):
     (tmp_path / "m.json").write_text(json.dumps([{"id": f"i{k}", "image": "a.exr"}
                                                  for k in range(200)]))
     results = tmp_path / "r.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit-batch", "m.json", "-o",
-                             "r.jsonl", "--chunk-size", "1"], cwd=tmp_path,
-                            env=env(XDG_RUNTIME_DIR=server), preexec_fn=default_sigint,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with interruptible_children():
+        proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit-batch", "m.json", "-o",
+                                 "r.jsonl", "--chunk-size", "1"], cwd=tmp_path,
+                                env=env(XDG_RUNTIME_DIR=server),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
         while not (results.exists() and results.read_text().count("\n") >= 1):

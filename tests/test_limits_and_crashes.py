@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from processes import default_sigint
+from processes import interruptible_children
 
 import phongfit as pf
 from phongfit.cli import main
@@ -236,10 +236,11 @@ def test_ctrl_c_in_fit_batch_exits_130(tmp_path):
     (tmp_path / "m.json").write_text(json.dumps([{"id": f"i{k}", "image": "a.exr"}
                                                  for k in range(200)]))
     results = tmp_path / "r.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit-batch",
-                             str(tmp_path / "m.json"), "-o", str(results),
-                             "--chunk-size", "1", "--no-server"], cwd=ROOT,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
+    with interruptible_children():
+        proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit-batch",
+                                 str(tmp_path / "m.json"), "-o", str(results),
+                                 "--chunk-size", "1", "--no-server"], cwd=ROOT,
+                                stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     # interrupt in the middle of the batch: once the first item is on disk (chunks of one:
     # 199 more to go, far more than the interrupt takes to arrive)

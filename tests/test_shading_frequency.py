@@ -381,6 +381,7 @@ def test_fit_of_clamped_gouraud_images(tmp_path):
     assert np.all(np.abs(ks - truth) < np.maximum(0.02 * truth, 4 * se)), (ks, truth, se)
 
 
+@pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_fit_batch_with_vertex_and_flat_shading(tmp_path):
     """fit_batch fits Gouraud (clamped: censored per item) and flat views like fit()."""
     from phongfit.fit import fit_batch
