@@ -5,8 +5,9 @@ sections), not from :mod:`phongfit.shading`, so the two can check each other.
 Only the built-in material table is borrowed from phongfit (``{"name": ...}``).
 
 It lives in the package (``phongfit.benchmark``) so that ``phongfit bench`` has its
-NumPy baseline after a plain ``pip install``; ``experiments/numpy_reference.py``
-re-exports it for the tests and scripts of a source checkout.
+NumPy baseline after a plain ``pip install``.  Its scope is what it checks: one
+untransformed sphere, one sample per pixel (any light type, both models, both
+projections); other scenes are refused with a ``ValueError``.
 
 Entry points:
 
@@ -308,7 +309,7 @@ def camera_rays(scene: dict) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     image = scene.get("image", {})
     width, height = int(image.get("width", 256)), int(image.get("height", 256))
     if int(image.get("samples_per_pixel", 1)) != 1:
-        raise NotImplementedError("reference_render: samples_per_pixel must be 1")
+        raise ValueError("reference_render: outside its scope: samples_per_pixel must be 1")
     cam = scene.get("camera", {})
     eye = np.asarray(cam.get("eye", [0, 0, 5]), float)
     target = np.asarray(cam.get("target", [0, 0, 0]), float)
@@ -367,7 +368,7 @@ def reference_gbuffer(scene: dict) -> dict[str, Any]:
     """Visible samples of a sphere scene: mask (H, W), P, N, V (n, 3) in row-major order."""
     geometry = scene["geometry"]
     if geometry.get("type") != "sphere" or "transform" in geometry:
-        raise NotImplementedError("reference_render handles untransformed spheres only")
+        raise ValueError("reference_render: outside its scope: untransformed spheres only")
     center = np.asarray(geometry.get("center", [0, 0, 0]), float)
     radius = float(geometry.get("radius", 1.0))
     origins, directions, (height, width) = camera_rays(scene)

@@ -74,8 +74,8 @@ is corrected.  Not yet handled: an EXR written with a lossy compression (DWAA/DW
 PXR24 — OpenImageIO reports it in the ``compression`` attribute) or a TIFF with JPEG
 compression is read and fitted as if exact; each needs its own codec (its round trip
 with the file's settings, e.g. OpenImageIO writing the same ``compression``) plugged into
-:func:`codec_of`.  OpenImageIO's other lossy formats (WebP, JPEG 2000, HEIF/AVIF, JPEG
-XL) are refused by extension at :func:`phongfit.io.read_image`.
+:func:`phongfit.io.codecs.codec_of`.  OpenImageIO's other lossy formats (WebP, JPEG
+2000, HEIF/AVIF, JPEG XL) are refused by extension at :func:`phongfit.io.read_image`.
 """
 
 from __future__ import annotations
@@ -105,9 +105,6 @@ def student_factor(dof: int, z: float = 1.959964) -> float:
     nu = float(max(dof, 1))
     t = z + (z ** 3 + z) / (4 * nu) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * nu ** 2)
     return t / z
-
-from ..io.codecs import JpegCodec as JpegCodec  # noqa: E402  (the codec read from a file)
-from ..io.codecs import codec_of as codec_of  # noqa: E402
 
 # --------------------------------------------------------------------------- simulation
 

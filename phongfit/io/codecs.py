@@ -57,8 +57,6 @@ class JpegCodec:
             return np.asarray(im.convert("RGB"), np.uint8)
 
 
-Codec = JpegCodec
-
 
 def ijg_quality(luma: Sequence[int]) -> int | None:
     """The IJG quality 1..100 whose scaled luminance table is ``luma`` (natural order),
