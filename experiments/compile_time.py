@@ -39,8 +39,8 @@ PY = sys.executable
 
 HOT = """
 import statistics, time, numpy as np
-from phongfit.fit.api import fit
-from phongfit.fit.bench import w1_scene, w1_target, w1_start
+from phongfit._fit.api import fit
+from phongfit.benchmark.workloads import w1_scene, w1_target, w1_start
 scene = w1_scene(256); target = w1_target(scene); start = w1_start()
 fit(target, scene, start=start)
 ts = []

@@ -167,7 +167,7 @@ def fitter_beta(scene: Scene, alpha: float, start: float) -> float:
     solver, per-channel ks)."""
     import equinox as eqx
 
-    from phongfit.fit import fit
+    from phongfit._fit import fit
     from phongfit.render import render
     from phongfit.scene import Material
 

@@ -19,7 +19,7 @@ start):
   colours systematically (4:2:0 chroma bleeds the black background into the silhouette,
   block DCT quantisation), a bias no residual-based error bar covers, so the fit
   estimates it by re-encoding simulated replicates with the file's own quantisation
-  tables and refitting them (:mod:`phongfit.fit.lossy`), and reports the corrected
+  tables and refitting them (:mod:`phongfit._fit.lossy`), and reports the corrected
   material with the replicates' standard errors.
 
 Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
@@ -66,7 +66,7 @@ PARAMS = ("ka.r", "ka.g", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "shininess")
 def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path):
     """The view of one noisy target of ``kind`` (files read back as a user's would be, with
     :meth:`View.from_image`: a JPEG's view carries its codec)."""
-    from phongfit.fit import View
+    from phongfit._fit import View
     from phongfit.io import read_image, write_image
 
     if kind == "gaussian":
@@ -78,8 +78,8 @@ def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folde
 
 
 def run(seeds: dict[str, int], out: Path) -> list[dict]:
-    from phongfit.fit import fit
-    from phongfit.fit.api import NEUTRAL_START
+    from phongfit._fit import fit
+    from phongfit._fit.api import NEUTRAL_START
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
 
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=SEEDS, help="fits per kind")
     ap.add_argument("--jpeg-seeds", type=int, default=None,
                     help="fits of the JPEG kind (default --seeds; each JPEG fit refits "
-                         "about 50 simulated replicates, see phongfit.fit.lossy)")
+                         "about 50 simulated replicates, see phongfit._fit.lossy)")
     ap.add_argument("--out", type=Path,
                     default=Path(__file__).parent / "results" / "error_bar_coverage")
     args = ap.parse_args(argv)

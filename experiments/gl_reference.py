@@ -229,7 +229,7 @@ def fit_errors(png: Path, scene_path: Path, shading: str, free=None) -> dict:
     """``phongfit fit PNG --scene S --encoding linear`` (through the API) with ``shading``
     (``free``: the fitted parameters, default all)."""
     import phongfit as pf
-    from phongfit.fit import View, fit
+    from phongfit._fit import View, fit
     from phongfit.io import read_image
 
     scene = pf.load_scene(scene_path).replace(shading=shading)

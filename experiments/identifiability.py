@@ -2,7 +2,7 @@ r"""Is the material table identifiable?  Recovery, Cramér–Rao bounds and the 
 
 Every row of the built-in material table (43: teapots.c's 24 and Stenseth's 19) is
 rendered on a sphere and on ``glutSolidTeapot(1)`` under two lightings, in three
-variants each, and fitted back with :func:`phongfit.fit.fit` (variable projection,
+variants each, and fitted back with :func:`phongfit._fit.fit` (variable projection,
 float32) from a **neutral start** (ka = 0.1, kd = 0.5, ks = 0.5, n = 20; never the
 truth).  The free parameters are the table's own, ``ka, kd, ks, shininess`` (emission
 is not a table column and stays 0).
@@ -21,14 +21,14 @@ linear float in [0, 1]) and ``srgb8`` (the clamped render sRGB-encoded and quant
 and fitted as a quantised view, ``quantization_step = 1/255``, ``encoding = "srgb"``).
 Targets are noise-free; the recovery error is therefore the *systematic* error (solver,
 clamping, quantisation).  The statistical side is the Cramér–Rao bound
-(:func:`phongfit.fit.cramer_rao`) at the truth for i.i.d. Gaussian noise σ = 0.01
+(:func:`phongfit._fit.cramer_rao`) at the truth for i.i.d. Gaussian noise σ = 0.01
 (linear units) on the same fitted pixels (for ``srgb8``: the decoded target as a float
 view of the clamped scene, so that the bound uses σ = 0.01 and not the quantisation
 noise; the quantisation-noise standard error of the fit itself is the ``stderr``
 column).  The bound is computed from the library's information matrix and
 identification but inverted here (:func:`cramer_rao_bound`, checked against a
-finite-difference Jacobian), as a cross-check of ``phongfit.fit.cramer_rao``: a version
-of ``phongfit.fit.uncertainty`` returned the shininess standard deviation divided by n²
+finite-difference Jacobian), as a cross-check of ``phongfit._fit.cramer_rao``: a version
+of ``phongfit._fit.uncertainty`` returned the shininess standard deviation divided by n²
 (``cramer_rao`` and ``FitResult.stderr``).  The library's values are kept as
 ``crb_library`` and ``stderr_library``; where the n² discrepancy is detected the fit's
 shininess ``stderr`` is corrected by n̂² (:func:`shininess_factor`).
@@ -117,10 +117,10 @@ bootstrap(fast_compile=True)
 import numpy as np  # noqa: E402
 
 import phongfit  # noqa: E402,F401
-from phongfit.fit import NAMES, View, build_problem, cramer_rao, fit, to_vector  # noqa: E402
-from phongfit.fit.identify import identify  # noqa: E402
-from phongfit.fit.jacobian import information  # noqa: E402
-from phongfit.fit.params import mask_of  # noqa: E402
+from phongfit._fit import NAMES, View, build_problem, cramer_rao, fit, to_vector  # noqa: E402
+from phongfit._fit.identify import identify  # noqa: E402
+from phongfit._fit.jacobian import information  # noqa: E402
+from phongfit._fit.params import mask_of  # noqa: E402
 from phongfit.io import srgb_decode, srgb_encode  # noqa: E402
 from phongfit.material import get_entry, material_table  # noqa: E402
 from phongfit.plate import teapots_c_light  # noqa: E402
@@ -309,9 +309,9 @@ def cramer_rao_bound(view: View, material: Material, sigma: float = SIGMA
     """The Cramér–Rao bound (standard deviation) of each parameter the library would fit,
     for i.i.d. Gaussian noise ``sigma`` on the view's fitted entries, at ``material``.
 
-    The same steps as :func:`phongfit.fit.cramer_rao` — the library's information matrix
-    (:func:`phongfit.fit.jacobian.information`) and identification
-    (:func:`phongfit.fit.identify.identify`) at the truth — but F is inverted here
+    The same steps as :func:`phongfit._fit.cramer_rao` — the library's information matrix
+    (:func:`phongfit._fit.jacobian.information`) and identification
+    (:func:`phongfit._fit.identify.identify`) at the truth — but F is inverted here
     (Jacobi-scaled pseudo-inverse), independently of the library's inverse (which once
     returned the shininess standard deviation divided by n²).  Agrees with a
     finite-difference Jacobian of :func:`phongfit.render.render` to 1e-5."""
@@ -329,7 +329,7 @@ def cramer_rao_bound(view: View, material: Material, sigma: float = SIGMA
 
 
 def _stderr_of(result, name: str) -> float:
-    from phongfit.fit.params import FIELDS
+    from phongfit._fit.params import FIELDS
 
     field, comp = FIELDS[name]
     v = result.stderr[field] if comp is None else result.stderr[field][comp]
@@ -795,7 +795,7 @@ def worst_figure(rows: list[dict], cases: list[dict], cfg: Config, path: Path) -
     fig, axes = plt.subplots(len(worst), 3, figsize=(11, 2.9 * len(worst)), squeeze=False)
     fig.subplots_adjust(left=0.06, right=0.95, bottom=0.05, top=0.95, wspace=0.35,
                         hspace=0.45)
-    from phongfit.fit import to_material
+    from phongfit._fit import to_material
 
     for i, (mat, geo, light, variant, err, param) in enumerate(worst):
         scenes = _scenes_for(geo, light, cfg)
@@ -1083,7 +1083,7 @@ def library_notes(rows: list[dict], cases: list[dict]) -> list[str]:
                and r["crb_library"] > 0]
     col = _max(abs(r["crb"] / r["crb_library"] - 1) for r in colours)
     if abs(math.log(scaled)) < 1e-3:
-        return [f"- `phongfit.fit.cramer_rao` and `FitResult.stderr` give the shininess "
+        return [f"- `phongfit._fit.cramer_rao` and `FitResult.stderr` give the shininess "
                 f"standard deviation divided by n² (crb / crb_library / n² = {scaled:.4f}, "
                 f"median of {len(n)} fits): `uncertainty._inverse_and_condition` undoes its "
                 "column scaling with `inv / outer(d·scale, d·scale)` where F⁻¹ = S·Fs⁻¹·S "
@@ -1245,7 +1245,7 @@ def write_summary(path: Path, cfg: Config, rows: list[dict], cases: list[dict],
         f"geometr{'y' if len(cfg.geometries) == 1 else 'ies'} "
         f"({', '.join(f'{g.name} {g.width}×{g.height}' for g in cfg.geometries)}) × "
         f"{len(cfg.lightings)} lightings ({', '.join(cfg.lightings)}) × {len(VARIANTS)} "
-        f"variants ({', '.join(VARIANTS)}) = {len(cases)} fits. Each: `phongfit.fit.fit` "
+        f"variants ({', '.join(VARIANTS)}) = {len(cases)} fits. Each: `phongfit._fit.fit` "
         "(varpro, float32) of a noise-free target from the neutral start ka = 0.1, "
         "kd = ks = 0.5, n = 20, free = ka, kd, ks, shininess; the Cramér–Rao bound at the "
         f"truth for Gaussian noise σ = {SIGMA} (linear) on the same fitted pixels. Verdicts: "

@@ -47,8 +47,8 @@ bootstrap(x64=False)
 import numpy as np  # noqa: E402
 
 import phongfit as pf  # noqa: E402
-from phongfit.fit import View, fit  # noqa: E402
-from phongfit.fit.sampling import max_specular_base  # noqa: E402
+from phongfit._fit import View, fit  # noqa: E402
+from phongfit._fit.sampling import max_specular_base  # noqa: E402
 from phongfit.geometry.teapot import tessellate_teapot  # noqa: E402
 from phongfit.geometry.uvsphere import uv_sphere, write_obj  # noqa: E402
 from phongfit.render import compute_gbuffer  # noqa: E402

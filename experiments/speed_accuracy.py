@@ -4,8 +4,8 @@ Knobs, varied one at a time around a base setting (one-factor-at-a-time, OFAT), 
 cross of the most important ones for the Pareto front:
 
 * image resolution (32² … 1024²); the fraction of the covered pixels fitted, with the
-  ``uniform`` and ``highlight`` strategies of :func:`phongfit.fit.sampling.sample_mask`;
-  float32 against float64; the solver (:data:`phongfit.fit.SOLVERS`); the solver's
+  ``uniform`` and ``highlight`` strategies of :func:`phongfit._fit.sampling.sample_mask`;
+  float32 against float64; the solver (:data:`phongfit._fit.SOLVERS`); the solver's
   tolerance (``fit(tol=)``);
 * model error: the tube light's quadrature nodes (target rendered with
   :data:`TUBE_TARGET` nodes, the fit's scene with fewer) and the teapot's tessellation
@@ -24,7 +24,7 @@ square image, 40° field of view), jade, start jade·(1 + 0.5u), u ~ U(−1, 1) 
 pixel, float32, varpro, the default tolerance, the exact model (teapot: 8 tube nodes and
 tessellation 12 in target and fit), σ = 0.01, Blinn-Phong.  Free: ka, kd, ks, shininess.
 
-Measured per setting (:func:`measure`), all from :func:`phongfit.fit.fit`:
+Measured per setting (:func:`measure`), all from :func:`phongfit._fit.fit`:
 
 * ``compile_s`` — ``FitResult.compile_s`` of the first fit, with the compiled-program
   caches emptied first (``jax.clear_caches`` and the fit's own; what a fresh process
@@ -46,7 +46,7 @@ Measured per setting (:func:`measure`), all from :func:`phongfit.fit.fit`:
   draws of the same maximum; ``rmse_crb`` the pooled ratio
   :math:`\sqrt{\operatorname{mean}_{j,s} ((\hat x_{js} - x_j)/\mathrm{CRB}_j)^2}` over the
   ten parameters j and the draws s, with the Cramér–Rao bound
-  (:func:`phongfit.fit.cramer_rao`) of the pixels the setting fits (≈ 1: the estimator is
+  (:func:`phongfit._fit.cramer_rao`) of the pixels the setting fits (≈ 1: the estimator is
   efficient on its data), ``rmse_crb_max`` the largest per-parameter
   :math:`\mathrm{RMSE}_j/\mathrm{CRB}_j` (with 10 draws ≈ 1.3 for an efficient
   estimator); ``rmse_crb_base`` and ``rmse_crb_base_max`` the same against the bound of
@@ -57,14 +57,14 @@ Measured per setting (:func:`measure`), all from :func:`phongfit.fit.fit`:
   noise-free fit and in every noisy one (else the setting lost a parameter and is not on
   the Pareto front).
 
-Presets (:mod:`phongfit.fit.presets`): :func:`recommend` picks, on the sphere, the
+Presets (:mod:`phongfit._fit.presets`): :func:`recommend` picks, on the sphere, the
 fastest setting a preset can express (base resolution, exact model) within each
 preset's target (:data:`TARGETS`: noise-free error; RMSE/CRB(base) pooled, and for the
 shininess alone) — accurate: 1e-12, 1.25, 1.5; balanced: 1e-5, 1.25, 1.5; fast: 1e-4, 4,
 4 — by CPU time, preferring the fewest changes from ``fit()``'s defaults among settings
 within 1.6× of the fastest (:func:`recommend`), and
 :func:`check_presets` measures the library's ``PRESETS`` through
-:func:`~phongfit.fit.presets.apply_preset` on the sphere and on the teapot (also at
+:func:`~phongfit._fit.presets.apply_preset` on the sphere and on the teapot (also at
 1024²), against each preset's ``promised_error``.
 
 Usage::
@@ -115,10 +115,10 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import phongfit  # noqa: E402,F401
-from phongfit.fit import NAMES, SOLVERS, View, _aot, cramer_rao, fit, to_vector  # noqa: E402
-from phongfit.fit.bench import w1_scene, w1_start  # noqa: E402
-from phongfit.fit.presets import PRESETS, apply_preset, get_preset  # noqa: E402
-from phongfit.fit.sampling import clear_cache, sample_mask  # noqa: E402
+from phongfit._fit import NAMES, SOLVERS, View, _aot, cramer_rao, fit, to_vector  # noqa: E402
+from phongfit._fit.presets import PRESETS, apply_preset, get_preset  # noqa: E402
+from phongfit._fit.sampling import clear_cache, sample_mask  # noqa: E402
+from phongfit.benchmark.workloads import w1_scene, w1_start  # noqa: E402
 from phongfit.io import atomic_write_text  # noqa: E402
 from phongfit.material import get_material  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
@@ -820,7 +820,7 @@ def preset_lines(checks: list[dict], rows: list[dict], cfg: Config) -> list[str]
                          f"{float(r['compile_s']):.1f} s | {_e(r['error'])} | "
                          f"{_e(r['error_noisy'])} | {_rr(r, 'rmse_crb_base')} | "
                          f"{_r(r.get('n_rmse_crb_base'))} |")
-    lines += ["", "## The library's presets (`phongfit.fit.presets.PRESETS`), checked", "",
+    lines += ["", "## The library's presets (`phongfit._fit.presets.PRESETS`), checked", "",
               "Each measured through `apply_preset` (time = the fit after compilation plus "
               "the mask, median; *interleaved* = the wall time of `apply_preset` + `fit`, the "
               "three presets timed in turn so that they share the load: compare these), "

@@ -41,7 +41,7 @@ reference ``experiments/numpy_reference.py`` (written from DESIGN.md).
 
 Fits (:func:`run_fits`): on the ``fit`` cases (``baseline``, the point light on the
 surface with kc = 0, kl = 1, the 90° spot with exponent 0 and the teapot's lid),
-:func:`phongfit.fit.fit` with solvers
+:func:`phongfit._fit.fit` with solvers
 ``varpro`` (the default) and ``lm``, free ``ka, kd, ks, shininess``, starting at the grid
 point's material, on two targets rendered in float64: ``generic`` (the ``base`` material
 with n = 20) and ``self`` (the start material itself).  Outcome (:func:`classify_fit`):
@@ -579,7 +579,7 @@ def classify_fit(converged: bool, finite: bool, rel_residual: float,
 
 def _param_error(result, truth: np.ndarray) -> tuple[float, str]:
     """The worst fitted parameter's error (relative, absolute below PARAM_FLOOR)."""
-    from phongfit.fit import NAMES
+    from phongfit._fit import NAMES
 
     worst, name = 0.0, ""
     free = [j for j, nm in enumerate(NAMES) if _is_free(result, nm)]
@@ -592,7 +592,7 @@ def _param_error(result, truth: np.ndarray) -> tuple[float, str]:
 
 
 def _is_free(result, name: str) -> bool:
-    from phongfit.fit.params import FIELDS
+    from phongfit._fit.params import FIELDS
 
     fld, comp = FIELDS[name]
     v = result.free[fld]
@@ -603,7 +603,7 @@ def fit_point(case: Case, model: str, dtype: str, solver: str, material: str,
               shininess: float, target: str) -> dict:
     """One fit: start at the grid material, target ``generic`` or ``self`` (module
     docstring); the row records the outcome, errors and the held parameters' reasons."""
-    from phongfit.fit import View, fit, to_vector
+    from phongfit._fit import View, fit, to_vector
 
     scene = case_scene(case, model)
     start = material_of(material, shininess)

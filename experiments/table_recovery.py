@@ -20,8 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from phongfit.fit import NEUTRAL_START, View, fit  # noqa: E402
-from phongfit.fit import params as P  # noqa: E402
+from phongfit._fit import NEUTRAL_START, View, fit  # noqa: E402
+from phongfit._fit import params as P  # noqa: E402
 from phongfit.io import read_image  # noqa: E402
 from phongfit.material import get_material  # noqa: E402
 from phongfit.scene import scene_from_dict  # noqa: E402

@@ -36,22 +36,26 @@ _LAZY = {
         "scene_from_dict", "scene_to_dict")},
     **{name: "shading" for name in (
         "blinn_phong_specular", "phong_specular", "shade", "spot_factor")},
-    "fit_batch": "fit.batch",
-    "View": "fit.objective",
-    "FitResult": "fit.result",
-    "PRESETS": "fit.presets",
-    "apply_preset": "fit.presets",
+    "fit": "_fit.api",
+    "fit_batch": "_fit.batch",
+    "BatchError": "_fit.batch",
+    "View": "_fit.objective",
+    "load_view": "_fit.manifest",
+    "FitResult": "_fit.result",
+    "NEUTRAL_START": "_fit.settings",
+    "SOLVERS": "_fit.solvers",
+    "DEFAULT_SOLVER": "_fit.solvers",
+    "PRESETS": "_fit.presets",
+    "apply_preset": "_fit.presets",
     "read_image": "io",
     "write_image": "io",
     "enable_cache": "_cache",
 }
 
-__all__ = sorted([*_LAZY, "fit"]) + ["__version__"]
+__all__ = sorted(_LAZY) + ["__version__"]
 
 
 def __getattr__(name: str):
-    if name == "fit":  # the callable subpackage (see _Package)
-        return importlib.import_module(".fit", __name__)
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'phongfit' has no attribute {name!r}")
@@ -71,8 +75,8 @@ _FUNCTIONS_OVER_MODULES = frozenset({"render"})
 class _Package(types.ModuleType):
     """``phongfit.render`` is the function: importing the submodule of that name (which
     sets the package attribute) must not replace it; the submodule stays importable by
-    name and in ``sys.modules``.  ``phongfit.fit`` is the fitting subpackage, which is
-    callable: ``phongfit.fit(...)`` is :func:`phongfit.fit.fit`."""
+    name and in ``sys.modules``.  (The fitter's modules live in the private package
+    ``phongfit._fit``, so the public name ``fit`` is only the function.)"""
 
     def __setattr__(self, name: str, value) -> None:
         if name in _FUNCTIONS_OVER_MODULES and isinstance(value, types.ModuleType):

@@ -24,7 +24,7 @@ Policy:
   costs a few milliseconds too).
 
 Beside ``xla/``, ``programs/`` keeps the fit's compiled programs in a form that loads
-without tracing phongfit's Python code (:mod:`phongfit.fit._stored`; a few MiB, one entry
+without tracing phongfit's Python code (:mod:`phongfit._fit._stored`; a few MiB, one entry
 per program and image size, outside the size bound above: delete the folder to reclaim
 it).
 """

@@ -226,7 +226,7 @@ def cmd_plate(args) -> int:
 
 def _load_view(target: str, scene_path: str | None, sigma: float | None, encoding: str | None):
     """A fit view from an image and its scene (the file given, else the image's own record)."""
-    from .fit.manifest import load_view
+    from ._fit.manifest import load_view
 
     return load_view(target, scene_path, sigma=sigma, encoding=encoding)
 
@@ -274,8 +274,8 @@ def _fit_settings(args, *, multistart: int = 0):
     """The fit's settings from the flags, every one checked before anything is read or
     written (exit 2, one line naming the flag); a preset beside a flag it sets is refused
     by the API's own check, worded for the CLI."""
-    from .fit.presets import check_preset_conflicts
-    from .fit.settings import FitSettings
+    from ._fit.presets import check_preset_conflicts
+    from ._fit.settings import FitSettings
 
     given = {"solver": args.solver, "dtype": args.dtype, "tol": args.tol,
              "max_steps": args.max_steps}
@@ -295,7 +295,7 @@ def _fit_settings(args, *, multistart: int = 0):
 
 
 def cmd_fit(args) -> int:
-    from .fit import fit
+    from ._fit import fit
     from .io import atomic_write_texts, mtl_text
 
     out = _check_output(args.output)
@@ -382,8 +382,8 @@ def _stdout_gone() -> None:
 
 def cmd_fit_batch(args) -> int:
     """Fit every item of a manifest; results appended to a JSONL file, resumable."""
-    from .fit.batch import BatchError, fit_batch
-    from .fit.manifest import ResultsFile, read_manifest
+    from ._fit.batch import BatchError, fit_batch
+    from ._fit.manifest import ResultsFile, read_manifest
 
     # every option is checked before the results file is opened, created or truncated
     if args.chunk_size < 1 or args.chunk_size > 1_000_000:

@@ -23,9 +23,9 @@ sections:
 
 Every number comes from the library: renders from :func:`phongfit.render.make_shader`,
 the ADS terms from :func:`phongfit.shading.shading_terms` / :func:`~phongfit.shading.combine`,
-the fit, standard errors and identifiability from :func:`phongfit.fit.fit`.  The
+the fit, standard errors and identifiability from :func:`phongfit._fit.fit`.  The
 animation and the page's playback show the Levenberg-Marquardt fit's own iterations,
-recorded by ``fit(..., solver="lm", history=True)`` (:mod:`phongfit.fit.history`): one
+recorded by ``fit(..., solver="lm", history=True)`` (:mod:`phongfit._fit.history`): one
 frame per iteration the solver took, no restarts.  Section 6 runs the same solver to
 convergence without a highlight.  The URL fragment
 ``index.html#ka=r,g,b&kd=r,g,b&ks=r,g,b&n=x&model=blinn-phong|phong`` sets the live
@@ -53,9 +53,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ._fit.result import flat_fields
 from ._x64 import scoped
 from .errors import InputError
-from .fit.result import flat_fields
 
 DEFAULT_DIR = "phongfit-demo"
 DEFAULT_MATERIAL = "gold"
@@ -274,7 +274,7 @@ def lesson_scene(scene, geometry: str):
 
 
 def _material(x):
-    from .fit import to_material
+    from ._fit import to_material
 
     return to_material(np.asarray(x, float))
 
@@ -353,7 +353,7 @@ def start_material():
 
 def _fit_history(shader, scene, target, y) -> FitRun:
     """The fit from :data:`START` with every iteration recorded (``history=True``)."""
-    from .fit import fit
+    from ._fit import fit
 
     result = fit(target, scene, solver=FIT_SOLVER, free=list(FREE), start=start_material(),
                  noise_sigma=NOISE_SIGMA, seed=SEED, history=True)
@@ -364,14 +364,14 @@ def _fit_history(shader, scene, target, y) -> FitRun:
 
 
 def _free_names(result) -> list[str]:
-    from .fit import NAMES
+    from ._fit import NAMES
 
     flat = flat_fields(result.free)
     return [n for n, f in zip(NAMES, flat, strict=True) if f]
 
 
 def _index(name: str) -> int:
-    from .fit import NAMES
+    from ._fit import NAMES
 
     return NAMES.index(name)
 
@@ -894,9 +894,9 @@ def _correlation(result, a: str, b: str) -> float | None:
 def _lesson_compute(demo: Demo) -> dict:
     """Section 6's numbers: the moved light's target, the fit from the recovered material,
     the largest specular contribution, and n's standard error if it were forced free."""
-    from .fit import View, build_problem, fit, to_vector
-    from .fit.jacobian import information
-    from .fit.uncertainty import gauss_newton
+    from ._fit import View, build_problem, fit, to_vector
+    from ._fit.jacobian import information
+    from ._fit.uncertainty import gauss_newton
     from .render import make_shader
 
     scene = lesson_scene(demo.scene, demo.geometry)
@@ -1172,7 +1172,7 @@ def _lesson_live(demo: Demo) -> dict:
     surface that mirrors it into the eye (slider 0, a highlight) or as in section 6 (slider
     1, none), and the library's Gauss-Newton standard error of n at slider 0 (a check of
     the page's own computation)."""
-    from .fit import View, cramer_rao
+    from ._fit import View, cramer_rao
     from .render import make_shader
     from .scene import light_to_dict
 
@@ -1216,7 +1216,7 @@ def _phong_table(demo: Demo) -> dict:
 
 def live_data(demo: Demo) -> dict:
     """Everything the page's scripts need (``window.PHONGFIT_DATA``)."""
-    from .fit import NAMES, to_vector
+    from ._fit import NAMES, to_vector
     from .scene import scene_to_dict
 
     gb = demo.shader.gbuffer
@@ -1439,7 +1439,7 @@ def _version() -> str:
 
 def _build(scene, material: str, geometry: str, quiet: bool, frames: int, progress) -> Demo:
     """Render the target and run the two fits (the heavy part)."""
-    from .fit import to_vector
+    from ._fit import to_vector
     from .render import make_shader
 
     shader = make_shader(scene)

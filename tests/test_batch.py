@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 import phongfit  # noqa: F401
+from phongfit._fit import NEUTRAL_START, View, fit
+from phongfit._fit.batch import BatchError, _bucket, fit_batch
+from phongfit._fit.manifest import ResultsFile, read_manifest
+from phongfit._fit.result import flat_fields
 from phongfit.cli import main
-from phongfit.fit import NEUTRAL_START, View, fit
-from phongfit.fit.batch import BatchError, _bucket, fit_batch
-from phongfit.fit.manifest import ResultsFile, read_manifest
-from phongfit.fit.result import flat_fields
 from phongfit.io import write_image
 from phongfit.material import get_material
 from phongfit.render import render
@@ -96,7 +96,7 @@ def test_batch_equals_single_fits():
                                        atol=1e-9)
             assert abs(res.condition_number / single.condition_number - 1) < 1e-9
         assert res.extra["batch"]["items"] == (4 if view.scene.model == "blinn-phong" else 2)
-    from phongfit.fit import to_vector
+    from phongfit._fit import to_vector
 
     truth = to_vector(get_material("ruby"))
     fitted = out[3].x
@@ -118,7 +118,7 @@ SHARDED = textwrap.dedent("""
     import jax, numpy as np
     sys.path.insert(0, {tests!r})
     from test_batch import view_of
-    from phongfit.fit.batch import fit_batch
+    from phongfit._fit.batch import fit_batch
     assert len(jax.devices()) == 4, jax.devices()
     views = [view_of(m) for m in ("gold", "jade", "ruby", "pearl", "silver")]
     sharded = fit_batch(views, dtype="float64")

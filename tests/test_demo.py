@@ -113,7 +113,7 @@ def test_within_wording_never_contradicts_itself():
     from phongfit.demo import FREE, FitRun, _iterations_to_within
 
     truth = np.zeros(16)
-    from phongfit.fit.params import NAMES
+    from phongfit._fit.params import NAMES
 
     idx = [NAMES.index(n) for n in FREE]
     truth[idx] = 0.5

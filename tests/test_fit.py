@@ -15,10 +15,16 @@ import numpy as np
 import pytest
 
 import phongfit  # noqa: F401
+from phongfit._fit import NEUTRAL_START, SOLVERS, View, build_design, cramer_rao, fit
+from phongfit._fit import params as P
+from phongfit.benchmark.workloads import (
+    W1_PARAMS,
+    max_relative_error,
+    w1_scene,
+    w1_start,
+    w1_target,
+)
 from phongfit.errors import InputError
-from phongfit.fit import NEUTRAL_START, SOLVERS, View, build_design, cramer_rao, fit
-from phongfit.fit import params as P
-from phongfit.fit.bench import W1_PARAMS, max_relative_error, w1_scene, w1_start, w1_target
 from phongfit.material import get_material
 from phongfit.render import compute_gbuffer, render
 from phongfit.scene import Material, scene_from_dict

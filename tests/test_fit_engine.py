@@ -16,12 +16,12 @@ import json
 import numpy as np
 import pytest
 
+from phongfit._fit import View, fit, fit_batch
+from phongfit._fit.batch import BatchError
+from phongfit._fit.result import flat_fields
+from phongfit._fit.settings import FitSettings
 from phongfit.cli import main
 from phongfit.errors import InputError
-from phongfit.fit import View, fit, fit_batch
-from phongfit.fit.batch import BatchError
-from phongfit.fit.result import flat_fields
-from phongfit.fit.settings import FitSettings
 from phongfit.io import write_image
 from phongfit.material import Material, get_material
 from phongfit.render import render
@@ -231,7 +231,7 @@ def test_correlation_area_by_fft_equals_the_sum_over_lags():
     direct sum over lags, with holes (NaN entries, unfitted pixels) and odd sizes."""
     from numpy.lib.stride_tricks import sliding_window_view
 
-    from phongfit.fit.uncertainty import correlation_area, correlation_areas
+    from phongfit._fit.uncertainty import correlation_area, correlation_areas
 
     rng = np.random.default_rng(5)
     h, w = 96, 131

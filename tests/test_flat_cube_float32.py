@@ -10,7 +10,7 @@ import numpy as np
 def test_flat_shaded_cube_float32_recovers_the_specular(tmp_path):
     import trimesh
 
-    from phongfit.fit import fit
+    from phongfit._fit import fit
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import phongfit as pf
-from phongfit.fit import View, fit
+from phongfit._fit import View, fit
 from phongfit.io import read_image
 
 DATA = Path(__file__).parent / "data" / "gl_reference"

@@ -1,4 +1,4 @@
-"""``fit(..., history=True)``: every iterate the solver takes (phongfit.fit.history)."""
+"""``fit(..., history=True)``: every iterate the solver takes (phongfit._fit.history)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from phongfit._fit import fit, to_vector
+from phongfit._fit.params import SHININESS
 from phongfit.errors import InputError
-from phongfit.fit import fit, to_vector
-from phongfit.fit.params import SHININESS
 from phongfit.material import get_material
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
@@ -69,7 +69,7 @@ def test_gauss_newton_rows_are_the_solver_iterates(data):
                   noise_sigma=1.0, dtype="float64")
     np.testing.assert_allclose(rows[k]["x"], stopped.x, rtol=1e-5, atol=1e-7)
     # loss of row k from an independent render: σ = 1, every entry of the covered pixels
-    from phongfit.fit import to_material
+    from phongfit._fit import to_material
 
     img = np.asarray(render(scene.replace(material=to_material(np.array(rows[k]["x"]))),
                             dtype="float64"))

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phongfit._fit import View, fit
+from phongfit._fit.adequacy import assess, chi2_sf
 from phongfit.cli import main
 from phongfit.errors import InputError
-from phongfit.fit import View, fit
-from phongfit.fit.adequacy import assess, chi2_sf
 from phongfit.io import read_image, write_image
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
@@ -64,7 +64,7 @@ def test_float32_fit_at_its_rounding_floor_reports_converged():
     instead of running out of steps (a guard of the stop rule; the batch that failed is
     the slow test above)."""
     path = ROOT / "data_synthetic" / "exr" / "sphere-phong-stenseth_copper.exr"
-    from phongfit.fit.manifest import load_view
+    from phongfit._fit.manifest import load_view
 
     r = fit(load_view(path, None), dtype="float32", tol=1e-12)
     assert r.converged and r.convergence_reason is None

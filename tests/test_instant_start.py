@@ -96,7 +96,7 @@ def test_user_float32_stays_float32_and_float64_fit_is_scoped(target):
         x = jnp.ones(3)
         import phongfit
         assert not jax.config.jax_enable_x64
-        from phongfit.fit import fit, View
+        from phongfit._fit import fit, View
         from phongfit.io import read_image
         from phongfit.scene import scene_from_dict
         import json

@@ -18,10 +18,10 @@ import pytest
 from processes import interruptible_children
 
 import phongfit as pf
+from phongfit._fit import View, fit
+from phongfit._fit.batch import BatchError, fit_batch
 from phongfit.cli import main
 from phongfit.errors import InputError
-from phongfit.fit import View, fit
-from phongfit.fit.batch import BatchError, fit_batch
 from phongfit.io import write_image
 from phongfit.limits import parse_bytes
 

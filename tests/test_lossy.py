@@ -1,11 +1,11 @@
-"""Lossy targets (phongfit.fit.lossy): the JPEG codec read from the file, and its bias."""
+"""Lossy targets (phongfit._fit.lossy): the JPEG codec read from the file, and its bias."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from phongfit.fit import View
+from phongfit._fit import View
 from phongfit.io import read_image, srgb_encode, write_image
 from phongfit.io.codecs import _IJG_LUMA, JpegCodec, codec_of, ijg_quality
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phongfit._fit.manifest import ResultsFile
 from phongfit.cli import main
 from phongfit.errors import InputError
-from phongfit.fit.manifest import ResultsFile
 from phongfit.io import write_image
 from phongfit.render import render
 from phongfit.scene import scene_from_dict

@@ -1,4 +1,4 @@
-"""Pixel sampling (phongfit.fit.sampling), presets (phongfit.fit.presets) and the core of
+"""Pixel sampling (phongfit._fit.sampling), presets (phongfit._fit.presets) and the core of
 experiments/speed_accuracy.py.
 
 Every fit here uses W1's scene at SIZE² so that the three presets' compiled programs are
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from experiments import speed_accuracy as sa
+from phongfit._fit import View, fit, to_vector
+from phongfit._fit.presets import PRESETS, Preset, apply_preset, get_preset
+from phongfit._fit.sampling import max_specular_base, sample_mask
+from phongfit.benchmark.workloads import w1_scene, w1_start
 from phongfit.errors import InputError
-from phongfit.fit import View, fit, to_vector
-from phongfit.fit.bench import w1_scene, w1_start
-from phongfit.fit.presets import PRESETS, Preset, apply_preset, get_preset
-from phongfit.fit.sampling import max_specular_base, sample_mask
 from phongfit.render import compute_gbuffer, render
 
 SIZE = 48

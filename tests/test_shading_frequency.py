@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import phongfit as pf
+from phongfit._fit import View, fit
 from phongfit.errors import InputError
-from phongfit.fit import View, fit
 from phongfit.geometry.mesh import load_mesh
 from phongfit.geometry.uvsphere import uv_sphere, write_obj
 from phongfit.render import as_dtype, make_shader
@@ -384,7 +384,7 @@ def test_fit_of_clamped_gouraud_images(tmp_path):
 @pytest.mark.slow  # (suite time: a heavy run; `pytest -m slow` runs it)
 def test_fit_batch_with_vertex_and_flat_shading(tmp_path):
     """fit_batch fits Gouraud (clamped: censored per item) and flat views like fit()."""
-    from phongfit.fit import fit_batch
+    from phongfit._fit import fit_batch
 
     views, truths = [], []
     for shading, material, clamp in (("vertex", "gold", True), ("flat", "red_plastic", False)):

@@ -404,7 +404,7 @@ def time_fit(target, scene, truth, *, dtype: str, repeats: int, start=None,
     """``phongfit.fit`` on one view: the first call (compile) and the median wall time of
     ``repeats`` more (and their process CPU time), with evaluations, convergence and the
     largest relative error of the ten W1 parameters.  ``options`` go to ``fit``."""
-    from ..fit import fit
+    from .._fit import fit
 
     def once():
         return fit(target, scene, solver=solver, dtype=dtype, start=start, **options)
@@ -618,8 +618,8 @@ def _w3_error(results, truths) -> float:
 
 def run_w3(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, Any]:
     """W3: every table material, sequential ``fit`` against batched ``fit_batch``."""
-    from .. import fit as F
-    from ..fit import _aot
+    from .. import _fit as F
+    from .._fit import _aot
     from ..scene import scene_from_dict
     from .workloads import w1_target
 
@@ -652,10 +652,10 @@ def run_w3(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, Any]:
                           f"{count / seq['median']:.1f} fits/s"))
     extra: dict[str, Any] = {"materials": count}
     try:
-        from ..fit.batch import fit_batch
+        from .._fit.batch import fit_batch
     except ImportError as e:
         fit_batch = None
-        extra["batched"] = f"not available: phongfit.fit.batch could not be imported ({e})"
+        extra["batched"] = f"not available: phongfit._fit.batch could not be imported ({e})"
     if not cfg.w3_batched:
         fit_batch = None
         extra["batched"] = "skipped (w3_batched=False)"

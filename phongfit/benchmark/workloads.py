@@ -195,7 +195,7 @@ def relative_errors(x: Sequence[float], truth: Sequence[float]) -> np.ndarray:
 def max_relative_error(result, truth: Material, fitted_only: bool = False) -> float:
     """The largest relative error of the ten W1 parameters of a ``FitResult``
     (absolute where the truth is 0); ``fitted_only`` skips parameters the fit held."""
-    from ..fit import params as P
+    from .._fit import params as P
 
     idx = [P.INDEX[n] for n in W1_PARAMS]
     err = relative_errors(np.asarray(result.x)[idx], P.to_vector(truth)[idx])

@@ -3,7 +3,7 @@
 A JPEG's quantisation tables and chroma subsampling are stored in the file; with them,
 :meth:`JpegCodec.round_trip` encodes and decodes other images exactly as the file's
 encoder did (Pillow: the same codes as OpenImageIO's writer for the same settings), which
-is what :mod:`phongfit.fit.lossy` needs to estimate a codec's bias.
+is what :mod:`phongfit._fit.lossy` needs to estimate a codec's bias.
 """
 
 from __future__ import annotations

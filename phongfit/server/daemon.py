@@ -278,7 +278,7 @@ def warm_up() -> None:
 
     _cache.enable_cache()
     from .. import cli, io, render  # noqa: F401
-    from ..fit import api, batch, manifest  # noqa: F401
+    from .._fit import api, batch, manifest  # noqa: F401
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,6 @@
 r"""Which parameters the images can constrain: free vs held, with a reason for each.
 
-Decided from the information matrix :math:`F = J^T W^2 J` (:mod:`phongfit.fit.jacobian`),
+Decided from the information matrix :math:`F = J^T W^2 J` (:mod:`phongfit._fit.jacobian`),
 before the fit (at a probe of the start) and again at the solution:
 
 1. **Structure.**  ka.a and ks.a never reach the image (the output alpha is kd.a);
@@ -47,7 +47,7 @@ _CHANNEL = {0: "red", 1: "green", 2: "blue"}
 
 @dataclass(frozen=True)
 class Identification:
-    """Per parameter (16, in :data:`~phongfit.fit.params.NAMES` order):
+    """Per parameter (16, in :data:`~phongfit._fit.params.NAMES` order):
 
     ``identifiable`` — the images constrain it (given the other free parameters);
     ``free`` — it is fitted (identifiable and a candidate);

@@ -37,7 +37,7 @@ class FitResult:
 
     Attributes:
         material: the fitted material; parameters that were not fitted keep their start.
-        x: the same as the (16,) vector of :data:`~phongfit.fit.params.NAMES`.
+        x: the same as the (16,) vector of :data:`~phongfit._fit.params.NAMES`.
         stderr: per field, the standard error, None where not fitted.
         identifiable: per field, whether the images constrain the parameter.
         free: per field, whether it was fitted.
@@ -55,13 +55,13 @@ class FitResult:
             has one: step budget, local minimum, non-finite values, …).
         model_adequate: whether the residual is consistent with the noise the fit assumed
             (given σ or the quantisation noise; a χ² test with the degrees of freedom,
-            :mod:`~phongfit.fit.adequacy`); None when σ was estimated from the residual.
+            :mod:`~phongfit._fit.adequacy`); None when σ was estimated from the residual.
         residual_to_noise: √(χ²/dof) of that test (1: the model fits to the noise).
         adequacy: the test's statistic, dof and p-value (or None).
         pixels, saturated: fitted pixels and RGB entries excluded as saturated (all views).
         phongfit_version: the package version.
         history: with ``fit(..., history=True)``, every iterate the solver took
-            (:func:`~phongfit.fit.engine.history_record`); else None.
+            (:func:`~phongfit._fit.engine.history_record`); else None.
     """
 
     material: Material

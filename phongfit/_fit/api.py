@@ -2,16 +2,16 @@ r"""``fit()``: recover a material from one or several images of known scenes.
 
 Pipeline (each step its own module):
 
-1. :mod:`~phongfit.fit.settings` — the options validated (a preset resolved) and the
+1. :mod:`~phongfit._fit.settings` — the options validated (a preset resolved) and the
    start;
-2. :mod:`~phongfit.fit.objective` — views → per-view designs: fitted pixels, weights
+2. :mod:`~phongfit._fit.objective` — views → per-view designs: fitted pixels, weights
    (noise, saturation), the material-independent shading terms, computed once;
-3. :mod:`~phongfit.fit.engine` — the fit itself, the one engine of ``fit`` and
+3. :mod:`~phongfit._fit.engine` — the fit itself, the one engine of ``fit`` and
    ``fit_batch``: identification at a probe of the start
-   (:mod:`~phongfit.fit.identify`), one compiled solve (all starts vmapped,
-   :mod:`~phongfit.fit.solvers`), identification again at the solution (repeated while
+   (:mod:`~phongfit._fit.identify`), one compiled solve (all starts vmapped,
+   :mod:`~phongfit._fit.solvers`), identification again at the solution (repeated while
    parameters are lost), the local-minimum check of generic solvers, standard errors
-   (:mod:`~phongfit.fit.uncertainty`), the model adequacy test, and the refit with the
+   (:mod:`~phongfit._fit.uncertainty`), the model adequacy test, and the refit with the
    residual's noise and the float64 refinement where they apply.
 """
 
@@ -44,11 +44,11 @@ def fit(target, scene: Scene | None = None, *, start: Material | str | None = No
         scene: the scene of a single target image.
         start: the starting material (a Material or a table name); default: the first
             view's scene material when it names or sets one, else :data:`NEUTRAL_START`.
-        history: record every iterate the solver takes (:mod:`~phongfit.fit.history`)
+        history: record every iterate the solver takes (:mod:`~phongfit._fit.history`)
             into ``FitResult.history``; one start only, not for the jaxopt solvers.
-        settings: the options as a :class:`~phongfit.fit.settings.FitSettings`, or
+        settings: the options as a :class:`~phongfit._fit.settings.FitSettings`, or
         **options: the keywords of :meth:`FitSettings.make
-            <phongfit.fit.settings.FitSettings.make>`: ``model``, ``solver`` (default
+            <phongfit._fit.settings.FitSettings.make>`: ``model``, ``solver`` (default
             "varpro"), ``free``, ``dtype`` (default "float32"), ``noise_sigma``,
             ``multistart``, ``max_steps``, ``tol``, ``seed``, ``polish`` and ``preset``
             ("fast", "balanced", "accurate": sets the solver, dtype, tolerance, step

@@ -1,7 +1,7 @@
 r"""The fit engine: the identify → solve → re-identify rounds and every policy around
 them, for B ≥ 1 independent fits at once.
 
-:func:`~phongfit.fit.fit` runs it on one item; :func:`~phongfit.fit.batch.fit_batch`
+:func:`~phongfit._fit.fit` runs it on one item; :func:`~phongfit._fit.batch.fit_batch`
 on chunks of many (it adds the grouping, size buckets and sharding).  An *item*
 (:class:`Item`) is one fit: its views (one material), their designs and its start.
 How the compiled calls run is the caller's :class:`Calls`: :class:`SingleCalls` (one
@@ -11,7 +11,7 @@ on it alone (to the solver's tolerance: a vmapped sum may round differently).
 
 Rounds (:func:`solve_rounds`), each step on every item still pending:
 
-1. :mod:`~phongfit.fit.identify` at a probe of the start (:func:`probe_point`): which
+1. :mod:`~phongfit._fit.identify` at a probe of the start (:func:`probe_point`): which
    of the candidate parameters the images can constrain;
 2. the solve, one call per free set (a static argument of the solvers), every start of
    a multi-start vmapped;
@@ -21,8 +21,8 @@ Rounds (:func:`solve_rounds`), each step on every item still pending:
 4. a generic (local) solver's solution is checked against variable projection's global
    search (:func:`_lower_minima`): a local minimum is reported as not converged, with
    the identification of the start (its verdicts are not the images');
-5. :mod:`~phongfit.fit.uncertainty` (standard errors inflated by the residual's
-   correlation area when σ was not given), :mod:`~phongfit.fit.adequacy`, and a reason
+5. :mod:`~phongfit._fit.uncertainty` (standard errors inflated by the residual's
+   correlation area when σ was not given), :mod:`~phongfit._fit.adequacy`, and a reason
    for every non-convergence (:func:`_result`).
 
 Then the policies (:func:`fit_items`):
@@ -109,7 +109,7 @@ def _host(tree):
 
 
 class SingleCalls:
-    """One jitted call per item (:func:`~phongfit.fit.fit`: one item, device arrays)."""
+    """One jitted call per item (:func:`~phongfit._fit.fit`: one item, device arrays)."""
 
     host = False
 
@@ -163,7 +163,7 @@ def settle_vertex_clamp(settings: FitSettings, problem, infos, x0: np.ndarray,
                         max_rounds: int = 5):
     """Clamped ``"vertex"`` views: OpenGL clamps each vertex colour before interpolating,
     so a pixel next to a vertex at the clip is not the linear model.  Fit, leave those
-    entries out at that solution (:func:`~phongfit.fit.objective.censor_vertex_clamp`),
+    entries out at that solution (:func:`~phongfit._fit.objective.censor_vertex_clamp`),
     and repeat until none is added; returns the censored problem and infos."""
     cand = settings.candidates
     for _ in range(max_rounds):
@@ -191,7 +191,7 @@ def merge_identification(pre: Identification, post: Identification) -> Identific
 
 def _identify(infos: Sequence[Information], xs: np.ndarray, view_infos, candidates
               ) -> list[Identification]:
-    """:func:`~phongfit.fit.identify.identify_batch` from per-item information."""
+    """:func:`~phongfit._fit.identify.identify_batch` from per-item information."""
     return identify_batch(np.stack([np.asarray(i.F) for i in infos]), xs, list(view_infos),
                           candidates=candidates,
                           max_specular=[float(np.max(i.max_specular)) for i in infos])
@@ -312,7 +312,7 @@ def _sigma_given(item: Item) -> bool:
 
 def _uncertainties(items: Sequence[Item], solved: Sequence[_Solved]) -> list[Uncertainty]:
     """The Gauss-Newton uncertainty of every item, batched over the items with one free
-    set and noise model (:func:`~phongfit.fit.uncertainty.gauss_newton_batch`)."""
+    set and noise model (:func:`~phongfit._fit.uncertainty.gauss_newton_batch`)."""
     out: list = [None] * len(items)
     groups: dict[tuple, list[int]] = {}
     for i, (item, s) in enumerate(zip(items, solved, strict=True)):
@@ -335,7 +335,7 @@ def _uncertainties(items: Sequence[Item], solved: Sequence[_Solved]) -> list[Unc
 def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved], calls: Calls
                        ) -> list[float]:
     """Each item's residual correlation area
-    (:func:`~phongfit.fit.uncertainty.correlation_area`), the largest over its views;
+    (:func:`~phongfit._fit.uncertainty.correlation_area`), the largest over its views;
     computed for all views of one image size and channel count at once."""
     if all(s.info.difference is not None for s in solved):
         # the information at the solution carries model − target (a single fit: no

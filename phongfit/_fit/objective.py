@@ -27,7 +27,7 @@ unchanged; ``"flat"`` (GL_FLAT) takes one sub-sample, the face's last vertex.  O
 clamps vertex colours before interpolating, so in a clamped ``"vertex"`` view a pixel
 next to a vertex at the clip is not the linear model: :func:`censor_vertex_clamp` leaves
 those entries out at a fitted solution, repeated until the set is stable
-(:func:`phongfit.fit.engine.settle_vertex_clamp`).
+(:func:`phongfit._fit.engine.settle_vertex_clamp`).
 
 Residual: :math:`r = w \odot (\text{model} - y)` over the fitted entries, with
 :math:`w = 1/\sigma` (the per-entry noise; 1 when it is unknown) and :math:`w = 0` on
@@ -100,7 +100,7 @@ class View:
         name: a label for messages.
         lossy: the codec of a lossy file (:class:`phongfit.io.codecs.JpegCodec` for a
             JPEG, from :meth:`from_image`); None for lossless targets.  A fit of a lossy
-            view corrects the codec's bias (:mod:`phongfit.fit.lossy`).
+            view corrects the codec's bias (:mod:`phongfit._fit.lossy`).
     """
 
     target: Any

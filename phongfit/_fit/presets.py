@@ -2,12 +2,12 @@ r"""Fit presets: named speed/accuracy trade-offs, measured in ``experiments/spee
 
 A :class:`Preset` fixes the solver, the dtype, the tolerance and step budget, and the
 share of the covered pixels the fit uses (with the sampling strategy of
-:mod:`phongfit.fit.sampling`).  ``fit(view, preset="fast")`` and
+:mod:`phongfit._fit.sampling`).  ``fit(view, preset="fast")`` and
 ``fit_batch(views, preset="fast")`` use one (resolved in
-:meth:`~phongfit.fit.settings.FitSettings.make`; giving an option it sets as well is
+:meth:`~phongfit._fit.settings.FitSettings.make`; giving an option it sets as well is
 refused by :func:`check_preset_conflicts`, the one check of the API and the CLI);
 :func:`apply_preset` turns views into the sampled views and the keyword arguments of
-:func:`phongfit.fit.fit`::
+:func:`phongfit._fit.fit`::
 
     views, kwargs = apply_preset(View(target, scene), "fast")
     result = fit(views, **kwargs)
@@ -40,16 +40,16 @@ from .sampling import check_fraction, check_strategy, sample_mask
 
 @dataclass(frozen=True)
 class Preset:
-    """One speed/accuracy setting of :func:`phongfit.fit.fit`.
+    """One speed/accuracy setting of :func:`phongfit._fit.fit`.
 
     Attributes:
         name: the preset's name.
         dtype: "float32" or "float64".
-        solver: one of :data:`~phongfit.fit.solvers.SOLVERS`.
+        solver: one of :data:`~phongfit._fit.solvers.SOLVERS`.
         tol: the solver's relative tolerance (None: the dtype's default).
         max_steps: the solver's step budget (None: the solver's default).
         pixel_fraction: share of each view's covered pixels that is fitted, in (0, 1].
-        sampling: "uniform" or "highlight" (:func:`~phongfit.fit.sampling.sample_mask`).
+        sampling: "uniform" or "highlight" (:func:`~phongfit._fit.sampling.sample_mask`).
         promised_error: bound on the largest relative parameter error, noise-free exact
             targets (measured with margin).
         description: what it is for, with the measured time and error.
@@ -72,7 +72,7 @@ class Preset:
             raise InputError(f"preset {self.name}: dtype must be float32 or float64")
 
     def fit_kwargs(self) -> dict:
-        """The keyword arguments of :func:`~phongfit.fit.fit` (solver, dtype, tol,
+        """The keyword arguments of :func:`~phongfit._fit.fit` (solver, dtype, tol,
         max_steps)."""
         return {"solver": self.solver, "dtype": self.dtype, "tol": self.tol,
                 "max_steps": self.max_steps}
@@ -145,11 +145,11 @@ def check_preset_conflicts(preset: str | Preset, given: Mapping[str, object], *,
 
 def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
                  model: str | None = None) -> tuple[list[View], dict]:
-    """The views a preset fits and the keyword arguments of :func:`~phongfit.fit.fit`.
+    """The views a preset fits and the keyword arguments of :func:`~phongfit._fit.fit`.
 
     ``view_or_views``: a :class:`View`, a ``(target, scene)`` pair or a list of them.
     Each view's mask becomes the preset's sample of its usable pixels
-    (:func:`~phongfit.fit.sampling.sample_mask` with ``within`` = the view's own mask,
+    (:func:`~phongfit._fit.sampling.sample_mask` with ``within`` = the view's own mask,
     so the result is a subset of — the intersection with — any existing mask, and the
     fraction is of the pixels the view would have fitted); ``pixel_fraction`` = 1
     leaves the views unchanged.  ``seed`` (view *i* uses ``seed + i``) makes the

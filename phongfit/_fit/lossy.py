@@ -182,7 +182,7 @@ def residual_variance(views, x: np.ndarray, model: str | None,
 def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], object], *,
                        model: str | None = None, replicates: int = REPLICATES,
                        seed: int = 0):
-    """``result`` (a :class:`~phongfit.fit.result.FitResult` of ``views``, some lossy)
+    """``result`` (a :class:`~phongfit._fit.result.FitResult` of ``views``, some lossy)
     with the codec's bias removed and the standard errors of the module docstring.
 
     ``refit(views, x0)`` fits replicate views exactly as ``result`` was fitted, started at

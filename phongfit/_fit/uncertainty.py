@@ -1,7 +1,7 @@
 r"""Gauss-Newton uncertainty of the fitted parameters, and the Cramér–Rao bound.
 
 With the weighted residual :math:`r = W(\text{model} - y)` and :math:`F = J^TW^2J` over
-the free parameters (physical units, :mod:`phongfit.fit.jacobian`):
+the free parameters (physical units, :mod:`phongfit._fit.jacobian`):
 
 .. math::
 
@@ -151,7 +151,7 @@ def cramer_rao(views, material, noise_sigma: float, *, free=None, model: str | N
     views' targets carry i.i.d. Gaussian noise of standard deviation ``noise_sigma``
     (linear units) around the render of ``material`` (the truth).
 
-    ``views``: :class:`~phongfit.fit.objective.View` s (their targets only set the
+    ``views``: :class:`~phongfit._fit.objective.View` s (their targets only set the
     pixels used; the bound is evaluated at ``material``); ``free``: parameter names
     (default: every identifiable one).  Returns {name: bound}.
     """

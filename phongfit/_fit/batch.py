@@ -1,10 +1,10 @@
 r"""``fit_batch()``: many independent fits, vmapped in one compiled call per group, sharded
 over every device.
 
-Each item is one target of one scene (a :class:`~phongfit.fit.objective.View`, or a
+Each item is one target of one scene (a :class:`~phongfit._fit.objective.View`, or a
 zero-argument loader returning one, so a folder of captures is read a window at a
-time).  The items are fitted by the same engine as :func:`~phongfit.fit.fit` fits one
-(:mod:`~phongfit.fit.engine`: the rounds, the local-minimum check, the uncertainty, the
+time).  The items are fitted by the same engine as :func:`~phongfit._fit.fit` fits one
+(:mod:`~phongfit._fit.engine`: the rounds, the local-minimum check, the uncertainty, the
 refit with the residual's noise and the float64 refinement), so each result is that of
 ``fit()`` on the item alone; this module adds how the engine's calls run on a whole
 *chunk* of items (:class:`BatchedCalls`):
@@ -26,7 +26,7 @@ refit with the residual's noise and the float64 refinement), so each result is t
   beyond the solvers' loop conditions.
 
 ``on_result(index, result)`` is called as each chunk completes (the CLI appends the
-results to a JSONL file there, see :mod:`phongfit.fit.manifest`).  An item that cannot
+results to a JSONL file there, see :mod:`phongfit._fit.manifest`).  An item that cannot
 be loaded or built (unreadable image, bad scene, wrong size), or whose fit fails, yields
 a :class:`BatchError` and the batch goes on.
 
@@ -195,7 +195,7 @@ def _vmapped(kind: str, tree_def, axes: tuple, size: int, solver=None) -> Callab
 
 
 class BatchedCalls:
-    """The engine's calls (:class:`~phongfit.fit.engine.Calls`) on many items at once:
+    """The engine's calls (:class:`~phongfit._fit.engine.Calls`) on many items at once:
     items of one design structure stacked (shared leaves once), padded to a bucket size,
     vmapped and sharded over ``mesh``.  ``buckets``: the solve sizes used (per chunk)."""
 
@@ -244,7 +244,7 @@ class BatchedCalls:
 
 def _fit_chunk(chunk: list[_Pending], settings: FitSettings, calls: BatchedCalls
                ) -> list[FitResult | BatchError]:
-    """Fit the items of one group chunk with the engine (:func:`~phongfit.fit.engine.
+    """Fit the items of one group chunk with the engine (:func:`~phongfit._fit.engine.
     fit_items`, every step batched); times amortised over the chunk.  Should the chunk
     fail as a whole, each item is fitted alone, so a failure is only its own item's."""
     t_begin = time.perf_counter()
@@ -314,8 +314,8 @@ def fit_batch(items: Iterable[View | Callable[[], View]], *,
         items: Views (one target of one scene each) or zero-argument callables that load
             one (called a window of ``WINDOW_CHUNKS × chunk_size`` items at a time, so the
             whole set is never held in memory).
-        start: the starting material of every item, as for :func:`~phongfit.fit.fit`.
-        settings, **options: the fit's options, as for :func:`~phongfit.fit.fit`
+        start: the starting material of every item, as for :func:`~phongfit._fit.fit`.
+        settings, **options: the fit's options, as for :func:`~phongfit._fit.fit`
             (``model``, ``solver``, ``free``, ``dtype``, ``noise_sigma``, ``multistart``,
             ``max_steps``, ``tol``, ``seed``, ``polish``, ``preset``), applied to every
             item (a preset's pixel sample is drawn per item with ``seed``, as ``fit()``

@@ -1,8 +1,9 @@
-"""Fitting: recover a material (and its uncertainty) from images of known scenes.
+"""The fitter's implementation (private: users call :func:`phongfit.fit`,
+:func:`phongfit.fit_batch` and read :class:`phongfit.FitResult`; nothing here, e.g. the
+index layout of :mod:`.params`, is API).
 
->>> import phongfit as pf                        # pf.fit(...) calls fit()
->>> from phongfit.fit import fit, View
->>> result = fit(target_image, scene)            # doctest: +SKIP
+>>> import phongfit as pf
+>>> result = pf.fit(target_image, scene)          # doctest: +SKIP
 >>> result.material, result.stderr, result.to_dict()  # doctest: +SKIP
 
 Modules: :mod:`.params` (the parameter vector and transforms), :mod:`.objective` (views,
@@ -14,9 +15,6 @@ and policies, for one item or many), :mod:`.api` (``fit``); :mod:`.batch` (many 
 per compiled call, sharded) and :mod:`.manifest` (batch inputs and the resumable
 results file).
 """
-
-import sys
-import types
 
 from .api import NEUTRAL_START, fit
 from .batch import BatchError, fit_batch
@@ -30,15 +28,3 @@ __all__ = ["fit", "fit_batch", "BatchError", "FitResult", "View", "SOLVERS", "DE
            "NAMES", "NEUTRAL_START", "cramer_rao", "expand_names", "to_material", "to_vector",
            "Design", "build_design", "build_problem"]
 
-
-class _CallableSubpackage(types.ModuleType):
-    """``phongfit.fit(...)`` calls :func:`fit` while ``phongfit.fit.View``,
-    ``import phongfit.fit as F`` and ``from phongfit.fit import X`` keep working: the
-    subpackage and the function share the name ``fit``, so the subpackage forwards calls.
-    A bridge until the fitter's modules become private (a ``_fit`` package)."""
-
-    def __call__(self, *args, **kwargs):
-        return fit(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableSubpackage

@@ -19,7 +19,7 @@ Strategies
     pixel is one where some light node's specular base — :math:`N\cdot H` (Blinn-Phong)
     or :math:`R\cdot V` (Phong), on a lit face with non-zero attenuation·spot weight,
     from :func:`phongfit.shading.shading_terms` — is at least ``threshold``
-    (default :data:`~phongfit.fit.solvers.GRID_TOP_BASE` = 0.99, the cores varpro's
+    (default :data:`~phongfit._fit.solvers.GRID_TOP_BASE` = 0.99, the cores varpro's
     grid already favours).  Cores are ranked by their largest base and at most
     ``core_share`` of the k pixels (default ½) go to them; the rest of the budget is
     drawn uniformly from the remaining pixels.  The cores hold the top of every
@@ -36,7 +36,7 @@ Strategies
 Both are deterministic for a given ``seed``.  The bases depend only on geometry and
 lights (not on the material), so the mask can be computed before any fit.  Caveat: for
 clamped or 8-bit targets the brightest core pixels may be saturated and excluded by
-the fit (:mod:`~phongfit.fit.objective`), which the mask cannot know.
+the fit (:mod:`~phongfit._fit.objective`), which the mask cannot know.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 r"""The validated options of a fit (:class:`FitSettings`) and its start.
 
-One place turns the user's options — keywords of :func:`~phongfit.fit.fit` and
-:func:`~phongfit.fit.batch.fit_batch`, or the CLI's flags — into a :class:`FitSettings`:
+One place turns the user's options — keywords of :func:`~phongfit._fit.fit` and
+:func:`~phongfit._fit.batch.fit_batch`, or the CLI's flags — into a :class:`FitSettings`:
 range checks (one-line :class:`~phongfit.errors.InputError` naming the option), the
-solver's default tolerances, and a preset (:mod:`~phongfit.fit.presets`), which sets
+solver's default tolerances, and a preset (:mod:`~phongfit._fit.presets`), which sets
 the solver, dtype, tolerance and step budget and may not be combined with them
-(:func:`~phongfit.fit.presets.check_preset_conflicts`).
+(:func:`~phongfit._fit.presets.check_preset_conflicts`).
 
 The start: ``start`` (a Material or a table name); by default the first view's scene
 material when the scene names or sets one, else :data:`NEUTRAL_START` (OpenGL's own
@@ -83,8 +83,8 @@ def _candidates(free) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class FitSettings:
-    """The validated options of a fit, shared by :func:`~phongfit.fit.fit`,
-    :func:`~phongfit.fit.batch.fit_batch` and the CLI (build one with :meth:`make`).
+    """The validated options of a fit, shared by :func:`~phongfit._fit.fit`,
+    :func:`~phongfit._fit.batch.fit_batch` and the CLI (build one with :meth:`make`).
 
     ``max_steps``, ``tol`` and ``polish`` are kept as given (None: the default) so that
     :meth:`at_dtype` can derive another precision's solver options from them."""
@@ -112,7 +112,7 @@ class FitSettings:
 
         Args:
             model: "blinn-phong" or "phong" for every view (default: each scene's).
-            solver: one of :data:`~phongfit.fit.solvers.SOLVERS` (default "varpro").
+            solver: one of :data:`~phongfit._fit.solvers.SOLVERS` (default "varpro").
             free: parameter names or groups that may be fitted (default all); the
                 unidentifiable ones among them are held anyway (``FitResult.reasons``).
             dtype: "float32" (default) or "float64".
@@ -125,9 +125,9 @@ class FitSettings:
             max_steps, tol: solver budget and relative tolerance (default per dtype).
             seed: of the multi-start perturbations and of a preset's pixel sample.
             polish: generic solvers only: finish with the exact bounded linear solve of
-                the colours at the solver's shininess (see :mod:`~phongfit.fit.solvers`);
+                the colours at the solver's shininess (see :mod:`~phongfit._fit.solvers`);
                 False returns the raw solver result (for solver comparisons).
-            preset: "fast", "balanced" or "accurate" (:mod:`~phongfit.fit.presets`):
+            preset: "fast", "balanced" or "accurate" (:mod:`~phongfit._fit.presets`):
                 sets the solver, dtype, tolerance, step budget and the share of pixels
                 fitted; giving any of the first four as well is an error.
 

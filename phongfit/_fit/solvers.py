@@ -1,6 +1,6 @@
 r"""Solvers, selectable by name (:data:`SOLVERS`); each whole solve is one jitted call.
 
-Every solver takes a :data:`~phongfit.fit.objective.Problem` (the views' designs), a
+Every solver takes a :data:`~phongfit._fit.objective.Problem` (the views' designs), a
 batch of starting vectors ``x0`` (B, 16) (B > 1 for multi-start, run under one
 ``jax.vmap``; jaxopt-lbfgs, whose line search batches badly, under ``lax.map``) and the
 static indices of the free parameters, and returns a :class:`SolveOutput`.  Parameters
@@ -52,7 +52,7 @@ for the held parameters.
 ``"jaxopt-lbfgs"`` (jaxopt), ``"adam"`` (optax, the baseline)
 -------------------------------------------------------------------------------------
 These work on :math:`\theta` with colours :math:`\theta^2` and :math:`n = e^\theta`
-(see :mod:`phongfit.fit.params`), on the residual vector (least-squares solvers) or
+(see :mod:`phongfit._fit.params`), on the residual vector (least-squares solvers) or
 ½ mean(r²) (minimisers; ½‖r‖² for optimistix BFGS), from ``x0``, local methods: they
 find the minimum of the basin they start in (LM from OpenGL's default material,
 ks = 0 and n = 0, ends in a wrong basin on Phong jade, varpro does not).  The least
@@ -61,13 +61,13 @@ Then (``Options.polish``, on by default) the colours are re-solved exactly at th
 solver's n by the bounded linear least squares above, and convergence is the
 first-order test of the bounded problem, the Newton step |φ'/φ''| in log n within the
 solver's step tolerance — the θ² tail towards true zeros is slow (see
-:mod:`~phongfit.fit.params`).
+:mod:`~phongfit._fit.params`).
 Work-arounds: optimistix 0.1.0 starts its trust-region radius and dogleg norms in
 float64 under ``jax_enable_x64`` and then fails on float32 problems; the subclasses
 here start them in y's dtype.
 
 Measured on W1 (``benchmarks/README.md``: 256², gold, the published start), this
-2-core CPU, JAX 0.10.2, ``python -m phongfit.fit.bench``: wall time of the whole
+2-core CPU, JAX 0.10.2, ``python -m phongfit.benchmark.solvers``: wall time of the whole
 ``fit()`` after compilation (median and minimum of 7), the process CPU time (the
 machine is shared with other jobs: CPU time is the steadier figure), compile = the
 first call.  float32, with the final projection; the first six at load ≈ 1.3, the last
@@ -451,7 +451,7 @@ def _grid_subset(d: Design) -> Design:
 
 def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
             while_loop=jax.lax.while_loop):
-    """``while_loop`` runs the Newton refinement (:mod:`~phongfit.fit.history` passes one
+    """``while_loop`` runs the Newton refinement (:mod:`~phongfit._fit.history` passes one
     that also records every iterate)."""
     dtype = problem[0].dtype
     x0 = x0.astype(dtype)
@@ -615,7 +615,7 @@ def _dogleg_descent_cls():
 
 def _optimistix(kind: str):
     def run(problem, x0, free_idx, opts: Options, adjoint=None):
-        """``adjoint``: optimistix's (default: its own); :mod:`~phongfit.fit.history`
+        """``adjoint``: optimistix's (default: its own); :mod:`~phongfit._fit.history`
         passes one whose loop records every iterate."""
         import lineax as lx
         import optimistix as optx
@@ -751,7 +751,7 @@ def polish_colours(problem: Problem, x, x0, free_idx, opts: Options):
 
 def generic_solve_one(name: str, problem: Problem, x0, free_idx, opts: Options, **loop):
     """One start of a generic solver (``loop``: the recording hook of :func:`varpro_solve`'s
-    ``while_loop`` or optimistix's ``adjoint``, from :mod:`~phongfit.fit.history`)."""
+    ``while_loop`` or optimistix's ``adjoint``, from :mod:`~phongfit._fit.history`)."""
     x0 = x0.astype(problem[0].dtype)
     theta, ok, steps, evals = _GENERIC[name](problem, x0, free_idx, opts, **loop)
     x = P.x_from_theta(theta, x0, free_idx)

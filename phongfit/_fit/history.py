@@ -1,8 +1,8 @@
 r"""Iteration history: every iterate a solver actually takes (``fit(..., history=True)``).
 
-The default solve (:func:`~phongfit.fit.solvers.solve`) runs each solver's loop as one
+The default solve (:func:`~phongfit._fit.solvers.solve`) runs each solver's loop as one
 ``lax.while_loop`` and keeps only the end.  Here the *same* loop — the same ``cond`` and
-``body`` functions of :mod:`~phongfit.fit.solvers`, the same optimistix ``step``\ s —
+``body`` functions of :mod:`~phongfit._fit.solvers`, the same optimistix ``step``\ s —
 runs inside a recording ``while_loop`` (:class:`Recorder`) that also writes the state
 after every body call into a fixed-size buffer of ``max_steps + 1`` rows.  It is a
 separate compiled program, built only when history is asked for; the default programs
@@ -22,7 +22,7 @@ Rows and their ``kind``:
   solve of the colours at the solver's shininess (the fit's answer).
 
 Each row's ``loss`` is the fitter's objective ½‖W(model − target)‖² over the fitted
-entries (:func:`~phongfit.fit.objective.cost`) at that row's parameters.
+entries (:func:`~phongfit._fit.objective.cost`) at that row's parameters.
 jaxopt's solvers run their loop inside jaxopt and cannot be recorded.
 """
 
@@ -201,7 +201,7 @@ def check_history(solver: str, starts: int) -> None:
 
 def solve_with_history(name: str, problem: Problem, x0s, free_idx,
                        opts: Options) -> tuple[SolveOutput, dict]:
-    """:func:`~phongfit.fit.solvers.solve` for one start, with every iterate recorded.
+    """:func:`~phongfit._fit.solvers.solve` for one start, with every iterate recorded.
 
     Returns the solve's output and its history ``{"kind": [...], "loss": [...],
     "x": [[16 floats], ...]}`` (NumPy values, one entry per row)."""

@@ -1,4 +1,4 @@
-"""W1 benchmark of the solvers: ``python -m phongfit.fit.bench [--dtype float32]
+"""W1 benchmark of the solvers: ``python -m phongfit.benchmark.solvers [--dtype float32]
 [--solvers varpro,lm] [--repeat 5] [--size 256]``.
 
 Prints, per solver, the whole ``fit()`` time after compilation (median of ``--repeat``),
@@ -6,9 +6,9 @@ the compilation time of the first call, the largest relative error of the ten W1
 parameters (ka, kd, ks RGB and shininess), iterations and evaluations
 (``benchmarks/README.md``, W1: target rendered in float64 with gold, the published start).
 
-A thin front end of :mod:`phongfit.benchmark` (the whole suite, ``phongfit bench``): the
-W1 scene, start and error live in :mod:`phongfit.benchmark.workloads`, the fit timing in
-:func:`phongfit.benchmark.suite.time_fit`; they are re-exported here.
+The per-solver view of :mod:`phongfit.benchmark` (the whole suite is ``phongfit bench``):
+the W1 scene, start and error live in :mod:`.workloads`, the fit timing in
+:func:`.suite.time_fit`.
 """
 
 from __future__ import annotations
@@ -17,22 +17,14 @@ import argparse
 import json
 
 from .._x64 import scoped
-from ..benchmark.workloads import (  # noqa: F401  (re-exported)
-    W1_PARAMS,
-    W1_SCENE,
-    W1_START,
-    max_relative_error,
-    w1_scene,
-    w1_start,
-    w1_target,
-)
+from .workloads import w1_scene, w1_start, w1_target
 
 
 @scoped
 def run(solvers, dtype: str = "float32", repeat: int = 5, size: int = 256, polish=True):
     """One row per solver: median wall / min / CPU time (ms) of the whole fit after
     compilation, compile time, first-call time, max rel. error, iterations, evaluations."""
-    from ..benchmark.suite import time_fit
+    from .suite import time_fit
 
     scene = w1_scene(size)
     target = w1_target(scene)
@@ -51,7 +43,7 @@ def run(solvers, dtype: str = "float32", repeat: int = 5, size: int = 256, polis
 
 
 def main(argv=None) -> None:
-    from .solvers import SOLVERS
+    from .._fit.solvers import SOLVERS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))

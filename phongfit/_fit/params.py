@@ -39,7 +39,7 @@ stay smooth there.
   exact *projection*: the colours are re-solved at the solver's n by the same bounded
   linear least squares as variable projection (``polish``, on by default), which puts
   zeros exactly at 0, and convergence is judged by the first-order conditions of the
-  bounded problem (see :mod:`phongfit.fit.solvers`).
+  bounded problem (see :mod:`phongfit._fit.solvers`).
   (Softplus was rejected: 0 is reached only as :math:`\theta\to-\infty`, one e-fold
   per step.)
 
