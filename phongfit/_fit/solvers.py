@@ -390,9 +390,15 @@ def _solve_linear(views: list[_View], const: _Const, n, x_lin, free_lin) -> _Lin
     dsws = [v.w[:, None] * ds for v, (_, ds) in zip(views, specs, strict=True)]
     vs = [dsw * ks[..., None] for dsw in dsws]  # W ∂(model)/∂t
     rdsw = sum(jnp.einsum("cbp,cbp->cb", r, dsw) for r, dsw in zip(rs, dsws, strict=True))
-    dphi = -2.0 * jnp.einsum("cb,cb->b", rdsw, ks)
     vv = sum(jnp.einsum("cbp,cbp->b", v, v) for v in vs)
     vm = project(vs)
+    # φ' by the envelope theorem, -2 r·v at the optimal β.  β is optimal only to
+    # rounding, and r·v then carries δβ·Mᵀv, which dominates when v lies nearly in the
+    # span of M (a highlight that the colours almost absorb); subtracting
+    # (Mᵀr)ᵀ(MᵀM)⁻¹(Mᵀv) = -δβ·Mᵀv removes that first-order error.
+    pr = project(rs)
+    dphi = -2.0 * (jnp.einsum("cb,cb->b", rdsw, ks)
+                   - jnp.sum(pr * mv4(inv, vm), axis=(0, 2)))
     d2phi = 2.0 * (vv - jnp.sum(vm * mv4(inv, vm), axis=(0, 2)))
     e_s = jnp.asarray([0.0, 0.0, 0.0, 1.0], beta.dtype)
     dbeta = mv4(inv, rdsw[..., None] * e_s - vm)
