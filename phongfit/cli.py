@@ -331,8 +331,26 @@ def cmd_fit(args) -> int:
         fixed = [k for k, v in d.get("reasons", {}).items() if v]
         if fixed:
             note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
+        _lossy_note(d, args.quiet)
         _adequacy_warning(d, views, args.quiet)
     return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
+
+
+def _lossy_note(d: dict, quiet: bool) -> None:
+    """Say what the fit did about a lossy target (fit.json's ``lossy`` has the details)."""
+    lossy = d.get("lossy")
+    if quiet or not lossy:
+        return
+    if lossy.get("not_corrected"):
+        note(f"warning: lossy target ({lossy['codec']}): the codec's bias was not removed "
+             f"({lossy['not_corrected']}); the standard errors do not include it", False)
+        return
+    n0 = (lossy.get("uncorrected") or {}).get("shininess")
+    n1 = d["material"]["shininess"]
+    shift = f"; shininess {n0:.4g} -> {n1:.4g}" if isinstance(n0, (int, float)) else ""
+    note(f"lossy target ({lossy['codec']}): removed the codec's bias by refitting "
+         f"{lossy['replicates']} re-encoded replicates{shift}; standard errors from their "
+         "spread (fit.json: lossy)", False)
 
 
 def _encoding_note(views, args) -> None:

@@ -85,3 +85,25 @@ def test_cli_fit_of_a_jpeg_removes_most_of_the_codec_bias(tmp_path):
     before = np.abs(np.asarray(rec["uncorrected"]["diffuse"][:3]) - truth)
     after = np.abs(np.asarray(result["material"]["diffuse"][:3]) - truth)
     assert after.max() < 0.5 * before.max()
+
+
+def test_cli_says_what_it_did_about_a_lossy_target(capsys):
+    """One stderr line: the correction (replicates, the shininess it moved), or a warning
+    when the bias could not be removed; nothing for a lossless target."""
+    from phongfit.cli import _lossy_note
+
+    d = {"material": {"shininess": 12.9},
+         "lossy": {"codec": "JPEG quality 95, 4:2:0", "replicates": 58,
+                   "uncorrected": {"shininess": 13.2}}}
+    _lossy_note(d, quiet=False)
+    line = capsys.readouterr().err.strip()
+    assert "JPEG quality 95" in line and "58 re-encoded replicates" in line
+    assert "13.2 -> 12.9" in line and "\n" not in line
+    _lossy_note({**d, "lossy": {"codec": "JPEG", "not_corrected": "the fit did not converge"}},
+                quiet=False)
+    line = capsys.readouterr().err.strip()
+    assert line.startswith("phongfit: warning") or "warning" in line
+    assert "not removed" in line and "did not converge" in line
+    _lossy_note({"material": {"shininess": 1.0}}, quiet=False)
+    _lossy_note(d, quiet=True)
+    assert capsys.readouterr().err == ""
