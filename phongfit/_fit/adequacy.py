@@ -34,12 +34,26 @@ class Adequacy(NamedTuple):
     dof: int
 
 
+EXACT_DOF = 30
+"""Up to this many degrees of freedom :func:`chi2_sf` sums the closed form exactly."""
+
+
 def chi2_sf(x: float, k: int) -> float:
-    """P(χ²_k ≥ x), Wilson–Hilferty (see the module docstring)."""
+    r"""P(χ²_k ≥ x): exact for k ≤ :data:`EXACT_DOF` (the closed forms
+    :math:`e^{-x/2}\sum_{j<k/2}(x/2)^j/j!` for even k and
+    :math:`\mathrm{erfc}\sqrt{x/2} + e^{-x/2}\sum_{j=1}^{(k-1)/2}(x/2)^{j-1/2}/\Gamma(j+\tfrac12)`
+    for odd k), Wilson–Hilferty above (see the module docstring)."""
     if k <= 0:
         return float("nan")
     if x <= 0:
         return 1.0
+    if k <= EXACT_DOF:
+        h = x / 2.0
+        if k % 2 == 0:
+            terms = [j * math.log(h) - math.lgamma(j + 1) for j in range(k // 2)]
+            return min(1.0, sum(math.exp(t - h) for t in terms))
+        terms = [(j - 0.5) * math.log(h) - math.lgamma(j + 0.5) for j in range(1, (k + 1) // 2)]
+        return min(1.0, math.erfc(math.sqrt(h)) + sum(math.exp(t - h) for t in terms))
     c = 2.0 / (9.0 * k)
     z = ((x / k) ** (1.0 / 3.0) - (1.0 - c)) / math.sqrt(c)
     return 0.5 * math.erfc(z / math.sqrt(2.0))

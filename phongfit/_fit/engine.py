@@ -46,7 +46,7 @@ import numpy as np
 
 from .._version import __version__
 from . import params as P
-from .adequacy import P_VALUE_LIMIT, assess
+from .adequacy import P_VALUE_LIMIT, assess, chi2_sf
 from .history import KINDS, solve_with_history
 from .identify import Identification, identify_batch
 from .jacobian import Information, information
@@ -432,7 +432,8 @@ def _result(settings: FitSettings, item: Item, s: _Solved, unc: Uncertainty,
                     _multistart_record(s.out, s.best, final.free_idx, settings.dtype)),
         phongfit_version=__version__,
         extra={"post_fit_rounds": s.rounds, "column_norm": final.column_norm.tolist(),
-               "correlation_area": area, "lost_after_solve": s.rounds > 0},
+               "correlation_area": area, "lost_after_solve": s.rounds > 0,
+               "weighted_rss": float(info.rss), "dof": int(unc.dof)},
         convergence_reason=None if converged else reason,
         model_adequate=adequacy.adequate, residual_to_noise=adequacy.residual_to_noise,
         adequacy=None if adequacy.adequate is None else {
@@ -456,6 +457,7 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
     items = list(items)
     results = solve_rounds(items, settings, calls, history)
     chains = [[r] for r in results]  # the fits that led to each result (for its history)
+    fitted = [list(item.views) for item in items]  # the views each result is a fit of
 
     refits = []
     for i, r in enumerate(results):
@@ -466,9 +468,10 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
     if refits:
         seconds = solve_rounds([prepare(noisy, settings, results[i].x, host=calls.host)
                                 for i, noisy, _ in refits], settings, calls, history)
-        for (i, _, tau2), second in zip(refits, seconds, strict=True):
+        for (i, noisy, tau2), second in zip(refits, seconds, strict=True):
             results[i] = _with_residual_noise(second, results[i], tau2)
             chains[i].append(results[i])
+            fitted[i] = noisy
 
     if settings.dtype == "float32":
         # float32 stagnated, the solution removed parameters (ks → 0 hides n, …), or the
@@ -480,7 +483,7 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
                 or not r.condition_number <= FLOAT32_CONDITION_LIMIT]
         if redo:
             s64 = settings.at_dtype("float64")
-            refined = solve_rounds([prepare(items[i].views, s64, results[i].x, host=calls.host)
+            refined = solve_rounds([prepare(fitted[i], s64, results[i].x, host=calls.host)
                                     for i in redo], s64, calls, history)
             for i, ref in zip(redo, refined, strict=True):
                 first = results[i]
@@ -492,7 +495,12 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
                            f" > {FLOAT32_CONDITION_LIMIT:g}")
                     results[i] = dataclasses.replace(ref, extra={
                         **ref.extra, "refined": f"float64 (the float32 fit {why})"})
+                    if "noise_excess_sigma" in first.extra:
+                        # refined from the refit with the residual's noise: keep its record
+                        results[i] = _with_residual_noise(
+                            results[i], first, first.extra["noise_excess_sigma"] ** 2)
                     chains[i].append(results[i])
+    _drop_unneeded_emission(settings, fitted, results, chains, calls, history)
     for i, item in enumerate(items):
         if any(v.lossy is not None for v in item.views):
             # a lossy (JPEG) target: the codec's bias, estimated by re-encoding (fits of
@@ -510,6 +518,74 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
         results = [dataclasses.replace(r, history=_chained_history(c))
                    for r, c in zip(results, chains, strict=True)]
     return results
+
+
+EMISSION_P_VALUE = 0.05
+"""Emission is kept only when the fit without it is worse at this significance."""
+
+
+def _drop_unneeded_emission(settings: FitSettings, fitted: list[list[View]],
+                            results: list[FitResult], chains: list[list[FitResult]],
+                            calls: Calls, history: bool) -> None:
+    r"""Emission only when the image needs it (in place).  ke is confounded with ka when
+    the ambient light is constant over the image, and where a light's attenuated ambient
+    term varies a little it is identifiable but nearly collinear with ka (|ρ| > 0.999),
+    so fitting it costs ka most of its precision.  OpenGL's default (and the material
+    table's) emission is 0, so unless ``free`` names it, every fit with ke free is
+    repeated with ke held at 0 and compared by the nested-model test:
+    :math:`X = (\mathrm{RSS}_0 - \mathrm{RSS}_1)/(s_1^2 A)`, with
+    :math:`s_1^2 = \mathrm{RSS}_1/(m - p)` and A the residual's correlation area, is
+    :math:`\chi^2_q` (q freed emission channels) when ke = 0.  Below
+    :data:`EMISSION_P_VALUE` the emission stays; else the fit without it is returned,
+    with the test and the emission-free alternative in ``extra["emission_test"]`` and a
+    reason for each held ke."""
+    if settings.emission_named:
+        return
+    ke = np.zeros(P.NUM_PARAMS, bool)
+    ke[list(P.KE)] = True
+    todo = [i for i, r in enumerate(results) if any(r.free["emission"]) and r.converged]
+    if not todo:
+        return
+    def dtype_of(r: FitResult) -> str:  # a refined fit's alternative is refined too
+        return "float64" if "refined" in r.extra else settings.dtype
+
+    for dtype in sorted({dtype_of(results[i]) for i in todo}):
+        group = [i for i in todo if dtype_of(results[i]) == dtype]
+        s0 = dataclasses.replace(settings.at_dtype(dtype), candidates=settings.candidates & ~ke)
+        starts = []
+        for i in group:
+            x0 = np.asarray(results[i].x, float).copy()
+            x0[list(P.KE)] = 0.0
+            starts.append(prepare(fitted[i], s0, x0, host=calls.host))
+        for i, alt in zip(group, solve_rounds(starts, s0, calls, history), strict=True):
+            full = results[i]
+            q = int(sum(full.free["emission"]))
+            rss1, rss0 = full.extra["weighted_rss"], alt.extra["weighted_rss"]
+            dof = max(int(full.extra["dof"]), 1)
+            area = max(float(full.extra.get("correlation_area") or 1.0), 1.0)
+            stat = max(rss0 - rss1, 0.0) / max(rss1 / dof * area, np.finfo(float).tiny)
+            p = chi2_sf(stat, q)
+            test = {"test": "nested chi-squared (emission held at 0 vs free)",
+                    "statistic": stat, "q": q, "p_value": p, "p_value_limit": EMISSION_P_VALUE}
+            if not (alt.converged and p >= EMISSION_P_VALUE):
+                results[i] = dataclasses.replace(full, extra={**full.extra,
+                                                              "emission_test": test})
+                continue
+            why = (f"held at 0: the image does not need emission (nested test against "
+                   f"the fit with it free: chi-squared {stat:.3g} on {q} dof, p = {p:.2g})")
+            reasons = {**alt.reasons, **{f"ke.{c}": f"ke.{c} {why}"
+                                         for c, f in zip("rgb", full.free["emission"],
+                                                         strict=True) if f}}
+            alternative = {"emission": full.to_dict()["material"]["emission"],
+                           "ambient": full.to_dict()["material"]["ambient"],
+                           "stderr": {k: full.stderr[k] for k in ("ambient", "emission")}}
+            results[i] = dataclasses.replace(
+                alt, reasons=reasons,
+                identifiable={**alt.identifiable, "emission": full.identifiable["emission"]},
+                extra={**alt.extra, **{k: full.extra[k] for k in ("refined",)
+                                       if k in full.extra},
+                       "emission_test": {**test, "with_emission": alternative}})
+            chains[i].append(results[i])
 
 
 def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult

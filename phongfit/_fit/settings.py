@@ -101,6 +101,7 @@ class FitSettings:
     tol: float | None = None
     polish: bool = True
     preset: Preset | None = None
+    emission_named: bool = False  # ``free`` names emission: fit it even if not needed
 
     @classmethod
     def make(cls, *, model: str | None = None, solver: str | None = None,
@@ -155,8 +156,9 @@ class FitSettings:
         seed = _checked_int("seed", seed, 0, 2**63 - 1)
         cand = _candidates(free)
         opts = default_options(jnp.dtype(dtype), max_steps, tol, name, polish)
+        named = free is not None and bool(cand[list(P.KE)].any())
         return cls(name, cand, dtype, noise_sigma, max(1, multistart), seed, opts, model,
-                   max_steps, tol, bool(polish), preset)
+                   max_steps, tol, bool(polish), preset, named)
 
     def at_dtype(self, dtype: str) -> FitSettings:
         """The same settings at another precision (its default solver tolerances)."""
@@ -215,7 +217,8 @@ def start_vector(start, views: list[View]) -> np.ndarray:
     if start is None:
         scene = views[0].scene
         mat = scene.material
-        if scene.material_name is None and np.allclose(P.to_vector(mat), _opengl_default()):
+        if mat is None or (scene.material_name is None
+                           and np.allclose(P.to_vector(mat), _opengl_default())):
             mat = NEUTRAL_START
     elif isinstance(start, str):
         mat = get_material(start)
