@@ -9,7 +9,8 @@ Usage::
 A thin wrapper of :mod:`phongfit.benchmark` (the same as ``phongfit bench`` and
 ``python -m phongfit.benchmark``) whose results default to
 ``experiments/results/benchmark/`` (``.../quick/`` with ``--quick``) wherever it is run.
-The measurements, baselines and goals are described in :mod:`phongfit.benchmark.suite`.
+The measurements, baselines and goals are described in :mod:`phongfit.benchmark.suite`
+(the modules it runs are listed there).
 """
 
 from __future__ import annotations

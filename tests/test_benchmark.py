@@ -18,16 +18,10 @@ from phongfit.benchmark import add_arguments, run_from_args
 from phongfit.benchmark import numpy_reference as NR
 from phongfit.benchmark.baseline import NumpyW1, model_rgb, scipy_available, scipy_lm_fit
 from phongfit.benchmark.cli import config_from_args
-from phongfit.benchmark.suite import (
-    TABLE_HEADER,
-    fitted_exponent,
-    parse_workloads,
-    public,
-    quick_config,
-    run_suite,
-    tail_exponent,
-    write_results,
-)
+from phongfit.benchmark.config import parse_workloads, quick_config
+from phongfit.benchmark.report import TABLE_HEADER, public, write_results
+from phongfit.benchmark.scaling import fitted_exponent, tail_exponent
+from phongfit.benchmark.suite import run_suite
 from phongfit.benchmark.workloads import (
     W1_SCENE,
     W1_START_VECTOR,

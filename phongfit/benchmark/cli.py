@@ -61,9 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    """The :class:`~phongfit.benchmark.suite.SuiteConfig` of parsed arguments
+    """The :class:`~phongfit.benchmark.config.SuiteConfig` of parsed arguments
     (``InputError`` on bad values)."""
-    from .suite import (  # (imported on use: the CLI starts fast)
+    from .config import (  # (imported on use: the CLI starts fast)
         SuiteConfig,
         parse_workloads,
         quick_config,
@@ -98,7 +98,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         if not quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    from .suite import format_report, public, run_suite, write_results
+    from .report import format_report, public, write_results
+    from .suite import run_suite
 
     result = run_suite(cfg, log)
     written = write_results(result, Path(out), result.get("_png"))

@@ -8,7 +8,7 @@ parameters (ka, kd, ks RGB and shininess), iterations and evaluations
 
 The per-solver view of :mod:`phongfit.benchmark` (the whole suite is ``phongfit bench``):
 the W1 scene, start and error live in :mod:`.workloads`, the fit timing in
-:func:`.suite.time_fit`.
+:func:`.measurements.time_fit`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from .workloads import w1_scene, w1_start, w1_target
 def run(solvers, dtype: str = "float32", repeat: int = 5, size: int = 256, polish=True):
     """One row per solver: median wall / min / CPU time (ms) of the whole fit after
     compilation, compile time, first-call time, max rel. error, iterations, evaluations."""
-    from .suite import time_fit
+    from .measurements import time_fit
 
     scene = w1_scene(size)
     target = w1_target(scene)
