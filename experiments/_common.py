@@ -1,13 +1,20 @@
-"""Glue shared by the experiment scripts: start-up, output folders, the common options.
+"""Glue shared by the experiment scripts: start-up, output folders, the common options,
+the writers (CSV, text, figures: each atomic, so a run that dies leaves no half file).
 
 Each script starts with::
 
-    from _common import bootstrap            # as a script; `experiments._common` as a module
+    if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+    from experiments._common import add_output_options, bootstrap, output_folder
+
     bootstrap(fast_compile=True)
 
 before it uses JAX, so that ``phongfit`` (the checkout) is importable when the script is
 run as ``python experiments/NAME.py``, XLA's flags are set before the backend starts and
-64-bit JAX is on.
+(by default) 64-bit JAX is on.  Its ``main`` takes ``--quick`` and ``--out`` from
+:func:`add_output_options` and writes into :func:`output_folder`, so a quick run never
+replaces the committed results in ``experiments/results/<study>/``.
 """
 
 from __future__ import annotations
@@ -87,9 +94,29 @@ def csv_text(rows: list[dict], columns: Sequence[str]) -> str:
 
 def write_csv(path: Path, rows: list[dict], columns: Sequence[str]) -> None:
     """:func:`csv_text` written atomically (nothing half-written if the run dies)."""
+    write_text(path, csv_text(rows, columns))
+
+
+def write_figure(fig, path: Path, dpi: int = 110) -> None:
+    """A matplotlib figure as PNG, written atomically (nothing half-written if the run
+    dies), then closed (so that a study drawing many figures does not keep them all)."""
+    import matplotlib.pyplot as plt
+
+    from phongfit.io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=dpi)
+    finally:
+        plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def write_text(path: Path, text: str) -> None:
+    """``text`` written atomically (:func:`phongfit.io.atomic_write_text`)."""
     from phongfit.io import atomic_write_text
 
-    atomic_write_text(path, csv_text(rows, columns))
+    atomic_write_text(path, text)
 
 
 def extract_revision(revision: str, work: Path) -> Path:

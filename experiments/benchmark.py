@@ -18,13 +18,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import RESULTS as ALL_RESULTS  # noqa: E402
+from experiments._common import bootstrap  # noqa: E402
+
+bootstrap(x64=False)  # (phongfit bench scopes float64 itself)
 
 from phongfit.benchmark.cli import main  # noqa: E402
 
-RESULTS = ROOT / "experiments" / "results" / "benchmark"
+RESULTS = ALL_RESULTS / "benchmark"
 
 
 def run(argv: list[str] | None = None) -> int:

@@ -22,38 +22,47 @@ term refitted with ks), against the mapping: how much "equivalent" depends on th
 
 Usage (from the repository root)::
 
-    PYTHONPATH=. python experiments/convert_accuracy.py [--quick] [--out DIR]
+    python experiments/convert_accuracy.py [--quick] [--out DIR]
 
 writes ``roughness.csv``, ``scenes.csv``, ``objectives.csv`` and ``summary.md`` to DIR (default
-``experiments/results/convert_accuracy``; ``--quick`` writes to a fresh temporary folder
-unless ``--out`` is given, so committed results are never overwritten by a smoke run).
+``experiments/results/convert_accuracy``; ``--quick`` writes to its ``quick/`` scratch
+folder, so committed results are never overwritten by a smoke run).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
-import tempfile
+import sys
 import time
 from pathlib import Path
 
-import numpy as np
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import phongfit  # noqa: F401  (float64)
-from phongfit.convert import (
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    output_folder,
+    write_csv,
+    write_text,
+)
+
+bootstrap(x64=False)  # (64-bit JAX only inside run(): importers keep their own setting)
+
+import numpy as np  # noqa: E402
+
+from phongfit._x64 import scoped  # noqa: E402
+from phongfit.convert import (  # noqa: E402
     convert_parameter,
     half_angle_deg,
     phong_to_blinn_exponent,
     roughness_from_blinn_exponent,
 )
-from phongfit.io import atomic_write_text
-from phongfit.scene import DirectionalLight, Scene, scene_from_dict
-from phongfit.scene_convert import convert_in_scene, image_fit, light_highlights
+from phongfit.scene import DirectionalLight, Scene, scene_from_dict  # noqa: E402
+from phongfit.scene_convert import convert_in_scene, image_fit, light_highlights  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = ROOT / "experiments" / "results" / "convert_accuracy"
+STUDY = "convert_accuracy"
 BLACK = [0.0, 0.0, 0.0]
 
 
@@ -245,14 +254,9 @@ def objective_rows(alphas, thetas, size: int, log) -> list[dict]:
 # --------------------------------------------------------------------------- output
 
 
-def to_csv(rows: list[dict]) -> str:
-    fields = list(dict.fromkeys(k for r in rows for k in r))
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields)
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    return buf.getvalue()
+def columns(rows: list[dict]) -> list[str]:
+    """Every key of ``rows``, in first-seen order (the rows of one table differ in keys)."""
+    return list(dict.fromkeys(k for r in rows for k in r))
 
 
 def _pct(x: float) -> str:
@@ -338,9 +342,10 @@ def summary(rough: list[dict], scenes: list[dict], objectives: list[dict], runti
     return "\n".join(lines) + "\n"
 
 
+@scoped  # float64: scene_convert's image fits build float64 arrays
 def run(quick: bool, out: Path, log=print) -> None:
+    """All three parts (the quick grid or the full one), their CSVs and summary.md."""
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
     size, scene_size = (160, 128) if quick else (400, 256)
     exponents = (1.0, 10.0, 100.0) if quick else tuple(10 ** (k / 4) for k in range(13))
     thetas = (0.0,) if quick else (0.0, 39.5)
@@ -349,25 +354,20 @@ def run(quick: bool, out: Path, log=print) -> None:
     objectives = objective_rows((10.0, 100.0) if quick else (10.0, 100.0, 1000.0),
                                 (0.0, 60.0) if quick else (0.0, 22.5, 39.5, 60.0, 70.0),
                                 size, log)
-    command = ". .venv/bin/activate && PYTHONPATH=. python experiments/convert_accuracy.py" + (
+    command = ". .venv/bin/activate && python experiments/convert_accuracy.py" + (
         " --quick" if quick else "")
-    atomic_write_text(out / "roughness.csv", to_csv(rough))
-    atomic_write_text(out / "scenes.csv", to_csv(scenes))
-    atomic_write_text(out / "objectives.csv", to_csv(objectives))
-    atomic_write_text(out / "summary.md", summary(rough, scenes, objectives,
-                                                  time.perf_counter() - t0, command, size,
-                                                  scene_size))
+    for name, rows in (("roughness", rough), ("scenes", scenes), ("objectives", objectives)):
+        write_csv(out / f"{name}.csv", rows, columns(rows))
+    write_text(out / "summary.md", summary(rough, scenes, objectives, time.perf_counter() - t0,
+                                           command, size, scene_size))
     log(f"wrote {out}")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="small grid, scratch output")
-    parser.add_argument("--out", type=Path, help="output folder")
+    add_output_options(parser, "a small grid (written to the quick/ scratch folder)")
     args = parser.parse_args(argv)
-    out = args.out or (Path(tempfile.mkdtemp(prefix="convert_accuracy_")) if args.quick
-                       else DEFAULT_OUT)
-    run(args.quick, out)
+    run(args.quick, output_folder(args, STUDY))
     return 0
 
 

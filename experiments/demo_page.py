@@ -14,6 +14,7 @@ r"""The demo page in a real browser: frame rate, layout widths and parity with `
 then, for ``--materials`` random materials (seed 7) under both models, the share of the
 covered pixels where the live canvas (set through the URL fragment) is within 0 and 1
 code values of ``phongfit render DIR/assets/scene.json -o x.png`` with that material.
+It prints only (``python experiments/demo_page.py DIR`` works too); it writes no files.
 """
 
 from __future__ import annotations
@@ -21,10 +22,18 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import bootstrap  # noqa: E402
+
+bootstrap(x64=False)  # (the renders it compares against run through phongfit's CLI)
+
+import numpy as np  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 

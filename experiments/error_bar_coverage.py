@@ -31,23 +31,39 @@ Usage (from the repository root; the table committed here took about 23 minutes 
 shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits
 ~13 s each, 58 replicate refits per JPEG fit)::
 
-    PYTHONPATH=. python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100
+    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100 [--out DIR]
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
-to DIR (default ``experiments/results/error_bar_coverage``).
+to DIR (default ``experiments/results/error_bar_coverage``).  ``--quick`` (a smoke test:
+10 fits per kind, 2 JPEG fits, about a minute) writes to its ``quick/`` scratch folder.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    output_folder,
+    write_csv,
+    write_text,
+)
+
+bootstrap(x64=False)  # (every fit is float32; phongfit scopes float64 where it needs it)
+
+import numpy as np  # noqa: E402
+
+STUDY = "error_bar_coverage"
 SEEDS = 200
+QUICK_SEEDS, QUICK_JPEG_SEEDS = 10, 2
 Z95 = 1.959964
 SCENE = {
     "image": {"width": 32, "height": 32},
@@ -77,7 +93,8 @@ def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folde
     return View.from_image(read_image(path), scene)
 
 
-def run(seeds: dict[str, int], out: Path) -> list[dict]:
+def run(seeds: dict[str, int]) -> list[dict]:
+    """Every fit of every kind: one row per fit and parameter."""
     from phongfit._fit import fit
     from phongfit._fit.api import NEUTRAL_START
     from phongfit.render import render
@@ -117,15 +134,12 @@ def run(seeds: dict[str, int], out: Path) -> list[dict]:
                     print(f"  {kind}: {seed + 1}/{seeds[kind]} "
                           f"({time.perf_counter() - t0:.0f} s)", flush=True)
             print(f"{kind}: {seeds[kind]} fits in {time.perf_counter() - t0:.1f} s", flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "coverage.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
     return rows
 
 
 def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
+    """summary.md: the share of covering intervals per parameter and kind, RMS z, the
+    median correlation area, model adequacy and convergence."""
     lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
              "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in KINDS)
              + f" ({sum(seeds.values())} in all), "
@@ -160,19 +174,28 @@ def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=SEEDS, help="fits per kind")
+    ap.add_argument("--seeds", type=int, default=None,
+                    help=f"fits per kind (default {SEEDS}, --quick {QUICK_SEEDS})")
     ap.add_argument("--jpeg-seeds", type=int, default=None,
-                    help="fits of the JPEG kind (default --seeds; each JPEG fit refits "
-                         "about 50 simulated replicates, see phongfit._fit.lossy)")
-    ap.add_argument("--out", type=Path,
-                    default=Path(__file__).parent / "results" / "error_bar_coverage")
+                    help="fits of the JPEG kind (default --seeds, --quick "
+                         f"{QUICK_JPEG_SEEDS}; each JPEG fit refits about 50 simulated "
+                         "replicates, see phongfit._fit.lossy)")
+    add_output_options(ap, f"{QUICK_SEEDS} fits per kind, {QUICK_JPEG_SEEDS} JPEG fits "
+                           "(written to the quick/ scratch folder)")
     args = ap.parse_args(argv)
-    seeds = {k: args.seeds for k in KINDS}
+    count = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else SEEDS)
+    if count < 1 or (args.jpeg_seeds is not None and args.jpeg_seeds < 1):
+        ap.error("--seeds and --jpeg-seeds must be >= 1")
+    seeds = {k: count for k in KINDS}
     if args.jpeg_seeds is not None:
         seeds["jpeg"] = args.jpeg_seeds
-    rows = run(seeds, args.out)
+    elif args.quick and args.seeds is None:
+        seeds["jpeg"] = QUICK_JPEG_SEEDS
+    rows = run(seeds)
+    out = output_folder(args, STUDY)
     text = summarise(rows, seeds)
-    (args.out / "summary.md").write_text(text)
+    write_csv(out / "coverage.csv", rows, list(rows[0]))
+    write_text(out / "summary.md", text)
     print(text)
     return 0
 

@@ -110,6 +110,8 @@ from experiments._common import (  # noqa: E402
     bootstrap,
     output_folder,
     write_csv,
+    write_figure,
+    write_text,
 )
 
 bootstrap(fast_compile=True)
@@ -692,8 +694,7 @@ def heatmap(rows: list[dict], spec_name: str, lighting: str, materials: list[str
         fig.colorbar(im, ax=axes[row, :].tolist(), fraction=0.025, pad=0.015, label=label)
     fig.suptitle(f"{spec_name}, {lighting} lighting — grey: held (not fitted); "
                  "×: not identifiable; w: weakly identifiable", fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    write_figure(fig, path, dpi=110)
 
 
 def cliff_figure(rows: list[dict], summary: list[dict], path: Path) -> None:
@@ -751,8 +752,7 @@ def cliff_figure(rows: list[dict], summary: list[dict], path: Path) -> None:
     b.set_ylabel(f"median |n̂/n − 1| over seeds, σ = {SIGMA}")
     b.set_title("Shininess recovery error vs resolution")
     b.legend(fontsize=6, ncol=2)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    write_figure(fig, path, dpi=120)
 
 
 def _display(img: np.ndarray) -> np.ndarray:
@@ -817,8 +817,7 @@ def worst_figure(rows: list[dict], cases: list[dict], cfg: Config, path: Path) -
             ax.set_xlabel("x (pixels)", fontsize=7)
             ax.set_ylabel("y (pixels)", fontsize=7)
             ax.tick_params(labelsize=6)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    write_figure(fig, path, dpi=120)
     return worst
 
 
@@ -843,8 +842,7 @@ def scenes_figure(cfg: Config, path: Path, key: str = "gold") -> None:
             axes[i, j].set_ylabel("y (pixels)", fontsize=6)
             axes[i, j].tick_params(labelsize=5)
     fig.suptitle(f"{key}: targets (displayed sRGB, clipped to [0, 1])", fontsize=9)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    write_figure(fig, path, dpi=120)
 
 
 # --------------------------------------------------------------------------- summary
@@ -1309,7 +1307,7 @@ def write_summary(path: Path, cfg: Config, rows: list[dict], cases: list[dict],
         "`cliff.csv` (one row per diameter and shininess, with the per-n cliffs), "
         "`timing.txt` (run time: the only non-deterministic output).",
     ]
-    path.write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # --------------------------------------------------------------------------- main
@@ -1346,7 +1344,8 @@ def main(argv: list[str] | None = None) -> int:
     scenes_figure(cfg, out / "scenes.png")
     write_summary(out / "summary.md", cfg, rows, cases, cliff_rows, summary, worst, out_label)
     total = time.perf_counter() - t0
-    (out / "timing.txt").write_text(
+    write_text(
+        out / "timing.txt",
         f"mode {cfg.mode}: table {t_table:.1f} s, cliff {t_cliff:.1f} s, "
         f"total {total:.1f} s (this machine; not deterministic)\n")
     log(f"done in {total:.1f} s -> {out}")

@@ -43,7 +43,6 @@ writes ``runs.csv``, ``ratio_vs_alpha.png``, ``ratio_vs_theta.png``, ``lobes.png
 from __future__ import annotations
 
 import argparse
-import csv
 import functools
 import math
 import sys
@@ -56,13 +55,22 @@ from typing import NamedTuple
 if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from experiments._common import (  # noqa: E402
+    add_output_options,
+    bootstrap,
+    output_folder,
+    write_csv,
+    write_figure,
+    write_text,
+)
+
+bootstrap()
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import brentq  # noqa: E402
 
-import phongfit  # noqa: E402,F401
-from experiments._common import add_output_options, bootstrap, output_folder  # noqa: E402
 from phongfit.convert import (  # noqa: E402
     LARGE_ALPHA_SLOPE,
     blinn_to_phong_exponent,
@@ -73,8 +81,6 @@ from phongfit.lobe_fit import fit_parameter, scaled_residual  # noqa: E402
 from phongfit.render import compute_gbuffer, scene_plan  # noqa: E402
 from phongfit.scene import Scene, scene_from_dict  # noqa: E402
 from phongfit.shading import ShadingTerms, shading_terms  # noqa: E402
-
-bootstrap()
 
 EPS = 1e-7  # pixels where target and every candidate are below EPS (peak 1) are dropped
 MIN_LOBE_PX = 2.5  # the stride keeps the narrowest lobe at least this wide (std, pixels)
@@ -534,15 +540,9 @@ CSV_FIELDS = ("geometry", "projection", "direction", "alpha", "theta_d_deg", "th
               "change_half_res", "trusted")
 
 
-def write_csv(rows: list[dict], path: Path) -> None:
-    """runs.csv: one line per fit, floats to 6 significant digits."""
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        w.writeheader()
-        for r in rows:
-            r = {**r, "trusted": int(trusted(r))}
-            w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k])
-                        for k in CSV_FIELDS})
+def csv_rows(rows: list[dict]) -> list[dict]:
+    """runs.csv's rows: every fit with its ``trusted`` flag (0/1)."""
+    return [{**r, "trusted": int(trusted(r))} for r in rows]
 
 
 def select_rows(rows: list[dict], view: str | None = None, direction: str = "phong->blinn",
@@ -615,8 +615,7 @@ def plot_ratio_vs_alpha(rows: list[dict], cfg: Config, path: Path) -> None:
     fig.suptitle("Blinn-Phong exponent equivalent to Phong: β/α against α (least squares, "
                  "ks free)")
     fig.subplots_adjust(left=0.06, right=0.99, bottom=0.12, top=0.88, wspace=0.05)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    write_figure(fig, path, dpi=110)
 
 
 def plot_ratio_vs_theta(rows: list[dict], cfg: Config, path: Path) -> None:
@@ -653,8 +652,7 @@ def plot_ratio_vs_theta(rows: list[dict], cfg: Config, path: Path) -> None:
     axes[0][0].legend(loc="lower left", fontsize=7)
     fig.suptitle("β/α against the half angle θd (thin lines: recommended mapping at that α)")
     fig.subplots_adjust(left=0.06, right=0.99, bottom=0.12, top=0.88, wspace=0.05)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    write_figure(fig, path, dpi=110)
 
 
 def spec_by_name(cfg: Config, name: str) -> ViewSpec:
@@ -724,8 +722,7 @@ def plot_lobes(rows: list[dict], cfg: Config, path: Path) -> None:
         row_axes[0].set_ylabel(f"{name}\nθd = {t:g}°", fontsize=9)
     fig.suptitle("Specular-only renders (grey, one directional light): Phong vs Blinn-Phong "
                  "at the fitted β and at 4α (ks least-squares in both)")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    write_figure(fig, path, dpi=100)
 
 
 # --------------------------------------------------------------------------- output: summary
@@ -1158,7 +1155,7 @@ def run(cfg: Config, out: Path, log=print) -> list[dict]:
     rows = []
     for spec in cfg.views:
         rows += run_view(spec, cfg, log)
-    write_csv(rows, out / "runs.csv")
+    write_csv(out / "runs.csv", csv_rows(rows), CSV_FIELDS)
     plot_ratio_vs_alpha(rows, cfg, out / "ratio_vs_alpha.png")
     plot_ratio_vs_theta(rows, cfg, out / "ratio_vs_theta.png")
     plot_lobes(rows, cfg, out / "lobes.png")
@@ -1166,7 +1163,7 @@ def run(cfg: Config, out: Path, log=print) -> list[dict]:
         " --quick" if cfg.mode == "quick" else "")
     runtime = time.perf_counter() - start
     cpu = time.process_time() - cpu_start
-    (out / "summary.md").write_text(summary_text(rows, cfg, runtime, command, cpu))
+    write_text(out / "summary.md", summary_text(rows, cfg, runtime, command, cpu))
     log(f"wrote {out} ({len(rows)} fits, {runtime:.0f} s)")
     return rows
 

@@ -40,6 +40,8 @@ from experiments._common import (  # noqa: E402
     bootstrap,
     output_folder,
     write_csv,
+    write_figure,
+    write_text,
 )
 
 bootstrap(x64=False)
@@ -162,8 +164,7 @@ def figure(rows: list[dict], path: Path) -> None:
     axes[0].legend(fontsize=7)
     fig.suptitle("Fitting a Gouraud (GL_SMOOTH) image: per-pixel model vs the right model")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    write_figure(fig, path, dpi=110)
 
 
 def summary(rows: list[dict], path: Path, quick: bool) -> None:
@@ -190,7 +191,7 @@ def summary(rows: list[dict], path: Path, quick: bool) -> None:
             f"{worst('vertex_ks_err'):.1e} | {worst('vertex_n_err'):.1e} |")
     lines += ["", f"Materials: {', '.join(sorted({r['material'] for r in rows}))}.  "
               "![bias](bias.png)"]
-    path.write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def main(argv=None) -> int:

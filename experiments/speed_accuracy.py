@@ -89,7 +89,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import io
 import json
 import math
 import os
@@ -105,8 +104,10 @@ if __name__ == "__main__":  # as a script: the checkout's `experiments` importab
 from experiments._common import (  # noqa: E402
     add_output_options,
     bootstrap,
-    csv_text,
     output_folder,
+    write_csv,
+    write_figure,
+    write_text,
 )
 
 bootstrap()
@@ -119,7 +120,6 @@ from phongfit._fit import NAMES, SOLVERS, View, _aot, cramer_rao, fit, to_vector
 from phongfit._fit.presets import PRESETS, apply_preset, get_preset  # noqa: E402
 from phongfit._fit.sampling import clear_cache, sample_mask  # noqa: E402
 from phongfit.benchmark.workloads import w1_scene, w1_start  # noqa: E402
-from phongfit.io import atomic_write_text  # noqa: E402
 from phongfit.material import get_material  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import render  # noqa: E402
@@ -572,7 +572,7 @@ def run_settings(meas: Measurer, settings: list[tuple[Setting, tuple[str, ...]]]
             if old is None:
                 log(_row_line(row))
             if partial is not None:
-                atomic_write_text(partial, csv_text(rows, COLUMNS))
+                write_csv(partial, rows, COLUMNS)
             p.advance(note=f"{s.problem} {s.label()}")
     return rows
 
@@ -676,14 +676,6 @@ def read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _write_figure(fig, path: Path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    from phongfit.io import atomic_write_bytes
-
-    atomic_write_bytes(path, buf.getvalue())
-
-
 KNOB_STYLE = {"base": ("k", "*"), "resolution": ("tab:blue", "o"),
               "fraction": ("tab:orange", "s"), "dtype": ("tab:purple", "D"),
               "solver": ("tab:red", "^"), "tolerance": ("tab:brown", "v"),
@@ -738,8 +730,7 @@ def pareto_figure(rows: list[dict], problem: str, path: Path) -> None:
     fig.suptitle(f"{problem}: speed against accuracy (every setting that fitted all ten "
                  "parameters; σ-knob and n-override rows omitted)", fontsize=11)
     fig.tight_layout()
-    _write_figure(fig, path)
-    plt.close(fig)
+    write_figure(fig, path)
 
 
 def _ms(v) -> str:
@@ -886,7 +877,7 @@ def write_markdown(path: Path, cfg: Config, rows: list[dict], checks: list[dict]
         "bound.", "",
         *knob_tables(rows),
     ]
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # --------------------------------------------------------------------------- main
@@ -979,7 +970,7 @@ def main(argv: list[str] | None = None) -> int:
         partial = out / "results.partial.csv"
         done = read_csv(partial) if args.resume and partial.is_file() else []
         rows = run_settings(meas, settings, log, args.quiet, partial, done)
-        atomic_write_text(out / "results.csv", csv_text(rows, COLUMNS))
+        write_csv(out / "results.csv", rows, COLUMNS)
         partial.unlink()
     t_rows = time.perf_counter() - t0
     if args.keep_presets:
@@ -987,7 +978,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         log("presets")
         checks = check_presets(meas, cfg, log, args.quiet)
-        atomic_write_text(out / "presets.csv", csv_text(checks, COLUMNS))
+        write_csv(out / "presets.csv", checks, COLUMNS)
     for p in PROBLEMS:
         pareto_figure(rows, p, out / f"pareto_{p}.png")
     total = time.perf_counter() - t0
@@ -996,8 +987,8 @@ def main(argv: list[str] | None = None) -> int:
         part += f"; {len(done)} settings reused from the interrupted run (results.partial.csv)"
     runtime = (f"run time {total / 60:.1f} min ({part}, load {load0:.1f} → "
                f"{os.getloadavg()[0]:.1f})")
-    atomic_write_text(out / ("timing.txt" if not args.presets_only else "timing_presets.txt"),
-                      f"mode {cfg.mode}: {runtime} (this machine; not deterministic)\n")
+    write_text(out / ("timing.txt" if not args.presets_only else "timing_presets.txt"),
+               f"mode {cfg.mode}: {runtime} (this machine; not deterministic)\n")
     write_markdown(out / "presets.md", cfg, rows, checks, _timing_text(out), out_label)
     log(f"done in {total:.1f} s -> {out}")
     return 0

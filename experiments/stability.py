@@ -85,8 +85,9 @@ if __name__ == "__main__":  # as a script: the checkout's `experiments` importab
 from experiments._common import (  # noqa: E402
     add_output_options,
     bootstrap,
-    csv_text,
     output_folder,
+    write_csv,
+    write_text,
 )
 
 bootstrap(fast_compile=__name__ == "__main__")
@@ -99,7 +100,6 @@ from jax.flatten_util import ravel_pytree  # noqa: E402
 import phongfit  # noqa: E402,F401
 from phongfit.benchmark.numpy_reference import reference_shade  # noqa: E402
 from phongfit.geometry.gbuffer import GBuffer  # noqa: E402
-from phongfit.io import atomic_write_text  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import as_dtype, compute_gbuffer, render, scene_plan  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402
@@ -943,15 +943,14 @@ def main(argv: list[str] | None = None) -> int:
             fits = run_fits(cfg, lambda note: p.advance(note=note))
     t_fit = time.perf_counter() - t0 - t_render
     summary = summary_rows(points, fits)
-    atomic_write_text(out / "points.csv", csv_text(points, POINT_COLUMNS))
-    atomic_write_text(out / "fits.csv", csv_text(fits, FIT_COLUMNS))
-    atomic_write_text(out / "summary.csv", csv_text(summary, SUMMARY_COLUMNS))
-    atomic_write_text(out / "summary.md", summary_markdown(cfg, points, fits, summary,
-                                                           out_label))
+    write_csv(out / "points.csv", points, POINT_COLUMNS)
+    write_csv(out / "fits.csv", fits, FIT_COLUMNS)
+    write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS)
+    write_text(out / "summary.md", summary_markdown(cfg, points, fits, summary, out_label))
     total = time.perf_counter() - t0
-    atomic_write_text(out / "timing.txt",
-                      f"mode {cfg.mode}: renders {t_render:.1f} s, fits {t_fit:.1f} s, "
-                      f"total {total:.1f} s (this machine; not deterministic)\n")
+    write_text(out / "timing.txt",
+               f"mode {cfg.mode}: renders {t_render:.1f} s, fits {t_fit:.1f} s, "
+               f"total {total:.1f} s (this machine; not deterministic)\n")
     bad = sum(point_nonfinite(r) for r in points)
     if not args.quiet:
         print(f"stability ({cfg.mode}): {len(points)} points ({bad} non-finite), "

@@ -4,7 +4,8 @@
 
 Each noise-free linear EXR is fitted from the neutral start (not the truth) with the
 scene it recorded; prints the largest relative error of the identifiable parameters
-(absolute where the truth is 0) and lists the parameters flagged unidentifiable.
+(absolute where the truth is 0) and lists the parameters flagged unidentifiable.  It
+writes no files (nothing in ``experiments/results/`` comes from it).
 """
 
 from __future__ import annotations
@@ -17,8 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import ROOT, bootstrap  # noqa: E402
+
+bootstrap(x64=False)  # (fit() scopes float64 itself when --dtype float64 asks for it)
 
 from phongfit._fit import NEUTRAL_START, View, fit  # noqa: E402
 from phongfit._fit import params as P  # noqa: E402
@@ -27,11 +32,11 @@ from phongfit.material import get_material  # noqa: E402
 from phongfit.scene import scene_from_dict  # noqa: E402
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dtype", default="float64", choices=["float32", "float64"])
     parser.add_argument("--solver", default="varpro")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     items = json.loads((ROOT / "data_synthetic" / "manifest.json").read_text())["items"]
     worst_rel, worst_abs, held, unconverged = 0.0, 0.0, Counter(), []
     for item in (i for i in items if i["encoding"] == "linear"):
@@ -54,7 +59,8 @@ def main() -> None:
           f"largest absolute error {worst_abs:.2e} (zero truths), not converged: "
           f"{len(unconverged)} {unconverged[:5]}")
     print("held (not identifiable), times:", dict(held))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
