@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from phongfit.demo import ASSETS, _publish, run_demo
+from phongfit.demo import run_demo
+from phongfit.demo.output import publish
+from phongfit.demo.settings import ASSETS
 from phongfit.errors import InputError
 
 SMALL = 48  # render height of the test runs (the default is 160)
@@ -110,7 +112,9 @@ def test_progress_line_never_says_nan(monkeypatch):
 
 
 def test_within_wording_never_contradicts_itself():
-    from phongfit.demo import FREE, FitRun, _iterations_to_within
+    from phongfit.demo.compute import FitRun
+    from phongfit.demo.sections import iterations_to_within
+    from phongfit.demo.settings import FREE
 
     truth = np.zeros(16)
     from phongfit._fit.params import NAMES
@@ -120,7 +124,7 @@ def test_within_wording_never_contradicts_itself():
     last = truth.copy()
     last[idx[2]] = 0.5 * 1.0104  # ka.b 1.04 % off: above 1 %, rounds to "1.0 %"
     run = FitRun(xs=[truth * 2, truth, last], losses=[1, 0, 0], result=None)
-    text = _iterations_to_within(run, truth, 0.01)
+    text = iterations_to_within(run, truth, 0.01)
     assert "1.04 %" in text and "all parameters but ka.b" in text, text
     assert "within 1% of their true values" in text
 
@@ -490,7 +494,7 @@ def test_publish_replaces_page_and_assets_only(tmp_path):
     (staging / ASSETS).mkdir(parents=True)
     (staging / ASSETS / "new.png").write_bytes(b"new")
     (staging / "index.html").write_text("new page")
-    _publish(staging, out)
+    publish(staging, out)
     assert (out / "index.html").read_text() == "new page"
     assert sorted(p.name for p in (out / ASSETS).iterdir()) == ["new.png"]
     assert (out / "notes.txt").read_text() == "mine"
@@ -500,7 +504,7 @@ def test_publish_replaces_page_and_assets_only(tmp_path):
     staging2 = tmp_path / ".fresh.tmp1"
     (staging2 / ASSETS).mkdir(parents=True)
     (staging2 / "index.html").write_text("fresh")
-    _publish(staging2, tmp_path / "fresh")
+    publish(staging2, tmp_path / "fresh")
     assert (tmp_path / "fresh" / "index.html").read_text() == "fresh"
     assert not staging2.exists()
 
@@ -510,13 +514,14 @@ def test_schematic_draws_the_material_colour_and_the_spot_cone():
     spotlight gets a cone (a translucent surface and its rim)."""
     from matplotlib.figure import Figure
 
-    from phongfit.demo import _schematic, demo_scene
+    from phongfit.demo import demo_scene
+    from phongfit.demo.figures import schematic
 
     for name, check in (("ruby", lambda r, g, b: r > 2 * g and r > 2 * b),
                         ("jade", lambda r, g, b: g > r and g > b)):
         fig = Figure()
         ax = fig.add_subplot(projection="3d")
-        _schematic(ax, demo_scene("sphere", name, 24))
+        schematic(ax, demo_scene("sphere", name, 24))
         body = ax.collections[0]
         r, g, b = np.asarray(body.get_facecolor())[:, :3].mean(axis=0)
         assert check(r, g, b), (name, r, g, b)

@@ -1,5 +1,5 @@
 /* The demo page's interactive parts, on top of shade.js and the data in assets/data.js
- * (window.PHONGFIT_DATA, written by phongfit/demo.py):
+ * (window.PHONGFIT_DATA, written by phongfit/demo/live.py):
  *   - the live view <canvas id="live">: sliders for ka, kd, ks, log shininess, model and
  *     light direction; loss and relative errors against the target ("be the optimiser");
  *     "watch phongfit fit it" plays the fit's recorded iterations (fit(..., history=True));
@@ -46,7 +46,7 @@
   // target RGB at the samples (uint16 over [lo, hi])
   var tq = S.decode(D.target.rgb, Uint16Array), target = new Float64Array(tq.length);
   for (var i = 0; i < tq.length; i++) target[i] = D.target.lo + tq[i] * (D.target.hi - D.target.lo) / 65535;
-  function pageLoss(values) {  // demo.py's _loss: mean squared RGB difference
+  function pageLoss(values) {  // demo/compute.py's page_loss: mean squared RGB difference
     var s = 0;
     for (var i = 0; i < gb.n; i++) for (var c = 0; c < 3; c++) {
       var d = values[4 * i + c] - target[3 * i + c]; s += d * d;
