@@ -9,7 +9,8 @@ Usage::
 A thin wrapper of :mod:`phongfit.benchmark` (the same as ``phongfit bench`` and
 ``python -m phongfit.benchmark``) whose results default to
 ``experiments/results/benchmark/`` (``.../quick/`` with ``--quick``) wherever it is run.
-The measurements, baselines and goals are described in :mod:`phongfit.benchmark.suite`.
+The measurements, baselines and goals are described in :mod:`phongfit.benchmark.suite`
+(the modules it runs are listed there).
 """
 
 from __future__ import annotations
@@ -17,13 +18,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+if __name__ == "__main__":  # as a script: the checkout's `experiments` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments._common import RESULTS as ALL_RESULTS  # noqa: E402
+from experiments._common import bootstrap  # noqa: E402
+
+bootstrap(x64=False)  # (phongfit bench scopes float64 itself)
 
 from phongfit.benchmark.cli import main  # noqa: E402
 
-RESULTS = ROOT / "experiments" / "results" / "benchmark"
+RESULTS = ALL_RESULTS / "benchmark"
 
 
 def run(argv: list[str] | None = None) -> int:
