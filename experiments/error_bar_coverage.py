@@ -97,12 +97,8 @@ def run(seeds: dict[str, int], out: Path) -> list[dict]:
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
                 view = _target(kind, clean, scene, rng, Path(d))
                 r = fit(view, start=NEUTRAL_START)
-                flat = {**{f"ka.{c}": r.stderr["ambient"][i] for i, c in enumerate("rgb")},
-                        **{f"kd.{c}": r.stderr["diffuse"][i] for i, c in enumerate("rgb")},
-                        **{f"ks.{c}": r.stderr["specular"][i] for i, c in enumerate("rgb")},
-                        "shininess": r.stderr["shininess"]}
                 for name in PARAMS:
-                    se = flat[name]
+                    se = r.stderr_of(name) if r.is_free(name) else None
                     value = r.value(name)
                     err = value - float(truth[name])
                     rows.append({"kind": kind, "seed": seed, "param": name,

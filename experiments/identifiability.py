@@ -328,14 +328,6 @@ def cramer_rao_bound(view: View, material: Material, sigma: float = SIGMA
     return {NAMES[i]: float(np.sqrt(max(cov[k, k], 0.0))) for k, i in enumerate(idx)}
 
 
-def _stderr_of(result, name: str) -> float:
-    from phongfit._fit.params import FIELDS
-
-    field, comp = FIELDS[name]
-    v = result.stderr[field] if comp is None else result.stderr[field][comp]
-    return float("nan") if v is None else float(v)
-
-
 def partner_of(name: str, corr: dict) -> tuple[str, float]:
     """The correlation partner of a parameter (ka.c ↔ kd.c; ks.c ↔ shininess; shininess ↔
     the ks channel of largest |ρ|) and the correlation; ("", nan) when not both fitted."""
@@ -394,7 +386,7 @@ def fit_variant(material: Material, target: Target) -> tuple[list[dict], dict]:
     for name in PARAMS:
         j = NAMES.index(name)
         partner, rho = partner_of(name, result.correlation)
-        se = _stderr_of(result, name)
+        se = result.stderr_of(name)
         rows.append({
             "parameter": name, "truth": float(truth[j]), "estimate": float(result.x[j]),
             "error": float(result.x[j] - truth[j]),

@@ -582,21 +582,12 @@ def _param_error(result, truth: np.ndarray) -> tuple[float, str]:
     from phongfit._fit import NAMES
 
     worst, name = 0.0, ""
-    free = [j for j, nm in enumerate(NAMES) if _is_free(result, nm)]
-    for j in free:
+    for j in np.flatnonzero(result.free):
         t = float(truth[j])
         err = abs(float(result.x[j]) - t) / max(abs(t), PARAM_FLOOR)
         if not err <= worst:
             worst, name = err, NAMES[j]
     return worst, name
-
-
-def _is_free(result, name: str) -> bool:
-    from phongfit._fit.params import FIELDS
-
-    fld, comp = FIELDS[name]
-    v = result.free[fld]
-    return bool(v if comp is None else v[comp])
 
 
 def fit_point(case: Case, model: str, dtype: str, solver: str, material: str,

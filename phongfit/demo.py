@@ -53,7 +53,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fit.result import flat_fields
 from ._x64 import scoped
 from .errors import InputError
 
@@ -366,8 +365,7 @@ def _fit_history(shader, scene, target, y) -> FitRun:
 def _free_names(result) -> list[str]:
     from ._fit import NAMES
 
-    flat = flat_fields(result.free)
-    return [n for n, f in zip(NAMES, flat, strict=True) if f]
+    return [n for n, f in zip(NAMES, result.free, strict=True) if f]
 
 
 def _index(name: str) -> int:
@@ -738,20 +736,17 @@ def _pct(r: float, tol: float) -> str:
 
 
 def _table(result, x_true, names) -> str:
-    flat_se = flat_fields(result.stderr)
-    flat_id = flat_fields(result.identifiable)
-    flat_free = flat_fields(result.free)
     rows = []
     for name in names:
         j = _index(name)
         true, rec = float(x_true[j]), float(result.x[j])
-        se = flat_se[j]
-        fitted = bool(flat_free[j])
+        se = float(result.stderr[j])
+        fitted = bool(result.free[j])
         rel = abs(rec - true) / max(abs(true), REL_FLOOR) if fitted else float("nan")
-        ident = "yes" if flat_id[j] else "<b>no</b>"
+        ident = "yes" if result.identifiable[j] else "<b>no</b>"
         shown = f"{rec:.5g}" if fitted else f"held at {rec:.5g} (start)"
         rows.append(f"<tr><td>{_esc(name)}</td><td>{true:.5g}</td><td>{shown}</td>"
-                    f"<td>{'±' + _fmt(se, 2) if se is not None else 'none'}</td>"
+                    f"<td>{'±' + _fmt(se, 2) if math.isfinite(se) else 'none'}</td>"
                     f"<td>{_fmt(rel * 100, 2) + ' %' if math.isfinite(rel) else '—'}</td>"
                     f"<td>{ident}</td></tr>")
     return ("<table><thead><tr><th>parameter</th><th>true</th><th>recovered</th>"
@@ -941,7 +936,7 @@ def _variation_along_n(s, t, loss, ks_scale: float, n_lo: float, n_hi: float) ->
 def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
     L = demo.lesson
     run, result = L["run"], L["run"].result
-    ident = flat_fields(result.identifiable)
+    ident = result.identifiable
     not_ident = [n for n in FREE if not ident[_index(n)]]
     recovered = [n for n in FREE if ident[_index(n)]]
     j = _index("shininess")
@@ -967,7 +962,7 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
     fig.colorbar(cs, ax=a2, label="log10 MSE")
     src = assets.figure("identifiability.png", fig)
     forced = float(L["forced_se"][j])
-    main_se = flat_fields(demo.main.result.stderr)[j]
+    main_se = float(demo.main.result.stderr[j])
     reasons = {n: result.reasons[n] for n in not_ident if n in result.reasons}
     lo, hi = n_true / 2, 4 * n_true
     here = _variation_along_n(s, t, loss, 1.0, lo, hi)
@@ -1008,7 +1003,7 @@ def section_identifiability(demo: Demo, assets: _Assets) -> Fragment:
         + ((f" Forced to fit n anyway, its Gauss-Newton standard error would be ±{forced:.2g}, "
             f"against ±{_fmt(main_se, 2)} with the highlight." if "shininess" in not_ident else
             f" The standard error of n grows from ±{_fmt(main_se, 2)} with the highlight to "
-            f"±{_fmt(flat_fields(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
+            f"±{_fmt(float(result.stderr[j]), 2)}.") if math.isfinite(forced) else ""),
         f"Recovered here: {_esc(', '.join(recovered)) or 'nothing'}.")
     table = _table(result, demo.x_true, FREE)
     w, h = demo.scene.image.width, demo.scene.image.height

@@ -17,15 +17,14 @@ import numpy as np
 import pytest
 
 import phongfit  # noqa: F401
-from phongfit._fit import NEUTRAL_START, View, fit
+from phongfit._fit import NEUTRAL_START, View, fit, to_vector
 from phongfit._fit.batch import BatchError, _bucket, fit_batch
 from phongfit._fit.manifest import ResultsFile, read_manifest
-from phongfit._fit.result import flat_fields
 from phongfit.cli import main
 from phongfit.io import write_image
 from phongfit.material import get_material
 from phongfit.render import render
-from phongfit.scene import scene_from_dict
+from phongfit.scene import material_from_dict, scene_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 LIGHTS = [
@@ -84,14 +83,12 @@ def test_batch_equals_single_fits():
         single = fit(view, dtype="float64")
         assert res.converged and single.converged
         assert max_rel(res.x, single.x) < 1e-9
-        assert res.reasons == single.reasons and res.free == single.free
-        assert res.stderr.keys() == single.stderr.keys()
+        assert res.reasons == single.reasons
+        assert np.array_equal(res.free, single.free)
         if view.sigma is not None:
-            se = [(a, b) for a, b in zip(flat_fields(res.stderr),
-                                         flat_fields(single.stderr),
-                                         strict=True) if b is not None]
-            assert len(se) >= 10
-            assert max(abs(a / b - 1) for a, b in se) < 1e-9
+            fitted = np.isfinite(single.stderr)
+            assert fitted.sum() >= 10
+            assert np.max(np.abs(res.stderr[fitted] / single.stderr[fitted] - 1)) < 1e-9
             np.testing.assert_allclose(res.correlation["matrix"], single.correlation["matrix"],
                                        atol=1e-9)
             assert abs(res.condition_number / single.condition_number - 1) < 1e-9
@@ -272,6 +269,6 @@ def test_data_synthetic_batch_equals_single_fits(tmp_path):
     worst = 0.0
     for item in read_manifest(manifest):
         single = fit(item.load(), dtype="float64")
-        batch = np.array(flat_fields(recs[item.id]["result"]["material"]))
+        batch = to_vector(material_from_dict(recs[item.id]["result"]["material"])[0])
         worst = max(worst, max_rel(batch, single.x))
     assert worst < 1e-6, worst

@@ -158,11 +158,11 @@ def test_table_materials(name, model, solver):
     assert np.all(np.where(scale > 0, err <= 1e-6 * scale, err <= 1e-8)), \
         dict(zip([P.NAMES[i] for i in idx], err, strict=True))
     # alphas of ka, ks never reach the image; emission is confounded with the constant ambient
-    assert r.identifiable["ambient"][3] is False and r.identifiable["specular"][3] is False
-    assert r.stderr["ambient"][3] is None and r.stderr["specular"][3] is None
-    assert r.identifiable["emission"] == [False] * 3
+    assert not r.is_identifiable("ka.a") and not r.is_identifiable("ks.a")
+    assert np.isnan(r.stderr_of("ka.a")) and np.isnan(r.stderr_of("ks.a"))
+    assert not r.field("emission", of="identifiable").any()
     assert "confounded with ka" in r.reasons["ke.r"]
-    assert r.identifiable["diffuse"] == [True] * 4 and r.identifiable["shininess"] is True
+    assert r.field("diffuse", of="identifiable").all() and r.is_identifiable("shininess")
     assert r.model == model
 
 
@@ -192,12 +192,12 @@ def test_shininess_zero_exact():
 def test_no_ambient_light():
     scene = sphere_scene("jade", global_ambient=[0, 0, 0])
     r = fit(target_of(scene), scene, dtype="float64", start=NEUTRAL_START)
-    assert r.identifiable["ambient"] == [False] * 4
+    assert not r.field("ambient", of="identifiable").any()
     assert "no ambient light" in r.reasons["ka.r"]
-    assert r.stderr["ambient"] == [None] * 4
+    assert np.isnan(r.field("ambient", of="stderr")).all()
     assert r.x[P.KA[0]] == NEUTRAL_START.ambient[0]  # held at the start
     # without ambient light the emission is a constant column of its own: fitted, = 0
-    assert r.identifiable["emission"] == [True] * 3
+    assert r.field("emission", of="identifiable").all()
     assert np.all(np.abs(r.x[list(P.KE)]) <= 1e-8)
 
 
@@ -212,10 +212,10 @@ def test_no_highlight_visible():
     ]
     scene = sphere_scene("jade", lights=lights)
     r = fit(target_of(scene), scene, dtype="float64", start=NEUTRAL_START)
-    assert r.identifiable["specular"] == [False] * 4
-    assert r.identifiable["shininess"] is False
+    assert not r.field("specular", of="identifiable").any()
+    assert not r.is_identifiable("shininess")
     assert "no highlight is visible" in r.reasons["shininess"]
-    assert r.stderr["shininess"] is None
+    assert np.isnan(r.stderr_of("shininess"))
     assert r.x[P.SHININESS] == float(NEUTRAL_START.shininess)
     assert np.max(errors(r, scene.material)[list(P.KD) + list(P.KA)]) < 1e-8
 
@@ -227,7 +227,7 @@ def test_ks_zero_makes_shininess_unidentifiable():
     scene = sphere_scene(mat.to_dict())
     r = fit(target_of(scene), scene, dtype="float64", start=NEUTRAL_START)
     assert np.all(r.x[list(P.KS)] <= 1e-12)
-    assert r.identifiable["shininess"] is False
+    assert not r.is_identifiable("shininess")
     assert "ks = 0" in r.reasons["shininess"]
     assert r.extra["post_fit_rounds"] >= 1
 
@@ -238,8 +238,8 @@ def test_position_dependent_ambient_separates_emission():
            "shininess": 20, "emission": [0.05, 0.1, 0.0]}
     scene = sphere_scene(mat, lights=lights)
     r = fit(target_of(scene), scene, dtype="float64", start=NEUTRAL_START)
-    assert r.identifiable["emission"] == [True] * 3
-    assert r.identifiable["ambient"][:3] == [True] * 3
+    assert r.field("emission", of="identifiable").all()
+    assert r.field("ambient", of="identifiable")[:3].all()
     err = errors(r, scene.material)
     assert np.max(err[fitted(r)]) < 1e-6
 
@@ -248,10 +248,10 @@ def test_user_free_set():
     scene = sphere_scene("jade")
     r = fit(target_of(scene), scene, dtype="float64", start=get_material("jade"),
             free=["kd", "ks.r,ks.g,ks.b", "n"])
-    assert r.free["ambient"] == [False] * 4
-    assert r.identifiable["ambient"][:3] == [True] * 3  # identifiable, but held
+    assert not r.field("ambient", of="free").any()
+    assert r.field("ambient", of="identifiable")[:3].all()  # identifiable, but held
     assert "not among the free parameters" in r.reasons["ka.r"]
-    assert r.stderr["ambient"][0] is None and r.stderr["diffuse"][0] is not None
+    assert np.isnan(r.stderr_of("ka.r")) and np.isfinite(r.stderr_of("kd.r"))
 
 
 def test_identifiable_layout_and_to_dict(w1):
@@ -272,6 +272,53 @@ def test_identifiable_layout_and_to_dict(w1):
     json.dumps(d)  # serialisable
     assert d["solver"] == "varpro" and d["phongfit_version"] == phongfit.__version__
     assert np.isfinite(r.condition_number) and r.condition_number > 1
+
+
+def test_fit_result_arrays_accessors_and_fit_json_layout():
+    """FitResult stores (16,) arrays over NAMES; the accessors read them by name, and
+    to_dict() writes FIT.json's per-field objects (ambient/diffuse/specular RGBA,
+    shininess one value, emission RGB; null where held or not finite), checked against
+    the layout written out by hand."""
+    from phongfit._fit import FitResult
+
+    x = np.arange(16, dtype=float) / 10  # x[i] = i / 10
+    free = np.ones(16, bool)
+    free[[3, 11, 13, 14, 15]] = False  # ka.a, ks.a, ke held
+    stderr = np.arange(16, dtype=float) / 100
+    stderr[12] = np.inf  # a free shininess whose error is not finite
+    r = FitResult(material=P.to_material(x), x=x, stderr=stderr, identifiable=free.copy(),
+                  free=free, reasons={"ka.a": "never in the image"}, correlation={},
+                  condition_number=1.0, model="blinn-phong", solver="varpro", converged=True,
+                  iterations=1, evaluations=1, residual_rms=0.0, noise_sigma=0.0,
+                  noise_sigma_source="given", time_s=0.0, compile_s=0.0, pixels=1,
+                  saturated=0)
+    assert r.value("ks.g") == 0.9 and r.value("specular.g") == 0.9 and r.value("n") == 1.2
+    assert r.stderr_of("kd.b") == 0.06 and np.isnan(r.stderr_of("ka.a"))  # NaN where held
+    assert np.isnan(r.stderr[13:]).all()  # held: NaN, whatever the input said
+    assert r.is_free("kd.a") and not r.is_free("ke.g") and not r.is_identifiable("ks.a")
+    spec = r.field("specular")
+    assert spec.tolist() == [0.8, 0.9, 1.0, 1.1] and np.shares_memory(spec, r.x)
+    assert r.field("emission", of="free").tolist() == [False] * 3
+    assert r.field("shininess,kd.r").tolist() == [1.2, 0.4]
+    with pytest.raises(ValueError):
+        r.x[0] = 1.0  # immutable
+    with pytest.raises(ValueError):
+        spec[0] = 1.0
+    with pytest.raises(InputError, match="4 parameters"):
+        r.value("kd")  # a group is not one parameter
+    d = r.to_dict()
+    assert d["material"] == {"ambient": [0.0, 0.1, 0.2, 0.3], "diffuse": [0.4, 0.5, 0.6, 0.7],
+                             "specular": [0.8, 0.9, 1.0, 1.1], "shininess": 1.2,
+                             "emission": [1.3, 1.4, 1.5]}
+    assert d["stderr"] == {"ambient": [0.0, 0.01, 0.02, None],
+                           "diffuse": [0.04, 0.05, 0.06, 0.07],
+                           "specular": [0.08, 0.09, 0.1, None], "shininess": None,
+                           "emission": [None, None, None]}
+    flags = {"ambient": [True, True, True, False], "diffuse": [True] * 4,
+             "specular": [True, True, True, False], "shininess": True,
+             "emission": [False] * 3}
+    assert d["free"] == flags and d["identifiable"] == flags
+    json.dumps(d, allow_nan=False)
 
 
 # --------------------------------------------------------------------------- model consistency
@@ -350,17 +397,11 @@ def _noise_study(seeds: int, size: int, sigma: float = 0.01):
         assert r.converged
         assert [n for n in names if n in r.reasons] == []
         errs.append(r.x[idx] - P.to_vector(truth)[idx])
-        stderrs.append([_stderr(r, n) for n in names])
+        stderrs.append([r.stderr_of(n) for n in names])
         sigmas.append(r.noise_sigma)
     errs, stderrs = np.array(errs), np.array(stderrs)
     rmse = np.sqrt(np.mean(errs ** 2, axis=0))
     return names, crb, rmse, stderrs, np.array(sigmas), errs
-
-
-def _stderr(r, name):
-    field, comp = P.FIELDS[name]
-    v = r.stderr[field]
-    return v if comp is None else v[comp]
 
 
 def _check_noise(seeds, size, pooled_tol, per_param_range):

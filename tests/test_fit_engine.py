@@ -18,7 +18,6 @@ import pytest
 
 from phongfit._fit import View, fit, fit_batch
 from phongfit._fit.batch import BatchError
-from phongfit._fit.result import flat_fields
 from phongfit._fit.settings import FitSettings
 from phongfit.cli import main
 from phongfit.errors import InputError
@@ -81,17 +80,17 @@ def assert_same_fit(batch, single, *, x_tol: float, se_tol: float | None) -> Non
     assert batch.converged == single.converged
     assert batch.convergence_reason == single.convergence_reason or (
         batch.convergence_reason.split(":")[0] == single.convergence_reason.split(":")[0])
-    assert batch.free == single.free and batch.reasons == single.reasons
+    assert np.array_equal(batch.free, single.free) and batch.reasons == single.reasons
     refined = [r.extra.get("refined") for r in (batch, single)]  # (may quote a cost)
     assert refined[0] == refined[1] or refined[0].split(":")[0] == refined[1].split(":")[0]
     assert batch.noise_sigma_source == single.noise_sigma_source
     assert rel(batch.x, single.x) < x_tol
-    se = [(a, b) for a, b in zip(flat_fields(batch.stderr), flat_fields(single.stderr),
-                                 strict=True)]
-    assert all((a is None) == (b is None) for a, b in se)
+    fitted = np.isfinite(single.stderr)
+    assert np.array_equal(np.isfinite(batch.stderr), fitted)
     if se_tol is None:
         return
-    assert all(abs(a - b) <= se_tol * abs(b) for a, b in se if b is not None)
+    a, b = batch.stderr[fitted], single.stderr[fitted]
+    assert np.all(np.abs(a - b) <= se_tol * np.abs(b))
     if single.noise_sigma_source != "given":  # (with σ given the area is not used)
         assert batch.extra["correlation_area"] == pytest.approx(
             single.extra["correlation_area"], rel=se_tol)
@@ -119,7 +118,7 @@ def test_batch_items_equal_fit_alone_with_refinement_and_correlation_area():
     assert batch[0].extra["correlation_area"] < 1.5 < 2.5 < batch[2].extra["correlation_area"]
     truth = np.asarray(get_material("gold").diffuse[:3], float)
     kd = batch[0].x[4:7]
-    se = np.array(flat_fields(batch[0].stderr)[4:7], float)
+    se = batch[0].field("diffuse", of="stderr")[:3]
     assert np.all(np.abs(kd - truth) < 5 * se)
 
 
@@ -141,7 +140,7 @@ def test_local_minimum_is_found_in_a_batch():
         assert b.convergence_reason.startswith("local minimum: the cost")
         assert_same_fit(b, single, x_tol=1e-6, se_tol=1e-3)
     # the start's verdicts stand (not "ks = 0 in every channel" from the stuck solve)
-    assert all(b.free["shininess"] for b in batch)
+    assert all(b.is_free("shininess") for b in batch)
 
 
 def test_batch_with_a_preset_equals_fit_with_it():

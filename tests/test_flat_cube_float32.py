@@ -28,7 +28,7 @@ def test_flat_shaded_cube_float32_recovers_the_specular(tmp_path):
     image = np.asarray(render(scene, dtype="float64"))
     r = fit(image, scene, start="emerald", dtype="float32")
     assert r.converged
-    assert all(r.identifiable["specular"][:3])
+    assert r.field("specular", of="identifiable")[:3].all()
     # the table's jade: ks = 0.316228, n = 0.1 · 128 (hand-copied from the OpenGL table)
     np.testing.assert_allclose(r.material.specular[:3], 0.316228, rtol=1e-3)
     assert abs(float(r.material.shininess) - 12.8) < 1e-2

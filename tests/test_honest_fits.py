@@ -134,7 +134,7 @@ def test_jpeg_errors_cover_the_truth_and_the_model_is_flagged(tmp_path, scene, i
     assert r.noise_sigma > 2 * q
     truth = scene.material
     for name, true in (("shininess", float(truth.shininess)), ("kd.g", float(truth.diffuse[1]))):
-        se = r.stderr["shininess"] if name == "shininess" else r.stderr["diffuse"][1]
+        se = r.stderr_of(name)
         assert abs(r.value(name) - true) <= 4 * se, (name, r.value(name), true, se)
     # the CLI names likely causes in one warning line
     (tmp_path / "s.json").write_text(json.dumps(SCENE))
@@ -165,7 +165,7 @@ def test_fit_json_never_holds_nan_or_infinity(scene, image):
     r = fit(View(image, scene), dtype="float64")
     bad = dataclasses.replace(r, x=np.full(16, np.inf), residual_rms=float("nan"),
                               condition_number=float("inf"),
-                              stderr={**r.stderr, "shininess": float("nan")})
+                              stderr=np.where(np.arange(16) == 12, np.nan, r.stderr))
     text = json.dumps(bad.to_dict(), allow_nan=False)  # raises on NaN/Infinity tokens
     assert "Infinity" not in text and "NaN" not in text
 
@@ -231,7 +231,5 @@ def test_residual_to_noise_is_the_rms_weighted_residual(scene, image):
     r = fit(View(noisy, scene, sigma=0.01), dtype="float64")
     dof = r.adequacy["dof"]
     assert r.residual_to_noise == pytest.approx(math.sqrt(r.adequacy["statistic"] / dof))
-    assert dof == r.pixels * 4 - sum(v is not None for v in r.stderr["ambient"]
-                                     + r.stderr["diffuse"] + r.stderr["specular"]
-                                     + [r.stderr["shininess"]] + r.stderr["emission"])
+    assert dof == r.pixels * 4 - int(r.free.sum())
 

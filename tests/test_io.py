@@ -12,6 +12,7 @@ import pytest
 from phongfit.errors import InputError
 from phongfit.io import (
     atomic_write_text,
+    quantisation_width,
     read_image,
     read_metadata,
     read_mtl,
@@ -124,6 +125,43 @@ def test_integer_srgb_roundtrip(tmp_path, rgba, ext, bits):
     width = d.quantization_step_linear()
     assert np.all(np.abs(d.pixels - rgba) <= width + EPS)
     assert np.all(width[..., :3] <= SRGB_MAX_SLOPE * 2 * half_step + EPS)
+
+
+def _srgb_decode_by_hand(v):
+    """IEC 61966-2-1's decoding curve, written out."""
+    v = np.asarray(v, float)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+@pytest.mark.parametrize("bits,encoding", [(8, "srgb"), (16, "srgb"), (8, "linear")])
+def test_quantisation_width_is_one_code_by_hand(tmp_path, bits, encoding):
+    """The linear width of one code (what a fit's quantisation σ = width/√12 comes from):
+    sRGB code k spans dec((k − ½)/N) … dec((k + ½)/N), clipped to [0, 1], N = 2^bits − 1;
+    linear codes and alpha span 1/N.  Read back from a PNG of known codes."""
+    top = (1 << bits) - 1
+    codes = np.array([0, 1, 2, 10, 11, 100, 200, top - 1, top], float)
+    if bits == 16:
+        codes[3:7] *= 257  # spread over the 16-bit range
+    v = codes / top
+    rgb = _srgb_decode_by_hand(v) if encoding == "srgb" else v
+    img = np.stack([rgb, rgb[::-1], rgb, v], axis=-1)[None]  # (1, 9, 4), alpha = codes
+    write_image(tmp_path / "q.png", img, bits=bits, encoding=encoding)
+    d = read_image(tmp_path / "q.png")
+    assert d.encoding == encoding
+    if encoding == "srgb":  # the end codes' bins are clipped to [0, 1]
+        lo, hi = np.maximum(codes - 0.5, 0) / top, np.minimum(codes + 0.5, top) / top
+        width = _srgb_decode_by_hand(hi) - _srgb_decode_by_hand(lo)
+    else:
+        width = np.full(codes.shape, 1.0 / top)
+    want = np.stack([width, width[::-1], width, np.full(codes.shape, 1.0 / top)], axis=-1)[None]
+    np.testing.assert_allclose(d.quantization_step_linear(), want, rtol=1e-9, atol=0)
+    # the function the fitter uses (phongfit.io.quantisation_width) is that one
+    np.testing.assert_allclose(quantisation_width(d.pixels, 1.0 / top, encoding), want,
+                               rtol=1e-9, atol=0)
+    if encoding == "srgb" and bits == 8:
+        # code 1 lies on the curve's linear segment: 1/255 divided by its slope 12.92
+        assert d.quantization_step_linear()[0, 1, 0] == pytest.approx(1 / 255 / 12.92,
+                                                                      rel=1e-12)
 
 
 def test_integer_clipped(tmp_path):

@@ -24,13 +24,14 @@ def test_ka_and_emission_error_bars_cover_the_truth():
     image = read_image(DATA / "screenshot_vertex_8bit.png", encoding="linear")
     r = fit(View.from_image(image, scene.replace(shading="vertex")))
     assert r.converged and r.model_adequate
-    assert all(r.identifiable["emission"]) and all(r.identifiable["ambient"][:3])
+    assert r.field("emission", of="identifiable").all()
+    assert r.field("ambient", of="identifiable")[:3].all()
     names, corr = r.correlation["names"], np.array(r.correlation["matrix"])
     for c in "rgb":
         assert abs(corr[names.index(f"ka.{c}"), names.index(f"ke.{c}")]) > 0.99
     truth = scene.material
     for key, true in (("ambient", truth.ambient[:3]), ("emission", truth.emission)):
         value = np.asarray(getattr(r.material, key))[:3]
-        se = np.asarray(r.stderr[key][:3], float)
+        se = r.field(key, of="stderr")[:3]
         assert np.all(np.abs(value - np.asarray(true)) <= 1.96 * se), (key, value, se)
         assert np.all(se < 0.1)  # weakly, but identified: not an unbounded error bar

@@ -377,7 +377,7 @@ def test_fit_of_clamped_gouraud_images(tmp_path):
     assert result.converged
     assert errors["diffuse"] < 0.01 and errors["shininess"] < 0.02, errors
     truth = np.asarray(scene.material.specular)[:3]
-    ks, se = np.asarray(result.material.specular)[:3], np.array(result.stderr["specular"][:3])
+    ks, se = np.asarray(result.material.specular)[:3], result.field("specular", of="stderr")[:3]
     assert np.all(np.abs(ks - truth) < np.maximum(0.02 * truth, 4 * se)), (ks, truth, se)
 
 

@@ -52,7 +52,7 @@ from ..errors import PhongfitError
 from ..limits import check_fit_memory
 from ..scene import Material
 from . import _aot
-from .engine import Item, fit_items, prepare, rgb_residuals
+from .engine import Item, fit_items, prepare
 from .jacobian import information_matrix
 from .objective import Problem, View
 from .result import FitResult
@@ -183,9 +183,10 @@ def _pad_rows(rows: np.ndarray, size: int) -> np.ndarray:
 @functools.lru_cache(maxsize=128)
 def _vmapped(kind: str, tree_def, axes: tuple, size: int, solver=None) -> Callable:
     """``fn(*leaves, rows)`` = ``vmap(f)(problem, rows)`` for ``f`` the information
-    (``kind`` "information"), the RGB residuals ("residuals") or a solver (``solver`` =
-    (name, free_idx, options)), with the leaves' vmap axes ``axes``."""
-    f = {"information": information_matrix, "residuals": rgb_residuals}.get(kind)
+    (``kind`` "information"; "differences": with model − target) or a solver (``solver``
+    = (name, free_idx, options)), with the leaves' vmap axes ``axes``."""
+    f = {"information": information_matrix,
+         "differences": functools.partial(information_matrix, differences=True)}.get(kind)
     f = compiled_solver(*solver) if f is None else f
 
     def one(*args):
@@ -227,11 +228,9 @@ class BatchedCalls:
                 out[i] = jax.tree.unflatten(tree, [a[j] for a in leaves])
         return out
 
-    def information(self, problems, xs):
-        return self._run("information", problems, xs)
-
-    def residuals(self, problems, xs):
-        return self._run("residuals", problems, xs)
+    def information(self, problems, xs, differences=False):
+        # the differences only where asked (at the solutions): (B, 4, P) per view to move
+        return self._run("differences" if differences else "information", problems, xs)
 
     def solve(self, solver, problems, x0s, free_idx, options, history=False):
         if history:

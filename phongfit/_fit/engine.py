@@ -56,9 +56,8 @@ from .objective import (
     ViewInfo,
     build_problem,
     censor_vertex_clamp,
-    quantisation_width,
 )
-from .result import FitResult, flat_fields, per_field_bool, per_field_optional
+from .result import FitResult
 from .settings import FitSettings
 from .solvers import Options, SolveOutput, default_options, solve
 from .uncertainty import Uncertainty, correlation_areas, gauss_newton_batch
@@ -83,8 +82,10 @@ class Calls(Protocol):
 
     host: bool  # designs are built as host arrays (to be stacked)
 
-    def information(self, problems: Sequence[Problem], xs: np.ndarray) -> list[Information]:
-        """The information of each problem at its ``xs`` row (16,)."""
+    def information(self, problems: Sequence[Problem], xs: np.ndarray,
+                    differences: bool = False) -> list[Information]:
+        """The information of each problem at its ``xs`` row (16,); with ``differences``
+        it carries model − target (``Information.difference``; it may without)."""
         ...
 
     def solve(self, solver: str, problems: Sequence[Problem], x0s: np.ndarray,
@@ -93,15 +94,6 @@ class Calls(Protocol):
         """Each problem solved from its starts ``x0s[i]`` (S, 16); with ``history`` also
         each one's recorded iterates."""
         ...
-
-    def residuals(self, problems: Sequence[Problem], xs: np.ndarray) -> list[tuple]:
-        """Each problem's weighted RGB residual at its ``xs`` row: (3, P) per view."""
-        ...
-
-
-def rgb_residuals(problem: Problem, x) -> tuple:
-    """The weighted RGB residual (3, P) of every view of ``problem`` at ``x``."""
-    return tuple(d.residual(x)[:3] for d in problem)
 
 
 def _host(tree):
@@ -113,7 +105,8 @@ class SingleCalls:
 
     host = False
 
-    def information(self, problems, xs):
+    def information(self, problems, xs, differences=False):
+        # always with the differences: one compiled program (they are small on one item)
         return [_host(information(p, x)) for p, x in zip(problems, xs, strict=True)]
 
     def solve(self, solver, problems, x0s, free_idx, options, history=False):
@@ -126,9 +119,6 @@ class SingleCalls:
                 out = solve(solver, p, x0, free_idx, options)
             outs.append(_host(out))
         return outs, rows if history else None
-
-    def residuals(self, problems, xs):
-        return [_host(rgb_residuals(p, x)) for p, x in zip(problems, xs, strict=True)]
 
 
 def prepare(views: Sequence[View], settings: FitSettings, x0: np.ndarray, *,
@@ -206,7 +196,7 @@ class _Solved(NamedTuple):
     out: SolveOutput  # every start's output
     best: int
     x: np.ndarray
-    info: Information  # at x
+    info: Information  # at x, with the differences
     final: Identification
     rounds: int
     reason: str | None  # why it is not converged, when the solver cannot know (local minimum)
@@ -214,9 +204,10 @@ class _Solved(NamedTuple):
 
 
 def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
-                 history: bool = False) -> list[FitResult]:
+                 history: bool = False) -> tuple[list[FitResult], list[Information]]:
     """The rounds of every item (steps 1–5 of the module docstring), without the
-    refit/refinement policies of :func:`fit_items`; time fields 0."""
+    refit/refinement policies of :func:`fit_items`; time fields 0.  Returns the results
+    and the information at each one's solution (with the differences)."""
     cand = settings.candidates
     probes = np.stack([probe_point(it.x0, cand) for it in items])
     idents = _identify(calls.information([it.problem for it in items], probes), probes,
@@ -237,7 +228,7 @@ def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
                                      settings.options, history)
             best = [best_start(o) for o in outs]
             xs = np.stack([np.asarray(o.x, float)[b] for o, b in zip(outs, best, strict=True)])
-            infos = calls.information(problems, xs)
+            infos = calls.information(problems, xs, differences=True)
             posts = _identify(infos, xs, [items[i].infos for i in members],
                               idents[members[0]].free)
             lost = [bool((idents[i].free & ~post.free).any())
@@ -268,13 +259,13 @@ def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
                                   recorded[i])
     solved: list[_Solved] = [d for d in done if d is not None]
     uncs = _uncertainties(items, solved)
-    areas = _correlation_areas(items, solved, calls)
+    areas = _correlation_areas(items, solved)
     results = []
     for item, s, unc, area in zip(items, solved, uncs, areas, strict=True):
         r = _result(settings, item, s, unc, area)
         results.append(dataclasses.replace(r, history=history_record(s.recorded))
                        if history else r)
-    return results
+    return results, [s.info for s in solved]
 
 
 def _lower_minima(calls: Calls, problems: Sequence[Problem], xs: np.ndarray,
@@ -332,20 +323,14 @@ def _uncertainties(items: Sequence[Item], solved: Sequence[_Solved]) -> list[Unc
     return out
 
 
-def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved], calls: Calls
-                       ) -> list[float]:
+def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved]) -> list[float]:
     """Each item's residual correlation area
     (:func:`~phongfit._fit.uncertainty.correlation_area`), the largest over its views;
     computed for all views of one image size and channel count at once."""
-    if all(s.info.difference is not None for s in solved):
-        # the information at the solution carries model − target (a single fit: no
-        # further program to compile or run)
-        residuals = [[np.asarray(d.w, float)[:3] * np.asarray(diff, float)[:3]
-                      for d, diff in zip(it.problem, s.info.difference, strict=True)]
-                     for it, s in zip(items, solved, strict=True)]
-    else:
-        residuals = calls.residuals([it.problem for it in items],
-                                    np.stack([s.x for s in solved]))
+    # the weighted RGB residual, from the model − target the solution's information carries
+    residuals = [[np.asarray(d.w, float)[:3] * np.asarray(diff, float)[:3]
+                  for d, diff in zip(it.problem, s.info.difference, strict=True)]
+                 for it, s in zip(items, solved, strict=True)]
     groups: dict[tuple, list[tuple[int, int, np.ndarray]]] = {}
     for i, (item, res) in enumerate(zip(items, residuals, strict=True)):
         for k, (d, r, v) in enumerate(zip(item.problem, res, item.views, strict=True)):
@@ -416,9 +401,7 @@ def _result(settings: FitSettings, item: Item, s: _Solved, unc: Uncertainty,
             reason = f"{settings.solver} stopped without meeting its tolerance"
     return FitResult(
         material=P.to_material(x), x=x,
-        stderr=per_field_optional(unc.stderr, final.free),
-        identifiable=per_field_bool(final.identifiable),
-        free=per_field_bool(final.free),
+        stderr=unc.stderr, identifiable=final.identifiable, free=final.free,
         reasons=final.reasons_dict(),
         correlation={"names": list(unc.names), "matrix": unc.correlation.tolist()},
         condition_number=unc.condition_number,
@@ -454,17 +437,17 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
     the float64 refinement where they apply (the module docstring), each batched over
     the items it applies to.  Time fields are 0 (the caller times)."""
     items = list(items)
-    results = solve_rounds(items, settings, calls, history)
+    results, solved = solve_rounds(items, settings, calls, history)
     chains = [[r] for r in results]  # the fits that led to each result (for its history)
 
     refits = []
     for i, r in enumerate(results):
         if r.model_adequate is False and r.noise_sigma_source == "estimated":
-            plan = _residual_noise_views(settings, items[i], r)
+            plan = _residual_noise_views(settings, items[i], r, solved[i])
             if plan is not None:
                 refits.append((i, *plan))
     if refits:
-        seconds = solve_rounds([prepare(noisy, settings, results[i].x, host=calls.host)
+        seconds, _ = solve_rounds([prepare(noisy, settings, results[i].x, host=calls.host)
                                 for i, noisy, _ in refits], settings, calls, history)
         for (i, _, tau2), second in zip(refits, seconds, strict=True):
             results[i] = _with_residual_noise(second, results[i], tau2)
@@ -480,8 +463,9 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
                 or not r.condition_number <= FLOAT32_CONDITION_LIMIT]
         if redo:
             s64 = settings.at_dtype("float64")
-            refined = solve_rounds([prepare(items[i].views, s64, results[i].x, host=calls.host)
-                                    for i in redo], s64, calls, history)
+            refined, _ = solve_rounds([prepare(items[i].views, s64, results[i].x,
+                                               host=calls.host)
+                                       for i in redo], s64, calls, history)
             for i, ref in zip(redo, refined, strict=True):
                 first = results[i]
                 if ref.converged or not first.converged:
@@ -512,33 +496,36 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
     return results
 
 
-def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult
-                          ) -> tuple[list[View], float] | None:
+def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult,
+                          info: Information) -> tuple[list[View], float] | None:
     r"""Quantised targets whose residual is above the quantisation noise: the noise per
     entry is :math:`\sigma_i^2 = \sigma_{q,i}^2 + \tau^2` (quantisation plus a uniform
     excess estimated from the residual, :math:`\tau^2 = \max(0, \sum_i (r_i^2 -
     \sigma_{q,i}^2)/(m - p))`), not the quantisation noise scaled: dark sRGB codes are
     narrow but carry the same sensor noise.  Returns the views with those σ (to fit again,
     so the estimates are efficient and the standard errors right) and τ², or None when
-    there is no excess or a view is not a quantised target without a given σ."""
+    there is no excess or a view is not a quantised target without a given σ.  ``info``
+    is the information at ``first``'s solution, with the differences."""
     views = list(item.views)
-    if all(i.vertex_clamp is None for i in item.infos):
-        problem = item.problem  # the designs as built (the same as building them again)
-    else:
+    problem, differences = item.problem, info.difference
+    if any(i.vertex_clamp is not None for i in item.infos):
+        # over the designs as built, before the clamped vertex entries were censored
         problem, _ = build_problem(views, settings.model, settings.dtype)
-    x = np.asarray(first.x, float)
+        differences = information(problem, np.asarray(first.x, float)).difference
     excess, m = 0.0, 0
-    for d, diff in zip(problem, information(problem, x).difference, strict=True):
+    for d, diff in zip(problem, differences, strict=True):
         w = np.asarray(d.w, float)
         used = w > 0
-        r = np.asarray(diff, float)  # model − target (one compiled call, not eager ops)
+        r = np.asarray(diff, float)  # model − target
         excess += float(np.sum(np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)))
         m += int(used.sum())
-    dof = m - sum(v is not None for v in flat_fields(first.stderr))
+    dof = m - int(np.isfinite(first.stderr).sum())
     tau2 = max(excess / max(dof, 1), 0.0)
     if not (tau2 > 0 and all(v.quantization_step is not None and v.sigma is None
                              for v in views)):
         return None
+    from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
+
     noisy = []
     for v in views:
         target = np.asarray(v.target, float)
@@ -554,12 +541,9 @@ def _with_residual_noise(second: FitResult, first: FitResult, tau2: float) -> Fi
     errors are inflated by the correlation area; the adequacy verdict stays the first
     fit's, against the noise it assumed."""
     area = float(second.extra.get("correlation_area", 1.0))
-    scale = np.sqrt(max(area, 1.0))
-    stderr = {k: (None if v is None else v * scale) if not isinstance(v, list)
-              else [None if e is None else e * scale for e in v]
-              for k, v in second.stderr.items()}
     return dataclasses.replace(
-        second, noise_sigma_source="estimated", stderr=stderr, model_adequate=first.model_adequate,
+        second, noise_sigma_source="estimated", stderr=second.stderr * np.sqrt(max(area, 1.0)),
+        model_adequate=first.model_adequate,
         residual_to_noise=first.residual_to_noise, adequacy=first.adequacy,
         extra={**second.extra, "noise_excess_sigma": float(np.sqrt(tau2))})
 

@@ -40,7 +40,7 @@ class Information(NamedTuple):
     ``inv_w2`` Σ 1/w² over them (for the RMS per-entry noise of weighted fits);
     ``max_specular`` the largest specular weight·base^n over all pixels (per view);
     ``difference`` model − target (4, P) per view (fit-dtype) when asked for
-    (``differences=True``; a single fit's post-processing reads it: the residual's
+    (``differences=True``; the post-processing at a solution reads it: the residual's
     correlation area, the excess noise), else None."""
 
     F: jax.Array

@@ -64,7 +64,8 @@ replicates therefore get *different* noise levels, drawn from what the residual 
 Cost: K + 4·8 + 2 = 58 refits (K = :data:`REPLICATES`) of the target's
 size, each started at the solution (a few tenths of a second on a 32 × 32 target).
 ``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
-standard errors, the bias, the slopes and the noise level.
+standard errors, the bias, the slopes (those four (16,) parameter vectors, per field in
+FIT.json) and the noise level.
 
 Which formats
 -------------
@@ -85,6 +86,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ..io import quantisation_width, srgb_decode, srgb_encode
 from . import params as P
 
 REPLICATES = 24
@@ -110,15 +112,11 @@ def student_factor(dof: int, z: float = 1.959964) -> float:
 
 
 def _encode(linear: np.ndarray, encoding: str) -> np.ndarray:
-    from ..io import srgb_encode
-
     v = np.clip(linear, 0.0, 1.0)
     return srgb_encode(v) if encoding == "srgb" else v
 
 
 def _decode(encoded: np.ndarray, encoding: str) -> np.ndarray:
-    from ..io import srgb_decode
-
     return srgb_decode(encoded) if encoding == "srgb" else encoded
 
 
@@ -208,10 +206,8 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
 
 
 def _corrected(result, views, refit, model, replicates: int, seed: int):
-    from .result import flat_fields, per_field_optional
-
     x_hat = np.asarray(result.x, float)
-    free = np.asarray(flat_fields(result.free), bool)
+    free = result.free
     lossy = [v for v in views if v.lossy is not None]
     s_obs = residual_variance(views, x_hat, model)
 
@@ -282,14 +278,15 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "residual_rms_observed": float(np.sqrt(s_obs)),
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
-        "bias": per_field_optional(bias, free),
-        "slope": per_field_optional(slope, free),  # ∂m/∂u (u: log n)
-        "uncorrected": per_field_optional(x_hat, np.ones_like(free)),
+        # (16,) vectors, NaN where not fitted (FIT.json: per-field, null)
+        "bias": np.where(free, bias, np.nan),
+        "slope": np.where(free, slope, np.nan),  # ∂m/∂u (u: log n)
+        "uncorrected": x_hat,
         "uncorrected_stderr": result.stderr,
     }
     return dataclasses.replace(
         result, x=corrected, material=P.to_material(corrected),
-        stderr=per_field_optional(spread, free), noise_sigma_source="estimated",
+        stderr=np.where(free, spread, np.nan), noise_sigma_source="estimated",
         extra={**result.extra, "lossy": record})
 
 
@@ -310,8 +307,6 @@ def _quantisation_floor(views) -> float:
     """The RMS noise of rounding to the file's 8-bit codes (median over the views' RGB, in
     linear units): a replicate is never given less noise than the rounding its image had
     before the codec saw it (τ = 0 would make every replicate the same)."""
-    from .objective import quantisation_width
-
     widths = [np.median(quantisation_width(np.asarray(v.target, float), 1.0 / 255.0,
                                            v.encoding)[..., :3]) for v in views]
     return float(np.median(widths)) / np.sqrt(12.0)

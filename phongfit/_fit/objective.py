@@ -481,18 +481,6 @@ def _ones(rows: int, cols: int, npdt: np.dtype):
     return jax.device_put(np.ones((rows, cols), npdt))
 
 
-def quantisation_width(target: np.ndarray, step: float, encoding: str) -> np.ndarray:
-    """Linear width of one code at each entry (H, W, 4) (alpha is never encoded)."""
-    width = np.full(target.shape, float(step))
-    if encoding == "srgb":
-        from ..io import srgb_decode, srgb_encode
-
-        e = srgb_encode(np.clip(target[..., :3], 0.0, None))
-        width[..., :3] = (srgb_decode(np.minimum(e + step / 2, 1.0))
-                          - srgb_decode(np.maximum(e - step / 2, 0.0)))
-    return width
-
-
 def _entry_sigma(sigma, shape, label: str) -> np.ndarray | None:
     if sigma is None:
         return None
@@ -593,6 +581,8 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
         qstep = float(view.quantization_step)
         if not (0 < qstep < 1):
             raise InputError(f"{label}: quantization_step must be in (0, 1), got {qstep}")
+        from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
+
         width = quantisation_width(target, qstep, view.encoding).reshape(h * w, 4)[pixels]
         if sigma is None:
             sigma_p = width / np.sqrt(12.0)

@@ -90,14 +90,6 @@ LINEAR_INDEX = np.array([[KE[c], KA[c], KD[c], KS[c]] for c in range(3)])  # (3,
 START_FLOOR = 1e-3  # a free colour starting at exactly 0 starts here (θ = 0 is stationary)
 SHININESS_START_FLOOR = 1e-2  # a free shininess starting at 0 starts here (log 0 = −∞)
 
-# FIT.json field of each parameter: (field, component or None)
-FIELDS: dict[str, tuple[str, int | None]] = {}
-for _i, _name in enumerate(NAMES):
-    _group, _, _comp = _name.partition(".")
-    _field = {"ka": "ambient", "kd": "diffuse", "ks": "specular", "ke": "emission",
-              "shininess": "shininess"}[_group]
-    FIELDS[_name] = (_field, "rgba".index(_comp) if _comp else None)
-
 _GROUPS = {
     "ka": ("ka.r", "ka.g", "ka.b", "ka.a"), "ambient": ("ka.r", "ka.g", "ka.b", "ka.a"),
     "kd": ("kd.r", "kd.g", "kd.b", "kd.a"), "diffuse": ("kd.r", "kd.g", "kd.b", "kd.a"),
@@ -135,11 +127,28 @@ def expand_names(names: str | Iterable[str]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
+def indices(names: str | Iterable[str]) -> np.ndarray:
+    """The indices in :data:`NAMES` of names or groups (:func:`expand_names`), in order:
+    ``indices("specular")`` is ``[8, 9, 10, 11]``."""
+    return np.array([INDEX[name] for name in expand_names(names)], int)
+
+
+def index_of(name: str) -> int:
+    """The index in :data:`NAMES` of one parameter (``"ks.r"``, ``"specular.r"``, ``"n"``).
+
+    Raises :class:`~phongfit.errors.InputError` for an unknown name or a group of several.
+    """
+    found = expand_names(name)
+    if len(found) != 1:
+        raise InputError(f"{name!r} names {len(found)} parameters, not one "
+                         f"(e.g. {found[0] if found else 'kd.r'})")
+    return INDEX[found[0]]
+
+
 def mask_of(names: Iterable[str]) -> np.ndarray:
     """Boolean (16,) mask of the named parameters."""
     m = np.zeros(NUM_PARAMS, bool)
-    for name in expand_names(list(names)):
-        m[INDEX[name]] = True
+    m[indices(list(names))] = True
     return m
 
 
@@ -160,7 +169,7 @@ def to_material(x) -> Material:
                     emission=xp.asarray(x[13:16]))
 
 
-def per_field(values: Sequence, *, scalar_none: bool = False) -> dict:
+def per_field(values: Sequence) -> dict:
     """Group a per-parameter sequence into FIT.json's per-field layout::
 
         {"ambient": [4], "diffuse": [4], "specular": [4], "shininess": v, "emission": [3]}

@@ -18,7 +18,10 @@ def _num(v) -> float | None:
 
 
 def _finite(obj):
-    """``obj`` with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
+    """``obj`` for JSON: every non-finite float replaced by None (JSON has no NaN/Infinity),
+    and a parameter vector (a (16,) array) in FIT.json's per-field layout."""
+    if isinstance(obj, np.ndarray) and obj.shape == (P.NUM_PARAMS,):
+        return P.per_field([bool(v) if obj.dtype == bool else _num(v) for v in obj])
     if isinstance(obj, (float, np.floating)):
         return _num(obj)
     if isinstance(obj, dict):
@@ -28,19 +31,43 @@ def _finite(obj):
     return obj
 
 
+def _frozen(values, dtype) -> np.ndarray:
+    a = np.array(values, dtype)  # a copy: the result owns it
+    if a.shape != (P.NUM_PARAMS,):
+        raise ValueError(f"expected a ({P.NUM_PARAMS},) parameter vector, got shape {a.shape}")
+    a.flags.writeable = False
+    return a
+
+
+_ARRAYS = ("x", "stderr", "identifiable", "free")
+
+
 @dataclass(frozen=True)
 class FitResult:
     """A fitted material with its uncertainty, identifiability and convergence record.
 
-    Per-field dictionaries use FIT.json's layout (``ambient``/``diffuse``/``specular``: 4
-    values RGBA, ``shininess``: one, ``emission``: 3 RGB).
+    The per-parameter attributes are (16,) read-only arrays over
+    :data:`~phongfit._fit.params.NAMES` (``ka.r … ka.a``, ``kd.r … kd.a``, ``ks.r … ks.a``,
+    ``shininess``, ``ke.r ke.g ke.b``); read one parameter or one field by name with the
+    accessors (names as in :func:`~phongfit._fit.params.expand_names`: ``"ks.r"``,
+    ``"specular.r"``, ``"n"``; fields ``"specular"``/``"ks"`` …)::
+
+        result.value("shininess")            # float
+        result.stderr_of("kd.g")             # float, NaN where held
+        result.is_free("ka.a"), result.is_identifiable("ka.a")
+        result.field("specular")             # (4,) RGBA of x
+        result.field("specular", of="stderr")
+
+    :meth:`to_dict` gives FIT.json (``docs/fit-output.md``), with per-field objects
+    (``ambient``/``diffuse``/``specular``: 4 values RGBA, ``shininess``: one,
+    ``emission``: 3 RGB) and None where a value is not finite or not fitted.
 
     Attributes:
         material: the fitted material; parameters that were not fitted keep their start.
-        x: the same as the (16,) vector of :data:`~phongfit._fit.params.NAMES`.
-        stderr: per field, the standard error, None where not fitted.
-        identifiable: per field, whether the images constrain the parameter.
-        free: per field, whether it was fitted.
+        x: (16,) the fitted parameter vector (the material's values).
+        stderr: (16,) the standard errors; NaN where not fitted.
+        identifiable: (16,) bool, whether the images constrain the parameter.
+        free: (16,) bool, whether it was fitted.
         reasons: parameter name → why it was not fitted (only those).
         correlation: ``{"names": [...], "matrix": [[...]]}`` over the fitted parameters.
         condition_number: of the weighted Jacobian (shininess per unit of log n).
@@ -66,9 +93,9 @@ class FitResult:
 
     material: Material
     x: np.ndarray
-    stderr: dict
-    identifiable: dict
-    free: dict
+    stderr: np.ndarray
+    identifiable: np.ndarray
+    free: np.ndarray
     reasons: dict
     correlation: dict
     condition_number: float
@@ -93,19 +120,51 @@ class FitResult:
     residual_to_noise: float | None = None
     adequacy: dict | None = None
 
+    def __post_init__(self):
+        free = _frozen(self.free, bool)
+        object.__setattr__(self, "free", free)
+        object.__setattr__(self, "identifiable", _frozen(self.identifiable, bool))
+        object.__setattr__(self, "x", _frozen(self.x, float))
+        object.__setattr__(self, "stderr", _frozen(np.where(free, self.stderr, np.nan), float))
+
     def value(self, name: str) -> float:
         """The fitted value of one parameter (``"kd.r"``, ``"shininess"``)."""
-        return float(self.x[P.INDEX[P.expand_names(name)[0]]])
+        return float(self.x[P.index_of(name)])
+
+    def stderr_of(self, name: str) -> float:
+        """The standard error of one parameter; NaN where it was not fitted."""
+        return float(self.stderr[P.index_of(name)])
+
+    def is_free(self, name: str) -> bool:
+        """Whether one parameter was fitted."""
+        return bool(self.free[P.index_of(name)])
+
+    def is_identifiable(self, name: str) -> bool:
+        """Whether the images constrain one parameter."""
+        return bool(self.identifiable[P.index_of(name)])
+
+    def field(self, names: str, of: str = "x") -> np.ndarray:
+        """The entries of ``of`` (``"x"``, ``"stderr"``, ``"identifiable"`` or ``"free"``)
+        for names or groups (``"specular"``: (4,) RGBA, ``"emission"``: (3,),
+        ``"kd.r,shininess"``), in their order; read-only (a view for one field)."""
+        if of not in _ARRAYS:
+            raise ValueError(f"of: expected one of {', '.join(_ARRAYS)}, got {of!r}")
+        values = getattr(self, of)
+        idx = P.indices(names)
+        if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+            return values[idx[0]:idx[0] + idx.size]  # contiguous (a field): a view
+        out = values[idx]
+        out.flags.writeable = False
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """FIT.json (DESIGN.md's keys, plus ``emission``, ``free``, ``reasons``,
         ``condition_number``, ``evaluations``, ``compile_s``, ``noise_sigma_source``,
         ``pixels``, ``saturated_entries`` and ``multistart``)."""
-        mat = {k: v for k, v in P.per_field([_num(v) for v in self.x]).items()}
         return {
-            "material": mat,
+            "material": _finite(self.x),
             "stderr": _finite(self.stderr),
-            "identifiable": self.identifiable,
+            "identifiable": _finite(self.identifiable),
             "correlation": _finite(self.correlation),
             "model": self.model,
             "solver": self.solver,
@@ -115,7 +174,7 @@ class FitResult:
             "noise_sigma": _num(self.noise_sigma),
             "time_s": float(self.time_s),
             "phongfit_version": self.phongfit_version,
-            "free": self.free,
+            "free": _finite(self.free),
             "reasons": dict(self.reasons),
             "condition_number": _num(self.condition_number),
             "evaluations": int(self.evaluations),
@@ -139,30 +198,9 @@ class FitResult:
         lines = [f"{self.solver} ({self.model}): converged={self.converged}, "
                  f"{self.iterations} iterations, residual RMS {self.residual_rms:.3g}, "
                  f"{self.time_s * 1e3:.1f} ms (+{self.compile_s:.1f} s compile)"]
-        se = [v for v in flat_fields(self.stderr)]
-        for name, v, s in zip(P.NAMES, self.x, se, strict=True):
-            if s is not None:
+        for name, v, s, free in zip(P.NAMES, self.x, self.stderr, self.free, strict=True):
+            if free:
                 lines.append(f"  {name:10s} {v:12.6g} ± {s:.2g}")
             else:
                 lines.append(f"  {name:10s} {v:12.6g}   (held: {self.reasons.get(name, '')})")
         return "\n".join(lines)
-
-
-def flat_fields(per_field: dict) -> list:
-    """Per-field values (ambient, diffuse, specular, shininess, emission) in parameter order."""
-    out: list = []
-    for key in ("ambient", "diffuse", "specular"):
-        out += list(per_field[key])
-    out.append(per_field["shininess"])
-    out += list(per_field["emission"])
-    return out
-
-
-def per_field_optional(values: np.ndarray, mask: np.ndarray) -> dict:
-    """Per-field layout of ``values`` with None where ``mask`` is False or not finite."""
-    vals = [(_num(v) if m else None) for v, m in zip(values, mask, strict=True)]
-    return P.per_field(vals)
-
-
-def per_field_bool(mask: np.ndarray) -> dict:
-    return P.per_field([bool(v) for v in mask])

@@ -197,16 +197,8 @@ def max_relative_error(result, truth: Material, fitted_only: bool = False) -> fl
     (absolute where the truth is 0); ``fitted_only`` skips parameters the fit held."""
     from .._fit import params as P
 
-    idx = [P.INDEX[n] for n in W1_PARAMS]
+    idx = P.indices(W1_PARAMS)
     err = relative_errors(np.asarray(result.x)[idx], P.to_vector(truth)[idx])
     if fitted_only:
-        free = np.asarray([_is_free(result, n) for n in W1_PARAMS])
-        err = err[free]
+        err = err[np.asarray(result.free)[idx]]
     return float(np.max(err)) if err.size else float("nan")
-
-
-def _is_free(result, name: str) -> bool:
-    field, _, channel = name.partition(".")
-    field = {"ka": "ambient", "kd": "diffuse", "ks": "specular"}.get(field, field)
-    value = result.free[field]
-    return bool(value["rgba".index(channel)] if channel else value)

@@ -11,6 +11,7 @@ One idea per module:
 * :mod:`.mtl` — one material as ``Ka``/``Kd``/``Ks``/``Ns``/``d``/``Ke``.
 """
 
+from .encoding import quantisation_width as quantisation_width
 from .encoding import srgb_decode as srgb_decode
 from .encoding import srgb_encode as srgb_encode
 from .files import STDOUT as STDOUT

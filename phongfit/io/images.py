@@ -59,7 +59,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ..errors import InputError
-from .encoding import ENCODINGS, srgb_decode, srgb_encode
+from .encoding import ENCODINGS, quantisation_width, srgb_decode, srgb_encode
 from .files import WriteFailed, is_special, reason_of, unlink_quiet, write_files
 
 METADATA_ATTRIBUTE = "phongfit:scene"
@@ -114,20 +114,11 @@ class ImageData:
         return self.pixels.shape[1]
 
     def quantization_step_linear(self) -> np.ndarray | None:
-        """Per-pixel width (H, W, 4) of one quantisation code in linear units; None for float.
-
-        For sRGB files the RGB width follows the slope of the sRGB curve at each pixel's value
-        (alpha is unencoded); a uniform quantisation error has standard deviation width/sqrt(12).
-        """
+        """Per-pixel width (H, W, 4) of one quantisation code in linear units
+        (:func:`~phongfit.io.encoding.quantisation_width`); None for float files."""
         if self.quantization_step is None:
             return None
-        q = self.quantization_step
-        width = np.full(self.pixels.shape, q)
-        if self.encoding == "srgb":
-            e = srgb_encode(self.pixels[..., :3])
-            width[..., :3] = (srgb_decode(np.minimum(e + q / 2, 1.0))
-                              - srgb_decode(np.maximum(e - q / 2, 0.0)))
-        return width
+        return quantisation_width(self.pixels, self.quantization_step, self.encoding)
 
 
 def _format_of(path: Path) -> str:
