@@ -37,7 +37,7 @@ def test_flat_shaded_cube_float32_recovers_the_specular(tmp_path):
     image = np.asarray(render(scene, dtype="float64"))
     r = fit(image, scene, start="emerald", dtype="float32")
     assert r.converged
-    assert all(r.identifiable["specular"][:3])
+    assert r.field("specular", of="identifiable")[:3].all()
     # the table's jade: ks = 0.316228, n = 0.1 · 128 (hand-copied from the OpenGL table)
     np.testing.assert_allclose(r.material.specular[:3], 0.316228, rtol=1e-3)
     assert abs(float(r.material.shininess) - 12.8) < 1e-2
@@ -57,7 +57,7 @@ def test_flat_shaded_gold_cube_reaches_the_minimum(tmp_path, dtype):
     truth = np.array([0.628281, 0.555802, 0.366065])
     np.testing.assert_allclose(r.material.specular[:3], truth, rtol=1e-4)
     assert abs(float(r.material.shininess) - 51.2) < 1e-3
-    se = np.asarray(r.stderr["specular"][:3], float)
+    se = r.field("specular", of="stderr")[:3]
     assert np.all(np.abs(np.asarray(r.material.specular[:3]) - truth) <= 3 * se)
 
 

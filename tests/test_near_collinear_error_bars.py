@@ -32,14 +32,15 @@ def test_ka_and_emission_error_bars_cover_the_truth():
     scene, view = _view()
     r = fit(view, free=["ambient", "diffuse", "specular", "shininess", "emission"])
     assert r.converged and r.model_adequate
-    assert all(r.identifiable["emission"]) and all(r.identifiable["ambient"][:3])
+    assert r.field("emission", of="identifiable").all()
+    assert r.field("ambient", of="identifiable")[:3].all()
     names, corr = r.correlation["names"], np.array(r.correlation["matrix"])
     for c in "rgb":
         assert abs(corr[names.index(f"ka.{c}"), names.index(f"ke.{c}")]) > 0.99
     truth = scene.material
     for key, true in (("ambient", truth.ambient[:3]), ("emission", truth.emission)):
         value = np.asarray(getattr(r.material, key))[:3]
-        se = np.asarray(r.stderr[key][:3], float)
+        se = r.field(key, of="stderr")[:3]
         assert np.all(np.abs(value - np.asarray(true)) <= 1.96 * se), (key, value, se)
         assert np.all(se < 0.1)  # weakly, but identified: not an unbounded error bar
 
@@ -48,7 +49,8 @@ def test_unneeded_emission_is_held_and_ka_recovered_to_2_percent():
     scene, view = _view()
     r = fit(view)
     assert r.converged and r.model_adequate
-    assert not any(r.free["emission"]) and all(r.identifiable["emission"])
+    assert not r.field("emission", of="free").any()
+    assert r.field("emission", of="identifiable").all()
     assert "does not need emission" in r.reasons["ke.r"]
     test = r.extra["emission_test"]
     assert test["q"] == 3 and test["p_value"] >= 0.05
@@ -58,7 +60,7 @@ def test_unneeded_emission_is_held_and_ka_recovered_to_2_percent():
         value = np.asarray(getattr(r.material, key))[:3]
         true = np.asarray(getattr(truth, key))[:3]
         assert np.all(np.abs(value - true) <= np.maximum(0.02 * true, 2e-3)), (key, value)
-        se = np.asarray(r.stderr[key][:3], float)
+        se = r.field(key, of="stderr")[:3]
         assert np.all(np.abs(value - true) <= 3 * se), (key, value, se)
     assert abs(float(r.material.shininess) - truth.shininess) <= 0.02 * truth.shininess
     assert np.all(np.asarray(r.material.emission) == 0)
@@ -77,6 +79,6 @@ def test_needed_emission_is_kept():
     rng = np.random.default_rng(3)
     noisy = image + rng.normal(0.0, 0.002, image.shape)
     r = fit(View(noisy, s.replace(material=None)))
-    assert r.free["emission"][:2] == [True, True]
+    assert r.field("emission", of="free")[:2].all()
     assert r.extra["emission_test"]["p_value"] < 0.05
     np.testing.assert_allclose(np.asarray(r.material.emission)[:2], [0.05, 0.03], atol=0.02)

@@ -11,8 +11,7 @@ the fitter's (``FitResult.x``, ``to_vector``); :func:`index_of` names their entr
 One number goes below the fit's face: section 6's standard error of n *forced* free,
 which no fit reports (the fitter holds an unidentifiable n), from the fitter's own
 information matrix and Gauss-Newton covariance (``_fit.jacobian``, ``_fit.uncertainty``)
-in :func:`_lesson_compute`.  ``FitResult``'s per-field dicts are read through
-``flat_fields`` until the result has flat accessors (issue 15, item 3).
+in :func:`_lesson_compute`.
 
 Nothing here draws or writes: :mod:`.figures` draws, :mod:`.sections` and :mod:`.live`
 write the page.
@@ -26,7 +25,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .._fit.result import flat_fields
 from ..errors import InputError
 from .settings import (
     DEFAULT_MATERIAL,
@@ -202,8 +200,7 @@ def free_names(result) -> list[str]:
     """The names of the parameters ``result`` fitted (the rest it held)."""
     from .._fit import NAMES
 
-    flat = flat_fields(result.free)
-    return [n for n, f in zip(NAMES, flat, strict=True) if f]
+    return [n for n, f in zip(NAMES, result.free, strict=True) if f]
 
 
 def index_of(name: str) -> int:

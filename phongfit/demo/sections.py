@@ -21,7 +21,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .._fit.result import flat_fields
 from .compute import (
     Demo,
     FitRun,
@@ -220,20 +219,17 @@ def _pct(r: float, tol: float) -> str:
 
 
 def _table(result, x_true, names) -> str:
-    flat_se = flat_fields(result.stderr)
-    flat_id = flat_fields(result.identifiable)
-    flat_free = flat_fields(result.free)
     rows = []
     for name in names:
         j = index_of(name)
         true, rec = float(x_true[j]), float(result.x[j])
-        se = flat_se[j]
-        fitted = bool(flat_free[j])
+        se = float(result.stderr[j])
+        fitted = bool(result.free[j])
         rel = abs(rec - true) / max(abs(true), REL_FLOOR) if fitted else float("nan")
-        ident = "yes" if flat_id[j] else "<b>no</b>"
+        ident = "yes" if result.identifiable[j] else "<b>no</b>"
         shown = f"{rec:.5g}" if fitted else f"held at {rec:.5g} (start)"
         rows.append(f"<tr><td>{esc(name)}</td><td>{true:.5g}</td><td>{shown}</td>"
-                    f"<td>{'±' + fmt(se, 2) if se is not None else 'none'}</td>"
+                    f"<td>{'±' + fmt(se, 2) if math.isfinite(se) else 'none'}</td>"
                     f"<td>{fmt(rel * 100, 2) + ' %' if math.isfinite(rel) else '—'}</td>"
                     f"<td>{ident}</td></tr>")
     return ("<table><thead><tr><th>parameter</th><th>true</th><th>recovered</th>"
@@ -299,7 +295,7 @@ def section_landscape(demo: Demo, assets: Assets) -> Fragment:
 def section_identifiability(demo: Demo, assets: Assets) -> Fragment:
     L = demo.lesson
     run, result = L["run"], L["run"].result
-    ident = flat_fields(result.identifiable)
+    ident = result.identifiable
     not_ident = [n for n in FREE if not ident[index_of(n)]]
     recovered = [n for n in FREE if ident[index_of(n)]]
     j = index_of("shininess")
@@ -310,7 +306,7 @@ def section_identifiability(demo: Demo, assets: Assets) -> Fragment:
                                LANDSCAPE_GRID)
     src = identifiability_figure(demo, assets, s, t, loss, demo.notes.get("landscape_levels"))
     forced = float(L["forced_se"][j])
-    main_se = flat_fields(demo.main.result.stderr)[j]
+    main_se = float(demo.main.result.stderr[j])
     reasons = {n: result.reasons[n] for n in not_ident if n in result.reasons}
     lo, hi = n_true / 2, 4 * n_true
     here = variation_along_n(s, t, loss, 1.0, lo, hi)
@@ -351,7 +347,7 @@ def section_identifiability(demo: Demo, assets: Assets) -> Fragment:
         + ((f" Forced to fit n anyway, its Gauss-Newton standard error would be ±{forced:.2g}, "
             f"against ±{fmt(main_se, 2)} with the highlight." if "shininess" in not_ident else
             f" The standard error of n grows from ±{fmt(main_se, 2)} with the highlight to "
-            f"±{fmt(flat_fields(result.stderr)[j], 2)}.") if math.isfinite(forced) else ""),
+            f"±{fmt(float(result.stderr[j]), 2)}.") if math.isfinite(forced) else ""),
         f"Recovered here: {esc(', '.join(recovered)) or 'nothing'}.")
     table = _table(result, demo.x_true, FREE)
     w, h = demo.scene.image.width, demo.scene.image.height
