@@ -380,3 +380,36 @@ def test_stale_socket_is_cleaned_and_idle_server_exits(tmp_path):
     assert not sock_path.exists()
     status = phongfit(["server", "status"], tmp_path, XDG_RUNTIME_DIR=run)
     assert status.returncode == 3 and status.stderr.strip() == "phongfit server: not running"
+
+
+def test_a_stored_program_failing_at_its_first_call_is_recompiled(tmp_path, capsys):
+    """A deserialised executable can fail at its first dispatch ("Function … not found"):
+    the entry is removed with one warning and the program compiled afresh, so the call
+    returns what a traced program returns."""
+    import jax.numpy as jnp
+
+    from phongfit import _cache
+    from phongfit._fit import _stored
+
+    def broken(*_):
+        raise RuntimeError("Function add_rsqrt_fusion not found")
+
+    entry = tmp_path / "x.program"
+    entry.write_bytes(b"stored")
+    compiles = []
+
+    def recompile():
+        compiles.append(1)
+        return lambda x: x * 2.0
+
+    _cache._state["warned"] = False
+    program = _stored._Loaded(broken, entry, recompile)
+    assert float(program(jnp.asarray(3.0))) == 6.0
+    assert float(program(jnp.asarray(4.0))) == 8.0
+    assert compiles == [1] and not entry.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "failed at its first call (RuntimeError)" in err[0]
+    # a loaded program that works is called as it is, and nothing is removed
+    entry.write_bytes(b"stored")
+    fine = _stored._Loaded(lambda x: x + 1.0, entry, recompile)
+    assert float(fine(jnp.asarray(1.0))) == 2.0 and entry.exists() and compiles == [1]

@@ -122,6 +122,39 @@ class _Flat:
         return self._exe(*jax.tree.leaves(args))
 
 
+class _Loaded(_Flat):
+    """A program loaded from the store: its first dispatch is guarded.  A deserialised
+    XLA:CPU executable can fail there (a kernel symbol missing from the loaded object,
+    "Function … not found"); then the entry is removed (one warning) and the program
+    compiled afresh, so a stored program never fails a call a traced one would run."""
+
+    def __init__(self, exe, path: Path, recompile):
+        super().__init__(exe)
+        self._path, self._recompile, self._checked = path, recompile, False
+
+    def __call__(self, *args):
+        if self._checked:
+            return super().__call__(*args)
+        try:
+            out = jax.block_until_ready(super().__call__(*args))
+        except Exception as e:  # noqa: BLE001 — any failure of a loaded program: recompile
+            _discard(self._path, f"failed at its first call ({type(e).__name__})")
+            self._exe = self._recompile()
+            out = super().__call__(*args)
+        self._checked = True
+        return out
+
+
+def _discard(path: Path, why: str) -> None:
+    from .. import _cache
+
+    _cache.warn(f"compiled program {path} {why}; removed, compiling afresh")
+    try:
+        path.unlink()
+    except OSError:
+        pass
+
+
 def compiled(sig: tuple, jitted, args: tuple) -> Any:
     """The compiled program of ``jitted`` for ``args``: loaded from the store when an
     earlier process stored it, else compiled (and stored)."""
@@ -132,24 +165,22 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     from jax.experimental import serialize_executable as se
 
     path = folder / f"{_key(sig)}.program"
-    if path.exists():
-        try:
-            flat_tree, out_tree, blob = pickle.loads(path.read_bytes())
-            return _Flat(se.deserialize_and_load(blob, flat_tree, out_tree))
-        except Exception as e:  # noqa: BLE001 — corrupt or foreign: compile afresh
-            from .. import _cache
-
-            _cache.warn(f"compiled program {path} is unreadable ({type(e).__name__}); "
-                        "removed, compiling afresh")
-            try:
-                path.unlink()
-            except OSError:
-                pass
 
     def flat(*xs):
         return jitted(*jax.tree.unflatten(in_tree, list(xs)))
 
-    exe = jax.jit(flat).lower(*leaves).compile(compiler_options=compiler_options())
+    def compile_flat():
+        return jax.jit(flat).lower(*leaves).compile(compiler_options=compiler_options())
+
+    if path.exists():
+        try:
+            flat_tree, out_tree, blob = pickle.loads(path.read_bytes())
+            return _Loaded(se.deserialize_and_load(blob, flat_tree, out_tree), path,
+                           compile_flat)
+        except Exception as e:  # noqa: BLE001 — corrupt or foreign: compile afresh
+            _discard(path, f"is unreadable ({type(e).__name__})")
+
+    exe = compile_flat()
     if _self_contained(exe):
         try:
             blob, flat_tree, out_tree = se.serialize(exe)
