@@ -20,9 +20,10 @@ three lights: scene, 16-bit linear references, 8-bit screenshot; one light: scen
 
 A light's own ambient term under attenuation makes the ambient image ``A`` nearly
 constant, so ``ka`` and the emission ``ke`` are nearly collinear: fitted with every
-parameter free, the fit trades one for the other (honestly: ka's standard error is then
-~10 %).  The three-light case is therefore also fitted with the emission held at 0
-(``free`` = ka, kd, ks, n, as for a program that sets no emission).
+parameter free, the fit would trade one for the other (ka's standard error ~10 %); the
+fit holds ke at 0 when a nested test says the image does not need it (fit.json's
+``emission_test``).  Every case is also fitted with ``free`` = ka, kd, ks, n (a program
+that sets no emission), which must agree.
 
 Needs ``libosmesa6`` and ``PyOpenGL`` (``PYOPENGL_PLATFORM=osmesa`` is set here)::
 
