@@ -111,6 +111,7 @@ import numpy as np
 from ..errors import InputError
 from . import _aot
 from . import params as P
+from .nnls import nnls
 from .objective import Design, Problem, cost, residual_vector
 
 GRID_SIZE = 32
@@ -120,7 +121,6 @@ GRID_TOP_BASE = 0.99  # … pixels where some specular base (N·H or R·V) is at
 BRACKET_STEPS = 2  # the refinement bracket: the best grid point ± this many grid steps
 GRID_MIN, GRID_MAX = 0.1, 1e4  # shininess range of the coarse grid
 HARD_MIN, HARD_MAX = 1e-3, 1e6  # how far the refinement may go beyond the grid's ends
-TIE_ULPS = 1  # NNLS faces whose costs differ by less than this many ε·‖Wy‖² are tied
 
 
 class Options(NamedTuple):
@@ -169,13 +169,6 @@ class SolveOutput(NamedTuple):
 
 # =========================================================================== varpro
 
-_SUBSETS = np.array([[(s >> j) & 1 for j in range(4)] for s in range(16)], bool)  # (16, 4)
-
-# Pixel reductions are written as einsum contractions: XLA:CPU lowers them to library
-# dot products, which compile in milliseconds, where each fused reduce loop costs a
-# fraction of a second of LLVM time.
-
-
 def mv4(A, v):
     """Batched small matrix–vector product (..., i, j) @ (..., j), unrolled over j
     (batched 4×4 ``dot``s run orders of magnitude slower than fused elementwise loops on
@@ -184,105 +177,6 @@ def mv4(A, v):
     for j in range(1, A.shape[-1]):
         out = out + A[..., :, j] * v[..., j:j + 1]
     return out
-
-
-def sweep(A, pivots):
-    r"""The sweep operator (Goodnight 1979) on the symmetric matrices A (..., m, m) at the
-    pivots where ``pivots`` (..., k) is True (k ≤ m, in order).  Sweeping pivot j with
-    :math:`d = a_{jj}`: :math:`a_{jj} \gets -1/d`, :math:`a_{ij} \gets a_{ij}/d`,
-    :math:`a_{ji} \gets a_{ji}/d`, :math:`a_{il} \gets a_{il} - a_{ij}a_{jl}/d`.  Swept
-    on a set S, :math:`\begin{pmatrix}G & b\\ b^T & c\end{pmatrix}` becomes
-    :math:`G_{SS} \to -G_{SS}^{-1}`, :math:`b_S \to G_{SS}^{-1}b_S`,
-    :math:`c \to c - b_S^TG_{SS}^{-1}b_S`: the inverse, the least-squares solution and its
-    residual at once.  Each pivot d is the Schur complement's diagonal — the squared
-    Cholesky pivot — so Gauss-Jordan elimination without pivoting is as safe here as a
-    Cholesky factorisation (G is symmetric positive definite on S).  Pivots below
-    ``16·eps`` (these are Jacobi-scaled, unit-diagonal matrices, so the pivots are bounded
-    by the eigenvalues) are reported in the returned mask ``ok`` (...) as False.
-
-    Written as whole-matrix elementwise steps (one per pivot): a handful of small fused
-    kernels, where an unrolled scalar factorisation compiles to large ones (seconds of
-    XLA:CPU compile time)."""
-    m = A.shape[-1]
-    thresh = 16.0 * jnp.finfo(A.dtype).eps
-    ok = jnp.ones(A.shape[:-2], bool)
-    idx = np.arange(m)
-    for j in range(pivots.shape[-1]):
-        use = pivots[..., j]
-        d = A[..., j, j]
-        good = d > thresh
-        ok = ok & (good | ~use)
-        # 1/d per entry, not per matrix: a divide broadcast to its consumers would be a
-        # kernel of its own (XLA does not fuse an expensive op into a broadcast)
-        inv_d = 1.0 / jnp.broadcast_to(jnp.where(good, d, 1.0)[..., None, None], A.shape)
-        col = A[..., :, j:j + 1]  # a_ij
-        row = A[..., j:j + 1, :]  # a_jl
-        # (the masks as NumPy constants: built from jnp arrays they would be kernels)
-        line = np.logical_or.outer(idx == j, idx == j)  # row or column j
-        upd = A - col * row * inv_d  # i, l ≠ j
-        upd = jnp.where(line, A * inv_d, upd)
-        upd = jnp.where(np.logical_and.outer(idx == j, idx == j), -inv_d, upd)
-        A = jnp.where(use[..., None, None], upd, A)
-    return A, ok
-
-
-def _jacobi(G, mask):
-    """Scale factors 1/√G_jj on ``mask`` (0 elsewhere) and the scaled Gram."""
-    d = jnp.diagonal(G, axis1=-2, axis2=-1)
-    scale = jnp.where(mask, 1.0 / jnp.sqrt(jnp.where(mask, d, 1.0)), 0.0)
-    return scale, G * scale[..., :, None] * scale[..., None, :]
-
-
-class NNLS(NamedTuple):
-    beta: jax.Array  # (..., 4) solution
-    active: jax.Array  # (..., 4) bool, columns free and in the chosen face
-    cost: jax.Array  # (...,) Gram-based ‖W(y − Mβ)‖²
-    inverse: jax.Array  # (..., 4, 4) (M_S^T W² M_S)^{-1} on the active columns (0 elsewhere)
-
-
-def nnls4(G, b, yy, free) -> NNLS:
-    """Non-negative least squares with ≤ 4 columns, by active-set enumeration.
-
-    G (..., 4, 4), b (..., 4), yy (...,): normal equations of min ‖W(y − Mβ)‖²; free
-    (..., 4) the columns allowed to be non-zero.  Every one of the 16 faces is solved
-    (Jacobi-scaled, the augmented normal equations swept on the face, :func:`sweep`), and
-    the feasible one of least cost is kept — the one of fewest columns among those within
-    ``TIE_ULPS``·ε·‖Wy‖² of it (a tie at rounding), so that a zero coefficient is an exact
-    zero.
-    """
-    k = G.shape[-1]
-    d = jnp.diagonal(G, axis1=-2, axis2=-1)
-    free = free & (d > jnp.finfo(G.dtype).tiny ** 0.5)
-    scale, Gs = _jacobi(G, free)
-    bs = b * scale
-    shape = jnp.broadcast_shapes(Gs.shape[:-2], bs.shape[:-1], yy.shape)
-    Gs = jnp.broadcast_to(Gs, (*shape, k, k))
-    bs = jnp.broadcast_to(bs, (*shape, k))
-    aug = jnp.concatenate([jnp.concatenate([Gs, bs[..., :, None]], axis=-1),
-                           jnp.concatenate([bs, jnp.broadcast_to(yy, shape)[..., None]],
-                                           axis=-1)[..., None, :]], axis=-2)  # (..., 5, 5)
-    masks = jnp.asarray(_SUBSETS) & free[..., None, :]  # (..., 16, 4)
-    swept, ok = sweep(jnp.broadcast_to(aug[..., None, :, :], (*shape, 16, k + 1, k + 1)), masks)
-    z = jnp.where(masks, swept[..., :k, k], 0.0)  # (..., 16, 4)
-    c = swept[..., k, k]
-    feasible = ok & jnp.all(z >= 0.0, axis=-1) & jnp.isfinite(c)
-    c = jnp.where(feasible, c, jnp.inf)
-    # the smallest face whose cost is within rounding of the least (a coefficient whose
-    # truth is 0 comes out as ±ε: its bound is then active, exactly 0)
-    c_min = jnp.min(c, axis=-1, keepdims=True)
-    tol = TIE_ULPS * jnp.finfo(G.dtype).eps * jnp.abs(jnp.broadcast_to(yy, shape))[..., None]
-    near = c <= c_min + tol
-    size = jnp.sum(masks, axis=-1).astype(G.dtype)
-    key = jnp.where(near, size + 0.5 * (c - c_min) / jnp.maximum(tol, jnp.finfo(G.dtype).tiny),
-                    jnp.inf)
-    best = jnp.argmin(key, axis=-1)
-    pick = jnp.arange(16) == best[..., None]  # (..., 16) one-hot
-    zb = jnp.sum(jnp.where(pick[..., None], z, 0.0), axis=-2)
-    active = jnp.any(pick[..., None] & masks, axis=-2)
-    mm = active[..., :, None] & active[..., None, :]
-    ib = jnp.sum(jnp.where(pick[..., None, None], -swept[..., :k, :k], 0.0), axis=-3)
-    ib = jnp.where(mm, ib, 0.0) * scale[..., :, None] * scale[..., None, :]
-    return NNLS(zb * scale, active, jnp.sum(jnp.where(pick, c, 0.0), axis=-1), ib)
 
 
 class _View(NamedTuple):
@@ -363,7 +257,7 @@ def _solve_linear(views: list[_View], const: _Const, n, x_lin, free_lin) -> _Lin
     specs = [v.design.specular_and_dlog(n) for v in views]  # (3, B, P) each
     sws = [v.w[:, None] * s for v, (s, _) in zip(views, specs, strict=True)]
     G, b, yy = _stats(views, const, sws, ks_fixed)
-    sol = nnls4(G, b, yy, free)  # free columns only (fixed ones are 0)
+    sol = nnls(G, b, yy, free)  # free columns only (fixed ones are 0)
     inv = sol.inverse
 
     def residuals(beta):
@@ -457,7 +351,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     x0 = x0.astype(dtype)
     free_mask = np.zeros(P.NUM_PARAMS, bool)
     free_mask[list(free_idx)] = True
-    free_lin = jnp.asarray(free_mask[P.LINEAR_INDEX])
+    free_lin = free_mask[P.LINEAR_INDEX]  # (static: NumPy)
     x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
     kd_alpha = weighted_alpha(problem)
     views, const = _prepare(problem, x_lin, free_lin)
@@ -485,7 +379,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     sub_views, sub_const = _prepare(tuple(sub), x_lin, free_lin)
     sws = [v.w[:, None] * v.design.specular(grid_n) for v in sub_views]
     G, b, yy = _stats(sub_views, sub_const, sws, ks_fixed)
-    costs = jnp.sum(nnls4(G, b, yy, free_lin[:, None, :]).cost, axis=0)
+    costs = jnp.sum(nnls(G, b, yy, free_lin[:, None, :]).cost, axis=0)
     costs = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
     inf = jnp.full((1,), jnp.inf, dtype)
     is_min = ((costs <= jnp.concatenate([inf, costs[:-1]]))
@@ -734,7 +628,7 @@ def polish_colours(problem: Problem, x, x0, free_idx, opts: Options):
     atol + 10·rtol·max(1, |t|)."""
     free_mask = np.zeros(P.NUM_PARAMS, bool)
     free_mask[list(free_idx)] = True
-    free_lin = jnp.asarray(free_mask[P.LINEAR_INDEX])
+    free_lin = free_mask[P.LINEAR_INDEX]  # (static: NumPy)
     x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
     views, const = _prepare(problem, x_lin, free_lin)
     n = x[P.SHININESS][None]
