@@ -38,17 +38,11 @@ import numpy as np
 from ..errors import InputError
 from . import _aot
 from . import params as P
+from .generic import generic_solve_one
 from .objective import Problem, cost
-from .solvers import (
-    Options,
-    SolveOutput,
-    assemble_vectors,
-    check_solver,
-    generic_solve_one,
-    polish_colours,
-    varpro_solve,
-    weighted_alpha,
-)
+from .solver_api import Options, SolveOutput
+from .solvers import check_solver
+from .varpro import assemble_vectors, polish_colours, varpro_solve, weighted_alpha
 
 KINDS = ("start", "grid", "newton", "bisection", "evaluate", "accepted", "rejected", "step",
          "polish")
@@ -103,7 +97,7 @@ def _recording_adjoint_cls():
 
             return primal_fn(inputs + (loop,))
 
-        def receive(self, rows) -> None:  # called by solvers._optimistix, in the same trace
+        def receive(self, rows) -> None:  # called by generic._optimistix, in the same trace
             _LAST_OPTX[0] = rows
 
     return RecordingAdjoint

@@ -17,11 +17,11 @@ elimination without pivoting is as safe as a Cholesky factorisation on these sym
 positive definite matrices; a pivot below 16ε of the unit-diagonal scaled matrix marks
 its face infeasible (its entries become NaN, which no feasibility test passes).
 
-Only the columns that can be free somewhere (``free`` as a NumPy array: the free set of
-a fit is static) take part, 2^m faces for m such columns, instead of all 2^k; the
-matrices are laid out **batch last**, (m + 1, m + 1, faces, N), so that each pivot is
-one elementwise loop over a long contiguous axis: XLA:CPU compiles such loops several
-times faster than loops over trailing 4 × 4 or 5 × 5 matrices.
+The caller passes only the columns that can be free at all (variable projection: the free
+set of a fit is static), 2^m faces for m columns; the matrices are laid out **batch
+last**, (m + 1, m + 1, faces, N), so that each pivot is one elementwise loop over a long
+contiguous axis: XLA:CPU compiles such loops several times faster than loops over
+trailing 4 × 4 or 5 × 5 matrices.
 """
 
 from __future__ import annotations
@@ -36,10 +36,12 @@ TIE_ULPS = 1  # faces whose costs differ by less than this many ε·‖Wy‖² a
 
 
 class NNLS(NamedTuple):
-    beta: jax.Array  # (..., k) solution
-    active: jax.Array  # (..., k) bool, columns free and in the chosen face
-    cost: jax.Array  # (...,) Gram-based ‖W(y − Mβ)‖²
-    inverse: jax.Array  # (..., k, k) (M_S^T W² M_S)^{-1} on the active columns (0 elsewhere)
+    """Batch last: m columns, N problems."""
+
+    beta: jax.Array  # (m, N) solution
+    active: jax.Array  # (m, N) bool, columns free and in the chosen face
+    cost: jax.Array  # (N,) Gram-based ‖W(y − Mβ)‖²
+    inverse: jax.Array  # (m, m, N) (M_S^T W² M_S)^{-1} on the active columns (0 elsewhere)
 
 
 def faces(m: int) -> np.ndarray:
@@ -68,58 +70,35 @@ def sweep_faces(aug: jax.Array) -> jax.Array:
 
 
 def nnls(G, b, yy, free) -> NNLS:
-    """The bounded least-squares solution (module docstring).  ``free`` (..., k): a NumPy
-    array (its columns free nowhere are left out statically) or a traced one."""
-    k = G.shape[-1]
+    """The bounded least-squares solutions (module docstring), batch last: G (m, m, N),
+    b (m, N), yy (N,), free (m, N) bool; returns β, active (m, N), cost (N,) and the
+    inverse (m, m, N)."""
+    m = G.shape[0]
     dt = G.dtype
-    shape = jnp.broadcast_shapes(G.shape[:-2], b.shape[:-1], yy.shape, np.shape(free)[:-1])
-    if isinstance(free, np.ndarray):
-        cols = [int(j) for j in np.flatnonzero(free.reshape(-1, k).any(axis=0))]
-    else:
-        cols = list(range(k))
-    m = len(cols)
-    d = jnp.diagonal(G, axis1=-2, axis2=-1)
-    free = jnp.asarray(free) & (d > jnp.finfo(dt).tiny ** 0.5)
-    scale = jnp.where(free, 1.0 / jnp.sqrt(jnp.where(free, d, 1.0)), 0.0)
-
-    def last(a, n_small):  # (…, s₁, …, s_n) broadcast to `shape`, batch flattened last
-        a = jnp.broadcast_to(a, (*shape, *a.shape[a.ndim - n_small:]))
-        a = a.reshape(-1, *a.shape[len(shape):])
-        return jnp.moveaxis(a, 0, -1)
-
-    sc = last(scale[..., cols], 1)  # (m, N)
-    Gs = last(G[..., cols, :][..., :, cols], 2) * sc[:, None] * sc[None, :]
-    bs = last(b[..., cols], 1) * sc
-    yyl = jnp.broadcast_to(yy, shape).reshape(-1)
+    d = jnp.stack([G[j, j] for j in range(m)])
+    free = free & (d > jnp.finfo(dt).tiny ** 0.5)
+    scale = jnp.where(free, 1.0 / jnp.sqrt(jnp.where(free, d, 1.0)), 0.0)  # Jacobi
+    Gs = G * scale[:, None] * scale[None, :]
+    bs = b * scale
     aug = jnp.concatenate([jnp.concatenate([Gs, bs[:, None]], axis=1),
-                           jnp.concatenate([bs, yyl[None]], axis=0)[None]], axis=0)
+                           jnp.concatenate([bs, yy[None]], axis=0)[None]], axis=0)
     A = sweep_faces(aug)  # (m + 1, m + 1, F, N)
     face = faces(m)
-    member = face.T[:, :, None]  # (m, F, 1)
     z = A[:m, m]
     c = A[m, m]
-    feasible = jnp.all(jnp.where(member, z >= 0.0, True), axis=0) & jnp.isfinite(c)
+    feasible = jnp.all(jnp.where(face.T[:, :, None], z >= 0.0, True), axis=0) & jnp.isfinite(c)
     c = jnp.where(feasible, c, jnp.inf)
     # the smallest face whose cost is within rounding of the least (a coefficient whose
     # truth is 0 comes out as ±ε: its bound is then active, exactly 0); sizes first, then
     # costs, compared as size·tol + ½(c − c_min) (one argmin, no division)
     c_min = jnp.min(c, axis=0)
-    tol = jnp.maximum(TIE_ULPS * jnp.finfo(dt).eps * jnp.abs(yyl), jnp.finfo(dt).tiny)
+    tol = jnp.maximum(TIE_ULPS * jnp.finfo(dt).eps * jnp.abs(yy), jnp.finfo(dt).tiny)
     size = face.sum(axis=1).astype(dt)[:, None]
     key = jnp.where(c <= c_min + tol, size * tol + 0.5 * (c - c_min), jnp.inf)
     best = jnp.argmin(key, axis=0)  # (N,)
     picked = jnp.sum(jnp.where(np.arange(len(face))[:, None] == best, A, 0.0), axis=2)
-    act = jnp.stack([(best >> j) & 1 == 1 for j in range(m)])  # (m, N)
-    beta = jnp.where(act, picked[:m, m], 0.0) * sc
-    inv = jnp.where(act[:, None] & act[None, :], -picked[:m, :m], 0.0) * sc[:, None] * sc[None, :]
-
-    def back(a):  # (…, N) → (*shape, …)
-        return jnp.moveaxis(a, -1, 0).reshape(*shape, *a.shape[:-1])
-
-    zero = jnp.zeros(shape, dt)
-    pos = {j: i for i, j in enumerate(cols)}
-    beta_k = jnp.stack([back(beta[pos[j]]) if j in pos else zero for j in range(k)], axis=-1)
-    act_k = jnp.stack([back(act[pos[j]]) if j in pos else zero > 0 for j in range(k)], axis=-1)
-    inv_k = jnp.stack([jnp.stack([back(inv[pos[i], pos[j]]) if i in pos and j in pos else zero
-                                  for j in range(k)], axis=-1) for i in range(k)], axis=-2)
-    return NNLS(beta_k, act_k, back(picked[m, m]), inv_k)
+    active = jnp.stack([(best >> j) & 1 == 1 for j in range(m)])  # (m, N)
+    beta = jnp.where(active, picked[:m, m], 0.0) * scale
+    inverse = (jnp.where(active[:, None] & active[None, :], -picked[:m, :m], 0.0)
+               * scale[:, None] * scale[None, :])
+    return NNLS(beta, active, picked[m, m], inverse)

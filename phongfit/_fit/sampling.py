@@ -19,7 +19,7 @@ Strategies
     pixel is one where some light node's specular base — :math:`N\cdot H` (Blinn-Phong)
     or :math:`R\cdot V` (Phong), on a lit face with non-zero attenuation·spot weight,
     from :func:`phongfit.shading.shading_terms` — is at least ``threshold``
-    (default :data:`~phongfit._fit.solvers.GRID_TOP_BASE` = 0.99, the cores varpro's
+    (default :data:`~phongfit._fit.varpro.GRID_TOP_BASE` = 0.99, the cores varpro's
     grid already favours).  Cores are ranked by their largest base and at most
     ``core_share`` of the k pixels (default ½) go to them; the rest of the budget is
     drawn uniformly from the remaining pixels.  The cores hold the top of every
@@ -53,7 +53,7 @@ from ..geometry.gbuffer import GBuffer
 from ..render import compute_gbuffer
 from ..scene import Scene
 from ..shading import ShadingPlan, make_plan, shading_terms
-from .solvers import GRID_TOP_BASE
+from .varpro import GRID_TOP_BASE
 
 STRATEGIES: tuple[str, ...] = ("uniform", "highlight")
 CORE_SHARE = 0.5  # "highlight": at most this share of the sampled pixels are cores

@@ -1,0 +1,448 @@
+r"""Variable projection: the default solver (``"varpro"``).
+
+For a fixed shininess the model is linear in the colours, channel by channel:
+:math:`y_c \approx M_c(n)\,\beta_c` with :math:`M_c = [1, A_c, D_c, S_c(n)]` and
+:math:`\beta_c = (k_{e,c}, k_{a,c}, k_{d,c}, k_{s,c}) \ge 0`, and :math:`k_{d,\alpha}` is
+the weighted mean of the target alpha.  So
+
+.. math:: \phi(t) = \min_{\beta \ge 0} \textstyle\sum_c \|W_c(y_c - M_c(e^t)\beta_c)\|^2
+
+is a function of :math:`t = \log n` alone (the variable-projection functional).
+
+1. *Bounded linear least squares.*  With at most four columns per channel the
+   non-negative least-squares problem is solved exactly by enumerating the
+   :math:`2^4 = 16` active sets: the unconstrained minimiser on each face (normal
+   equations, Jacobi-scaled, augmented by the right-hand side and swept on the face —
+   Gauss-Jordan elimination, which gives the inverse, the solution and its cost at once
+   in a few small elementwise kernels), keeping the feasible one of lowest cost — the
+   optimum lies in the relative interior of some face, where it is that face's
+   unconstrained minimiser; among faces tied at rounding, the smallest.  Exact zeros are
+   the active bounds.  One step of iterative refinement with
+   the directly computed residual (not the Gram-based one) removes the
+   :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches ~3·10⁻⁷
+   on W1.
+2. *Global bracket.*  :math:`\phi` (Gram-based) at n = 0 and on a log grid of
+   ``GRID_SIZE`` = 32 points for n in [0.1, 10⁴], all at once, on at most
+   ``GRID_PIXELS`` pixels (an even stride plus the highlight cores).
+3. *Refinement.*  Safeguarded Newton on :math:`\phi'(t) = 0` in the bracket of the
+   best grid point ± ``BRACKET_STEPS`` grid steps (to n ∈ [10⁻³, 10⁶] at the grid's
+   ends), on every pixel.  By the envelope theorem
+   :math:`\phi'(t) = -2\sum r \cdot k_s\,\partial S/\partial t` at the optimal β, and
+   :math:`\phi''` is Kaufman's Gauss-Newton approximation
+   :math:`2\|P^\perp_{M} W k_s \partial S/\partial t\|^2` (exact at zero residual, so
+   convergence is quadratic on exact data: 3 steps on W1).  A step leaving the bracket
+   is replaced by bisection; at the last step β is moved to the new n to first order
+   (:math:`d\beta/dt`), an O(tol²) error.  The n = 0 grid point, when best, is kept
+   exactly.
+4. Multi-start refines from the best ``B`` local minima of the grid (batched).
+
+No start is needed for the colours or n: the result does not depend on ``x0`` except
+for the held parameters.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import params as P
+from .nnls import nnls
+from .objective import Design, Problem
+from .solver_api import Options, SolveOutput
+
+GRID_PIXELS = 8192  # the coarse grid uses at most this many pixels per view
+GRID_TOP = 2048  # … of which up to this many in the highlight cores:
+GRID_TOP_BASE = 0.99  # … pixels where some specular base (N·H or R·V) is at least this
+BRACKET_STEPS = 2  # the refinement bracket: the best grid point ± this many grid steps
+GRID_MIN, GRID_MAX = 0.1, 1e4  # shininess range of the coarse grid
+HARD_MIN, HARD_MAX = 1e-3, 1e6  # how far the refinement may go beyond the grid's ends
+
+
+class Columns(NamedTuple):
+    """Which linear coefficients are solved for (static: part of the trace).
+
+    ``free`` (3, 4): per channel, whether ke, ka, kd, ks are free; ``design`` those of ke,
+    ka, kd free in some channel (the others are moved to the right-hand side), ``spec``
+    whether ks is free in some channel.  The NNLS columns are ``design`` then ks."""
+
+    free: np.ndarray
+    design: tuple[int, ...]
+    spec: bool
+
+    @classmethod
+    def of(cls, free_mask: np.ndarray) -> Columns:
+        free = free_mask[P.LINEAR_INDEX]
+        return cls(free, tuple(j for j in range(3) if free[:, j].any()), bool(free[:, 3].any()))
+
+    @property
+    def solved(self) -> tuple[int, ...]:
+        """The NNLS columns as indices into (ke, ka, kd, ks)."""
+        return self.design + ((3,) if self.spec else ())
+
+
+class _View(NamedTuple):
+    """One view inside variable projection: its design; ``cols`` = W·(the design columns
+    among 1, A, D), separate (3, P) arrays (a slice feeding a product is a kernel of its
+    own on XLA:CPU); ``yw`` = W·y' (3, P) with y' the target minus the fixed ke, ka, kd
+    contributions; ``left`` = [cols, yw] (3, q + 1, P) for the contractions; ``w``."""
+
+    design: Design
+    cols: tuple
+    yw: jax.Array
+    left: jax.Array
+    w: jax.Array
+
+
+def _prepare(problem: Problem, x_lin, columns: Columns):
+    """The views and the n-independent Gram matrix of [cols, yw] (3, q + 1, q + 1)."""
+    fixed = jnp.where(columns.free, 0.0, x_lin)  # (3, 4)
+    views, gram = [], 0.0
+    for d in problem:
+        w = d.w[:3]
+        base = [None, d.ambient, d.diffuse]  # (column 0 is the constant 1)
+        y = d.y[:3] - fixed[:, 0:1]
+        for j in (1, 2):
+            if base[j] is not None:
+                y = y - fixed[:, j:j + 1] * base[j]
+        cols = tuple(w if j == 0 else (jnp.zeros_like(w) if base[j] is None else w * base[j])
+                     for j in columns.design)
+        yw = w * y
+        left = jnp.stack([*cols, yw], axis=1)
+        gram = gram + jnp.einsum("cip,cjp->cij", left, left)
+        views.append(_View(d, cols, yw, left, w))
+    return views, jnp.moveaxis(jnp.moveaxis(gram, 0, -1), 0, 0)  # (q + 1, q + 1, 3)
+
+
+class _Stats(NamedTuple):
+    """Pixel sums at a batch n (B,), per channel, batch last: ``cross`` [cols, yw]·WS
+    (q + 1, 3, B), ``ss`` WS·WS (3, B); with the derivative, ``dcross`` [cols, yw]·W∂S/∂t,
+    ``sds`` WS·W∂S/∂t and ``dds`` W∂S/∂t·W∂S/∂t."""
+
+    cross: jax.Array
+    ss: jax.Array
+    dcross: jax.Array | None = None
+    sds: jax.Array | None = None
+    dds: jax.Array | None = None
+
+
+def _pixel_sums(views, sws, dsws=None) -> _Stats:
+    def total(fn, *per_view):
+        return sum(fn(*a) for a in zip(views, *per_view, strict=True))
+
+    def cross(v, s):
+        return jnp.einsum("cip,cbp->icb", v.left, s)
+
+    def dot(a, b):
+        return jnp.einsum("cbp,cbp->cb", a, b)
+
+    st = _Stats(total(cross, sws), total(lambda v, s: dot(s, s), sws))
+    if dsws is None:
+        return st
+    return st._replace(dcross=total(cross, dsws), sds=total(lambda v, s, t: dot(s, t), sws, dsws),
+                       dds=total(lambda v, t: dot(t, t), dsws))
+
+
+def _normal_equations(gram, st: _Stats, ks_fixed, columns: Columns):
+    """G (m, m, 3B), b (m, 3B), yy (3B,) of the NNLS columns, the fixed ks (3,) moved to the
+    right-hand side."""
+    q = len(columns.design)
+    B = st.ss.shape[-1]
+    kf = ks_fixed[:, None]
+    g0 = jnp.broadcast_to(gram[..., None], (q + 1, q + 1, 3, B))
+    rows = [[g0[i, j] for j in range(q)] for i in range(q)]
+    b = [g0[i, q] - kf * st.cross[i] for i in range(q)]
+    if columns.spec:
+        for i in range(q):
+            rows[i].append(st.cross[i])
+        rows.append([st.cross[j] for j in range(q)] + [st.ss])
+        b.append(st.cross[q] - kf * st.ss)
+    yy = g0[q, q] - 2.0 * kf * st.cross[q] + kf ** 2 * st.ss
+    G = jnp.stack([jnp.stack(r) for r in rows])
+    return G.reshape(*G.shape[:2], 3 * B), jnp.stack(b).reshape(len(b), 3 * B), yy.reshape(-1)
+
+
+def _solve_nnls(gram, st: _Stats, ks_fixed, columns: Columns):
+    """NNLS of every channel and n; results (m, 3, B)."""
+    B = st.ss.shape[-1]
+    G, b, yy = _normal_equations(gram, st, ks_fixed, columns)
+    free = np.broadcast_to(columns.free[:, list(columns.solved)].T[:, :, None],
+                           (len(columns.solved), 3, B)).reshape(-1, 3 * B)
+    sol = nnls(G, b, yy, jnp.asarray(free))
+    return jax.tree.map(lambda a: a.reshape(*a.shape[:-1], 3, B), sol)
+
+
+def mv(A, v):
+    """Small matrix–vector products, batch last: A (i, j, ...) @ v (j, ...), unrolled over
+    j (batched small ``dot``s run far slower than fused elementwise loops on XLA:CPU)."""
+    out = A[:, 0] * v[0]
+    for j in range(1, A.shape[1]):
+        out = out + A[:, j] * v[j]
+    return out
+
+
+class _Linear(NamedTuple):
+    beta: jax.Array  # (3, B, 4) the linear coefficients (fixed ones included)
+    dbeta: jax.Array  # (3, B, 4) dβ/dt (0 on the inactive and fixed columns)
+    phi: jax.Array  # (B,) direct-residual RGB cost ‖W r‖²
+    dphi: jax.Array  # (B,) φ'(t), t = log n
+    d2phi: jax.Array  # (B,) Kaufman's φ''(t)
+
+
+def _full(columns: Columns, x_lin, solved, fill=None):
+    """(3, B, 4) coefficients from the NNLS columns' (m, 3, B): the fixed ones from x_lin
+    (3, 4), or ``fill``."""
+    B = solved.shape[-1]
+    out = []
+    for j in range(4):
+        fixed = jnp.broadcast_to((x_lin[:, j] if fill is None else fill)[:, None], (3, B))
+        if j in columns.solved:
+            free = columns.free[:, j][:, None]
+            out.append(jnp.where(free, solved[columns.solved.index(j)], fixed))
+        else:
+            out.append(fixed)
+    return jnp.stack(out, axis=-1)
+
+
+def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Linear:
+    r"""β(n) for a batch n (B,) by NNLS + one refinement step; φ, φ', φ'' and dβ/dt from
+    direct residuals (see the module docstring), with
+    :math:`d\beta/dt = (M^TW^2M)^{-1}(\partial_t M^T W^2 r - M^T W^2\,\partial_t M\,\beta)`
+    on the active columns.
+
+    Layout: the pixel contractions are batched matrix products over channels; the small
+    quantities are batch last, (columns, 3, B)."""
+    ks_fixed = jnp.where(columns.free[:, 3], 0.0, x_lin[:, 3])
+    specs = [v.design.specular_and_dlog(n) for v in views]  # (3, B, P) each
+    sws = [v.w[:, None] * s for v, (s, _) in zip(views, specs, strict=True)]
+    dsws = [v.w[:, None] * ds for v, (_, ds) in zip(views, specs, strict=True)]
+    st = _pixel_sums(views, sws, dsws)
+    sol = _solve_nnls(gram, st, ks_fixed, columns)
+    inv = sol.inverse
+    q = len(columns.design)
+
+    def ks_of(beta):  # (3, B): the total ks
+        return (beta[q] if columns.spec else 0.0) + ks_fixed[:, None]
+
+    def residuals(beta):
+        ks = ks_of(beta)[..., None]
+        out = []
+        for v, sw in zip(views, sws, strict=True):
+            r = v.yw[:, None] - ks * sw
+            for i in range(q):
+                r = r - beta[i][..., None] * v.cols[i][:, None]
+            out.append(r)
+        return out
+
+    def project(rs, design=None, spec=None):  # M^T W r (m, 3, B)
+        if design is None:
+            design = sum(jnp.einsum("cip,cbp->icb", v.left, r)
+                         for v, r in zip(views, rs, strict=True))
+        parts = [design[i] for i in range(q)]
+        if columns.spec:
+            parts.append(spec if spec is not None else
+                         sum(jnp.einsum("cbp,cbp->cb", r, sw)
+                             for r, sw in zip(rs, sws, strict=True)))
+        return jnp.stack(parts)
+
+    # one step of iterative refinement with the direct residual, on the active columns
+    beta = sol.beta + mv(inv, project(residuals(sol.beta)))
+    beta = jnp.where(sol.active, jnp.maximum(beta, 0.0), 0.0)
+    rs = residuals(beta)
+    phi = sum(jnp.einsum("cbp,cbp->b", r, r) for r in rs)
+    ks = ks_of(beta)  # (3, B)
+    rdsw = sum(jnp.einsum("cbp,cbp->cb", r, dsw) for r, dsw in zip(rs, dsws, strict=True))
+    dphi = -2.0 * jnp.sum(rdsw * ks, axis=0)
+    # W ∂(model)/∂t = ks·W∂S/∂t: its projections from the pixel sums
+    vm = ks * project(None, st.dcross, st.sds)
+    vv = jnp.sum(ks ** 2 * st.dds, axis=0)
+    d2phi = 2.0 * (vv - jnp.sum(vm * mv(inv, vm), axis=(0, 1)))
+    e_s = np.zeros((len(columns.solved), 1, 1), beta.dtype)
+    if columns.spec:
+        e_s[-1] = 1.0
+    dbeta = mv(inv, rdsw * e_s - vm)
+    zero = jnp.zeros((3,), beta.dtype)
+    return _Linear(_full(columns, x_lin, beta), _full(columns, x_lin, dbeta, zero), phi, dphi,
+                   d2phi)
+
+
+def weighted_alpha(problem: Problem):
+    """Weighted mean of the target alpha (kd.a), clipped at 0."""
+    num = sum(jnp.einsum("p,p->", d.w[3] ** 2, d.y[3]) for d in problem)
+    den = sum(jnp.einsum("p,p->", d.w[3], d.w[3]) for d in problem)
+    return jnp.maximum(num / jnp.where(den > 0, den, 1.0), 0.0)
+
+
+def assemble_vectors(x0, beta, n, kd_alpha, free_mask):
+    """Batched (B, 16) vectors from β (3, B, 4) and n (B,) (placed by a static stack, not a
+    scatter: a scatter is several kernels)."""
+    B = n.shape[0]
+    entries = []
+    for i in range(P.NUM_PARAMS):
+        where = np.argwhere(P.LINEAR_INDEX == i)
+        if len(where):
+            c, j = where[0]
+            entries.append(beta[c, :, j])
+        elif i == P.SHININESS and free_mask[i]:
+            entries.append(n)
+        elif i == P.KD_ALPHA and free_mask[i]:
+            entries.append(jnp.broadcast_to(kd_alpha, (B,)))
+        else:
+            entries.append(jnp.broadcast_to(x0[i], (B,)))
+    return jnp.stack(entries, axis=-1)
+
+
+def _grid_subset(d: Design) -> Design:
+    """The pixels the coarse grid uses: all of them up to ``GRID_PIXELS``; else an even
+    stride through them plus up to ``GRID_TOP`` pixels where some specular base exceeds
+    ``GRID_TOP_BASE`` (the highlight cores, which decide large n; found by a
+    fixed-size top-k, unused slots get weight 0).  Only the bracket comes from the
+    grid; the refinement uses every pixel."""
+    if d.num_pixels <= GRID_PIXELS or not d.has_specular:
+        return d
+    rest = GRID_PIXELS - GRID_TOP
+    lit = (d.spec_weight > 0) & (d.spec_logb >= np.log(GRID_TOP_BASE))
+    core = jnp.any(lit.reshape(lit.shape[0], d.num_pixels, d.spp), axis=(0, 2))
+    # the first GRID_TOP core pixels: the largest keys P − p (one top-k kernel; a
+    # ``nonzero`` compiles to a cumulative sum and a scatter, some twenty kernels)
+    key = jnp.where(core, d.num_pixels - jnp.arange(d.num_pixels), 0).astype(jnp.float32)
+    vals, top = jax.lax.top_k(key, GRID_TOP)
+    valid = vals > 0
+    idx = jnp.concatenate([top, jnp.asarray(np.linspace(0, d.num_pixels - 1, rest).astype(int))])
+    keep = jnp.concatenate([valid, jnp.ones((rest,), bool)])
+    samples = (idx[:, None] * d.spp + jnp.arange(d.spp)).reshape(-1)
+
+    def take(a, cols):
+        return None if a is None else a[:, cols]
+
+    return Design(y=take(d.y, idx), w=take(d.w, idx) * keep, ambient=take(d.ambient, idx),
+                  diffuse=take(d.diffuse, idx), spec_weight=take(d.spec_weight, samples),
+                  spec_logb=take(d.spec_logb, samples), spec_colour=d.spec_colour,
+                  num_pixels=GRID_PIXELS, spp=d.spp)
+
+
+def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
+            while_loop=jax.lax.while_loop):
+    """``while_loop`` runs the Newton refinement (:mod:`~phongfit._fit.history` passes one
+    that also records every iterate)."""
+    dtype = problem[0].dtype
+    x0 = x0.astype(dtype)
+    free_mask = np.zeros(P.NUM_PARAMS, bool)
+    free_mask[list(free_idx)] = True
+    columns = Columns.of(free_mask)
+    x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
+    kd_alpha = weighted_alpha(problem)
+    views, gram = _prepare(problem, x_lin, columns)
+    ks_fixed = jnp.where(columns.free[:, 3], 0.0, x_lin[:, 3])
+
+    alpha_cost = 0.5 * sum(jnp.einsum("p,p->", d.w[3], d.w[3] * (d.y[3] - kd_alpha) ** 2)
+                           for d in problem)
+
+    def finish(beta, n, phi, converged, it, evals):
+        x = assemble_vectors(x0, beta, n, kd_alpha, free_mask)
+        return SolveOutput(x, converged, it, 0.5 * phi + alpha_cost, evals)
+
+    if not (free_mask[P.SHININESS] and any(d.has_specular for d in problem)):
+        n = jnp.broadcast_to(x0[P.SHININESS], (1,))
+        lin = _solve_linear(views, gram, n, x_lin, columns)  # (β is exact here)
+        one = jnp.ones((starts,), jnp.int32)
+        return finish(jnp.broadcast_to(lin.beta, (3, starts, 4)), jnp.broadcast_to(n, (starts,)),
+                      jnp.broadcast_to(lin.phi, (starts,)), one.astype(bool), 0 * one, one)
+
+    # 1. coarse grid: n = 0 and a log grid in t = log n; Gram-based costs on (at most
+    #    GRID_PIXELS) pixels
+    grid = jnp.linspace(np.log(GRID_MIN), np.log(GRID_MAX), opts.grid_size, dtype=dtype)
+    grid_n = jnp.concatenate([jnp.zeros((1,), dtype), jnp.exp(grid)])
+    sub = [_grid_subset(d) for d in problem]
+    sub_views, sub_gram = _prepare(tuple(sub), x_lin, columns)
+    sws = [v.w[:, None] * v.design.specular(grid_n) for v in sub_views]
+    costs = jnp.sum(_solve_nnls(sub_gram, _pixel_sums(sub_views, sws), ks_fixed, columns).cost,
+                    axis=0)
+    costs = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+    inf = jnp.full((1,), jnp.inf, dtype)
+    is_min = ((costs <= jnp.concatenate([inf, costs[:-1]]))
+              & (costs <= jnp.concatenate([costs[1:], inf])))
+    order = jnp.argsort(jnp.where(is_min, costs, jnp.inf))[:starts]
+    k = jnp.where(is_min[order], order, order[0])  # fewer minima than starts: repeat the best
+
+    # 2. safeguarded Newton on φ'(t) = 0 in the brackets, batched over the starts; a start
+    #    at the n = 0 grid point stays there (evaluated exactly, once)
+    frozen = k == 0
+    kk = jnp.maximum(k - 1, 0)  # index into `grid`
+    step = (grid[1] - grid[0]) * BRACKET_STEPS
+    t0 = grid[kk]
+    lo = jnp.where(kk == 0, jnp.asarray(np.log(HARD_MIN), dtype), t0 - step)
+    hi = jnp.where(kk == opts.grid_size - 1, jnp.asarray(np.log(HARD_MAX), dtype), t0 + step)
+    tol = opts.rtol * jnp.maximum(1.0, jnp.abs(t0))
+    # Precision-aware stop: φ is a sum of squares of residuals r = W(y − Mβ) whose terms
+    # carry rounding errors ~ε|Wy|, so φ itself is uncertain by about
+    # 2ε√(φ·Σ(Wy)²) + ε²Σ(Wy)² (Cauchy-Schwarz); once Newton's predicted decrease
+    # φ'²/(2φ'') is below that, no step can reduce the objective at working precision.
+    eps = 8.0 * jnp.finfo(dtype).eps  # (a margin for the summation order)
+    yy_total = jnp.sum(gram[-1, -1])
+
+    def body(state):
+        t, lo, hi, done, it, _, _ = state
+        n = jnp.where(frozen, 0.0, jnp.exp(t))
+        lin = _solve_linear(views, gram, n, x_lin, columns)
+        predicted = 0.5 * lin.dphi ** 2 / jnp.where(lin.d2phi > 0, lin.d2phi, jnp.inf)
+        floor = 2.0 * eps * jnp.sqrt(jnp.maximum(lin.phi, 0.0) * yy_total) + eps ** 2 * yy_total
+        resolved = (lin.d2phi > 0) & (predicted <= floor)
+        lo = jnp.where(lin.dphi < 0, t, lo)
+        hi = jnp.where(lin.dphi > 0, t, hi)
+        newton = t - lin.dphi / jnp.where(lin.d2phi > 0, lin.d2phi, 1.0)
+        # a Newton step inside the bracket, or one within the tolerance (which the
+        # bracket, updated to t itself, may exclude by rounding) is taken; else bisection
+        ok = (lin.d2phi > 0) & (((newton >= lo) & (newton <= hi))
+                                | (jnp.abs(newton - t) <= tol))
+        t_new = jnp.where(ok, newton, 0.5 * (lo + hi))
+        t_new = jnp.where((lin.dphi == 0) | done | frozen, t, t_new)
+        it = it + (~done).astype(jnp.int32)
+        # β at t_new to first order: the step is ≤ tol when a member stops, so the error
+        # is O(tol²)
+        beta = lin.beta + lin.dbeta * (t_new - t)[:, None]
+        beta = jnp.where(columns.free[:, None, :], jnp.maximum(beta, 0.0), beta)
+        done = done | frozen | (jnp.abs(t_new - t) <= tol) | resolved
+        return t_new, lo, hi, done, it, beta, lin.phi
+
+    def cond(state):
+        return ~jnp.all(state[3]) & (jnp.max(state[4]) < opts.max_steps)
+
+    init = (t0, lo, hi, jnp.zeros((starts,), bool), jnp.zeros((starts,), jnp.int32),
+            jnp.zeros((3, starts, 4), dtype), jnp.zeros((starts,), dtype))
+    t, _, _, done, it, beta, phi = while_loop(cond, body, init)
+    n = jnp.where(frozen, 0.0, jnp.exp(t))
+    return finish(beta, n, phi, done, it, it + opts.grid_size + 1)
+
+
+# =========================================================================== generic solvers
+
+
+
+
+def polish_colours(problem: Problem, x, x0, free_idx, opts: Options):
+    """The exact projection of a generic solver's result: the free colours re-solved by
+    bounded least squares at its shininess (:func:`_solve_linear`), kd.a as the weighted
+    alpha mean.  Returns (x, converged) where converged is the first-order test of the
+    bounded problem: the colours satisfy its KKT conditions by construction, and the
+    Newton step in t = log n, |φ'/φ''|, must be within the solver's own step tolerance,
+    atol + 10·rtol·max(1, |t|)."""
+    free_mask = np.zeros(P.NUM_PARAMS, bool)
+    free_mask[list(free_idx)] = True
+    columns = Columns.of(free_mask)
+    x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
+    views, gram = _prepare(problem, x_lin, columns)
+    n = x[P.SHININESS][None]
+    lin = _solve_linear(views, gram, n, x_lin, columns)
+    out = assemble_vectors(x, lin.beta, n, weighted_alpha(problem), free_mask)[0]
+    if free_mask[P.SHININESS] and any(d.has_specular for d in problem):
+        step = jnp.abs(lin.dphi[0] / jnp.where(lin.d2phi[0] > 0, lin.d2phi[0], jnp.inf))
+        t = jnp.log(jnp.maximum(n[0], jnp.finfo(n.dtype).tiny))
+        ok = step <= opts.atol + 10.0 * opts.rtol * jnp.maximum(1.0, jnp.abs(t))
+    else:
+        ok = jnp.asarray(True)
+    return out, ok
+
+
