@@ -59,6 +59,21 @@ def compiled(key: Any, jitted: Callable, *args) -> Callable:
     return exe
 
 
+def inlined(fn: Callable) -> Callable:
+    """``fn`` with jax.numpy's own jitted functions inlined while it is traced (under
+    :func:`jax.disable_jit`): each call would otherwise trace a nested program of its own,
+    a third of the variable-projection solve's trace time.  For functions that are only
+    ever traced (the body of a ``jax.jit``); ``lax`` loops inside still become loops (under
+    tracers they fall back to their primitives)."""
+    def traced(*args, **kw):
+        with jax.disable_jit():
+            return fn(*args, **kw)
+
+    # the program's name (``jit_<name>`` in compile logs) stays the function's
+    traced.__name__ = traced.__qualname__ = getattr(fn, "__name__", None) or fn.func.__name__
+    return traced
+
+
 def call(key: Any, jitted: Callable, *args):
     """``jitted(*args)`` through :func:`compiled`."""
     return compiled(key, jitted, *args)(*args)

@@ -102,7 +102,8 @@ def information_matrix(problem: Problem, x, differences: bool = False) -> Inform
                        tuple(diffs) if differences else None)
 
 
-_information_jit = jax.jit(functools.partial(information_matrix, differences=True))
+_information_jit = jax.jit(_aot.inlined(functools.partial(information_matrix,
+                                                         differences=True)))
 
 
 def information(problem: Problem, x) -> Information:

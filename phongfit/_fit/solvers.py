@@ -78,6 +78,7 @@ def compiled_solver(name: str, free_idx: tuple[int, ...], opts: Options):
     """A jitted ``(problem, x0s (B, 16)) → SolveOutput`` for solver ``name``."""
     name = check_solver(name)
     if name == "varpro":
+        @_aot.inlined
         def run(problem, x0s):
             return varpro_solve(problem, x0s[0], free_idx, opts, x0s.shape[0])
     else:
