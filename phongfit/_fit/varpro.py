@@ -9,18 +9,18 @@ the weighted mean of the target alpha.  So
 
 is a function of :math:`t = \log n` alone (the variable-projection functional).
 
-1. *Bounded linear least squares.*  With at most four columns per channel the
-   non-negative least-squares problem is solved exactly by enumerating the
-   :math:`2^4 = 16` active sets: the unconstrained minimiser on each face (normal
+1. *Bounded linear least squares* (:mod:`~phongfit._fit.nnls`).  With at most four
+   columns per channel the non-negative least-squares problem is solved exactly by
+   enumerating the active sets of the m columns that are free in some channel (static:
+   :class:`Columns`; held colours are moved to the right-hand side, so W1's fit with ke
+   held has 2³ = 8 faces, not 16): the unconstrained minimiser on each face (normal
    equations, Jacobi-scaled, augmented by the right-hand side and swept on the face —
-   Gauss-Jordan elimination, which gives the inverse, the solution and its cost at once
-   in a few small elementwise kernels), keeping the feasible one of lowest cost — the
-   optimum lies in the relative interior of some face, where it is that face's
-   unconstrained minimiser; among faces tied at rounding, the smallest.  Exact zeros are
-   the active bounds.  One step of iterative refinement with
+   Gauss-Jordan elimination, which gives the inverse, the solution and its cost at
+   once), keeping the feasible one of lowest cost; among faces tied at rounding, the
+   smallest.  Exact zeros are the active bounds.  One step of iterative refinement with
    the directly computed residual (not the Gram-based one) removes the
-   :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches ~3·10⁻⁷
-   on W1.
+   :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches
+   ~3–6·10⁻⁷ on W1.
 2. *Global bracket.*  :math:`\phi` (Gram-based) at n = 0 and on a log grid of
    ``GRID_SIZE`` = 32 points for n in [0.1, 10⁴], all at once, on at most
    ``GRID_PIXELS`` pixels (an even stride plus the highlight cores).
