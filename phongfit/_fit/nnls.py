@@ -69,10 +69,9 @@ def sweep_faces(aug: jax.Array) -> jax.Array:
     return A
 
 
-def nnls(G, b, yy, free) -> NNLS:
-    """The bounded least-squares solutions (module docstring), batch last: G (m, m, N),
-    b (m, N), yy (N,), free (m, N) bool; returns β, active (m, N), cost (N,) and the
-    inverse (m, m, N)."""
+def _faces(G, b, yy, free):
+    """Every face swept (m + 1, m + 1, F, N), its cost (F, N) (∞ where infeasible) and
+    the Jacobi scales (m, N)."""
     m = G.shape[0]
     dt = G.dtype
     d = jnp.stack([G[j, j] for j in range(m)])
@@ -82,12 +81,28 @@ def nnls(G, b, yy, free) -> NNLS:
     bs = b * scale
     aug = jnp.concatenate([jnp.concatenate([Gs, bs[:, None]], axis=1),
                            jnp.concatenate([bs, yy[None]], axis=0)[None]], axis=0)
-    A = sweep_faces(aug)  # (m + 1, m + 1, F, N)
-    face = faces(m)
+    A = sweep_faces(aug)
     z = A[:m, m]
     c = A[m, m]
-    feasible = jnp.all(jnp.where(face.T[:, :, None], z >= 0.0, True), axis=0) & jnp.isfinite(c)
-    c = jnp.where(feasible, c, jnp.inf)
+    feasible = (jnp.all(jnp.where(faces(m).T[:, :, None], z >= 0.0, True), axis=0)
+                & jnp.isfinite(c))
+    return A, jnp.where(feasible, c, jnp.inf), scale
+
+
+def least_cost(G, b, yy, free) -> jax.Array:
+    """The least cost alone (N,), as :func:`nnls` but without choosing among faces tied
+    at rounding (so within TIE_ULPS·ε·‖Wy‖² of its cost): fewer kernels, for the grid."""
+    return jnp.min(_faces(G, b, yy, free)[1], axis=0)
+
+
+def nnls(G, b, yy, free) -> NNLS:
+    """The bounded least-squares solutions (module docstring), batch last: G (m, m, N),
+    b (m, N), yy (N,), free (m, N) bool; returns β, active (m, N), cost (N,) and the
+    inverse (m, m, N)."""
+    m = G.shape[0]
+    dt = G.dtype
+    A, c, scale = _faces(G, b, yy, free)
+    face = faces(m)
     # the smallest face whose cost is within rounding of the least (a coefficient whose
     # truth is 0 comes out as ±ε: its bound is then active, exactly 0); sizes first, then
     # costs, compared as size·tol + ½(c − c_min) (one argmin, no division)

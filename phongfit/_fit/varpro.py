@@ -21,9 +21,10 @@ is a function of :math:`t = \log n` alone (the variable-projection functional).
    the directly computed residual (not the Gram-based one) removes the
    :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches
    ~3–6·10⁻⁷ on W1.
-2. *Global bracket.*  :math:`\phi` (Gram-based) at n = 0 and on a log grid of
-   ``GRID_SIZE`` = 32 points for n in [0.1, 10⁴], all at once, on at most
-   ``GRID_PIXELS`` pixels (an even stride plus the highlight cores).
+2. *Global bracket.*  :math:`\phi` (Gram-based; the least feasible face cost, without
+   the tie-break among faces of equal cost, which only the solution needs) at n = 0 and
+   on a log grid of ``GRID_SIZE`` = 32 points for n in [0.1, 10⁴], all at once, on at
+   most ``GRID_PIXELS`` pixels (an even stride plus the highlight cores).
 3. *Refinement.*  Safeguarded Newton on :math:`\phi'(t) = 0` in the bracket of the
    best grid point ± ``BRACKET_STEPS`` grid steps (to n ∈ [10⁻³, 10⁶] at the grid's
    ends), on every pixel.  By the envelope theorem
@@ -49,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import params as P
-from .nnls import nnls
+from .nnls import least_cost, nnls
 from .objective import Design, Problem
 from .solver_api import Options, SolveOutput
 
@@ -164,12 +165,15 @@ def _normal_equations(gram, st: _Stats, ks_fixed, columns: Columns):
     return G.reshape(*G.shape[:2], 3 * B), jnp.stack(b).reshape(len(b), 3 * B), yy.reshape(-1)
 
 
-def _solve_nnls(gram, st: _Stats, ks_fixed, columns: Columns):
-    """NNLS of every channel and n; results (m, 3, B)."""
+def _solve_nnls(gram, st: _Stats, ks_fixed, columns: Columns, cost_only: bool = False):
+    """NNLS of every channel and n; results (m, 3, B) (``cost_only``: the least costs
+    (3, B) alone, :func:`~phongfit._fit.nnls.least_cost`)."""
     B = st.ss.shape[-1]
     G, b, yy = _normal_equations(gram, st, ks_fixed, columns)
     free = np.broadcast_to(columns.free[:, list(columns.solved)].T[:, :, None],
                            (len(columns.solved), 3, B)).reshape(-1, 3 * B)
+    if cost_only:
+        return least_cost(G, b, yy, jnp.asarray(free)).reshape(3, B)
     sol = nnls(G, b, yy, jnp.asarray(free))
     return jax.tree.map(lambda a: a.reshape(*a.shape[:-1], 3, B), sol)
 
@@ -358,8 +362,8 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     sub = [_grid_subset(d) for d in problem]
     sub_views, sub_gram = _prepare(tuple(sub), x_lin, columns)
     sws = [v.w[:, None] * v.design.specular(grid_n) for v in sub_views]
-    costs = jnp.sum(_solve_nnls(sub_gram, _pixel_sums(sub_views, sws), ks_fixed, columns).cost,
-                    axis=0)
+    costs = jnp.sum(_solve_nnls(sub_gram, _pixel_sums(sub_views, sws), ks_fixed, columns,
+                                cost_only=True), axis=0)
     costs = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
     inf = jnp.full((1,), jnp.inf, dtype)
     is_min = ((costs <= jnp.concatenate([inf, costs[:-1]]))
