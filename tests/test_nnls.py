@@ -48,3 +48,11 @@ def test_nnls_matches_scipy(m):
         S = np.flatnonzero(active[:, i])
         np.testing.assert_allclose(inverse[np.ix_(S, S, [i])][..., 0],
                                    np.linalg.inv(M[i][:, S].T @ M[i][:, S]), rtol=1e-8)
+
+
+def test_no_column_costs_the_whole_target():
+    """With every column held there is nothing to solve: β = 0 and the cost is ‖Wy‖²."""
+    yy = np.array([2.0, 0.5])
+    out = nnls(jnp.zeros((0, 0, 2)), jnp.zeros((0, 2)), jnp.asarray(yy), jnp.zeros((0, 2), bool))
+    np.testing.assert_array_equal(np.asarray(out.cost), yy)
+    assert out.beta.shape == (0, 2) and out.inverse.shape == (0, 0, 2)

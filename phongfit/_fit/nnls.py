@@ -92,6 +92,8 @@ def _faces(G, b, yy, free):
 def least_cost(G, b, yy, free) -> jax.Array:
     """The least cost alone (N,), as :func:`nnls` but without choosing among faces tied
     at rounding (so within TIE_ULPS·ε·‖Wy‖² of its cost): fewer kernels, for the grid."""
+    if G.shape[0] == 0:  # no column: the cost of β = 0
+        return yy
     return jnp.min(_faces(G, b, yy, free)[1], axis=0)
 
 
@@ -101,6 +103,8 @@ def nnls(G, b, yy, free) -> NNLS:
     inverse (m, m, N)."""
     m = G.shape[0]
     dt = G.dtype
+    if m == 0:  # no column: β = 0
+        return NNLS(b, free, yy, G)
     A, c, scale = _faces(G, b, yy, free)
     face = faces(m)
     # the smallest face whose cost is within rounding of the least (a coefficient whose

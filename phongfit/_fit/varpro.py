@@ -98,7 +98,7 @@ class _View(NamedTuple):
 
 
 def _prepare(problem: Problem, x_lin, columns: Columns):
-    """The views and the n-independent Gram matrix of [cols, yw] (3, q + 1, q + 1)."""
+    """The views and the n-independent Gram matrix of [cols, yw] (q + 1, q + 1, 3)."""
     fixed = jnp.where(columns.free, 0.0, x_lin)  # (3, 4)
     views, gram = [], 0.0
     for d in problem:
@@ -114,7 +114,7 @@ def _prepare(problem: Problem, x_lin, columns: Columns):
         left = jnp.stack([*cols, yw], axis=1)
         gram = gram + jnp.einsum("cip,cjp->cij", left, left)
         views.append(_View(d, cols, yw, left, w))
-    return views, jnp.moveaxis(jnp.moveaxis(gram, 0, -1), 0, 0)  # (q + 1, q + 1, 3)
+    return views, jnp.moveaxis(gram, 0, -1)
 
 
 class _Stats(NamedTuple):
@@ -161,8 +161,11 @@ def _normal_equations(gram, st: _Stats, ks_fixed, columns: Columns):
         rows.append([st.cross[j] for j in range(q)] + [st.ss])
         b.append(st.cross[q] - kf * st.ss)
     yy = g0[q, q] - 2.0 * kf * st.cross[q] + kf ** 2 * st.ss
+    m = len(rows)
+    if m == 0:  # every colour held: nothing to solve
+        return jnp.zeros((0, 0, 3 * B), yy.dtype), jnp.zeros((0, 3 * B), yy.dtype), yy.reshape(-1)
     G = jnp.stack([jnp.stack(r) for r in rows])
-    return G.reshape(*G.shape[:2], 3 * B), jnp.stack(b).reshape(len(b), 3 * B), yy.reshape(-1)
+    return G.reshape(m, m, 3 * B), jnp.stack(b).reshape(m, 3 * B), yy.reshape(-1)
 
 
 def _solve_nnls(gram, st: _Stats, ks_fixed, columns: Columns, cost_only: bool = False):
@@ -181,6 +184,8 @@ def _solve_nnls(gram, st: _Stats, ks_fixed, columns: Columns, cost_only: bool = 
 def mv(A, v):
     """Small matrix–vector products, batch last: A (i, j, ...) @ v (j, ...), unrolled over
     j (batched small ``dot``s run far slower than fused elementwise loops on XLA:CPU)."""
+    if A.shape[1] == 0:
+        return jnp.zeros(A.shape[:1] + v.shape[1:], v.dtype)
     out = A[:, 0] * v[0]
     for j in range(1, A.shape[1]):
         out = out + A[:, j] * v[j]
@@ -249,7 +254,8 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
             parts.append(spec if spec is not None else
                          sum(jnp.einsum("cbp,cbp->cb", r, sw)
                              for r, sw in zip(rs, sws, strict=True)))
-        return jnp.stack(parts)
+        return jnp.stack(parts) if parts else jnp.zeros((0, *ks_fixed.shape, n.shape[0]),
+                                                        ks_fixed.dtype)
 
     # one step of iterative refinement with the direct residual, on the active columns
     beta = sol.beta + mv(inv, project(residuals(sol.beta)))
