@@ -68,7 +68,7 @@ def test_envelope_derivative_matches_a_difference_of_phi(tmp_path):
     import jax.numpy as jnp
 
     from phongfit._fit import params as P
-    from phongfit._fit import solvers as S
+    from phongfit._fit import varpro as V
     from phongfit._fit.objective import View, build_problem
     from phongfit._x64 import scoped
     from phongfit.render import render
@@ -82,11 +82,11 @@ def test_envelope_derivative_matches_a_difference_of_phi(tmp_path):
         free = np.zeros(P.NUM_PARAMS, bool)
         free[[*P.KA, *P.KD, *P.KS]] = True
         x0 = jnp.asarray(P.to_vector(scene.material), jnp.float64)
-        free_lin = jnp.asarray(free[P.LINEAR_INDEX])
+        columns = V.Columns.of(free)
         x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
-        views, const = S._prepare(problem, x_lin, free_lin)
-        lin = S._solve_linear(views, const, jnp.exp(jnp.asarray(t, jnp.float64)),
-                              x_lin, free_lin)
+        views, gram = V._prepare(problem, x_lin, columns)
+        lin = V._solve_linear(views, gram, jnp.exp(jnp.asarray(t, jnp.float64)), x_lin,
+                              columns)
         return np.asarray(lin.phi), np.asarray(lin.dphi)
 
     t = np.log(np.array([50.86, 51.5]))  # either side of the minimum at log 51.2
