@@ -55,6 +55,8 @@ bootstrap(x64=False)
 
 import numpy as np  # noqa: E402
 
+from phongfit.metrics import relative_error  # noqa: E402
+
 STUDY = "gl_parity"
 TEST_DATA = ROOT / "tests" / "data" / "gl_reference"
 
@@ -245,11 +247,11 @@ def fit_errors(png: Path, scene_path: Path, shading: str, free=None) -> dict:
     for key, fitted in (("ambient", result.material.ambient), ("diffuse", result.material.diffuse),
                         ("specular", result.material.specular)):
         a, b = np.asarray(fitted)[:3], np.asarray(getattr(truth, key))[:3]
-        rel = np.where(b > 0, np.abs(a - b) / np.where(b > 0, b, 1.0), np.abs(a - b))
+        rel = relative_error(a, b)  # b >= 0: the absolute error where the truth is 0
         ok = (rel <= 0.02) | (np.abs(a - b) <= 2e-3)
         worst_ok &= bool(ok.all())
         out[f"{key}_max_rel_err"] = float(rel.max())  # absolute where the truth is 0
-    n_rel = abs(float(result.material.shininess) / float(truth.shininess) - 1)
+    n_rel = float(relative_error(float(result.material.shininess), float(truth.shininess)))
     out["shininess_rel_err"] = n_rel
     out["within_2pct"] = bool(worst_ok and n_rel <= 0.02)
     return out

@@ -125,6 +125,7 @@ from phongfit._fit.jacobian import information  # noqa: E402
 from phongfit._fit.params import mask_of  # noqa: E402
 from phongfit.io import srgb_decode, srgb_encode  # noqa: E402
 from phongfit.material import get_entry, material_table  # noqa: E402
+from phongfit.metrics import relative_size  # noqa: E402
 from phongfit.plate import teapots_c_light  # noqa: E402
 from phongfit.render import compute_gbuffer, render  # noqa: E402
 from phongfit.scene import Material, Scene, scene_from_dict  # noqa: E402
@@ -419,8 +420,9 @@ def shininess_factor(crb: dict, crb_lib: dict, n: float) -> float | None:
 # --------------------------------------------------------------------------- verdicts
 
 
-def _relative(value: float, truth: float) -> float:
-    return abs(value) / abs(truth) if truth != 0 else float("nan")
+def _relative(amount: float, truth: float) -> float:
+    """|amount| / |truth| (an error or a CRB as a fraction of the truth), NaN at truth 0."""
+    return float(relative_size(amount, truth)) if truth != 0 else float("nan")
 
 
 def _library_category(reason: str) -> str:
@@ -662,7 +664,8 @@ def heatmap(rows: list[dict], spec_name: str, lighting: str, materials: list[str
     fig, axes = plt.subplots(2, 3, figsize=(14, height), squeeze=False)
     fig.subplots_adjust(left=0.13, right=0.9, top=1 - 0.75 / height, bottom=1.0 / height,
                         hspace=1.5 / panel_h, wspace=0.06)
-    panels = ((lambda r: r["crb"] / max(abs(r["truth"]), ZERO_FLOOR), LogNorm(1e-4, 1.0),
+    panels = ((lambda r: float(relative_size(r["crb"], r["truth"], floor=ZERO_FLOOR)),
+               LogNorm(1e-4, 1.0),
                "Cramér–Rao bound at σ = 0.01 / max(|truth|, 0.01)", "bound (relative)"),
               (lambda r: max(abs(r["error"]), 1e-12) / r["crb"], LogNorm(1e-4, 1e2),
                "|noise-free error| / bound", "error / bound"))
@@ -765,7 +768,7 @@ def worst_cases(rows: list[dict], count: int = 4) -> list[tuple]:
         if not r["free"]:
             continue
         k = (r["material"], r["geometry"], r["scene"], r["variant"])
-        e = abs(r["error"]) / max(abs(r["truth"]), ZERO_FLOOR)
+        e = float(relative_size(r["error"], r["truth"], floor=ZERO_FLOOR))
         if k not in best or e > best[k][0]:
             best[k] = (e, r["parameter"])
     ranked, seen = [], set()

@@ -97,12 +97,12 @@ def main() -> int:
     for k, v in med.items():
         print(f"| {k} | {v:.2f} s | {v / ref:.2f}× |")
     from phongfit.benchmark.processes import _vector, scene_material
-    from phongfit.benchmark.workloads import relative_errors
+    from phongfit.metrics import relative_error
 
     truth = _vector(scene_material(work))
     for name, label in zip("bcwv", ("before", "cold", "warm", "served"), strict=True):
         d = json.loads((work / f"{name}.json").read_text())
-        err = float(relative_errors(_vector(d["material"]), truth).max())
+        err = float(relative_error(_vector(d["material"]), truth).max())
         print(f"{label}: largest relative error of W1's ten parameters {err:.1e}, "
               f"converged {d['converged']}")
     print(f"SciPy script: {json.loads((work / 's.json').read_text())['max_rel_error']:.1e}")

@@ -121,6 +121,7 @@ from phongfit._fit.presets import PRESETS, apply_preset, get_preset  # noqa: E40
 from phongfit._fit.sampling import clear_cache, sample_mask  # noqa: E402
 from phongfit.benchmark.workloads import w1_scene, w1_start  # noqa: E402
 from phongfit.material import get_material  # noqa: E402
+from phongfit.metrics import relative_error  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import render  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402
@@ -387,11 +388,12 @@ def fitted_names(result) -> tuple[str, ...]:
 
 
 def max_relative_error(x: np.ndarray, truth: np.ndarray, names: Iterable[str]) -> float:
-    """max_j |x_j − t_j| / |t_j| over ``names`` with t_j ≠ 0."""
+    """max_j |x_j − t_j| / |t_j| (:func:`phongfit.metrics.relative_error`) over ``names``
+    with t_j ≠ 0."""
     idx = [NAMES.index(n) for n in names if truth[NAMES.index(n)] != 0]
     if not idx:
         return float("nan")
-    return float(np.max(np.abs(x[idx] - truth[idx]) / np.abs(truth[idx])))
+    return float(np.max(relative_error(x[idx], truth[idx])))
 
 
 def _median(values: Sequence[float]) -> float:

@@ -100,6 +100,7 @@ from jax.flatten_util import ravel_pytree  # noqa: E402
 import phongfit  # noqa: E402,F401
 from phongfit.benchmark.numpy_reference import reference_shade  # noqa: E402
 from phongfit.geometry.gbuffer import GBuffer  # noqa: E402
+from phongfit.metrics import relative_error  # noqa: E402
 from phongfit.progress import Progress  # noqa: E402
 from phongfit.render import as_dtype, compute_gbuffer, render, scene_plan  # noqa: E402
 from phongfit.scene import Material, Scene, material_from_dict, scene_from_dict  # noqa: E402
@@ -584,7 +585,7 @@ def _param_error(result, truth: np.ndarray) -> tuple[float, str]:
     worst, name = 0.0, ""
     for j in np.flatnonzero(result.free):
         t = float(truth[j])
-        err = abs(float(result.x[j]) - t) / max(abs(t), PARAM_FLOOR)
+        err = float(relative_error(float(result.x[j]), t, floor=PARAM_FLOOR))
         if not err <= worst:
             worst, name = err, NAMES[j]
     return worst, name

@@ -23,6 +23,7 @@ from phongfit._fit.manifest import ResultsFile, read_manifest
 from phongfit.cli import main
 from phongfit.io import write_image
 from phongfit.material import get_material
+from phongfit.metrics import relative_error
 from phongfit.render import render
 from phongfit.scene import material_from_dict, scene_from_dict
 
@@ -49,7 +50,7 @@ def view_of(material, **kw) -> View:
 
 
 def max_rel(a: np.ndarray, b: np.ndarray, floor: float = 1e-3) -> float:
-    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
+    return float(np.max(relative_error(a, b, floor=floor)))
 
 
 def test_bucket_sizes():

@@ -26,6 +26,7 @@ from phongfit.benchmark.workloads import (
 )
 from phongfit.errors import InputError
 from phongfit.material import get_material
+from phongfit.metrics import relative_error
 from phongfit.render import compute_gbuffer, render
 from phongfit.scene import Material, scene_from_dict
 
@@ -53,9 +54,7 @@ def target_of(scene, material=None):
 
 def errors(result, truth: Material):
     """Per parameter |fitted − truth| relative (absolute where the truth is 0)."""
-    t = P.to_vector(truth)
-    err = np.abs(result.x - t)
-    return np.where(t != 0, err / np.where(t != 0, np.abs(t), 1.0), err)
+    return relative_error(result.x, P.to_vector(truth))
 
 
 def fitted(result) -> list[int]:

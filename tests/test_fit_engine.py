@@ -23,6 +23,7 @@ from phongfit.cli import main
 from phongfit.errors import InputError
 from phongfit.io import write_image
 from phongfit.material import Material, get_material
+from phongfit.metrics import relative_error
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 
@@ -68,8 +69,7 @@ def view_of(material: Material | str, noise: float = 0.0, seed: int = 0,
 
 
 def rel(a, b, floor: float = 1e-3) -> float:
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
+    return float(np.max(relative_error(a, b, floor=floor)))
 
 
 def assert_same_fit(batch, single, *, x_tol: float, se_tol: float | None) -> None:

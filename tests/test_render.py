@@ -25,6 +25,7 @@ from phongfit.benchmark.numpy_reference import (
     reference_render,
     reference_shade,
 )
+from phongfit.metrics import relative_error
 from phongfit.render import as_dtype, make_shader, render
 from phongfit.scene import scene_from_dict
 
@@ -578,7 +579,7 @@ def _fd_check(scene_dict: dict, seed: int = 0) -> tuple[float, list[str]]:
         up[i] += h
         down[i] -= h
         fd = (float(value_fn(up)) - float(value_fn(down))) / (2 * h)
-        errors.append(abs(fd - grad[i]) / max(abs(grad[i]), 1e-3))
+        errors.append(float(relative_error(fd, grad[i], floor=1e-3)))
         assert errors[-1] <= 1e-6, (names[i], fd, grad[i])
     nonzero = np.abs(grad) > 0
     # Only kd.alpha reaches the alpha channel; ka.alpha and ks.alpha have no effect at all.

@@ -20,6 +20,7 @@ from phongfit._fit import View, fit
 from phongfit.errors import InputError
 from phongfit.geometry.mesh import load_mesh
 from phongfit.geometry.uvsphere import uv_sphere, write_obj
+from phongfit.metrics import relative_error
 from phongfit.render import as_dtype, make_shader
 
 jax.config.update("jax_enable_x64", True)
@@ -341,8 +342,8 @@ def _rel_errors(material, truth):
     out = {}
     for key in ("ambient", "diffuse", "specular"):
         a, b = np.asarray(getattr(material, key))[:3], np.asarray(getattr(truth, key))[:3]
-        out[key] = float(np.max(np.abs(a - b) / np.maximum(b, 1e-3)))
-    out["shininess"] = abs(float(material.shininess) / float(truth.shininess) - 1)
+        out[key] = float(np.max(relative_error(a, b, floor=1e-3)))  # b >= 0
+    out["shininess"] = float(relative_error(float(material.shininess), float(truth.shininess)))
     return out
 
 

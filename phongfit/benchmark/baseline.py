@@ -40,8 +40,9 @@ from typing import Any
 
 import numpy as np
 
+from ..metrics import relative_error
 from .numpy_reference import light_nodes, material_values, reference_shade
-from .workloads import W1_START_VECTOR, material_vector, relative_errors
+from .workloads import W1_START_VECTOR, material_vector
 
 
 def scipy_available() -> bool:
@@ -188,7 +189,7 @@ def scipy_lm_fit(problem: NumpyW1, precomputed: bool = False,
     njev = int(out.njev or 0)
     return {"time_s": elapsed, "evaluations": int(out.nfev) + njev, "nfev": int(out.nfev),
             "njev": njev, "converged": bool(out.success), "status": int(out.status),
-            "max_rel_error": float(relative_errors(out.x, problem.truth).max()),
+            "max_rel_error": float(relative_error(out.x, problem.truth).max()),
             "x": [float(v) for v in out.x]}
 
 

@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .workloads import relative_errors, w1_scene_dict
+from ..metrics import relative_error
+from .workloads import w1_scene_dict
 
 ROWS = ("cold", "warm", "served", "scipy", "import jax", "import phongfit")
 
@@ -96,7 +97,7 @@ def measure(rounds: int = 5, quiet: bool = False) -> dict:
             for name in errors:
                 d = json.loads((work / f"{name}-{i}.json").read_text())
                 errors[name].append(float(d["max_rel_error"]) if name == "scipy" else
-                                    float(relative_errors(_vector(d["material"]), truth).max()))
+                                    float(relative_error(_vector(d["material"]), truth).max()))
             if not quiet:
                 print(f"round {i + 1}/{rounds}: " + ", ".join(
                     f"{k} {v[-1]:.2f} s" for k, v in times.items()), file=sys.stderr)

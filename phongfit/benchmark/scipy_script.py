@@ -28,9 +28,10 @@ def main(argv: list[str] | None = None) -> int:
     from scipy.optimize import least_squares
 
     from ..io import read_image, read_metadata
+    from ..metrics import relative_error
     from .baseline import jacobian, light_terms, model_rgb
     from .numpy_reference import material_values, reference_gbuffer
-    from .workloads import W1_START_VECTOR, relative_errors
+    from .workloads import W1_START_VECTOR
 
     image = read_image(args.target).pixels
     scene = read_metadata(args.target)["scene"]
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"material": {"ambient": list(x[0:3]), "diffuse": list(x[3:6]),
                            "specular": list(x[6:9]), "shininess": float(x[9])},
               "converged": bool(out.success), "evaluations": int(out.nfev + (out.njev or 0)),
-              "max_rel_error": float(relative_errors(x, truth).max())}
+              "max_rel_error": float(relative_error(x, truth).max())}
     with open(args.output, "w") as fh:
         json.dump(result, fh, indent=2)
     return 0 if out.success else 3

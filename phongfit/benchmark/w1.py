@@ -7,13 +7,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from ..metrics import relative_error
 from . import baseline as B
 from .config import SuiteConfig
 from .measurements import numpy_agreement, shading_timings, time_fit, time_visibility
 from .memory import PeakMemory
 from .rows import new_row, quoted_row
 from .timing import time_call, time_stats
-from .workloads import W1_START_VECTOR, relative_errors, w1_scene_dict, w1_start
+from .workloads import W1_START_VECTOR, w1_scene_dict, w1_start
 
 
 def run_w1(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, Any]:
@@ -88,7 +89,7 @@ def run_w1(cfg: SuiteConfig, log: Callable[[str], None]) -> dict[str, Any]:
             t_fwd = time_call(lambda: tw.forward(th0), cfg.baseline_repeats)
             t_vg = time_call(lambda: tw.value_and_grad(th0), cfg.baseline_repeats)
             tf = _repeat_fit(tw.fit, cfg.baseline_repeats)
-        tf["max_rel_error"] = float(relative_errors(tf["x"], problem.truth).max())
+        tf["max_rel_error"] = float(relative_error(tf["x"], problem.truth).max())
         import torch
 
         rows.append(new_row("W1", f"PyTorch {torch.__version__} + LBFGS (strong Wolfe)",

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from ..metrics import relative_error
 
 if TYPE_CHECKING:
     from ..scene import Material, Scene
@@ -186,19 +187,13 @@ def material_from_vector(base: Material, theta) -> Material:
          put(base.specular, theta[6:9]), theta[9]))
 
 
-def relative_errors(x: Sequence[float], truth: Sequence[float]) -> np.ndarray:
-    """|x − t| / |t| per entry, the absolute error where t = 0."""
-    x, t = np.asarray(x, float), np.asarray(truth, float)
-    return np.abs(x - t) / np.where(t != 0, np.abs(t), 1.0)
-
-
 def max_relative_error(result, truth: Material, fitted_only: bool = False) -> float:
     """The largest relative error of the ten W1 parameters of a ``FitResult``
     (absolute where the truth is 0); ``fitted_only`` skips parameters the fit held."""
     from .._fit import params as P
 
     idx = P.indices(W1_PARAMS)
-    err = relative_errors(np.asarray(result.x)[idx], P.to_vector(truth)[idx])
+    err = relative_error(np.asarray(result.x)[idx], P.to_vector(truth)[idx])
     if fitted_only:
         err = err[np.asarray(result.free)[idx]]
     return float(np.max(err)) if err.size else float("nan")

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import InputError
+from ..metrics import relative_error
 from .settings import (
     DEFAULT_MATERIAL,
     DEFAULT_SIZE,
@@ -218,7 +219,7 @@ def relative_errors(xs, x_true) -> np.ndarray:
     """|x − truth| / max(|truth|, REL_FLOOR) of the free parameters, per row of ``xs``."""
     idx = _free_idx()
     xs = np.atleast_2d(np.asarray(xs, float))
-    return np.abs(xs[:, idx] - x_true[idx]) / np.maximum(np.abs(x_true[idx]), REL_FLOOR)
+    return relative_error(xs[:, idx], x_true[idx], floor=REL_FLOOR)
 
 
 def landscape(shader, scene, y, base_x, ks_range, logn_range, grid: int):

@@ -21,6 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..metrics import relative_error
 from .compute import (
     Demo,
     FitRun,
@@ -225,7 +226,7 @@ def _table(result, x_true, names) -> str:
         true, rec = float(x_true[j]), float(result.x[j])
         se = float(result.stderr[j])
         fitted = bool(result.free[j])
-        rel = abs(rec - true) / max(abs(true), REL_FLOOR) if fitted else float("nan")
+        rel = float(relative_error(rec, true, floor=REL_FLOOR)) if fitted else float("nan")
         ident = "yes" if result.identifiable[j] else "<b>no</b>"
         shown = f"{rec:.5g}" if fitted else f"held at {rec:.5g} (start)"
         rows.append(f"<tr><td>{esc(name)}</td><td>{true:.5g}</td><td>{shown}</td>"
