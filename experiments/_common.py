@@ -25,7 +25,7 @@ import io
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,6 +90,13 @@ def csv_text(rows: list[dict], columns: Sequence[str]) -> str:
     for r in rows:
         w.writerow([csv_cell(r.get(c)) for c in columns])
     return buf.getvalue()
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence]) -> list[str]:
+    """A Markdown table's lines: ``header``, the rule, one line per row (cells ``str``-ed)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return lines
 
 
 def write_csv(path: Path, rows: list[dict], columns: Sequence[str]) -> None:

@@ -98,6 +98,12 @@ import numpy as np  # noqa: E402
 from jax.flatten_util import ravel_pytree  # noqa: E402
 
 import phongfit  # noqa: E402,F401
+from experiments.reports.stability import (  # noqa: E402
+    Definitions,
+    point_label,
+    point_nonfinite,
+    summary_markdown,
+)
 from phongfit.benchmark.numpy_reference import reference_shade  # noqa: E402
 from phongfit.geometry.gbuffer import GBuffer  # noqa: E402
 from phongfit.metrics import relative_error  # noqa: E402
@@ -665,16 +671,6 @@ SUMMARY_COLUMNS = ("axis", "level", "points", "nonfinite_points", "median_f32_re
                                                      for o in OUTCOMES)
 
 
-def _label(r: dict) -> str:
-    return f"{r['case']}/{r['model']}/{r['material']}/n={r['shininess']:g}"
-
-
-def point_nonfinite(r: dict) -> bool:
-    """Whether any value or gradient of a render point (either dtype) is NaN/Inf."""
-    return any(r.get(k) is False for k in ("values_finite_f32", "grads_finite_f32",
-                                           "values_finite_f64", "grads_finite_f64"))
-
-
 def _worst(rows: list[dict], key: str) -> tuple[float, str]:
     best, at = float("nan"), ""
     for r in rows:
@@ -682,7 +678,7 @@ def _worst(rows: list[dict], key: str) -> tuple[float, str]:
         if v is None:
             continue
         if math.isnan(best) or v > best:
-            best, at = v, _label(r)
+            best, at = v, point_label(r)
     return best, at
 
 
@@ -721,196 +717,6 @@ def summary_rows(points: list[dict], fits: list[dict]) -> list[dict]:
     return out
 
 
-def _e(v) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "–"
-    return "inf" if isinstance(v, float) and math.isinf(v) else f"{v:.2g}"
-
-
-def _table(header: Sequence[str], rows: Iterable[Sequence]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return lines
-
-
-def summary_markdown(cfg: Config, points: list[dict], fits: list[dict], summary: list[dict],
-                     out_label: str = "") -> str:
-    """The summary page."""
-    n_nonfinite = sum(point_nonfinite(r) for r in points)
-    evals = len(points) * len(cfg.dtypes)
-    quick = " --quick" if cfg.mode == "quick" else ""
-    lines = [
-        "# Numerical stability at the extremes",
-        "",
-        f"`{COMMAND}{quick}{out_label}` ({cfg.mode} grid). Written by "
-        "`experiments/stability.py`; see its docstring for the cases.",
-        "",
-        f"* **{len(points)} render points** ({len(cfg.cases)} cases × {len(cfg.models)} "
-        f"models × {len(cfg.materials)} materials × {len(cfg.shininess)} shininess values), "
-        f"each in {' and '.join(cfg.dtypes)}: {evals} evaluations of the shaded samples "
-        "and of the gradient with respect to every material and light parameter.",
-        f"* **Non-finite values or gradients: {n_nonfinite} points.**",
-        f"* **{len(fits)} fits** ({', '.join(SOLVERS)}; starting at the grid's materials "
-        "and shininess values).",
-        "",
-        "## By factor",
-        "",
-        "f32 rel: max |f32 − f64| / max |f64| of the shaded samples; grad rel: the worst "
-        "gradient leaf's max |Δ| / max |∂| (f64); ref rel: float64 against the independent "
-        "NumPy reference (`experiments/numpy_reference.py`).",
-        "",
-    ]
-
-    def rows_of(axis: str) -> list[dict]:
-        return [r for r in summary if r["axis"] == axis]
-
-    def block(axis: str, title: str, with_fits: bool = True) -> None:
-        header = [title, "points", "non-finite", "median f32 rel", "worst f32 rel",
-                  "worst grad rel", "worst ref rel"]
-        if with_fits:
-            header += ["fits", "recovered", "reproduced", "stopped", "false conv.", "error"]
-        body = []
-        for r in rows_of(axis):
-            if not r["points"] and not r["fits"]:
-                continue
-            name = FACTORS.get(r["level"], r["level"]) if axis == "factor" else r["level"]
-            cells = [name, r["points"], r["nonfinite_points"], _e(r.get("median_f32_rel")),
-                     _e(r.get("worst_f32_rel")),
-                     _e(r.get("worst_f32_grad_rel")), _e(r.get("worst_ref_rel"))]
-            if with_fits:
-                cells += [r["fits"]] + [r[f"fits_{o.replace(' ', '_')}"] for o in
-                                        ("recovered", "reproduced", "stopped",
-                                         "false convergence", "error")]
-            body.append(cells)
-        lines.extend(_table(header, body))
-        lines.append("")
-
-    block("factor", "factor")
-    lines += ["## By shininess", ""]
-    block("shininess", "n")
-    lines += ["## By material, model", ""]
-    block("material", "material")
-    block("model", "model")
-    lines += ["## Worst float32 errors", ""]
-    worst = sorted((r for r in points if r.get("f32_rel") is not None),
-                   key=lambda r: -r["f32_rel"])[:8]
-    lines.extend(_table(["point", "f32 abs", "f32 rel", "grad rel"],
-                        [[_label(r), _e(r["f32_abs"]), _e(r["f32_rel"]),
-                          _e(r["f32_grad_rel"])] for r in worst]))
-    lines.append("")
-    lines += notes(points, fits)
-    lines += reference_section(points)
-    lines += fit_section(fits)
-    if n_nonfinite:
-        lines += ["## Non-finite points", ""]
-        lines += [f"* {_label(r)}" for r in points if point_nonfinite(r)][:40]
-        lines.append("")
-    return "\n".join(lines) + "\n"
-
-
-def notes(points: list[dict], fits: list[dict]) -> list[str]:
-    """Measured statements about where float32 loses accuracy and how fits fail."""
-    lines = ["## Notes", ""]
-    peak = [r for r in points if r["case"] == "highlight_probe" and r["material"] == "base"
-            and r.get("f32_rel") is not None]
-    if peak:
-        for model in MODELS:
-            sel = sorted((r for r in peak if r["model"] == model and r["shininess"] >= 128),
-                         key=lambda r: r["shininess"])
-            if sel:
-                per_n = ", ".join(f"{_e(r['f32_rel'])} at n = {r['shininess']:g}" for r in sel)
-                slope = float(np.median([r["f32_rel"] / r["shininess"] for r in sel]))
-                lines.append(f"* Highlight peak, {model}: float32 error {per_n} — about "
-                             f"{slope:.2g}·n: b = N·H or R·V is rounded to float32 "
-                             "(spacing 6e-8 below 1) before b^n = exp(n log b).")
-    step = [r for r in points if r["shininess"] < 0.5 and r.get("f32_rel") is not None
-            and r["f32_rel"] > 1e-3]
-    if step:
-        r = max(step, key=lambda r: r["f32_rel"])
-        lines.append(f"* Small n: {len(step)} points with n < 0.5 have a float32 error above "
-                     f"1e-3 (worst {_e(r['f32_rel'])}, {_label(r)}): for n ≪ 1, b^n is a step "
-                     "of height ks at b = 0, and a sample with b ≈ 1e-12 in float64 rounds to "
-                     "b ≤ 0 in float32 (the gradient there, n·b^(n−1), is legitimately huge).")
-    wrong = [r for r in fits if r["outcome"] == "false convergence"]
-    if fits:
-        by = {s: sum(r["solver"] == s for r in wrong) for s in SOLVERS}
-        held = sum(bool(r.get("held")) for r in wrong)
-        lines.append("* Fits reported converged without reproducing the image: "
-                     + ", ".join(f"{s} {n}" for s, n in by.items())
-                     + f"; {held} of them hold n or ks with a 'no influence' reason (an "
-                     "artefact of a degenerate start or solution: n = 0 makes the highlight "
-                     "flat, n ≥ 1e4 hides it).")
-        groups_fc: dict[tuple, list] = {}
-        for r in wrong:
-            groups_fc.setdefault((r["case"], r["solver"], r["dtype"]), []).append(r)
-        for (case, solver, dt), rs in sorted(groups_fc.items()):
-            worst = max(rs, key=lambda r: r["rel_residual"])
-            starts = sorted({f"{r['material']}/n={r['shininess']:g}" for r in rs})
-            lines.append(f"  - {case}, {solver}, {dt}: {len(rs)} (worst RMS residual "
-                         f"{_e(worst['rel_residual'])} × median; starts "
-                         f"{', '.join(starts[:6])}{' …' if len(starts) > 6 else ''})")
-        loose = [r for r in fits if r["outcome"] == "reproduced" and r["target"] == "generic"]
-        groups: dict[tuple, list] = {}
-        for r in loose:
-            groups.setdefault((r["case"], r["solver"], r["dtype"]), []).append(r)
-        for (case, solver, dt), rs in sorted(groups.items()):
-            worst = max(rs, key=lambda r: r["param_error"])
-            lines.append(f"* {case}, {solver}, {dt}: {len(rs)} fits of the generic target "
-                         f"reproduce the image (RMS residual ≤ {RESIDUAL_TOL:g} × median) "
-                         f"but miss a parameter (worst {worst['worst_param']} off by "
-                         f"{_e(worst['param_error'])}).")
-    return lines + [""]
-
-
-def reference_section(points: list[dict], tol: float = 1e-9) -> list[str]:
-    """The cases whose float64 values differ from the NumPy reference by more than
-    ``tol`` (relative to the peak), with the reason where one is known."""
-    worst: dict[str, float] = {}
-    for r in points:
-        v = r.get("ref_rel")
-        if v is not None and v > tol:
-            worst[r["case"]] = max(worst.get(r["case"], 0.0), v)
-    lines = ["## Float64 against the NumPy reference", ""]
-    if not worst:
-        return lines + [f"Every point agrees to {tol:g} (relative to the peak).", ""]
-    notes = {c.name: c.reference_note for c in cases()}
-    lines += [f"Every other case agrees to {tol:g} (relative to the peak).", ""]
-    lines += [f"* `{name}`: {_e(v)} — {notes.get(name) or 'unexplained'}"
-              for name, v in worst.items()]
-    return lines + [""]
-
-
-def fit_section(fits: list[dict]) -> list[str]:
-    """Fit outcomes by solver × dtype × target, and the fits that went wrong."""
-    if not fits:
-        return []
-    lines = ["## Fits", "",
-             f"Outcome (module docstring): image reproduced = RMS residual ≤ {RESIDUAL_TOL:g} × "
-             f"the median target entry; recovered = also every fitted parameter within "
-             f"{PARAM_TOL:g}.", ""]
-    groups: dict[tuple, list] = {}
-    for r in fits:
-        groups.setdefault((r["solver"], r["dtype"], r["target"]), []).append(r)
-    body = []
-    for (solver, dt, target), rs in sorted(groups.items()):
-        body.append([solver, dt, target, len(rs)] + [sum(r["outcome"] == o for r in rs)
-                                                    for o in OUTCOMES])
-    lines.extend(_table(["solver", "dtype", "target", "fits", *OUTCOMES], body))
-    lines.append("")
-    bad = [r for r in fits if r["outcome"] in ("false convergence", "error", "non-finite")]
-    if bad:
-        lines += [f"### Fits that went wrong ({len(bad)})", ""]
-        lines.extend(_table(
-            ["case/model/dtype/solver/target", "start", "outcome", "fitted n", "rel. residual",
-             "held"],
-            [[f"{r['case']}/{r['model']}/{r['dtype']}/{r['solver']}/{r['target']}",
-              f"{r['material']}, n={r['shininess']:g}", r["outcome"],
-              _e(r.get("fitted_shininess")), _e(r.get("rel_residual")),
-              (r.get("held") or r.get("error") or "")[:90]] for r in bad[:40]]))
-        lines.append("")
-    return lines
-
-
 # --------------------------------------------------------------------------- main
 
 
@@ -938,7 +744,10 @@ def main(argv: list[str] | None = None) -> int:
     write_csv(out / "points.csv", points, POINT_COLUMNS)
     write_csv(out / "fits.csv", fits, FIT_COLUMNS)
     write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS)
-    write_text(out / "summary.md", summary_markdown(cfg, points, fits, summary, out_label))
+    defs = Definitions(command=COMMAND, solvers=SOLVERS, models=MODELS, factors=FACTORS,
+                       outcomes=OUTCOMES, residual_tol=RESIDUAL_TOL, param_tol=PARAM_TOL,
+                       reference_notes={c.name: c.reference_note for c in cases()})
+    write_text(out / "summary.md", summary_markdown(cfg, points, fits, summary, defs, out_label))
     total = time.perf_counter() - t0
     write_text(out / "timing.txt",
                f"mode {cfg.mode}: renders {t_render:.1f} s, fits {t_fit:.1f} s, "
