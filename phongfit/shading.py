@@ -92,7 +92,17 @@ def safe_pow(base, exponent):
     """
     b = jnp.clip(base, 0.0, 1.0)
     positive = b > 0.0
-    power = jnp.exp(exponent * jnp.log(jnp.where(positive, jnp.maximum(b, POW_FLOOR), 1.0)))
+    return power_of_log(jnp.log(jnp.where(positive, jnp.maximum(b, POW_FLOOR), 1.0)),
+                        positive, exponent)
+
+
+def power_of_log(log_base, positive, exponent):
+    r""":math:`b^n` from :math:`\ell = \log b`: :math:`e^{n\ell}` where the base is
+    positive, OpenGL's :math:`0^n` (1 at n = 0, else 0) where it is 0.  ``log_base`` must
+    be finite everywhere (any value where ``positive`` is False), so neither branch nor
+    its gradient is NaN.  :func:`safe_pow` is this on ``log max(b, POW_FLOOR)``; the
+    fitter keeps ℓ per pixel and varies n (:class:`phongfit._fit.objective.Design`)."""
+    power = jnp.exp(exponent * log_base)
     zero_power = jnp.where(exponent == 0, 1.0, 0.0).astype(power.dtype)
     return jnp.where(positive, power, zero_power)
 

@@ -71,7 +71,7 @@ from ..errors import InputError
 from ..geometry.gbuffer import GBuffer
 from ..render import DTYPES, compute_gbuffer, interpolate
 from ..scene import MODELS, Scene
-from ..shading import POW_FLOOR, ShadingPlan, make_plan, shading_terms
+from ..shading import POW_FLOOR, ShadingPlan, make_plan, power_of_log, shading_terms
 from . import _aot
 from . import params as P
 
@@ -187,12 +187,12 @@ class Design(eqx.Module):
     def _powers(self, shininess):
         r"""(n ℓ, w b^n) per node: (K, ..., S) for n of shape (...).  b^n is
         :math:`e^{n\ell}` where b > 0 and OpenGL's 0^n (1 at n = 0, else 0) where b = 0
-        (ℓ = −∞), as :func:`phongfit.shading.safe_pow`; ``nℓ`` is 0 at the zero bases, so
-        the derivatives b^n·nℓ and b^n·ℓ stay finite."""
+        (ℓ = −∞), by :func:`phongfit.shading.power_of_log`; ``nℓ`` is 0 at the zero bases,
+        so the derivatives b^n·nℓ and b^n·ℓ stay finite."""
         n = jnp.asarray(shininess, self.dtype)
         logb, positive = self._logb(n.ndim)
         nl = n[..., None] * logb
-        power = jnp.where(positive, jnp.exp(nl), (n == 0)[..., None].astype(self.dtype))
+        power = power_of_log(logb, positive, n[..., None]).astype(self.dtype)
         return nl, self.spec_weight[(slice(None),) + (None,) * n.ndim + (slice(None),)] * power
 
     def _zeros(self, shininess):
