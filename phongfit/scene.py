@@ -26,6 +26,7 @@ import numpy as np
 from .camera import Camera
 from .errors import InputError
 from .material import RGB, Material, Scalar, Vec3, get_material
+from .validate import number, short
 
 MODELS = ("blinn-phong", "phong")
 SHADING_MODES = ("pixel", "vertex", "flat")
@@ -175,31 +176,8 @@ MAX_MAGNITUDE = 1e12  # no scene quantity is larger: beyond it products overflow
 
 
 def _number(value, path: str, *, minimum: float | None = None, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{path}: expected a number, got {_short(value)}")
-    try:
-        finite = math.isfinite(value)
-    except OverflowError:  # an int too large for a float
-        finite = False
-    if not finite:
-        raise InputError(f"{path}: must be finite, got {_short(value)}")
-    if abs(value) > MAX_MAGNITUDE:
-        raise InputError(f"{path}: magnitude must be at most {MAX_MAGNITUDE:g}, got "
-                         f"{_short(value)}")
-    if integer and int(value) != value:
-        raise InputError(f"{path}: expected a whole number, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise InputError(f"{path}: must be >= {minimum:g}, got {value!r}")
-    return int(value) if integer else float(value)
-
-
-def _short(value) -> str:
-    """A value for a one-line message (a huge int or a long list cut short)."""
-    try:
-        text = repr(value)
-    except (ValueError, RecursionError):  # ints beyond str()'s digit limit, deep nesting
-        text = f"<{type(value).__name__}>"
-    return text if len(text) <= 60 else text[:57] + "..."
+    """A scene number: finite, |x| <= MAX_MAGNITUDE, at least ``minimum`` (:func:`number`)."""
+    return number(value, path, lo=minimum, integer=integer, max_magnitude=MAX_MAGNITUDE)
 
 
 def _vector(value, path: str, sizes: tuple[int, ...], *, nonnegative: bool = False) -> np.ndarray:
@@ -299,7 +277,7 @@ def light_from_dict(d: dict, path: str) -> Light:
     kind = d.get("type")
     if not isinstance(kind, str) or kind not in LIGHT_TYPES:
         raise InputError(f"{path}.type: expected one of {', '.join(LIGHT_TYPES)}, got "
-                         f"{_short(kind)}")
+                         f"{short(kind)}")
     colours = {"ambient": [0.0, 0.0, 0.0], "diffuse": [1.0, 1.0, 1.0], "specular": [1.0, 1.0, 1.0]}
     common = {"type", "ambient", "diffuse", "specular"}
     extra = {
@@ -343,7 +321,7 @@ def geometry_from_dict(d: dict, base_dir: Path | None = None) -> Geometry:
     kind = d.get("type")
     if not isinstance(kind, str) or kind not in GEOMETRY_TYPES:
         raise InputError(f"{path}.type: expected one of {', '.join(GEOMETRY_TYPES)}, got "
-                         f"{_short(kind)}")
+                         f"{short(kind)}")
     allowed = {"sphere": {"center", "radius"}, "teapot": {"size", "tessellation"},
                "mesh": {"path", "crease_deg"}}[kind] | {"type", "transform"}
     _check_fields(d, allowed, path)
@@ -437,7 +415,7 @@ def scene_from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene
         raise InputError("lights: expected a list")
     model = d.get("model", "blinn-phong")
     if not isinstance(model, str) or model not in MODELS:
-        raise InputError(f"model: expected 'blinn-phong' or 'phong', got {_short(model)}")
+        raise InputError(f"model: expected 'blinn-phong' or 'phong', got {short(model)}")
     for key in ("local_viewer", "clamp"):
         if key in d and not isinstance(d[key], bool):
             raise InputError(f"{key}: expected true or false, got {d[key]!r}")

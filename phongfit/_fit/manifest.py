@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..validate import number
 from .objective import View
 
 _KEYS = {"id", "image", "scene", "noise_sigma", "encoding"}
@@ -102,12 +103,7 @@ def load_view(image: str | os.PathLike, scene: str | os.PathLike | dict | None =
 def _sigma(value, where: str) -> float | None:
     if value in (None, ""):
         return None
-    try:
-        s = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{where}: noise_sigma must be a number, got {value!r}") from None
-    if not (s == s and s >= 0 and s != float("inf")):
-        raise InputError(f"{where}: noise_sigma must be finite and non-negative, got {value!r}")
+    s = number(value, f"{where}: noise_sigma", parse=True, lo=0.0)
     return s if s > 0 else None
 
 
@@ -301,12 +297,12 @@ class ResultsFile:
         complete, tail = lines[:-1], lines[-1]  # tail: after the last newline
         foreign = InputError(f"{self.path}: is not a phongfit results file (line "
                              "{}); not touching it — choose another -o")
-        for number, line in enumerate(complete, 1):
+        for line_number, line in enumerate(complete, 1):
             if not line.strip():
                 continue
             rec = self._parse(line)
             if rec is None:
-                raise InputError(str(foreign).format(number)) from None
+                raise InputError(str(foreign).format(line_number)) from None
             self.records[str(rec["id"])] = rec
         if not tail.strip():
             return None

@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import InputError
 from ..material import Material, get_material
 from ..scene import MODELS
+from ..validate import number
 from . import params as P
 from .objective import View
 from .presets import Preset, apply_preset, check_preset_conflicts, get_preset
@@ -44,19 +45,8 @@ MAX_STARTS = 10_000
 def _checked_number(name: str, value, *, lo: float, hi: float, open_lo: bool = False,
                     open_hi: bool = False) -> float | None:
     """``value`` as a float in [lo, hi] (open ends as flagged); None stays None."""
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(f"{name}: expected a number, got {type(value).__name__}")
-    try:
-        v = float(value)
-    except OverflowError:
-        v = float("inf")
-    ok = np.isfinite(v) and (v > lo if open_lo else v >= lo) and (v < hi if open_hi else v <= hi)
-    if not ok:
-        lo_s, hi_s = ("(" if open_lo else "[") + f"{lo:g}", f"{hi:g}" + (")" if open_hi else "]")
-        raise InputError(f"{name}: must be a finite number in {lo_s}, {hi_s}, got {value!r}")
-    return v
+    return None if value is None else number(value, name, lo=lo, hi=hi, open_lo=open_lo,
+                                             open_hi=open_hi)
 
 
 def _checked_int(name: str, value, lo: int, hi: int) -> int | None:

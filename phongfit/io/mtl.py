@@ -9,7 +9,6 @@ atomically (:mod:`.files`).
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,19 +17,14 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..validate import number
 from .files import atomic_write_text, reason_of
 
 _MTL_COLOURS = (("Ka", "ambient"), ("Kd", "diffuse"), ("Ks", "specular"), ("Ke", "emission"))
 
 
 def _num(v: Any, what: str) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: expected a number, got {v!r}") from None
-    if not math.isfinite(x):
-        raise InputError(f"{what}: expected a finite number, got {v!r}")
-    return x
+    return number(v, what, parse=True)
 
 
 #: The comment line naming the shading model of an MTL's ``Ns``/``Ks`` (``phongfit convert``).
