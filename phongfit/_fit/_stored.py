@@ -19,11 +19,12 @@ calls: the generic solvers' LAPACK calls resolve only in a process that traced t
 those programs trace as before), and only for single-device arguments (sharded batch
 programs compile as usual).
 
-**Off unless ``PHONGFIT_STORED_PROGRAMS=1``** (experimental): in the full test suite a
-deserialised XLA:CPU executable failed at its first dispatch in a fresh process
-("Function add_rsqrt_fusion not found"), and a stored LAPACK-calling program segfaulted
-on load earlier, so a warm process could fail where a traced one works.  The supported
-path, JAX's persistent compilation cache, stays on by default.  Entries are
+**On with the persistent cache; ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.**  A
+loaded program's first dispatch is guarded (:class:`_Loaded`): a deserialised XLA:CPU
+executable that fails there (once seen in the full test suite: "Function
+add_rsqrt_fusion not found") is removed with one warning and compiled afresh, so a
+stored program never fails a call a traced one would run; programs with custom calls
+(a stored LAPACK-calling program segfaulted on load) are never stored.  Entries are
 written atomically (temp file + rename), so concurrent processes are safe; an unreadable entry
 is removed (one warning) and the program compiled afresh.
 Loading an entry runs code from it: the cache folder must be trusted (it is the user's
@@ -45,7 +46,7 @@ from typing import Any
 import jax
 
 SUBDIR = "programs"
-ENV_ON = "PHONGFIT_STORED_PROGRAMS"  # "1": opt in (experimental, see the module docstring)
+ENV_ON = "PHONGFIT_STORED_PROGRAMS"  # "0": off (see the module docstring)
 
 
 @functools.cache
@@ -68,7 +69,7 @@ def fingerprint() -> str:
 
 
 def _folder() -> Path | None:
-    if os.environ.get(ENV_ON, "0") != "1":
+    if os.environ.get(ENV_ON, "1") == "0":
         return None
     from .. import _cache
 
