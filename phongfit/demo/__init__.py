@@ -8,18 +8,7 @@ no external files, relative links only.  Without JavaScript it is a static repor
 it, ``assets/shade.js`` (a port of the lighting equation, checked against ``phongfit
 render`` in ``tests/test_demo_browser.py``) re-renders the embedded G-buffer
 (``assets/data.js``) live, and ``assets/app.js`` drives the interactive parts.  Its
-sections:
-
-1. the scene (a 3-D schematic with the lights) and the target image;
-2. be the optimiser (the live view ``<canvas id="live">`` with sliders, loss and relative
-   errors; the fit's recorded iterations played back) and the fit converging
-   (animation: estimate, target, signed residual);
-3. loss and every parameter against iteration, true values dashed;
-4. table: true, recovered, standard error, relative error;
-5. the loss landscape over (ks, shininess) with the optimiser's path;
-6. identifiability: the lights moved so that no highlight is visible;
-7. Phong against Blinn-Phong at α and 4α;
-8. the ADS decomposition, with the measured error of ambient + diffuse + specular.
+eight sections are listed in :mod:`.sections`.
 
 Every number comes from the library: renders from :func:`phongfit.render.make_shader`,
 the ADS terms from :func:`phongfit.shading.shading_terms` / :func:`~phongfit.shading.combine`,
