@@ -6,7 +6,7 @@ back from a noisy render and writes ``DIR/index.html`` with its images in ``DIR/
 (PNG figures and the fit animation ``fit.gif``).  The page opens offline from ``file://``:
 no external files, relative links only.  Without JavaScript it is a static report; with
 it, ``assets/shade.js`` (a port of the lighting equation, checked against ``phongfit
-render`` in ``tests/test_demo_browser.py``) re-renders the embedded G-buffer
+render`` in ``tests/test_demo.py``) re-renders the embedded G-buffer
 (``assets/data.js``) live, and ``assets/app.js`` drives the interactive parts.  Its
 eight sections are listed in :mod:`.sections`.
 

@@ -4,7 +4,7 @@
  * directional, point, spot and tube lights; Phong and Blinn-Phong) and of the 8-bit sRGB
  * encoding of phongfit/io.py (clip to [0, 1], IEC 61966-2-1, round to the nearest code),
  * so that the canvas shows what `phongfit render -o x.png` writes (checked in
- * tests/test_demo_browser.py).  As in shading.py the work is split in two:
+ * tests/test_demo.py).  As in shading.py the work is split in two:
  * terms(light) — everything independent of the material, recomputed only when a light
  * or the model changes — and combine(material) — ke + ka A + kd D + ks S(n) per sample.
  */
