@@ -161,7 +161,7 @@ def _half_maximum_phong_exponent(beta: np.ndarray, c: float) -> np.ndarray:
 
 
 def phong_to_blinn_exponent(alpha: ArrayLike, theta_d_deg: float | None = None, *,
-                            method: str = "least-squares"):
+                            method: str = "least-squares") -> float | np.ndarray:
     r"""The Blinn-Phong exponent β equivalent to the Phong exponent α.
 
     Args:
@@ -189,7 +189,7 @@ def phong_to_blinn_exponent(alpha: ArrayLike, theta_d_deg: float | None = None, 
 
 
 def blinn_to_phong_exponent(beta: ArrayLike, theta_d_deg: float | None = None, *,
-                            method: str = "least-squares"):
+                            method: str = "least-squares") -> float | np.ndarray:
     r"""The Phong exponent α equivalent to the Blinn-Phong exponent β: the exact inverse
     of :func:`phong_to_blinn_exponent` (same arguments).
 

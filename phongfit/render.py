@@ -185,7 +185,7 @@ def _check_plan(plan: ShadingPlan, lights, global_ambient) -> None:
 
 
 @scoped
-def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
+def make_shader(scene: Scene, dtype: str = "float32", gbuffer: GBuffer | None = None,
                 prune: bool = True) -> Shader:
     """Compile the shading of ``scene`` for its G-buffer; lights default to the scene's.
 
@@ -215,7 +215,7 @@ def make_shader(scene: Scene, dtype="float32", gbuffer: GBuffer | None = None,
 
 
 @scoped
-def render(scene: Scene, dtype="float32", material: Material | None = None,
+def render(scene: Scene, dtype: str = "float32", material: Material | None = None,
            gbuffer: GBuffer | None = None) -> jnp.ndarray:
     """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4).
 

@@ -36,7 +36,9 @@ import math
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from .scene import DirectionalLight, Light, Material, PointLight, SpotLight, TubeLight
 
@@ -119,7 +121,8 @@ def attenuation_factor(distance, attenuation):
     return 1.0 / (attenuation[0] + attenuation[1] * d + attenuation[2] * d * d)
 
 
-def spot_factor(to_light, axis, cutoff_deg: float, exponent):
+def spot_factor(to_light: ArrayLike, axis: ArrayLike, cutoff_deg: float,
+                exponent: ArrayLike) -> jax.Array:
     """OpenGL's spotlight factor: c = max(−L·D, 0); c**e inside the cone (c >= cos θc), else 0.
 
     ``axis`` is the unit spot direction D (3,).  ``cutoff_deg`` is static; 180 means
@@ -150,12 +153,14 @@ def phong_base(normal, to_light, view):
     return jnp.clip(dot(r, view), 0.0, 1.0)
 
 
-def blinn_phong_specular(normal, to_light, view, shininess):
+def blinn_phong_specular(normal: ArrayLike, to_light: ArrayLike, view: ArrayLike,
+                         shininess: ArrayLike) -> jax.Array:
     """max(N·H, 0)**n: the Blinn-Phong highlight (without the N·L > 0 gate)."""
     return safe_pow(blinn_phong_base(normal, to_light, view), shininess)
 
 
-def phong_specular(normal, to_light, view, shininess):
+def phong_specular(normal: ArrayLike, to_light: ArrayLike, view: ArrayLike,
+                   shininess: ArrayLike) -> jax.Array:
     """max(R·V, 0)**n: the Phong highlight (without the N·L > 0 gate)."""
     return safe_pow(phong_base(normal, to_light, view), shininess)
 
@@ -352,7 +357,8 @@ def combine(terms: ShadingTerms, material: Material, clamp: bool = False):
     return jnp.clip(out, 0.0, 1.0) if clamp else out
 
 
-def shade(plan: ShadingPlan, normal, view, points, lights, global_ambient, material: Material):
+def shade(plan: ShadingPlan, normal: ArrayLike, view: ArrayLike, points: ArrayLike,
+          lights: tuple[Light, ...], global_ambient: ArrayLike, material: Material) -> jax.Array:
     """RGBA (4, n) of samples with normals, view vectors and points given as (3, n)."""
     terms = shading_terms(plan, normal, view, points, lights, global_ambient)
     return combine(terms, material, plan.clamp)

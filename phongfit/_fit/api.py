@@ -33,7 +33,7 @@ from .settings import NEUTRAL_START, FitSettings, settings_of, start_vector
 
 
 @scoped
-def fit(target, scene: Scene | None = None, *, start: Material | str | None = None,
+def fit(target: Any, scene: Scene | None = None, *, start: Material | str | None = None,
         history: bool = False, settings: FitSettings | None = None,
         **options: Any) -> FitResult:
     """Fit one material to one or several views.

@@ -30,7 +30,7 @@ faster than ``balanced``; the saving grows with the image (2.9–3.8× at 1024²
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from ..errors import InputError
@@ -143,7 +143,7 @@ def check_preset_conflicts(preset: str | Preset, given: Mapping[str, object], *,
                          f"and step budget; drop {', '.join(clash)}")
 
 
-def apply_preset(view_or_views, name: str | Preset, *, seed: int = 0,
+def apply_preset(view_or_views: View | Sequence[View], name: str | Preset, *, seed: int = 0,
                  model: str | None = None) -> tuple[list[View], dict]:
     """The views a preset fits and the keyword arguments of :func:`~phongfit._fit.fit`.
 
