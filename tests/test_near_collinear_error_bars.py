@@ -82,3 +82,21 @@ def test_needed_emission_is_kept():
     assert r.field("emission", of="free")[:2].all()
     assert r.extra["emission_test"]["p_value"] < 0.05
     np.testing.assert_allclose(np.asarray(r.material.emission)[:2], [0.05, 0.03], atol=0.02)
+
+
+def test_the_fit_without_emission_keeps_the_residual_noise_record(tmp_path):
+    """An 8-bit target noisier than its quantisation: the fit is refitted with the noise
+    its residual shows, and the emission-free alternative (fitted to those views) must
+    keep that record: σ estimated, the excess noise, the first fit's adequacy verdict."""
+    from phongfit.io import write_image
+    from phongfit.render import render
+
+    scene = pf.load_scene(DATA / "scene.json").replace(shading="vertex")
+    image = np.asarray(render(scene, dtype="float64"))
+    noisy = np.clip(image + np.random.default_rng(0).normal(0.0, 0.006, image.shape), 0, 1)
+    noisy[..., 3] = image[..., 3]
+    write_image(tmp_path / "t.png", noisy, encoding="linear")
+    r = fit(View.from_image(read_image(tmp_path / "t.png", encoding="linear"), scene))
+    assert not r.field("emission", of="free").any()  # held: the test found it not needed
+    assert r.noise_sigma_source == "estimated" and r.extra["noise_excess_sigma"] > 0.003
+    assert r.model_adequate is False  # against the quantisation noise it assumed

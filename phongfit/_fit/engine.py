@@ -476,12 +476,8 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
                            if first.extra.get("lost_after_solve") else
                            f"was ill-conditioned: condition number {first.condition_number:.3g}"
                            f" > {FLOAT32_CONDITION_LIMIT:g}")
-                    results[i] = dataclasses.replace(ref, extra={
-                        **ref.extra, "refined": f"float64 (the float32 fit {why})"})
-                    if "noise_excess_sigma" in first.extra:
-                        # refined from the refit with the residual's noise: keep its record
-                        results[i] = _with_residual_noise(
-                            results[i], first, first.extra["noise_excess_sigma"] ** 2)
+                    results[i] = _refit_of(dataclasses.replace(ref, extra={
+                        **ref.extra, "refined": f"float64 (the float32 fit {why})"}), first)
                     chains[i].append(results[i])
     _drop_unneeded_emission(settings, fitted, results, chains, calls, history)
     for i, item in enumerate(items):
@@ -524,8 +520,7 @@ def _drop_unneeded_emission(settings: FitSettings, fitted: list[list[View]],
     reason for each held ke."""
     if settings.emission_named:
         return
-    ke = np.zeros(P.NUM_PARAMS, bool)
-    ke[list(P.KE)] = True
+    ke = P.mask_of(["emission"])
     todo = [i for i, r in enumerate(results) if r.free[ke].any() and r.converged]
     if not todo:
         return
@@ -564,13 +559,24 @@ def _drop_unneeded_emission(settings: FitSettings, fitted: list[list[View]],
             alternative = {"emission": d["material"]["emission"],
                            "ambient": d["material"]["ambient"],
                            "stderr": {k: d["stderr"][k] for k in ("ambient", "emission")}}
+            alt = _refit_of(alt, full)
             results[i] = dataclasses.replace(
                 alt, reasons=reasons,
                 identifiable=np.where(ke, full.identifiable, alt.identifiable),
-                extra={**alt.extra, **{k: full.extra[k] for k in ("refined",)
-                                       if k in full.extra},
-                       "emission_test": {**test, "with_emission": alternative}})
+                extra={**alt.extra, "emission_test": {**test, "with_emission": alternative}})
             chains[i].append(results[i])
+
+
+def _refit_of(new: FitResult, first: FitResult) -> FitResult:
+    """``new``, a fit of the views ``first`` was fitted to, keeps the record of how those
+    views came about: the noise the residual showed (:func:`_with_residual_noise`: σ
+    estimated, the correlation-area inflation, the first fit's adequacy verdict) and the
+    float64 refinement."""
+    if "noise_excess_sigma" in first.extra:
+        new = _with_residual_noise(new, first, first.extra["noise_excess_sigma"] ** 2)
+    if "refined" in first.extra and "refined" not in new.extra:
+        new = dataclasses.replace(new, extra={**new.extra, "refined": first.extra["refined"]})
+    return new
 
 
 def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult,
