@@ -4,6 +4,7 @@ batch manifests, MTL files): every message starts with what was checked."""
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 from .errors import InputError
@@ -43,16 +44,12 @@ def number(value: Any, what: str, *, parse: bool = False, lo: float | None = Non
             value = float(value)
         except ValueError:
             raise InputError(f"{what}: expected a number, got {short(value)}") from None
+    if not isinstance(value, numbers.Real):  # Python and NumPy ints and floats
+        raise InputError(f"{what}: expected a number, got {short(value)}")
     try:
-        import numbers
-
-        if not isinstance(value, numbers.Real):
-            raise TypeError
         v = float(value)
     except OverflowError:  # an int too large for a float
         v = math.inf
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: expected a number, got {short(value)}") from None
     if not math.isfinite(v):
         raise InputError(f"{what}: expected a finite number, got {short(value)}")
     if max_magnitude is not None and abs(v) > max_magnitude:
@@ -71,7 +68,9 @@ def number(value: Any, what: str, *, parse: bool = False, lo: float | None = Non
         else:
             bound = f"{'<' if open_hi else '<='} {hi:g}"
         raise InputError(f"{what}: must be {bound}, got {short(value)}")
-    return int(value) if integer and isinstance(value, int) else (int(v) if integer else v)
+    if integer:
+        return int(value) if isinstance(value, int) else int(v)  # a Python int stays exact
+    return v
 
 
 __all__ = ["number", "short"]

@@ -192,7 +192,7 @@ class Design(eqx.Module):
         n = jnp.asarray(shininess, self.dtype)
         logb, positive = self._logb(n.ndim)
         nl = n[..., None] * logb
-        power = power_of_log(logb, positive, n[..., None]).astype(self.dtype)
+        power = power_of_log(logb, positive, n[..., None])
         return nl, self.spec_weight[(slice(None),) + (None,) * n.ndim + (slice(None),)] * power
 
     def _zeros(self, shininess):
