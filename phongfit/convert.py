@@ -87,9 +87,9 @@ times cos θd; β = 4.82 at α = 1, θd = 0).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
-import equinox as eqx
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -326,5 +326,4 @@ def convert_material(material: Material, from_model: str, to_model: str,
                                      to_model, theta_d_deg, method=method)
     spec = np.asarray(material.specular, float).copy()
     spec[:3] *= scale
-    return eqx.tree_at(lambda m: (m.shininess, m.specular), material,
-                       (np.array(value), spec))
+    return dataclasses.replace(material, shininess=np.array(value), specular=spec)

@@ -24,10 +24,10 @@ import functools
 from dataclasses import dataclass, field
 from importlib import resources
 
-import equinox as eqx
 import numpy as np
 from jax.typing import ArrayLike
 
+from ._pytree import Module
 from .errors import InputError
 
 # --------------------------------------------------------------------------- material
@@ -39,7 +39,7 @@ Vec3 = ArrayLike  #: a point or direction in world space, (3,)
 Scalar = ArrayLike  #: a number, () (or a batch of them)
 
 
-class Material(eqx.Module):
+class Material(Module):
     """ADS material (glMaterial).  RGBA coefficients, scalar shininess, RGB emission.
 
     Defaults are OpenGL's: ambient 0.2, diffuse 0.8, specular 0, emission 0,
@@ -57,7 +57,7 @@ class Material(eqx.Module):
         diffuse entries or complex values is refused, not rendered."""
         for name, size in (("ambient", 4), ("diffuse", 4), ("specular", 4), ("emission", 3)):
             value = getattr(self, name)
-            if value is None or type(value) is object:  # equinox sentinels (tree_at, …)
+            if value is None:
                 continue
             shape = np.shape(value)
             if len(shape) == 0 or shape[-1] != size:

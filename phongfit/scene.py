@@ -20,9 +20,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import equinox as eqx
 import numpy as np
 
+from ._pytree import Module, static_field
 from .camera import Camera
 from .errors import InputError
 from .material import RGB, Material, Scalar, Vec3, get_material
@@ -38,7 +38,7 @@ SPHERE_SHADING_HINT = ("the analytic sphere has no vertices; make a mesh with "
 # --------------------------------------------------------------------------- lights
 
 
-class DirectionalLight(eqx.Module):
+class DirectionalLight(Module):
     """A light at infinity; ``direction`` is where its light travels: L = −direction/|direction|."""
 
     direction: Vec3
@@ -47,7 +47,7 @@ class DirectionalLight(eqx.Module):
     specular: RGB
 
 
-class PointLight(eqx.Module):
+class PointLight(Module):
     """A positional light with attenuation 1 / (kc + kl·d + kq·d²)."""
 
     position: Vec3
@@ -57,7 +57,7 @@ class PointLight(eqx.Module):
     specular: RGB
 
 
-class SpotLight(eqx.Module):
+class SpotLight(Module):
     """A positional light restricted to a cone about ``direction``.
 
     ``cutoff_deg`` is static: it is a hard threshold (its derivative is zero almost
@@ -71,10 +71,10 @@ class SpotLight(eqx.Module):
     ambient: RGB
     diffuse: RGB
     specular: RGB
-    cutoff_deg: float = eqx.field(static=True, default=180.0)
+    cutoff_deg: float = static_field(default=180.0)
 
 
-class TubeLight(eqx.Module):
+class TubeLight(Module):
     """A distributed light: positional lights spread uniformly along segment a→b.
 
     Its colours are the totals over the tube.  Quadrature is the midpoint rule with
@@ -88,7 +88,7 @@ class TubeLight(eqx.Module):
     ambient: RGB
     diffuse: RGB
     specular: RGB
-    samples: int = eqx.field(static=True, default=16)
+    samples: int = static_field(default=16)
 
 
 Light = DirectionalLight | PointLight | SpotLight | TubeLight
@@ -251,8 +251,7 @@ def material_from_dict(d: dict | None, path: str = "material") -> tuple[Material
         kw["shininess"] = np.array(_number(d["shininess"], f"{path}.shininess", minimum=0.0))
     if "emission" in d:
         kw["emission"] = _vector(d["emission"], f"{path}.emission", (3, 4), nonnegative=True)[:3]
-    return eqx.tree_at(lambda m: [getattr(m, k) for k in kw], base, list(kw.values())) \
-        if kw else base, name
+    return replace(base, **kw), name
 
 
 def _attenuation(d: dict, path: str) -> np.ndarray:

@@ -35,11 +35,11 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from ._pytree import Module, static_field
 from .scene import DirectionalLight, Light, Material, PointLight, SpotLight, TubeLight
 
 MIN_DISTANCE = 1e-6  # d is clamped below so kc = 0 with the light on the surface stays finite
@@ -271,7 +271,7 @@ def _weighted_colour(weights, colours):
     return total
 
 
-class ShadingTerms(eqx.Module):
+class ShadingTerms(Module):
     """The material-independent part of the image (see the module docstring).
 
     ``ambient`` and ``diffuse`` are (3, n), or None when the scene has no such term;
@@ -286,7 +286,7 @@ class ShadingTerms(eqx.Module):
     spec_weight: jnp.ndarray | None
     spec_base: jnp.ndarray | None
     spec_colour: jnp.ndarray | None
-    num_samples: int = eqx.field(static=True, default=0)
+    num_samples: int = static_field(default=0)
 
     def specular(self, shininess):
         """S(n) = Σ_j w_j f_j b_j**n L_s,j: (3, n), or None."""

@@ -9,9 +9,9 @@ persistent cache is on, programs compiled by an earlier process are loaded inste
 
 Compiler options (:func:`._stored.compiler_options`): on XLA:CPU the programs are compiled with
 XLA's classic loop emitters (``xla_cpu_use_fusion_emitters=False``) instead of the
-MLIR fusion emitters: the solve compiles in about 0.6× the CPU time, and the compiled fit
-runs as fast (``docs/benchmarks.md``, "Compile time of a W1 fit").  Other backends keep
-their defaults (the option is XLA:CPU's).
+MLIR fusion emitters, and with LLVM's optimisation level 1: together the solve compiles in
+about half the CPU time, and the compiled fit runs as fast (``docs/benchmarks.md``,
+"Compile time of a W1 fit").  Other backends keep their defaults (the options are XLA:CPU's).
 """
 
 from __future__ import annotations

@@ -25,7 +25,6 @@ import functools
 import warnings
 from collections.abc import Callable
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -106,6 +105,7 @@ def _optimistix(kind: str):
     def run(problem, x0, free_idx, opts: Options, adjoint=None):
         """``adjoint``: optimistix's (default: its own); :mod:`~phongfit._fit.history`
         passes one whose loop records every iterate."""
+        import equinox as eqx
         import lineax as lx
         import optimistix as optx
 

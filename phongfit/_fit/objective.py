@@ -62,11 +62,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._pytree import Module, static_field
 from ..errors import InputError
 from ..geometry.gbuffer import GBuffer
 from ..render import DTYPES, compute_gbuffer, interpolate
@@ -132,7 +132,7 @@ class View:
 # --------------------------------------------------------------------------- the design
 
 
-class Design(eqx.Module):
+class Design(Module):
     """Material-independent data of one view (see the module docstring); a pytree.
 
     Shapes: P fitted pixels, S = P·spp shading samples (grouped by pixel: samples
@@ -152,8 +152,8 @@ class Design(eqx.Module):
     spec_weight: jax.Array | None
     spec_logb: jax.Array | None
     spec_colour: jax.Array | None
-    num_pixels: int = eqx.field(static=True)
-    spp: int = eqx.field(static=True, default=1)
+    num_pixels: int = static_field()
+    spp: int = static_field(default=1)
 
     @property
     def dtype(self):
@@ -664,7 +664,7 @@ def censor_vertex_clamp(problem: Problem, infos, x) -> tuple[Problem, tuple, int
                 raise InputError(f"{info.label}: no usable pixel: every visible RGB value "
                                  "is at or next to a clamped vertex colour")
             put = jax.device_put if isinstance(design.w, jax.Array) else np.asarray
-            design = eqx.tree_at(lambda d: d.w, design, put(w.astype(design.dtype)))
+            design = dataclasses.replace(design, w=put(w.astype(design.dtype)))
             info = dataclasses.replace(info, num_entries=info.num_entries - count,
                                        saturated=info.saturated + count)
         new_problem.append(design)

@@ -175,16 +175,16 @@ def material_vector(material: Material) -> np.ndarray:
 def material_from_vector(base: Material, theta) -> Material:
     """``base`` with ka, kd, ks RGB and shininess replaced by the 10-vector ``theta``
     (traceable: ``theta`` may be a JAX array)."""
-    import equinox as eqx
+    import dataclasses
+
     import jax.numpy as jnp
 
     def put(field, values):
         return jnp.asarray(field).at[:3].set(values)
 
-    return eqx.tree_at(
-        lambda m: (m.ambient, m.diffuse, m.specular, m.shininess), base,
-        (put(base.ambient, theta[0:3]), put(base.diffuse, theta[3:6]),
-         put(base.specular, theta[6:9]), theta[9]))
+    return dataclasses.replace(
+        base, ambient=put(base.ambient, theta[0:3]), diffuse=put(base.diffuse, theta[3:6]),
+        specular=put(base.specular, theta[6:9]), shininess=theta[9])
 
 
 def max_relative_error(result, truth: Material, fitted_only: bool = False) -> float:

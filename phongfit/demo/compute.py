@@ -133,7 +133,8 @@ def page_loss(values: np.ndarray, y: np.ndarray) -> float:
 @functools.cache
 def _jitted():
     """The demo's jitted helpers (built once; each compiles once per scene structure)."""
-    import equinox as eqx
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
@@ -144,8 +145,8 @@ def _jitted():
     def landscape(terms_, material, y, ks_scale, log_n):
         """MSE over a grid of (ks scale, log n), vmapped in batches (lax.map)."""
         def one(p):
-            m = eqx.tree_at(lambda m: (m.specular, m.shininess), material,
-                            (material.specular * p[0], jnp.exp(p[1])))
+            m = dataclasses.replace(material, specular=material.specular * p[0],
+                                    shininess=jnp.exp(p[1]))
             v = combine(terms_, m)
             return jnp.mean((v[:3] - y[:3]) ** 2)
 
