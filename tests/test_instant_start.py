@@ -113,7 +113,8 @@ def test_user_float32_stays_float32_and_float64_fit_is_scoped(target):
             "arange": str(jnp.arange(3).dtype), "err": float(err),
             "converged": bool(res.converged), "render32": str(img32.dtype),
             "render64": str(img64.dtype),
-            "heavy": sorted(m for m in ("matplotlib", "colour", "trimesh") if m in sys.modules),
+            "heavy": sorted(m for m in ("matplotlib", "colour", "trimesh", "equinox",
+                                        "optimistix") if m in sys.modules),
         }}))
     """)
     assert r.returncode == 0, r.stderr
