@@ -14,6 +14,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from ._version import __version__
 from .errors import InputError
@@ -871,5 +872,36 @@ def main(argv: list[str] | None = None, *, serve: bool = True) -> int:
         print(f"phongfit: unexpected failure: {type(e).__name__}: {e}", file=sys.stderr)
         return EXIT_FAILURE
 
+def run() -> NoReturn:
+    """The ``phongfit`` console script and ``python -m phongfit``: :func:`main`, then the
+    process leaves without the interpreter's teardown.
+
+    Finalising an interpreter that has loaded JAX (its runtime, thread pools and some
+    thousands of module objects) takes 0.2–0.3 s on a 2-core machine, a sixth of a whole
+    warm ``phongfit fit``.  Nothing of phongfit's is left to it: every output is complete
+    (written to a temporary name, closed and renamed) before :func:`main` returns, and the
+    CLI starts no non-daemon thread.  What the teardown would still do is done here: the
+    exit handlers (logging's, JAX's, the user's) run and stdout/stderr are flushed; a
+    reader that has gone (``| head``) is not an error.
+    """
+    import atexit
+
+    try:
+        code = main()
+    except SystemExit as e:  # argparse: --help, --version and usage errors
+        code = e.code
+    if not isinstance(code, int):
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = EXIT_OK if code is None else EXIT_FAILURE
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, ValueError):  # the reader has gone; a closed stream
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
