@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._x64 import scoped
 from .convert import half_angle_deg
 from .lobe_fit import LobeFit, fit_parameter, scaled_residual
 from .lobes import LOBES
@@ -78,6 +79,7 @@ def _has_specular(light) -> bool:
     return bool(np.any(np.asarray(light.specular) != 0))
 
 
+@scoped
 def specular_terms(scene: Scene, base_model: str) -> tuple[ShadingTerms, list[int], tuple]:
     """The scene's specular-only shading terms in float64 with ``base_model``'s base
     (``"phong"``: R·V, ``"blinn-phong"``: N·H); the light index of every term; the
@@ -106,6 +108,7 @@ def _diffuse_image(scene: Scene, kd) -> jnp.ndarray:
     return kd[:, None] * terms.diffuse
 
 
+@scoped
 def light_highlights(scene: Scene, model: str, value: float) -> list[LightHighlight]:
     """θd at the highlight of every light of ``scene`` for a material of ``model`` with
     lobe parameter ``value`` (see the module docstring)."""
@@ -161,6 +164,7 @@ def _residual(terms: ShadingTerms, colour, target, value, model: str, mask=None,
     return jnp.sqrt(jnp.sum(r * r) / jnp.sum(t * t)), coef[0]
 
 
+@scoped
 def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start: float, *,
               material: Material | None = None, span: float = 16.0,
               min_fraction: float = 0.0, refit_diffuse: bool = False) -> LobeFit:
@@ -211,6 +215,7 @@ def _phong_exponent(from_model: str, value_in: float, to_model: str, value_out: 
     return value_in if from_model == "phong" else value_out if to_model == "phong" else None
 
 
+@scoped
 def convert_in_scene(scene: Scene | None, from_model: str, value: float, to_model: str, *,
                      theta_d_deg: float | None = None, light: int | None = None,
                      method: str = "least-squares", material: Material | None = None) -> dict:

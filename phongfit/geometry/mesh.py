@@ -523,13 +523,14 @@ def rasterize_mesh(
     return hits.pixel_index, hits.points, hits.normals
 
 
-def rasterize_mesh_hits(    mesh: TriangleMesh,
+def rasterize_mesh_hits(
+    mesh: TriangleMesh,
     camera,
     width: int,
     height: int,
     samples_per_pixel: int = 1,
     normal_fn: NormalFn | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> MeshHits:
     """The G-buffer samples of a triangle mesh seen by ``camera``.
 
     For every ray of ``camera.rays(width, height, samples_per_pixel)`` the nearest
