@@ -80,8 +80,9 @@ def _folder() -> Path | None:
 #: XLA:CPU's options for phongfit's programs (docs/benchmarks.md, "Compile time of a W1
 #: fit"): the classic loop emitters instead of the MLIR fusion emitters (the solve compiles
 #: in about 0.6× the CPU time and runs as fast), and LLVM's optimisation level 1 instead of
-#: 2 (0.8× the compile time; the fit runs as fast and its result is bit-identical on W1;
-#: level 0 would compile in half the time but runs the solve 2.5× slower)
+#: XLA's default 3 (the solve's compile takes 0.75× the CPU time, as at level 2; the fit runs
+#: as fast and its result is bit-identical on W1; level 0 would compile in half the time but
+#: runs the solve 2.5× slower)
 CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False,
                                "xla_backend_optimization_level": 1}
 
