@@ -410,7 +410,32 @@ def test_a_stored_program_failing_at_its_first_call_is_recompiled(tmp_path, caps
     assert compiles == [1] and not entry.exists()
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "failed at its first call (RuntimeError)" in err[0]
+    assert _stored.unloadable(entry).exists()  # later processes do not store it again
     # a loaded program that works is called as it is, and nothing is removed
     entry.write_bytes(b"stored")
     fine = _stored._Loaded(lambda x: x + 1.0, entry, recompile)
     assert float(fine(jnp.asarray(1.0))) == 2.0 and entry.exists() and compiles == [1]
+
+
+def test_a_key_marked_unloadable_is_compiled_and_not_stored(tmp_path, monkeypatch):
+    """After a stored program failed at its first call, its key is compiled as a traced
+    program (JAX's own cache) and never stored again, so the failure does not recur in
+    every other process."""
+    import jax
+    import jax.numpy as jnp
+
+    from phongfit._fit import _stored
+
+    monkeypatch.setattr(_stored, "_folder", lambda: tmp_path)
+    jitted = jax.jit(lambda x: jnp.sqrt(x) + 1.0)
+    args = (jnp.arange(4.0),)
+    sig = ("unloadable-test", jax.tree.structure(args), (((4,), "<f4", None),))
+    path = tmp_path / f"{_stored._key(sig)}.program"
+    _stored._write(_stored.unloadable(path), b"")
+    exe = _stored.compiled(sig, jitted, args)
+    assert float(exe(*args)[1]) == 2.0
+    assert not path.exists() and list(tmp_path.glob("*.program")) == []
+    # without the marker the same key is stored (the marker is what stops it)
+    _stored.unloadable(path).unlink()
+    _stored.compiled(sig, jitted, args)
+    assert path.exists()

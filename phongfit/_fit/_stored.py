@@ -21,9 +21,12 @@ programs compile as usual).
 
 **On with the persistent cache; ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.**  A
 loaded program's first dispatch is guarded (:class:`_Loaded`): a deserialised XLA:CPU
-executable that fails there (once seen in the full test suite: "Function
-add_rsqrt_fusion not found") is removed with one warning and compiled afresh, so a
-stored program never fails a call a traced one would run; programs with custom calls
+executable that fails there (seen on XLA:CPU: "Function add_rsqrt_fusion not found",
+e.g. every time for the solve of an all-black target) is removed with one warning and
+compiled afresh, so a stored program never fails a call a traced one would run, and the
+key is marked ``<key>.unloadable`` so that later processes do not store it again (they
+trace it and take it from JAX's own cache, which loads it as XLA compiled it: measured,
+where the stored copy failed in every other process); programs with custom calls
 (a stored LAPACK-calling program segfaulted on load) are never stored.  Entries are
 written atomically (temp file + rename), so concurrent processes are safe; an unreadable entry
 is removed (one warning) and the program compiled afresh.
@@ -143,17 +146,24 @@ class _Loaded(_Flat):
         try:
             out = jax.block_until_ready(super().__call__(*args))
         except Exception as e:  # noqa: BLE001 — any failure of a loaded program: recompile
-            _discard(self._path, f"failed at its first call ({type(e).__name__})")
+            _discard(self._path, f"failed at its first call ({type(e).__name__})",
+                     "; not stored again")
+            _write(unloadable(self._path), b"")
             self._exe = self._recompile()
             out = super().__call__(*args)
         self._checked = True
         return out
 
 
-def _discard(path: Path, why: str) -> None:
+def unloadable(path: Path) -> Path:
+    """The marker of a key whose stored program failed after loading: not stored again."""
+    return path.with_suffix(".unloadable")
+
+
+def _discard(path: Path, why: str, then: str = "") -> None:
     from .. import _cache
 
-    _cache.warn(f"compiled program {path} {why}; removed, compiling afresh")
+    _cache.warn(f"compiled program {path} {why}; removed, compiling afresh{then}")
     try:
         path.unlink()
     except OSError:
@@ -170,6 +180,8 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     from jax.experimental import serialize_executable as se
 
     path = folder / f"{_key(sig)}.program"
+    if unloadable(path).exists():  # its stored copy failed once: trace, JAX's cache
+        return jitted.lower(*args).compile(compiler_options=compiler_options())
 
     def flat(*xs):
         return jitted(*jax.tree.unflatten(in_tree, list(xs)))
