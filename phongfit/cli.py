@@ -882,7 +882,9 @@ def run() -> NoReturn:
     (written to a temporary name, closed and renamed) before :func:`main` returns, and the
     CLI starts no non-daemon thread.  What the teardown would still do is done here: the
     exit handlers (logging's, JAX's, the user's) run and stdout/stderr are flushed; a
-    reader that has gone (``| head``) is not an error.
+    reader that has gone (``| head``) is not an error.  Under a profiler or a debugger
+    (``python -m cProfile -m phongfit …``), which report after the program returns, the
+    process exits as usual.
     """
     import atexit
 
@@ -894,6 +896,8 @@ def run() -> NoReturn:
         if code is not None:
             print(code, file=sys.stderr)
         code = EXIT_OK if code is None else EXIT_FAILURE
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(code)
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
