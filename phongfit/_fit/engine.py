@@ -590,13 +590,11 @@ def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult,
     there is no excess or a view is not a quantised target without a given σ.  ``info``
     is the information at ``first``'s solution, with the differences."""
     views = list(item.views)
-    problem, differences = item.problem, info.difference
-    if any(i.vertex_clamp is not None for i in item.infos):
-        # over the designs as built, before the clamped vertex entries were censored
-        problem, _ = build_problem(views, settings.model, settings.dtype)
-        differences = information(problem, np.asarray(first.x, float)).difference
+    # over the entries the fit used: a clamped "vertex" view's censored entries (weight 0)
+    # are not the linear model, so their residual is model error, not noise (counted,
+    # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_shading_frequency.py)
     excess, m = 0.0, 0
-    for d, diff in zip(problem, differences, strict=True):
+    for d, diff in zip(item.problem, info.difference, strict=True):
         w = np.asarray(d.w, float)
         used = w > 0
         r = np.asarray(diff, float)  # model − target
