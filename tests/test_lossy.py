@@ -107,3 +107,59 @@ def test_cli_says_what_it_did_about_a_lossy_target(capsys):
     _lossy_note({"material": {"shininess": 1.0}}, quiet=False)
     _lossy_note(d, quiet=True)
     assert capsys.readouterr().err == ""
+
+
+def test_slopes_of_the_bias_map_are_resolved_when_nearby_fits_are_unpaired():
+    r"""The secant slope of the mean-fit map m(u) = u* + s(u - u*) + b* (s = 0.6, the
+    bias b* one replicate spread σ) from 8 replicates per point whose noise is fresh at
+    every point (the codec's rounding: a nearby material re-rounds its DCT coefficients,
+    so paired fits differ about as much as unpaired ones).  A secant from û to the
+    one-step correction u1 spans only (1 - s)·b*·s ≈ 0.24 σ: its slope's standard error
+    √2 σ / (√8 · 0.24 σ) ≈ 2 leaves it unresolved (the fallback 1, an error bar 1/0.6
+    too short).  The probe point at ≥ 4 spreads gives ≈ √2 / (√8 · 4) = 0.125."""
+    from phongfit._fit import params as P
+    from phongfit._fit.lossy import _probe, _slopes
+
+    idx = [P.index_of("kd.r"), P.SHININESS]
+    free = np.zeros(P.NUM_PARAMS, bool)
+    free[idx] = True
+    truth = np.zeros(P.NUM_PARAMS)
+    truth[idx] = [0.5, np.log(12.8)]
+    s, sigma, k = 0.6, 0.01, 8
+
+    def fits(u, rng):  # k replicate fits at u: m(u) + fresh noise
+        return (truth + s * (u - truth) + sigma)[None, :] + rng.normal(0, sigma, (k, u.size))
+
+    old, new = [], []
+    for trial in range(20):
+        rng = np.random.default_rng([7, trial])
+        u_hat = np.where(free, truth + sigma + rng.normal(0, sigma, truth.size), 0.0)
+        first = fits(u_hat, rng)
+        u1 = np.where(free, u_hat - (first.mean(axis=0) - u_hat), 0.0)
+        at_hat = fits(u_hat, rng)
+        old.append(_slopes(u_hat, u1, at_hat, fits(u1, rng), np.ones(P.NUM_PARAMS))[idx])
+        probe = _probe(u_hat, u1, first.std(axis=0, ddof=1), free)
+        assert np.all(np.abs(probe - u_hat)[idx] >= 4.0 * first.std(axis=0, ddof=1)[idx]
+                      - 1e-15)
+        new.append(_slopes(u_hat, probe, at_hat, fits(probe, rng), np.ones(P.NUM_PARAMS))[idx])
+    old, new = np.array(old), np.array(new)
+    assert np.mean(old == 1.0) >= 0.75  # the short secant: unresolved, the fallback
+    assert np.median(np.abs(new - s)) < 0.12
+    assert np.mean(np.abs(new - s) < 0.3) >= 0.8 and not np.any(new == 1.0)
+
+
+def test_replicate_seed_depends_on_the_target():
+    """Two noise realisations get independent replicates (else every fit of an experiment
+    shares the error of the same K replicate means); the same file, the same result."""
+    from phongfit._fit.lossy import _seed_of
+
+    class V:  # the one attribute _seed_of reads
+        def __init__(self, target):
+            self.target = target
+
+    t = np.random.default_rng(0).random((4, 4, 4))
+    t2 = t.copy()
+    t2[0, 0, 0] += 1.0 / 255.0
+    assert _seed_of([V(t)], 0) == _seed_of([V(t.copy())], 0)
+    assert _seed_of([V(t)], 0) != _seed_of([V(t2)], 0)
+    assert _seed_of([V(t)], 0) != _seed_of([V(t)], 1)

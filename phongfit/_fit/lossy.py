@@ -89,6 +89,7 @@ import numpy as np
 from ..io import quantisation_width, srgb_decode, srgb_encode
 from . import params as P
 
+_TRACE = None
 REPLICATES = 24
 """K, the replicates at the last point: the standard error's own relative error is
 about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`student_factor` makes up for."""
@@ -198,11 +199,25 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
         why = "the fit did not converge"
     else:
         try:
-            return _corrected(result, views, refit, model, replicates, seed)
+            return _corrected(result, views, refit, model, replicates,
+                              _seed_of(views, seed))
         except (InputError, FloatingPointError, np.linalg.LinAlgError) as exc:
             why = f"a replicate could not be fitted: {exc}"
     return dataclasses.replace(result, extra={**result.extra, "lossy": {
         "codec": codec, "not_corrected": why}})
+
+
+def _seed_of(views, seed: int) -> int:
+    """The replicates' seed: ``seed`` with a digest of the targets, so that the same file
+    gives the same result while two images (two noise realisations) get independent
+    replicate noise (with one seed for all, every fit would share the error of the same
+    K replicate means)."""
+    import hashlib
+
+    h = hashlib.blake2b(str(int(seed)).encode(), digest_size=8)
+    for v in views:
+        h.update(np.ascontiguousarray(np.asarray(v.target, np.float64)).tobytes())
+    return int.from_bytes(h.digest(), "little")
 
 
 def _corrected(result, views, refit, model, replicates: int, seed: int):
@@ -247,16 +262,22 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     u_hat = _to_search(x_hat)
     v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
     rough = np.full(k_bias, float(np.sqrt(max(s_obs - v0, floor ** 2))))
-    u1 = step(u_hat, fits(u_hat, rough)[0].mean(axis=0), 1.0)  # the bias ~ does not need τ
+    first = fits(u_hat, rough)[0]
+    u1 = step(u_hat, first.mean(axis=0), 1.0)  # the bias ~ does not need τ
     v1 = replicate(_from_search(u1), 0.0, np.random.default_rng([seed, 4]))[1]
     taus = _noise_levels(lambda t: fits(u1, np.full(k_bias, t))[1], v1, s_obs, floor,
                          int(replicates), seed)
+    # the slopes' second point: at least PROBE_SPREADS replicate spreads from û in every
+    # coordinate (the codec's rounding makes paired fits differ almost as much as
+    # unpaired ones, so a shorter secant leaves the slope unresolved)
+    u_probe = _probe(u_hat, u1, first.std(axis=0, ddof=1), free)
     us0 = fits(u_hat, taus[:k_bias])[0]
-    us1 = fits(u1, taus[:k_bias])[0]
-    slope = _slopes(u_hat, u1, us0, us1, np.ones(P.NUM_PARAMS))
-    u2 = step(u1, us1.mean(axis=0), slope)
+    us1 = fits(u_probe, taus[:k_bias])[0]
+    slope = _slopes(u_hat, u_probe, us0, us1, np.ones(P.NUM_PARAMS))
+    slope1 = slope
+    u2 = step(u_probe, us1.mean(axis=0), slope)
     us, rv = fits(u2, taus)
-    slope = _slopes(u1, u2, us1, us[:k_bias], slope)
+    slope = _slopes(u_probe, u2, us1, us[:k_bias], slope)
     ut = step(u2, us.mean(axis=0), slope)
     tau = float(np.sqrt(np.mean(np.square(taus))))
     corrected = np.where(free, _from_search(ut), x_hat)
@@ -265,6 +286,11 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
                      + (ut - u2) ** 2) * student_factor(len(us) - 1)
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
+    if _TRACE is not None:  # TEMP diagnostics
+        _TRACE.append(dict(x_hat=x_hat, u_hat=u_hat, u1=u1, u2=u2, ut=ut, us0=us0, us1=us1,
+                           us=us, rv=np.array(rv), taus=taus, slope=slope, v0=v0, v1=v1,
+                           s_obs=s_obs, floor=floor, spread=spread, free=free,
+                           u_probe=u_probe, slope1=slope1, first=first))
     xs = us
     bias = x_hat - corrected
     q = lossy[0].lossy
@@ -310,6 +336,28 @@ def _quantisation_floor(views) -> float:
     widths = [np.median(quantisation_width(np.asarray(v.target, float), 1.0 / 255.0,
                                            v.encoding)[..., :3]) for v in views]
     return float(np.median(widths)) / np.sqrt(12.0)
+
+
+PROBE_SPREADS = 4.0
+"""How far (in replicate standard deviations, per coordinate) the slopes' second point is
+from û at least: with 8 paired replicates whose differences scatter about √2 spreads,
+the slope is then known to about ±0.12."""
+
+
+def _probe(u_hat: np.ndarray, u1: np.ndarray, spread: np.ndarray,
+           free: np.ndarray) -> np.ndarray:
+    r"""The second point of the slopes' secant: :math:`u_1` (the one-step bootstrap
+    correction), moved on from :math:`\hat u` in each free coordinate to at least
+    ``PROBE_SPREADS`` × ``spread`` (the replicates' standard deviation there) in the
+    direction of the correction (up where there is none), and turned the other way
+    where a colour would go below 0."""
+    du = u1 - u_hat
+    reach = PROBE_SPREADS * np.nan_to_num(spread)
+    direction = np.where(du < 0, -1.0, 1.0)
+    colours = np.arange(P.NUM_PARAMS) != P.SHININESS
+    direction = np.where(colours & (u_hat - reach < 0) & (direction < 0), 1.0, direction)
+    far = np.where(np.abs(du) >= reach, u1, u_hat + direction * reach)
+    return np.where(free, far, u_hat)
 
 
 SLOPE_RANGE = (0.25, 2.0)
