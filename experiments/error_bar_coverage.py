@@ -108,7 +108,7 @@ def run(seeds: dict[str, int]) -> list[dict]:
     clean = np.asarray(render(scene, dtype="float64"), float)
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        for kind in KINDS:
+        for kind in seeds:
             t0 = time.perf_counter()
             for seed in range(seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
@@ -136,34 +136,35 @@ def run(seeds: dict[str, int]) -> list[dict]:
 def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
     """summary.md: the share of covering intervals per parameter and kind, RMS z, the
     median correlation area, model adequacy and convergence."""
+    kinds = list(seeds)
     lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
-             "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in KINDS)
+             "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in kinds)
              + f" ({sum(seeds.values())} in all), "
              "32×32 jade sphere, float32 varpro, σ not given. "
              "Cell: share of fits whose interval contains the truth "
              "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
              "and the median correlation area.", "",
-             "| parameter | " + " | ".join(KINDS) + " |", "|---|" + "---|" * len(KINDS)]
+             "| parameter | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
     for name in PARAMS:
         cells = []
-        for kind in KINDS:
+        for kind in kinds:
             sel = [r for r in rows if r["kind"] == kind and r["param"] == name]
             cells.append(f"{100 * np.mean([r['covered'] for r in sel]):.1f} %")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     zs = []
-    for kind in KINDS:
+    for kind in kinds:
         z = [r["z"] for r in rows if r["kind"] == kind and r["z"] is not None]
         zs.append(f"{np.sqrt(np.mean(np.square(z))):.2f}")
     lines.append("| RMS z (all parameters) | " + " | ".join(zs) + " |")
     areas = [f"{np.median([r['correlation_area'] for r in rows if r['kind'] == k]):.2f}"
-             for k in KINDS]
+             for k in kinds]
     lines.append("| correlation area (median) | " + " | ".join(areas) + " |")
     adequate = [
         f"{100 * np.mean([bool(r['model_adequate']) for r in rows if r['kind'] == k]):.0f} %"
-        if k != "gaussian" else "n/a (σ estimated)" for k in KINDS]
+        if k != "gaussian" else "n/a (σ estimated)" for k in kinds]
     lines.append("| model_adequate true | " + " | ".join(adequate) + " |")
     conv = [f"{100 * np.mean([r['converged'] for r in rows if r['kind'] == k]):.0f} %"
-            for k in KINDS]
+            for k in kinds]
     lines.append("| converged | " + " | ".join(conv) + " |")
     return "\n".join(lines) + "\n"
 
@@ -176,16 +177,21 @@ def main(argv: list[str] | None = None) -> int:
                     help="fits of the JPEG kind (default --seeds, --quick "
                          f"{QUICK_JPEG_SEEDS}; each JPEG fit refits about 50 simulated "
                          "replicates, see phongfit._fit.lossy)")
+    ap.add_argument("--kinds", default=",".join(KINDS),
+                    help=f"comma-separated target kinds to fit (default {','.join(KINDS)})")
     add_output_options(ap, f"{QUICK_SEEDS} fits per kind, {QUICK_JPEG_SEEDS} JPEG fits "
                            "(written to the quick/ scratch folder)")
     args = ap.parse_args(argv)
     count = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else SEEDS)
     if count < 1 or (args.jpeg_seeds is not None and args.jpeg_seeds < 1):
         ap.error("--seeds and --jpeg-seeds must be >= 1")
-    seeds = {k: count for k in KINDS}
-    if args.jpeg_seeds is not None:
+    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    if not kinds or any(k not in KINDS for k in kinds):
+        ap.error(f"--kinds takes a comma-separated subset of {','.join(KINDS)}")
+    seeds = {k: count for k in KINDS if k in kinds}
+    if "jpeg" in seeds and args.jpeg_seeds is not None:
         seeds["jpeg"] = args.jpeg_seeds
-    elif args.quick and args.seeds is None:
+    elif "jpeg" in seeds and args.quick and args.seeds is None:
         seeds["jpeg"] = QUICK_JPEG_SEEDS
     rows = run(seeds)
     out = output_folder(args, STUDY)

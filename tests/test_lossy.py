@@ -109,43 +109,81 @@ def test_cli_says_what_it_did_about_a_lossy_target(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_slopes_of_the_bias_map_are_resolved_when_nearby_fits_are_unpaired():
-    r"""The secant slope of the mean-fit map m(u) = u* + s(u - u*) + b* (s = 0.6, the
-    bias b* one replicate spread σ) from 8 replicates per point whose noise is fresh at
-    every point (the codec's rounding: a nearby material re-rounds its DCT coefficients,
-    so paired fits differ about as much as unpaired ones).  A secant from û to the
-    one-step correction u1 spans only (1 - s)·b*·s ≈ 0.24 σ: its slope's standard error
-    √2 σ / (√8 · 0.24 σ) ≈ 2 leaves it unresolved (the fallback 1, an error bar 1/0.6
-    too short).  The probe point at ≥ 4 spreads gives ≈ √2 / (√8 · 4) = 0.125."""
-    from phongfit._fit import params as P
-    from phongfit._fit.lossy import _probe, _slopes
+def test_hadamard_columns_by_hand():
+    from phongfit._fit.lossy import hadamard_columns
 
-    idx = [P.index_of("kd.r"), P.SHININESS]
+    # H4 = [[1,1,1,1],[1,-1,1,-1],[1,1,-1,-1],[1,-1,-1,1]] without its all-ones column
+    assert np.array_equal(hadamard_columns(3),
+                          [[1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]])
+    d = hadamard_columns(11)  # 11 fitted coordinates (the jade sphere): 16 pairs
+    assert d.shape == (16, 11)
+    assert np.array_equal(d.T @ d, 16 * np.eye(11)) and not d.sum(axis=0).any()
+
+
+def test_design_jacobian_of_a_mean_fit_map_with_cross_terms():
+    r"""The Jacobian of a mean-fit map m(u) = c + J u with strong cross terms (the
+    shininess and the specular move together): exact without noise (every entry), where
+    a secant along one direction d gives (J d)_j / d_j instead of J_jj; and its diagonal
+    within the stated noise when the replicates' noise is fresh at every point (the
+    codec's rounding: paired fits at two materials differ about as much as unpaired
+    ones), Δ = 2 spreads."""
+    from phongfit._fit import params as P
+    from phongfit._fit.lossy import _design_size, design_jacobian, hadamard_columns
+
+    idx = [P.index_of("kd.r"), P.index_of("ks.r"), P.SHININESS]
     free = np.zeros(P.NUM_PARAMS, bool)
     free[idx] = True
-    truth = np.zeros(P.NUM_PARAMS)
-    truth[idx] = [0.5, np.log(12.8)]
-    s, sigma, k = 0.6, 0.01, 8
+    jac = np.eye(P.NUM_PARAMS)
+    jac[np.ix_(idx, idx)] = [[0.8, 0.1, 0.0], [0.0, 0.7, 0.3], [0.0, -0.5, 0.6]]
+    centre = np.zeros(P.NUM_PARAMS)
+    centre[idx] = [0.5, 0.3, np.log(12.8)]
+    sigma = np.zeros(P.NUM_PARAMS)
+    sigma[idx] = [0.004, 0.005, 0.012]
+    delta = 2.0 * sigma
+    n = _design_size(3)
+    signs = np.zeros((n, P.NUM_PARAMS))
+    signs[:, free] = hadamard_columns(3)
 
-    def fits(u, rng):  # k replicate fits at u: m(u) + fresh noise
-        return (truth + s * (u - truth) + sigma)[None, :] + rng.normal(0, sigma, (k, u.size))
+    def fits(points, rng):
+        noise = rng.normal(0.0, 1.0, points.shape) * sigma if rng is not None else 0.0
+        return points @ jac.T + 0.01 + noise
 
-    old, new = [], []
+    exact = design_jacobian(signs, delta, fits(centre + signs * delta, None),
+                            fits(centre - signs * delta, None))
+    assert np.allclose(exact[np.ix_(idx, idx)], jac[np.ix_(idx, idx)], atol=1e-12)
+    assert not np.delete(exact, idx, axis=1).any()  # columns not fitted: 0
+    d = np.where(free, -delta, 0.0)  # one direction for all: the cross terms stay
+    along = (fits(centre + d, None) - fits(centre, None))[idx] / d[idx]
+    assert np.abs(along - np.diag(jac)[idx]).max() > 0.2
+    errors = []
     for trial in range(20):
-        rng = np.random.default_rng([7, trial])
-        u_hat = np.where(free, truth + sigma + rng.normal(0, sigma, truth.size), 0.0)
-        first = fits(u_hat, rng)
-        u1 = np.where(free, u_hat - (first.mean(axis=0) - u_hat), 0.0)
-        at_hat = fits(u_hat, rng)
-        old.append(_slopes(u_hat, u1, at_hat, fits(u1, rng), np.ones(P.NUM_PARAMS))[idx])
-        probe = _probe(u_hat, u1, first.std(axis=0, ddof=1), free)
-        assert np.all(np.abs(probe - u_hat)[idx] >= 4.0 * first.std(axis=0, ddof=1)[idx]
-                      - 1e-15)
-        new.append(_slopes(u_hat, probe, at_hat, fits(probe, rng), np.ones(P.NUM_PARAMS))[idx])
-    old, new = np.array(old), np.array(new)
-    assert np.mean(old == 1.0) >= 0.75  # the short secant: unresolved, the fallback
-    assert np.median(np.abs(new - s)) < 0.12
-    assert np.mean(np.abs(new - s) < 0.3) >= 0.8 and not np.any(new == 1.0)
+        rng = np.random.default_rng([11, trial])
+        noisy = design_jacobian(signs, delta, fits(centre + signs * delta, rng),
+                                fits(centre - signs * delta, rng))
+        errors.append(np.diag(noisy)[idx] - np.diag(jac)[idx])
+    # 4 pairs here: se = sqrt(2) / (2 * 2 * sqrt(4)) ~ 0.18 per slope
+    errors = np.array(errors)
+    assert np.sqrt(np.mean(errors ** 2)) < 0.25 and np.abs(np.mean(errors)) < 0.1
+
+
+def test_effective_slopes_by_hand():
+    r"""(J c_j)_j, c_j = Σ_{·j}/Σ_jj, for a 2 × 2 case worked by hand: J = [[0.8, 0.2],
+    [-0.5, 0.9]], Σ = [[4, 3], [3, 9]]: c_0 = (1, 0.75), s_0 = 0.8 + 0.2·0.75 = 0.95;
+    c_1 = (1/3, 1), s_1 = -0.5/3 + 0.9 = 0.7333…; a coordinate not active is NaN.  For
+    the slope that maps the fit's scatter: the noise e = (e_0, e_1) moves the mean fit by
+    J e, whose regression on e_1 has the slope (J Σ_{·1})_1 / Σ_11 = s_1 (checked on
+    draws)."""
+    from phongfit._fit.lossy import effective_slopes
+
+    jac = np.zeros((3, 3))
+    jac[:2, :2] = [[0.8, 0.2], [-0.5, 0.9]]
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = [[4.0, 3.0], [3.0, 9.0]]
+    s = effective_slopes(jac, cov, np.array([True, True, False]))
+    assert np.allclose(s[:2], [0.95, 0.9 - 0.5 / 3.0]) and np.isnan(s[2])
+    e = np.random.default_rng(0).multivariate_normal([0, 0], cov[:2, :2], 200_000)
+    moved = e @ jac[:2, :2].T
+    assert abs(np.polyfit(e[:, 1], moved[:, 1], 1)[0] - s[1]) < 0.01
 
 
 def test_replicate_seed_depends_on_the_target():

@@ -35,17 +35,39 @@ correction :math:`\tilde x = \hat x - b(\hat x)` is not enough: the bias changes
 (measured on the jade sphere: the shininess's bias at :math:`\hat x` is a third of that
 at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
 \hat u)/s` per coordinate, in the coordinates the solvers search (:math:`u` = x with
-:math:`\log n` for n), with the slopes :math:`s_j = \partial m_j/\partial u_j` from
-*paired* replicates (replicate i has the same noise at every u, common random numbers,
-so the difference of two means is nearly free of the noise).  The standard error is that
-of :math:`\tilde u = m^{-1}(\hat u)`:
+:math:`\log n` for n):
+
+1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
+   :math:`\hat u` (slope 1; their spread sets the design's step below);
+2. the noise levels :math:`\tau_i` from 8 replicates at :math:`u_1`
+   (:func:`_noise_levels`);
+3. the Jacobian :math:`J = \partial m/\partial u` from N antithetic pairs at
+   :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`: D the orthogonal sign columns
+   of a Hadamard matrix, N the smallest power of 2 above the number of fitted
+   coordinates, :math:`2\Delta` = :data:`PROBE_SPREADS` replicate spreads).  The
+   points must be that far apart: the codec re-rounds its DCT coefficients for a
+   slightly different material, so paired replicates (the same noise at both points)
+   differ almost as much as unpaired ones, and a secant over the bias step alone
+   (a fraction of a spread) leaves the slope unresolved.  Orthogonal columns make every
+   other coordinate's effect cancel exactly: moving all coordinates one way at once
+   measures :math:`(J d)_j/d_j`, which for the shininess (correlated with the specular
+   colour) was anywhere in 0.3-1.6 against about 0.7;
+4. :math:`u_2 = u_1 - (\bar m(u_1) - \hat u)/J_{jj}`, K replicates there, and
+   :math:`\tilde u = u_2 - (\bar m(u_2) - \hat u)/s` with the *effective* slopes
+   :math:`s_j = (J c_j)_j`, :math:`c_j = \Sigma_{\cdot j}/\Sigma_{jj}` (Σ the K
+   replicates' covariance: the direction in which the noise moves the fit,
+   :func:`effective_slopes`).  To first order :math:`\tilde u - u = J^{-1}(\hat u -
+   m(u))`; :math:`\hat J^{-1}` itself would amplify the noise of :math:`\hat J`, the
+   scalar :math:`s_j` averages it.
+
+The standard error is that of :math:`\tilde u = m^{-1}(\hat u)`:
 
 .. math::
 
     \operatorname{se}(\tilde u_j) = \sqrt{\frac{s^{*2}_j}{s_j^2}\Bigl(1 + \frac1K\Bigr)
     + (\tilde u_j - u_{2,j})^2},
 
-:math:`s^*_j` the standard deviation of K replicate fits at the last point :math:`u_2`
+:math:`s^*_j` the standard deviation of the K replicate fits at :math:`u_2`
 (the scatter of the estimator *through the codec*: noise that the DCT quantisation
 removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
 secant step (the fixed point is known to about that step), all times
@@ -57,15 +79,20 @@ kept at its bound (≥ 0).
 The noise level :math:`\tau` is the weak link: a replicate's refit residual variance is
 :math:`v(\tau^2) \approx v_0 + g\tau^2` (:math:`v_0` the codec alone), and at quality 95
 the codec's own error is several times an 8-bit sensor's noise and varies from one noise
-realisation to the next, so one image's residual pins :math:`\tau` only loosely.  The
-replicates therefore get *different* noise levels, drawn from what the residual allows
-(:func:`_noise_levels`), so their spread includes the uncertainty of :math:`\tau`.
+realisation to the next, so one image's residual pins :math:`\tau` only loosely (on the
+jade sphere :math:`\tau^2` to about ±150 %).  The replicates therefore get *different*
+noise levels, drawn with the estimate's mean and standard error (:func:`_noise_levels`),
+so their spread includes the uncertainty of :math:`\tau` (the bias of the shininess
+moves by about −1.7 in log n per unit τ).
 
-Cost: K + 4·8 + 2 = 58 refits (K = :data:`REPLICATES`) of the target's
-size, each started at the solution (a few tenths of a second on a 32 × 32 target).
+Cost: 2 + 2·8 + 2N + K refits (K = :data:`REPLICATES`; N = 16 for 8-15 fitted
+coordinates: 74 for the 11 of a jade sphere) of the target's size, each started at its
+point (a few tenths of a second on a 32 × 32 target).  The replicates' noise is seeded
+by ``seed`` and the target's pixels (:func:`_seed_of`): the same file gives the same
+result, two noise realisations independent replicates.
 ``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
 standard errors, the bias, the slopes (those four (16,) parameter vectors, per field in
-FIT.json) and the noise level.
+FIT.json; the slopes are the effective ones) and the noise level.
 
 Which formats
 -------------
@@ -96,8 +123,8 @@ about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`student_factor` makes up f
 
 
 BIAS_REPLICATES = 8
-"""Paired replicates per point of the secant solve (their differences are nearly free of
-the noise, so few suffice)."""
+"""Replicates of the one-step correction at û and of the trial noise level (their
+means and spreads set the design's centre, its step and τ's calibration)."""
 
 
 def student_factor(dof: int, z: float = 1.959964) -> float:
@@ -241,10 +268,12 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         return xr, residual_variance(views, xr, model, lossy_targets)
 
     def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float]]:
-        """Replicate fits at u (search coordinates), replicate i with noise τ_i; common
-        random numbers: replicate i has the same noise at every u."""
-        out = [replicate(_from_search(u), float(t), np.random.default_rng([seed, 2, i]))
-               for i, t in enumerate(taus)]
+        """Replicate fits at u (search coordinates: one point (16,), or one per replicate
+        (k, 16)), replicate i with noise τ_i; common random numbers: replicate i has the
+        same noise at every u."""
+        points = np.broadcast_to(u, (len(taus), P.NUM_PARAMS))
+        out = [replicate(_from_search(p), float(t), np.random.default_rng([seed, 2, i]))
+               for i, (p, t) in enumerate(zip(points, taus, strict=True))]
         return _to_search(np.array([o[0] for o in out])), [o[1] for o in out]
 
     def step(u: np.ndarray, m: np.ndarray, slope) -> np.ndarray:
@@ -267,17 +296,21 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     v1 = replicate(_from_search(u1), 0.0, np.random.default_rng([seed, 4]))[1]
     taus = _noise_levels(lambda t: fits(u1, np.full(k_bias, t))[1], v1, s_obs, floor,
                          int(replicates), seed)
-    # the slopes' second point: at least PROBE_SPREADS replicate spreads from û in every
-    # coordinate (the codec's rounding makes paired fits differ almost as much as
-    # unpaired ones, so a shorter secant leaves the slope unresolved)
-    u_probe = _probe(u_hat, u1, first.std(axis=0, ddof=1), free)
-    us0 = fits(u_hat, taus[:k_bias])[0]
-    us1 = fits(u_probe, taus[:k_bias])[0]
-    slope = _slopes(u_hat, u_probe, us0, us1, np.ones(P.NUM_PARAMS))
-    slope1 = slope
-    u2 = step(u_probe, us1.mean(axis=0), slope)
+    # the slopes: antithetic pairs u1 ± D_i∘Δ along orthogonal sign columns (module
+    # docstring), Δ = half the probe's reach: the codec's rounding makes paired fits differ
+    # almost as much as unpaired ones, so the points must be several spreads apart
+    signs = np.zeros((_design_size(int(free.sum())), P.NUM_PARAMS))
+    signs[:, free] = hadamard_columns(int(free.sum()))
+    centre, delta = _design_centre(u1, 0.5 * PROBE_SPREADS * first.std(axis=0, ddof=1),
+                                   free)
+    paired = taus[np.arange(len(signs)) % len(taus)]
+    plus = fits(centre + signs * delta, paired)[0]
+    minus = fits(centre - signs * delta, paired)[0]
+    jac = design_jacobian(signs, delta, plus, minus)
+    slope = _clipped(np.diag(jac), delta > 0)
+    u2 = step(centre, 0.5 * (plus + minus).mean(axis=0), slope)
     us, rv = fits(u2, taus)
-    slope = _slopes(u_probe, u2, us1, us[:k_bias], slope)
+    slope = _clipped(effective_slopes(jac, np.cov(us, rowvar=False), delta > 0), delta > 0)
     ut = step(u2, us.mean(axis=0), slope)
     tau = float(np.sqrt(np.mean(np.square(taus))))
     corrected = np.where(free, _from_search(ut), x_hat)
@@ -287,10 +320,10 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                      + (ut - u2) ** 2) * student_factor(len(us) - 1)
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
     if _TRACE is not None:  # TEMP diagnostics
-        _TRACE.append(dict(x_hat=x_hat, u_hat=u_hat, u1=u1, u2=u2, ut=ut, us0=us0, us1=us1,
+        _TRACE.append(dict(x_hat=x_hat, u_hat=u_hat, u1=u1, u2=u2, ut=ut, us0=minus, us1=plus,
                            us=us, rv=np.array(rv), taus=taus, slope=slope, v0=v0, v1=v1,
                            s_obs=s_obs, floor=floor, spread=spread, free=free,
-                           u_probe=u_probe, slope1=slope1, first=first))
+                           u_probe=centre, slope1=slope, first=first))
     xs = us
     bias = x_hat - corrected
     q = lossy[0].lossy
@@ -300,13 +333,13 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + 4 * k_bias + 2,
+        "replicates": len(xs) + 2 * k_bias + 2 * len(signs) + 2,  # refits run
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "residual_rms_observed": float(np.sqrt(s_obs)),
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
         # (16,) vectors, NaN where not fitted (FIT.json: per-field, null)
         "bias": np.where(free, bias, np.nan),
-        "slope": np.where(free, slope, np.nan),  # ∂m/∂u (u: log n)
+        "slope": np.where(free, slope, np.nan),  # effective ∂m/∂u (u: log n)
         "uncorrected": x_hat,
         "uncorrected_stderr": result.stderr,
     }
@@ -338,45 +371,93 @@ def _quantisation_floor(views) -> float:
     return float(np.median(widths)) / np.sqrt(12.0)
 
 
-PROBE_SPREADS = 4.0
-"""How far (in replicate standard deviations, per coordinate) the slopes' second point is
-from û at least: with 8 paired replicates whose differences scatter about √2 spreads,
-the slope is then known to about ±0.12."""
+def _design_size(count: int) -> int:
+    """N, the antithetic pairs of the slopes' design: the smallest power of 2 above the
+    number of fitted coordinates (a Sylvester–Hadamard matrix of that order has that many
+    orthogonal, balanced sign columns besides its all-ones one)."""
+    n = 1
+    while n <= count:
+        n *= 2
+    return n
 
 
-def _probe(u_hat: np.ndarray, u1: np.ndarray, spread: np.ndarray,
-           free: np.ndarray) -> np.ndarray:
-    r"""The second point of the slopes' secant: :math:`u_1` (the one-step bootstrap
-    correction), moved on from :math:`\hat u` in each free coordinate to at least
-    ``PROBE_SPREADS`` × ``spread`` (the replicates' standard deviation there) in the
-    direction of the correction (up where there is none), and turned the other way
-    where a colour would go below 0."""
-    du = u1 - u_hat
-    reach = PROBE_SPREADS * np.nan_to_num(spread)
-    direction = np.where(du < 0, -1.0, 1.0)
+def hadamard_columns(count: int) -> np.ndarray:
+    r"""(N, count) signs ±1: columns 1…count of the Sylvester–Hadamard matrix
+    :math:`H_{2n} = \begin{pmatrix}H_n & H_n\\ H_n & -H_n\end{pmatrix}` of order
+    N = :func:`_design_size`: :math:`D^\top D = N I` (orthogonal) and every column sums
+    to 0 (balanced)."""
+    h = np.ones((1, 1))
+    while h.shape[0] < _design_size(count):
+        h = np.block([[h, h], [h, -h]])
+    return h[:, 1:count + 1]
+
+
+def _design_centre(u: np.ndarray, delta: np.ndarray,
+                   free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, Δ) of the slopes' design: u, raised to Δ in a colour that u − Δ would take
+    below 0 (a fit cannot go there); Δ = 0 where not fitted or not known."""
+    delta = np.where(free, np.nan_to_num(np.abs(delta)), 0.0)
     colours = np.arange(P.NUM_PARAMS) != P.SHININESS
-    direction = np.where(colours & (u_hat - reach < 0) & (direction < 0), 1.0, direction)
-    far = np.where(np.abs(du) >= reach, u1, u_hat + direction * reach)
-    return np.where(free, far, u_hat)
+    return np.where(colours, np.maximum(u, delta), u), delta
+
+
+def design_jacobian(signs: np.ndarray, delta: np.ndarray, plus: np.ndarray,
+                    minus: np.ndarray) -> np.ndarray:
+    r"""(16, 16) :math:`\hat J_{jk} \approx \partial m_j/\partial u_k`, the mean-fit
+    map's Jacobian from N antithetic pairs: replicate i fitted at
+    :math:`c + D_i\circ\Delta` (``plus``) and :math:`c - D_i\circ\Delta` (``minus``,
+    the same noise), so that for a map linear over the design
+    :math:`f^+_i - f^-_i = 2J(D_i\circ\Delta) + e_i` and, the sign columns being
+    orthogonal (:math:`\sum_i D_{ik}D_{il} = N\delta_{kl}`),
+
+    .. math:: \hat J_{jk} = \frac1N\sum_i \frac{D_{ik}(f^+_{ij} - f^-_{ij})}{2\Delta_k}
+              = J_{jk} + \frac1N\sum_i \frac{D_{ik}e_{ij}}{2\Delta_k}
+
+    exactly (the curvature cancels too: antithetic).  The noise term's standard deviation
+    is :math:`\sigma_{e,j}/(2\Delta_k\sqrt N)`; with :math:`\sigma_e \le \sqrt2`
+    spreads (paired fits are at worst independent) and :math:`2\Delta` =
+    ``PROBE_SPREADS`` spreads, ≈ 0.09 spreads of j per spread of k for N = 16.  Column k
+    is 0 where :math:`\Delta_k = 0` (not fitted, or replicates that do not move)."""
+    n = signs.shape[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        jac = (plus - minus).T @ signs / (2.0 * n) / delta[None, :]
+    return np.where((delta > 0)[None, :], np.nan_to_num(jac), 0.0)
+
+
+def effective_slopes(jac: np.ndarray, cov: np.ndarray, active: np.ndarray) -> np.ndarray:
+    r"""Per coordinate j, the slope of the mean-fit map along the direction in which the
+    noise moves the fit: :math:`s_j = (J c_j)_j` with :math:`c_j = \Sigma_{\cdot j} /
+    \Sigma_{jj}` (Σ the replicates' covariance, ``cov``: when noise moves fit j by δ, the
+    others move by :math:`c_{kj}\delta` on average).  Where the fitted coordinates are
+    correlated (the shininess with the specular colour) this differs much from
+    :math:`J_{jj}`, and it is what relates the scatter of :math:`\tilde u_j` to that of
+    :math:`\hat u_j` to first order: :math:`\operatorname{se}(\tilde u_j) \approx
+    \operatorname{sd}(\hat u_j)/s_j` (exact when J is diagonal or the noise lies along
+    :math:`c_j`).  A scalar per coordinate, so the noise of :math:`\hat J` is averaged,
+    not amplified as in :math:`\hat J^{-1}`.  NaN where not active or Σ_jj = 0."""
+    idx = np.flatnonzero(active)
+    out = np.full(jac.shape[0], np.nan)
+    sub = cov[np.ix_(idx, idx)]
+    var = np.diag(sub)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = sub / var[None, :]  # column j: c_j over the active coordinates
+        out[idx] = np.einsum("jk,kj->j", jac[np.ix_(idx, idx)], c)
+    return out
+
+
+def _clipped(slope: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """Slopes clipped to ``SLOPE_RANGE``; 1 where not defined."""
+    ok = active & np.isfinite(slope)
+    return np.where(ok, np.clip(np.nan_to_num(slope), *SLOPE_RANGE), 1.0)
+
+
+PROBE_SPREADS = 4.0
+"""The span 2Δ of the slopes' design, in replicate standard deviations per coordinate:
+with N = 16 pairs whose differences scatter about √2 spreads (the codec's rounding), the
+slope is then known to about √2 / (4√16) ≈ ±0.09 (:func:`design_jacobian`)."""
 
 
 SLOPE_RANGE = (0.25, 2.0)
-
-
-def _slopes(ua: np.ndarray, ub: np.ndarray, fa: np.ndarray, fb: np.ndarray,
-            fallback: np.ndarray) -> np.ndarray:
-    r"""Per parameter, the secant slope :math:`\partial m_j/\partial u_j \approx
-    \overline{(f_b - f_a)}_j / (u_b - u_a)_j` of the mean-fit map from paired replicate
-    fits ``fa``, ``fb`` (k, 16: the same noise at ``ua`` and ``ub``, so their difference
-    is nearly free of it); ``fallback`` where the slope is not known to ±0.25 (a step
-    within the noise), clipped to ``SLOPE_RANGE``."""
-    du = ub - ua
-    d = fb - fa
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = d.mean(axis=0) / du
-        se = d.std(axis=0, ddof=1) / np.sqrt(d.shape[0]) / np.abs(du)
-    ok = np.isfinite(s) & np.isfinite(se) & (se < 0.25)
-    return np.where(ok, np.clip(s, *SLOPE_RANGE), fallback)
 
 
 def _noise_levels(residuals: Callable[[float], list[float]], v0: float, s_obs: float,
@@ -389,23 +470,33 @@ def _noise_levels(residuals: Callable[[float], list[float]], v0: float, s_obs: f
     a few replicates at a trial :math:`\tau_a`: their mean gives g, their scatter
     :math:`s_v` how far one image's residual strays from v by chance.  With a codec
     error far above the noise (JPEG's rounding at quality 95 is ~5× an 8-bit sensor's
-    noise), one residual pins τ only loosely: :math:`\tau^2 \sim
-    N((s_\text{obs} - v_0)/g,\ (s_v/g)^2)` truncated at 0, floored at the 8-bit rounding
-    noise ``floor``².  Every replicate gets its own τ_i from that distribution (at
-    stratified quantiles, in a seeded order), so the spread of the replicates includes
-    the uncertainty of τ instead of betting on one value."""
+    noise), one residual pins τ only loosely: the estimate :math:`\hat\tau^2 =
+    (s_\text{obs} - v_0)/g` has the standard error :math:`s_v/g`, often as large as
+    itself.  Every replicate gets its own :math:`\tau_i^2` from a log-normal
+    distribution with that mean (floored at the 8-bit rounding noise ``floor``²) and
+    that standard error (at stratified quantiles, rescaled so that their mean is the
+    estimate exactly, in a seeded order), so that
+
+    * the replicates' mean noise variance is the estimate: the bias and the scatter of a
+      fit are to first order linear in τ², so both are then estimated without bias (a
+      normal distribution truncated at 0 has a mean above its centre whenever the
+      standard error is as large as the estimate: on the jade sphere its RMS τ was 0.006
+      against a truth of 0.004, which shifted the shininess's bias and widened the
+      noise-driven standard errors by 40 %);
+    * their spread of τ² is that of the estimate, so the spread of the replicate fits
+      includes how far the bias moves with the uncertain τ."""
     from statistics import NormalDist
 
     tau_a = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
     va = np.asarray(residuals(tau_a), float)
     g = max((float(va.mean()) - v0) / tau_a ** 2, 0.1)
-    mu = (s_obs - v0) / g
-    sd = max(float(va.std(ddof=1)) / g, 1e-30)
+    mean = max((s_obs - v0) / g, floor ** 2)
+    sd = float(va.std(ddof=1)) / g
+    width = float(np.sqrt(np.log1p((sd / mean) ** 2)))  # log-normal with that mean and sd
     unit = NormalDist()
-    p0 = unit.cdf(-mu / sd)
-    q = (np.arange(count) + 0.5) / count
-    t2 = np.array([mu + sd * unit.inv_cdf(min(max(p0 + qi * (1.0 - p0), 1e-12), 1 - 1e-12))
-                   for qi in q])
+    z = np.array([unit.inv_cdf((i + 0.5) / count) for i in range(count)])
+    t2 = np.exp(width * z)
+    t2 *= mean / t2.mean()
     order = np.random.default_rng([seed, 3]).permutation(count)
     return np.sqrt(np.maximum(t2[order], floor ** 2))
 
