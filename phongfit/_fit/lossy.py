@@ -42,7 +42,8 @@ at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
 2. the noise levels :math:`\tau_i` from 8 replicates at :math:`u_1`
    (:func:`_noise_levels`);
 3. the Jacobian :math:`J = \partial m/\partial u` from N antithetic pairs at
-   :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`: D the orthogonal sign columns
+   :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`; :func:`_design_centre` raises
+   a colour whose minus side would be negative; D the orthogonal sign columns
    of a Hadamard matrix, N the smallest power of 2 above the number of fitted
    coordinates, :math:`2\Delta` = :data:`PROBE_SPREADS` replicate spreads).  The
    points must be that far apart: the codec re-rounds its DCT coefficients for a
@@ -51,26 +52,33 @@ at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
    (a fraction of a spread) leaves the slope unresolved.  Orthogonal columns make every
    other coordinate's effect cancel exactly: moving all coordinates one way at once
    measures :math:`(J d)_j/d_j`, which for the shininess (correlated with the specular
-   colour) was anywhere in 0.3-1.6 against about 0.7;
+   colour) came out anywhere in 0.3-1.6 from fit to fit;
 4. :math:`u_2 = u_1 - (\bar m(u_1) - \hat u)/J_{jj}`, K replicates there, and
-   :math:`\tilde u = u_2 - (\bar m(u_2) - \hat u)/s` with the *effective* slopes
+   :math:`u_3 = u_2 - (\bar m(u_2) - \hat u)/s` with the *effective* slopes
    :math:`s_j = (J c_j)_j`, :math:`c_j = \Sigma_{\cdot j}/\Sigma_{jj}` (Σ the K
    replicates' covariance: the direction in which the noise moves the fit,
    :func:`effective_slopes`).  To first order :math:`\tilde u - u = J^{-1}(\hat u -
    m(u))`; :math:`\hat J^{-1}` itself would amplify the noise of :math:`\hat J`, the
-   scalar :math:`s_j` averages it.
+   scalar :math:`s_j` averages it;
+5. :math:`\tilde u = u_3 - (\bar m(u_3) - \hat u)/s`, :math:`\bar m(u_3)` as
+   :math:`\bar m(u_2)` plus the mean change of 8 of its replicates refitted at
+   :math:`u_3` (the same noise at two close points: the change is far less noisy than a
+   fresh mean).  The bias is large (the shininess's and kd.b's about 5 spreads on the
+   jade sphere) and not linear in x, so this step removes what the previous one left
+   (the shininess's mean z over 46 fits: +0.1 → −0.1).
 
 The standard error is that of :math:`\tilde u = m^{-1}(\hat u)`:
 
 .. math::
 
     \operatorname{se}(\tilde u_j) = \sqrt{\frac{s^{*2}_j}{s_j^2}\Bigl(1 + \frac1K\Bigr)
-    + (\tilde u_j - u_{2,j})^2},
+    + (\tilde u_j - u_{3,j})^2},
 
 :math:`s^*_j` the standard deviation of the K replicate fits at :math:`u_2`
 (the scatter of the estimator *through the codec*: noise that the DCT quantisation
 removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
-secant step (the fixed point is known to about that step), all times
+secant step :math:`\tilde u - u_3` (the fixed point is known to about that step), all
+times
 :math:`t_{K-1}/z` (:func:`student_factor`: the standard error is itself estimated from
 K replicates).  For n,
 :math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
@@ -85,8 +93,8 @@ noise levels, drawn with the estimate's mean and standard error (:func:`_noise_l
 so their spread includes the uncertainty of :math:`\tau` (the bias of the shininess
 moves by about −1.7 in log n per unit τ).
 
-Cost: 2 + 2·8 + 2N + K refits (K = :data:`REPLICATES`; N = 16 for 8-15 fitted
-coordinates: 74 for the 11 of a jade sphere) of the target's size, each started at its
+Cost: 2 + 3·8 + 2N + K refits (K = :data:`REPLICATES`; N = 16 for 8-15 fitted
+coordinates: 82 for the 11 of a jade sphere) of the target's size, each started at its
 point (a few tenths of a second on a 32 × 32 target).  The replicates' noise is seeded
 by ``seed`` and the target's pixels (:func:`_seed_of`): the same file gives the same
 result, two noise realisations independent replicates.
@@ -116,7 +124,6 @@ import numpy as np
 from ..io import quantisation_width, srgb_decode, srgb_encode
 from . import params as P
 
-_TRACE = None
 REPLICATES = 24
 """K, the replicates at the last point: the standard error's own relative error is
 about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`student_factor` makes up for."""
@@ -311,19 +318,18 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     u2 = step(centre, 0.5 * (plus + minus).mean(axis=0), slope)
     us, rv = fits(u2, taus)
     slope = _clipped(effective_slopes(jac, np.cov(us, rowvar=False), delta > 0), delta > 0)
-    ut = step(u2, us.mean(axis=0), slope)
+    u3 = step(u2, us.mean(axis=0), slope)
+    # a last secant step from u3: m̄(u3) = m̄(u2) + the paired change of k_bias replicates
+    # (the same noise at two close points: far less noisy than a fresh mean)
+    near = fits(u3, taus[:k_bias])[0]
+    ut = step(u3, us.mean(axis=0) + (near - us[:k_bias]).mean(axis=0), slope)
     tau = float(np.sqrt(np.mean(np.square(taus))))
     corrected = np.where(free, _from_search(ut), x_hat)
     # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
     # the last secant step: the fixed point is known only to about that step
     spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
-                     + (ut - u2) ** 2) * student_factor(len(us) - 1)
+                     + (ut - u3) ** 2) * student_factor(len(us) - 1)
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
-    if _TRACE is not None:  # TEMP diagnostics
-        _TRACE.append(dict(x_hat=x_hat, u_hat=u_hat, u1=u1, u2=u2, ut=ut, us0=minus, us1=plus,
-                           us=us, rv=np.array(rv), taus=taus, slope=slope, v0=v0, v1=v1,
-                           s_obs=s_obs, floor=floor, spread=spread, free=free,
-                           u_probe=centre, slope1=slope, first=first))
     xs = us
     bias = x_hat - corrected
     q = lossy[0].lossy
@@ -333,7 +339,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + 2 * k_bias + 2 * len(signs) + 2,  # refits run
+        "replicates": len(xs) + 3 * k_bias + 2 * len(signs) + 2,  # refits run
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "residual_rms_observed": float(np.sqrt(s_obs)),
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
@@ -416,7 +422,7 @@ def design_jacobian(signs: np.ndarray, delta: np.ndarray, plus: np.ndarray,
     exactly (the curvature cancels too: antithetic).  The noise term's standard deviation
     is :math:`\sigma_{e,j}/(2\Delta_k\sqrt N)`; with :math:`\sigma_e \le \sqrt2`
     spreads (paired fits are at worst independent) and :math:`2\Delta` =
-    ``PROBE_SPREADS`` spreads, ≈ 0.09 spreads of j per spread of k for N = 16.  Column k
+    ``PROBE_SPREADS`` = 6 spreads, ≈ 0.06 spreads of j per spread of k for N = 16.  Column k
     is 0 where :math:`\Delta_k = 0` (not fitted, or replicates that do not move)."""
     n = signs.shape[0]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -451,10 +457,14 @@ def _clipped(slope: np.ndarray, active: np.ndarray) -> np.ndarray:
     return np.where(ok, np.clip(np.nan_to_num(slope), *SLOPE_RANGE), 1.0)
 
 
-PROBE_SPREADS = 4.0
+PROBE_SPREADS = 6.0
 """The span 2Δ of the slopes' design, in replicate standard deviations per coordinate:
 with N = 16 pairs whose differences scatter about √2 spreads (the codec's rounding), the
-slope is then known to about √2 / (4√16) ≈ ±0.09 (:func:`design_jacobian`)."""
+slope is then known to about √2 / (6√16) ≈ ±0.06 (:func:`design_jacobian`); the span is
+still small against the bias (5 spreads for the shininess on the jade sphere), and the
+design's curvature cancels (antithetic pairs).  With 4 spreads the effective slopes
+scattered ±0.15 from fit to fit, and a fit whose slope came out high was both
+under-corrected and given too short an error bar."""
 
 
 SLOPE_RANGE = (0.25, 2.0)
