@@ -23,19 +23,27 @@ start):
   material with the replicates' standard errors.
 
 Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
-0 % for ks.r (RMS z 2.88).  With it the biases are mostly removed (shininess +0.36 →
-+0.08, kd.b +0.02 → +0.001); the shininess's interval still covers only 82-89 % (its
-standard error is ~25 % short: the secant slope of its bias map is poorly resolved).
+0 % for ks.r (RMS z 2.88).  The first correction (a secant along the bias step for the
+slopes, one replicate seed for every fit, noise levels from a truncated normal) left the
+shininess at 82 % and ka at 99 % (100 fits): its slopes were unresolved or mixed with
+the other coordinates' (the shininess's anywhere in 0.3-1.6), a fit whose slope came out
+high was under-corrected *and* given too short an error bar, and the noise levels were
+biased high.  The current one (:mod:`phongfit._fit.lossy`: an orthogonal antithetic
+design for the Jacobian, effective slopes, log-normal noise levels with the estimate's
+mean, a last paired secant step, replicates seeded by the target) gives 93.0-97.0 % for
+every parameter over 200 JPEG fits (seeds 0-99, those looked at while developing it:
+93-99 %; seeds 100-199, fresh: 88-97 %, kd.r the lowest).
 
-Usage (from the repository root; the table committed here took about 23 minutes on a
-shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits
-~13 s each, 58 replicate refits per JPEG fit)::
+Usage (from the repository root; the table committed here took about 17 minutes on a
+shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~25 s, 200 JPEG fits ~5 s
+each, 82 replicate refits per JPEG fit)::
 
-    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100 [--out DIR]
+    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 [--out DIR]
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).  ``--quick`` (a smoke test:
-10 fits per kind, 2 JPEG fits, about a minute) writes to its ``quick/`` scratch folder.
+10 fits per kind, 2 JPEG fits, about a minute) writes to its ``quick/`` scratch folder;
+``--kinds jpeg`` fits only the named kinds (comma-separated).
 """
 
 from __future__ import annotations
