@@ -102,6 +102,16 @@ result, two noise realisations independent replicates.
 standard errors, the bias, the slopes (those four (16,) parameter vectors, per field in
 FIT.json; the slopes are the effective ones) and the noise level.
 
+Known limits
+------------
+Measured with 40 fits each (noise 0.004, sphere of ``experiments/error_bar_coverage.py``,
+σ not given): copper at quality 95 covers 85-97.5 % per parameter (ks.b, a channel of
+0.086, the lowest); at quality 85 the intervals are too short for several colour
+parameters (jade: kd.b 77.5 %, ks.b 72.5 %, ks.r 82.5 %; copper 40 × 40: ks.g 82.5 %,
+kd.b and ks.b 85 %; RMS z up to 2), with biases left of up to 0.9 standard errors.  More
+secant steps at the same replicates did not help there (the shininess fell to 72.5 %):
+what is missing is not the fixed point but the spread at a coarser codec.
+
 Which formats
 -------------
 Every lossy codec fits this scheme (the bias is a function of the encoder settings,
