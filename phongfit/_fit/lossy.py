@@ -109,8 +109,9 @@ Measured with 40 fits each (noise 0.004, sphere of ``experiments/error_bar_cover
 0.086, the lowest); at quality 85 the intervals are too short for several colour
 parameters (jade: kd.b 77.5 %, ks.b 72.5 %, ks.r 82.5 %; copper 40 × 40: ks.g 82.5 %,
 kd.b and ks.b 85 %; RMS z up to 2), with biases left of up to 0.9 standard errors.  More
-secant steps at the same replicates did not help there (the shininess fell to 72.5 %):
-what is missing is not the fixed point but the spread at a coarser codec.
+secant steps at the same replicates did not help there (tried on copper 40 × 40: the
+biases stayed, the shininess fell to 72.5 % as the last step shrank); the cause is not
+identified yet.
 
 Which formats
 -------------
