@@ -23,19 +23,27 @@ start):
   material with the replicates' standard errors.
 
 Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
-0 % for ks.r (RMS z 2.88).  With it the biases are mostly removed (shininess +0.36 →
-+0.08, kd.b +0.02 → +0.001); the shininess's interval still covers only 82-89 % (its
-standard error is ~25 % short: the secant slope of its bias map is poorly resolved).
+0 % for ks.r (RMS z 2.88).  The first correction (a secant along the bias step for the
+slopes, one replicate seed for every fit, noise levels from a truncated normal) left the
+shininess at 82 % and ka at 99 % (100 fits): its slopes were unresolved or mixed with
+the other coordinates' (the shininess's anywhere in 0.3-1.6), a fit whose slope came out
+high was under-corrected *and* given too short an error bar, and the noise levels were
+biased high.  The current one (:mod:`phongfit._fit.lossy`: an orthogonal antithetic
+design for the Jacobian, effective slopes, log-normal noise levels with the estimate's
+mean, a last paired secant step, replicates seeded by the target) gives 93.0-97.0 % for
+every parameter over 200 JPEG fits (seeds 0-99, those looked at while developing it:
+93-99 %; seeds 100-199, fresh: 88-97 %, kd.r the lowest).
 
-Usage (from the repository root; the table committed here took about 23 minutes on a
-shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~2 minutes, 100 JPEG fits
-~13 s each, 58 replicate refits per JPEG fit)::
+Usage (from the repository root; the table committed here took about 17 minutes on a
+shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~25 s, 200 JPEG fits ~5 s
+each, 82 replicate refits per JPEG fit)::
 
-    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 100 [--out DIR]
+    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 [--out DIR]
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).  ``--quick`` (a smoke test:
-10 fits per kind, 2 JPEG fits, about a minute) writes to its ``quick/`` scratch folder.
+10 fits per kind, 2 JPEG fits, about a minute) writes to its ``quick/`` scratch folder;
+``--kinds jpeg`` fits only the named kinds (comma-separated).
 """
 
 from __future__ import annotations
@@ -108,7 +116,7 @@ def run(seeds: dict[str, int]) -> list[dict]:
     clean = np.asarray(render(scene, dtype="float64"), float)
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        for kind in KINDS:
+        for kind in seeds:
             t0 = time.perf_counter()
             for seed in range(seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
@@ -136,34 +144,35 @@ def run(seeds: dict[str, int]) -> list[dict]:
 def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
     """summary.md: the share of covering intervals per parameter and kind, RMS z, the
     median correlation area, model adequacy and convergence."""
+    kinds = list(seeds)
     lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
-             "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in KINDS)
+             "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in kinds)
              + f" ({sum(seeds.values())} in all), "
              "32×32 jade sphere, float32 varpro, σ not given. "
              "Cell: share of fits whose interval contains the truth "
              "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
              "and the median correlation area.", "",
-             "| parameter | " + " | ".join(KINDS) + " |", "|---|" + "---|" * len(KINDS)]
+             "| parameter | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
     for name in PARAMS:
         cells = []
-        for kind in KINDS:
+        for kind in kinds:
             sel = [r for r in rows if r["kind"] == kind and r["param"] == name]
             cells.append(f"{100 * np.mean([r['covered'] for r in sel]):.1f} %")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     zs = []
-    for kind in KINDS:
+    for kind in kinds:
         z = [r["z"] for r in rows if r["kind"] == kind and r["z"] is not None]
         zs.append(f"{np.sqrt(np.mean(np.square(z))):.2f}")
     lines.append("| RMS z (all parameters) | " + " | ".join(zs) + " |")
     areas = [f"{np.median([r['correlation_area'] for r in rows if r['kind'] == k]):.2f}"
-             for k in KINDS]
+             for k in kinds]
     lines.append("| correlation area (median) | " + " | ".join(areas) + " |")
     adequate = [
         f"{100 * np.mean([bool(r['model_adequate']) for r in rows if r['kind'] == k]):.0f} %"
-        if k != "gaussian" else "n/a (σ estimated)" for k in KINDS]
+        if k != "gaussian" else "n/a (σ estimated)" for k in kinds]
     lines.append("| model_adequate true | " + " | ".join(adequate) + " |")
     conv = [f"{100 * np.mean([r['converged'] for r in rows if r['kind'] == k]):.0f} %"
-            for k in KINDS]
+            for k in kinds]
     lines.append("| converged | " + " | ".join(conv) + " |")
     return "\n".join(lines) + "\n"
 
@@ -176,16 +185,21 @@ def main(argv: list[str] | None = None) -> int:
                     help="fits of the JPEG kind (default --seeds, --quick "
                          f"{QUICK_JPEG_SEEDS}; each JPEG fit refits about 50 simulated "
                          "replicates, see phongfit._fit.lossy)")
+    ap.add_argument("--kinds", default=",".join(KINDS),
+                    help=f"comma-separated target kinds to fit (default {','.join(KINDS)})")
     add_output_options(ap, f"{QUICK_SEEDS} fits per kind, {QUICK_JPEG_SEEDS} JPEG fits "
                            "(written to the quick/ scratch folder)")
     args = ap.parse_args(argv)
     count = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else SEEDS)
     if count < 1 or (args.jpeg_seeds is not None and args.jpeg_seeds < 1):
         ap.error("--seeds and --jpeg-seeds must be >= 1")
-    seeds = {k: count for k in KINDS}
-    if args.jpeg_seeds is not None:
+    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    if not kinds or any(k not in KINDS for k in kinds):
+        ap.error(f"--kinds takes a comma-separated subset of {','.join(KINDS)}")
+    seeds = {k: count for k in KINDS if k in kinds}
+    if "jpeg" in seeds and args.jpeg_seeds is not None:
         seeds["jpeg"] = args.jpeg_seeds
-    elif args.quick and args.seeds is None:
+    elif "jpeg" in seeds and args.quick and args.seeds is None:
         seeds["jpeg"] = QUICK_JPEG_SEEDS
     rows = run(seeds)
     out = output_folder(args, STUDY)

@@ -107,3 +107,97 @@ def test_cli_says_what_it_did_about_a_lossy_target(capsys):
     _lossy_note({"material": {"shininess": 1.0}}, quiet=False)
     _lossy_note(d, quiet=True)
     assert capsys.readouterr().err == ""
+
+
+def test_hadamard_columns_by_hand():
+    from phongfit._fit.lossy import hadamard_columns
+
+    # H4 = [[1,1,1,1],[1,-1,1,-1],[1,1,-1,-1],[1,-1,-1,1]] without its all-ones column
+    assert np.array_equal(hadamard_columns(3),
+                          [[1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]])
+    d = hadamard_columns(11)  # 11 fitted coordinates (the jade sphere): 16 pairs
+    assert d.shape == (16, 11)
+    assert np.array_equal(d.T @ d, 16 * np.eye(11)) and not d.sum(axis=0).any()
+
+
+def test_design_jacobian_of_a_mean_fit_map_with_cross_terms():
+    r"""The Jacobian of a mean-fit map m(u) = c + J u with strong cross terms (the
+    shininess and the specular move together): exact without noise (every entry), where
+    a secant along one direction d gives (J d)_j / d_j instead of J_jj; and its diagonal
+    within the stated noise when the replicates' noise is fresh at every point (the
+    codec's rounding: paired fits at two materials differ about as much as unpaired
+    ones), Δ = 2 spreads."""
+    from phongfit._fit import params as P
+    from phongfit._fit.lossy import _design_size, design_jacobian, hadamard_columns
+
+    idx = [P.index_of("kd.r"), P.index_of("ks.r"), P.SHININESS]
+    free = np.zeros(P.NUM_PARAMS, bool)
+    free[idx] = True
+    jac = np.eye(P.NUM_PARAMS)
+    jac[np.ix_(idx, idx)] = [[0.8, 0.1, 0.0], [0.0, 0.7, 0.3], [0.0, -0.5, 0.6]]
+    centre = np.zeros(P.NUM_PARAMS)
+    centre[idx] = [0.5, 0.3, np.log(12.8)]
+    sigma = np.zeros(P.NUM_PARAMS)
+    sigma[idx] = [0.004, 0.005, 0.012]
+    delta = 2.0 * sigma
+    n = _design_size(3)
+    signs = np.zeros((n, P.NUM_PARAMS))
+    signs[:, free] = hadamard_columns(3)
+
+    def fits(points, rng):
+        noise = rng.normal(0.0, 1.0, points.shape) * sigma if rng is not None else 0.0
+        return points @ jac.T + 0.01 + noise
+
+    exact = design_jacobian(signs, delta, fits(centre + signs * delta, None),
+                            fits(centre - signs * delta, None))
+    assert np.allclose(exact[np.ix_(idx, idx)], jac[np.ix_(idx, idx)], atol=1e-12)
+    assert not np.delete(exact, idx, axis=1).any()  # columns not fitted: 0
+    d = np.where(free, -delta, 0.0)  # one direction for all: the cross terms stay
+    along = (fits(centre + d, None) - fits(centre, None))[idx] / d[idx]
+    assert np.abs(along - np.diag(jac)[idx]).max() > 0.2
+    errors = []
+    for trial in range(20):
+        rng = np.random.default_rng([11, trial])
+        noisy = design_jacobian(signs, delta, fits(centre + signs * delta, rng),
+                                fits(centre - signs * delta, rng))
+        errors.append(np.diag(noisy)[idx] - np.diag(jac)[idx])
+    # 4 pairs here: se = sqrt(2) / (2 * 2 * sqrt(4)) ~ 0.18 per slope
+    errors = np.array(errors)
+    assert np.sqrt(np.mean(errors ** 2)) < 0.25 and np.abs(np.mean(errors)) < 0.1
+
+
+def test_effective_slopes_by_hand():
+    r"""(J c_j)_j, c_j = Σ_{·j}/Σ_jj, for a 2 × 2 case worked by hand: J = [[0.8, 0.2],
+    [-0.5, 0.9]], Σ = [[4, 3], [3, 9]]: c_0 = (1, 0.75), s_0 = 0.8 + 0.2·0.75 = 0.95;
+    c_1 = (1/3, 1), s_1 = -0.5/3 + 0.9 = 0.7333…; a coordinate not active is NaN.  For
+    the slope that maps the fit's scatter: the noise e = (e_0, e_1) moves the mean fit by
+    J e, whose regression on e_1 has the slope (J Σ_{·1})_1 / Σ_11 = s_1 (checked on
+    draws)."""
+    from phongfit._fit.lossy import effective_slopes
+
+    jac = np.zeros((3, 3))
+    jac[:2, :2] = [[0.8, 0.2], [-0.5, 0.9]]
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = [[4.0, 3.0], [3.0, 9.0]]
+    s = effective_slopes(jac, cov, np.array([True, True, False]))
+    assert np.allclose(s[:2], [0.95, 0.9 - 0.5 / 3.0]) and np.isnan(s[2])
+    e = np.random.default_rng(0).multivariate_normal([0, 0], cov[:2, :2], 200_000)
+    moved = e @ jac[:2, :2].T
+    assert abs(np.polyfit(e[:, 1], moved[:, 1], 1)[0] - s[1]) < 0.01
+
+
+def test_replicate_seed_depends_on_the_target():
+    """Two noise realisations get independent replicates (else every fit of an experiment
+    shares the error of the same K replicate means); the same file, the same result."""
+    from phongfit._fit.lossy import _seed_of
+
+    class V:  # the one attribute _seed_of reads
+        def __init__(self, target):
+            self.target = target
+
+    t = np.random.default_rng(0).random((4, 4, 4))
+    t2 = t.copy()
+    t2[0, 0, 0] += 1.0 / 255.0
+    assert _seed_of([V(t)], 0) == _seed_of([V(t.copy())], 0)
+    assert _seed_of([V(t)], 0) != _seed_of([V(t2)], 0)
+    assert _seed_of([V(t)], 0) != _seed_of([V(t)], 1)
