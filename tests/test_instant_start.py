@@ -8,6 +8,7 @@ the 40×40 scene of ``tests/test_cli_fit.py``, so their programs are mostly comp
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -298,7 +299,10 @@ def test_other_users_connection_is_refused(tmp_path):
         conn = W.connect(path)
         assert conn is not None
         with conn:
-            W.send_json(conn, W.REQUEST, {"op": "ping"})
+            # the server refuses before reading: it may have closed before this send
+            # (EPIPE), its refusal is still in this socket's receive buffer
+            with contextlib.suppress(BrokenPipeError):
+                W.send_json(conn, W.REQUEST, {"op": "ping"})
             kind, payload = W.recv(conn)
         assert kind == W.EXIT and "refused" in json.loads(payload)
         a, b = socket.socketpair(socket.AF_UNIX)
