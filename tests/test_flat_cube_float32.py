@@ -65,6 +65,7 @@ def test_envelope_derivative_matches_a_difference_of_phi(tmp_path):
     """φ'(t) of the variable-projection functional against a central difference of φ
     itself (each φ an exact bounded linear solve), where the specular column is nearly
     in the span of the others (the gold cube near its minimum)."""
+    import jax
     import jax.numpy as jnp
 
     from phongfit._fit import params as P
@@ -77,23 +78,27 @@ def test_envelope_derivative_matches_a_difference_of_phi(tmp_path):
     image = np.asarray(render(scene, dtype="float64"))
 
     @scoped
-    def phi_and_derivative(t):
+    def phi_and_derivative(*ts):
+        """(φ, φ') at each t; the solve is one compiled program of t (op by op it compiled
+        some 170 small programs)."""
         problem, _ = build_problem([View(image, scene)], dtype="float64")
         free = np.zeros(P.NUM_PARAMS, bool)
         free[[*P.KA, *P.KD, *P.KS]] = True
         x0 = jnp.asarray(P.to_vector(scene.material), jnp.float64)
         columns = V.Columns.of(free)
         x_lin = x0[jnp.asarray(P.LINEAR_INDEX)]
-        views, gram = V._prepare(problem, x_lin, columns)
-        lin = V._solve_linear(views, gram, jnp.exp(jnp.asarray(t, jnp.float64)), x_lin,
-                              columns)
-        return np.asarray(lin.phi), np.asarray(lin.dphi)
+
+        @jax.jit
+        def solve(t):
+            views, gram = V._prepare(problem, x_lin, columns)
+            lin = V._solve_linear(views, gram, jnp.exp(t), x_lin, columns)
+            return lin.phi, lin.dphi
+
+        return [tuple(np.asarray(a) for a in solve(jnp.asarray(t, jnp.float64))) for t in ts]
 
     t = np.log(np.array([50.86, 51.5]))  # either side of the minimum at log 51.2
     h = 1e-3
-    phi_hi, _ = phi_and_derivative(t + h)
-    phi_lo, _ = phi_and_derivative(t - h)
-    _, dphi = phi_and_derivative(t)
+    (phi_hi, _), (phi_lo, _), (_, dphi) = phi_and_derivative(t + h, t - h, t)
     difference = (phi_hi - phi_lo) / (2 * h)
     assert np.sign(dphi[0]) == -1 and np.sign(dphi[1]) == 1
     np.testing.assert_allclose(dphi, difference, rtol=0.05)
