@@ -172,10 +172,12 @@ def test_ndfs_are_normalised_and_peak_at_one_over_pi_alpha2(ndf, alpha):
 @pytest.mark.parametrize("ndf", [beckmann_ndf, ggx_ndf])
 def test_ndf_values_and_gradients_finite(ndf):
     c, a = np.meshgrid([0.0, 1e-5, 1e-4, 1.01e-4, 0.3, 1.0], [1e-3, 0.2, 1.0, 3.0])
-    grad = jax.vmap(jax.grad(lambda c, a: ndf(c, a), argnums=(0, 1)))
+    # jitted, as inside a fit (op by op this compiled some 60 small programs)
+    value = jax.jit(ndf)
+    grad = jax.jit(jax.vmap(jax.grad(lambda c, a: ndf(c, a), argnums=(0, 1))))
     for dtype in (jnp.float32, jnp.float64):
         cs, als = jnp.asarray(c.ravel(), dtype), jnp.asarray(a.ravel(), dtype)
-        assert np.all(np.isfinite(np.asarray(ndf(cs, als))))
+        assert np.all(np.isfinite(np.asarray(value(cs, als))))
         assert all(np.all(np.isfinite(np.asarray(g))) for g in grad(cs, als))
 
 
