@@ -87,7 +87,9 @@ def test_folder_mode_follows_the_umask(demo_dir):
     assert demo_dir.stat().st_mode & 0o777 == 0o750
 
 
-def test_progress_total_is_fixed_and_reached():
+def test_progress_total_is_fixed_and_reached(demo_dir):
+    """(``demo_dir``: the draws are recorded while the module's demo is built, also where
+    xdist runs this test in another worker than the rest of the module.)"""
     assert PROGRESS, "the demo drew no progress"
     totals = {t for _, t in PROGRESS}
     assert len(totals) == 1
