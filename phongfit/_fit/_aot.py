@@ -9,7 +9,7 @@ persistent cache is on, programs compiled by an earlier process are loaded inste
 
 Compiler options (:func:`._stored.compiler_options`): on XLA:CPU the programs are compiled with
 XLA's classic loop emitters (``xla_cpu_use_fusion_emitters=False``) instead of the
-MLIR fusion emitters, and with LLVM's optimisation level 1: together the solve compiles in
+MLIR fusion emitters, and with LLVM's optimisation level 2: together the solve compiles in
 about half the CPU time, and the compiled fit runs as fast (``docs/benchmarks.md``,
 "Compile time of a W1 fit").  Other backends keep their defaults (the options are XLA:CPU's).
 """

@@ -82,12 +82,12 @@ def _folder() -> Path | None:
 
 #: XLA:CPU's options for phongfit's programs (docs/benchmarks.md, "Compile time of a W1
 #: fit"): the classic loop emitters instead of the MLIR fusion emitters (the solve compiles
-#: in about 0.6× the CPU time and runs as fast), and LLVM's optimisation level 1 instead of
-#: XLA's default 3 (the solve's compile takes 0.75× the CPU time, as at level 2; the fit runs
-#: as fast and its result is bit-identical on W1; level 0 would compile in half the time but
-#: runs the solve 2.5× slower)
+#: in about 0.6× the CPU time and runs as fast), and LLVM's optimisation level 2 instead of
+#: XLA's default 3 (the solve's compile takes 0.75× the CPU time; the fit runs as fast and
+#: its W1 result is bit-identical; level 1 compiles no faster and runs the solve ~4 %
+#: slower, level 0 compiles in half the time but runs the solve 2.5× slower)
 CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False,
-                               "xla_backend_optimization_level": 1}
+                               "xla_backend_optimization_level": 2}
 
 
 @functools.cache
