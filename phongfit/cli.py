@@ -872,6 +872,7 @@ def main(argv: list[str] | None = None, *, serve: bool = True) -> int:
         print(f"phongfit: unexpected failure: {type(e).__name__}: {e}", file=sys.stderr)
         return EXIT_FAILURE
 
+
 def run() -> NoReturn:
     """The ``phongfit`` console script and ``python -m phongfit``: :func:`main`, then the
     process leaves without the interpreter's teardown.

@@ -1,6 +1,7 @@
 """The console script's exit (phongfit.cli.run): main()'s exit code, then os._exit without
-the interpreter's teardown — exit handlers still run, output is flushed, a closed pipe
-is quiet."""
+the interpreter's teardown — exit handlers still run, output is flushed.  (A closed
+pipe: tests/test_limits_and_crashes.py::test_broken_pipe_exits_quietly, through
+``python -m phongfit``, which is run() too.)"""
 
 import subprocess
 import sys
@@ -36,9 +37,3 @@ def test_usage_error_and_input_error_codes():
     assert bad.stderr.strip().splitlines() == [
         "phongfit: error: /no/such/target.exr: cannot read image: no such file"]
 
-
-def test_closed_pipe_is_quiet():
-    r = subprocess.run(f"{sys.executable} -m phongfit materials | head -c 10",
-                       shell=True, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and len(r.stdout) == 10
-    assert r.stderr == ""

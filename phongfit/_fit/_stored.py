@@ -175,13 +175,13 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     earlier process stored it, else compiled (and stored)."""
     leaves, in_tree = jax.tree.flatten(args)
     folder = _folder()
-    if folder is None or not _single_device(leaves):
+    path = (folder / f"{_key(sig)}.program"
+            if folder is not None and _single_device(leaves) else None)
+    # not stored: no store, a sharded batch, or a key whose stored copy failed once
+    # (traced, and compiled or taken from JAX's own cache)
+    if path is None or unloadable(path).exists():
         return jitted.lower(*args).compile(compiler_options=compiler_options())
     from jax.experimental import serialize_executable as se
-
-    path = folder / f"{_key(sig)}.program"
-    if unloadable(path).exists():  # its stored copy failed once: trace, JAX's cache
-        return jitted.lower(*args).compile(compiler_options=compiler_options())
 
     def flat(*xs):
         return jitted(*jax.tree.unflatten(in_tree, list(xs)))

@@ -445,7 +445,7 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
     refits = []
     for i, r in enumerate(results):
         if r.model_adequate is False and r.noise_sigma_source == "estimated":
-            plan = _residual_noise_views(settings, items[i], r, solved[i])
+            plan = _residual_noise_views(items[i], r, solved[i])
             if plan is not None:
                 refits.append((i, *plan))
     if refits:
@@ -579,7 +579,7 @@ def _refit_of(new: FitResult, first: FitResult) -> FitResult:
     return new
 
 
-def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult,
+def _residual_noise_views(item: Item, first: FitResult,
                           info: Information) -> tuple[list[View], float] | None:
     r"""Quantised targets whose residual is above the quantisation noise: the noise per
     entry is :math:`\sigma_i^2 = \sigma_{q,i}^2 + \tau^2` (quantisation plus a uniform
@@ -592,7 +592,7 @@ def _residual_noise_views(settings: FitSettings, item: Item, first: FitResult,
     views = list(item.views)
     # over the entries the fit used: a clamped "vertex" view's censored entries (weight 0)
     # are not the linear model, so their residual is model error, not noise (counted,
-    # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_shading_frequency.py)
+    # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_vertex_clamp_noise.py)
     excess, m = 0.0, 0
     for d, diff in zip(item.problem, info.difference, strict=True):
         w = np.asarray(d.w, float)
