@@ -881,11 +881,12 @@ def run() -> NoReturn:
     thousands of module objects) takes 0.2–0.3 s on a 2-core machine, a sixth of a whole
     warm ``phongfit fit``.  Nothing of phongfit's is left to it: every output is complete
     (written to a temporary name, closed and renamed) before :func:`main` returns, and the
-    CLI starts no non-daemon thread.  What the teardown would still do is done here: the
-    exit handlers (logging's, JAX's, the user's) run and stdout/stderr are flushed; a
-    reader that has gone (``| head``) is not an error.  Under a profiler or a debugger
-    (``python -m cProfile -m phongfit …``), which report after the program returns, the
-    process exits as usual.
+    one thread phongfit starts (the background compilation of
+    :func:`~phongfit._fit._aot.compile_ahead`) is waited for by its exit handler.  What
+    the teardown would still do is done here: the exit handlers (logging's, JAX's, the
+    user's) run and stdout/stderr are flushed; a reader that has gone (``| head``) is not
+    an error.  Under a profiler or a debugger (``python -m cProfile -m phongfit …``),
+    which report after the program returns, the process exits as usual.
     """
     import atexit
 

@@ -16,10 +16,12 @@ about half the CPU time, and the compiled fit runs as fast (``docs/benchmarks.md
 
 from __future__ import annotations
 
+import atexit
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import Any
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -44,19 +46,79 @@ def _dtype(x) -> str:
 
 
 def compiled(key: Any, jitted: Callable, *args) -> Callable:
-    """The compiled executable of ``jitted`` for ``args`` (compiling it if new)."""
+    """The compiled executable of ``jitted`` for ``args`` (compiling it if new; waiting
+    for it when :func:`compile_ahead` started it)."""
     sig = _signature(key, args)
     hit = _CACHE.get(sig)
+    if isinstance(hit, _Ahead):
+        t = time.perf_counter()
+        try:
+            exe = hit.future.result()
+        finally:
+            COMPILE_SECONDS[0] += time.perf_counter() - t
+            _CACHE.pop(sig, None)
+        _remember(sig, exe)
+        return exe
     if hit is not None:
         _CACHE.move_to_end(sig)
         return hit
     t = time.perf_counter()
     exe = _stored.compiled(sig, jitted, args)  # (loaded, when an earlier process stored it)
     COMPILE_SECONDS[0] += time.perf_counter() - t
+    _remember(sig, exe)
+    return exe
+
+
+def _remember(sig: tuple, exe) -> None:
     _CACHE[sig] = exe
     if len(_CACHE) > _MAX_ENTRIES:
         _CACHE.popitem(last=False)
-    return exe
+
+
+class _Ahead(NamedTuple):
+    """A program being compiled in the background (:func:`compile_ahead`)."""
+
+    future: Future
+
+
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def compile_ahead(key: Any, jitted: Callable, *args) -> None:
+    """Start compiling ``jitted`` for ``args`` in a background thread, so that the
+    caller's next steps overlap XLA's compilation; a later :func:`compiled` (or
+    :func:`call`) of the same signature waits for it.  The tracing and lowering are done
+    here (they need Python's lock); the compilation and the cache writes, which release
+    it, run in the background — on two cores a cold fit's solve compiles while the
+    identification's program is traced, compiled and run.  Nothing is done for a
+    signature already compiled or started.  A compilation that fails re-raises at the
+    :func:`compiled` that waits for it."""
+    sig = _signature(key, args)
+    if sig in _CACHE:
+        return
+    t = time.perf_counter()
+    finish = _stored.lowered(sig, jitted, args)
+    COMPILE_SECONDS[0] += time.perf_counter() - t
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="phongfit-compile"))
+        atexit.register(wait_ahead)  # (run by phongfit.cli.run's exit too)
+    x64 = bool(jax.config.jax_enable_x64)  # thread-local: the worker runs in the caller's
+
+    def run():
+        with jax.enable_x64(x64):
+            return finish()
+
+    _CACHE[sig] = _Ahead(_POOL[0].submit(run))
+
+
+def wait_ahead() -> None:
+    """Wait for every background compilation (:func:`compile_ahead`) to end, so that a
+    process leaving at once (:func:`phongfit.cli.run`) never cuts a cache write short;
+    their errors are left to the calls that would use them."""
+    for entry in list(_CACHE.values()):
+        if isinstance(entry, _Ahead):
+            exception = entry.future.exception  # (waits; never raises the compile's error)
+            exception()
 
 
 def inlined(fn: Callable) -> Callable:

@@ -43,6 +43,7 @@ import pickle
 import platform
 import re
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -173,6 +174,15 @@ def _discard(path: Path, why: str, then: str = "") -> None:
 def compiled(sig: tuple, jitted, args: tuple) -> Any:
     """The compiled program of ``jitted`` for ``args``: loaded from the store when an
     earlier process stored it, else compiled (and stored)."""
+    return lowered(sig, jitted, args)()
+
+
+def lowered(sig: tuple, jitted, args: tuple) -> Callable[[], Any]:
+    """:func:`compiled` in two steps: what needs Python (tracing, lowering, loading a
+    stored program) is done here, in the calling thread; the returned function does the
+    rest — XLA's compilation and the stores' writes, which hold no Python lock — so that
+    another thread can run it while this one traces the next program
+    (:func:`~phongfit._fit._aot.compile_ahead`)."""
     leaves, in_tree = jax.tree.flatten(args)
     folder = _folder()
     path = (folder / f"{_key(sig)}.program"
@@ -180,7 +190,8 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     # not stored: no store, a sharded batch, or a key whose stored copy failed once
     # (traced, and compiled or taken from JAX's own cache)
     if path is None or unloadable(path).exists():
-        return jitted.lower(*args).compile(compiler_options=compiler_options())
+        low = jitted.lower(*args)
+        return lambda: low.compile(compiler_options=compiler_options())
     from jax.experimental import serialize_executable as se
 
     def flat(*xs):
@@ -192,19 +203,25 @@ def compiled(sig: tuple, jitted, args: tuple) -> Any:
     if path.exists():
         try:
             flat_tree, out_tree, blob = pickle.loads(path.read_bytes())
-            return _Loaded(se.deserialize_and_load(blob, flat_tree, out_tree), path,
-                           compile_flat)
+            loaded = _Loaded(se.deserialize_and_load(blob, flat_tree, out_tree), path,
+                             compile_flat)
+            return lambda: loaded
         except Exception as e:  # noqa: BLE001 — corrupt or foreign: compile afresh
             _discard(path, f"is unreadable ({type(e).__name__})")
 
-    exe = compile_flat()
-    if _self_contained(exe):
-        try:
-            blob, flat_tree, out_tree = se.serialize(exe)
-            _write(path, pickle.dumps((flat_tree, out_tree, blob)))
-        except Exception:  # noqa: BLE001 — not serialisable (e.g. constants): not stored
-            pass
-    return _Flat(exe)
+    low = jax.jit(flat).lower(*leaves)
+
+    def finish():
+        exe = low.compile(compiler_options=compiler_options())
+        if _self_contained(exe):
+            try:
+                blob, flat_tree, out_tree = se.serialize(exe)
+                _write(path, pickle.dumps((flat_tree, out_tree, blob)))
+            except Exception:  # noqa: BLE001 — not serialisable (e.g. constants): not stored
+                pass
+        return _Flat(exe)
+
+    return finish
 
 
 def _self_contained(exe) -> bool:

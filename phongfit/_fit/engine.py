@@ -48,7 +48,7 @@ from .._version import __version__
 from . import params as P
 from .adequacy import P_VALUE_LIMIT, assess, chi2_sf
 from .history import KINDS, solve_with_history
-from .identify import Identification, identify_batch
+from .identify import Identification, identify_batch, likely_free
 from .jacobian import Information, information
 from .objective import (
     Problem,
@@ -59,7 +59,7 @@ from .objective import (
 )
 from .result import FitResult
 from .settings import FitSettings
-from .solvers import Options, SolveOutput, default_options, solve
+from .solvers import Options, SolveOutput, compile_ahead, default_options, solve
 from .uncertainty import Uncertainty, correlation_areas, gauss_newton_batch
 
 # --------------------------------------------------------------------------- items and calls
@@ -108,6 +108,10 @@ class SingleCalls:
     def information(self, problems, xs, differences=False):
         # always with the differences: one compiled program (they are small on one item)
         return [_host(information(p, x)) for p, x in zip(problems, xs, strict=True)]
+
+    def compile_ahead(self, solver, problems, x0s, free_idx, options):
+        for p, x0 in zip(problems, x0s, strict=True):
+            compile_ahead(solver, p, x0, free_idx, options)
 
     def solve(self, solver, problems, x0s, free_idx, options, history=False):
         outs, rows = [], []
@@ -209,6 +213,17 @@ def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
     refit/refinement policies of :func:`fit_items`; time fields 0.  Returns the results
     and the information at each one's solution (with the differences)."""
     cand = settings.candidates
+    ahead = getattr(calls, "compile_ahead", None)
+    if ahead is not None and not history:
+        # the solve's program compiles in the background for the likely free set while the
+        # identification's program is compiled and run (a cold process: about a third of
+        # its compile time); a different free set compiles its own on use
+        guess = [likely_free(cand, it.problem, it.infos) for it in items]
+        for free_idx in dict.fromkeys(guess):
+            members = [it for it, g in zip(items, guess, strict=True) if g == free_idx]
+            ahead(settings.solver, [it.problem for it in members],
+                  np.stack([settings.starts(it.x0, free_idx) for it in members]), free_idx,
+                  settings.options)
     probes = np.stack([probe_point(it.x0, cand) for it in items])
     idents = _identify(calls.information([it.problem for it in items], probes), probes,
                        [it.infos for it in items], cand)

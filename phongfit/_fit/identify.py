@@ -125,6 +125,36 @@ def identify(F: np.ndarray, x: np.ndarray, infos: Sequence[ViewInfo], *,
                           column_tol=column_tol, rank_tol=rank_tol)[0]
 
 
+def likely_free(candidates: np.ndarray, problem, infos: Sequence[ViewInfo]
+                ) -> tuple[int, ...]:
+    """The free set :func:`identify_batch` is expected to reach, from the structure of the
+    designs alone: the candidates less ka.a and ks.a (never visible), kd.a without a
+    target alpha channel, the colours of a term no view has (no ambient, diffuse or
+    specular light: no influence), and ke where every view's ambient term is one constant
+    per channel (ka·A + ke is then one number per channel; ka is kept).  A guess made
+    before the information matrix exists — the engine compiles the solve for it ahead
+    (:func:`~phongfit._fit._aot.compile_ahead`); the identification decides, and a wrong
+    guess costs only that compilation."""
+    free = np.asarray(candidates, bool).copy()
+    free[[P.KA_ALPHA, P.KS_ALPHA]] = False
+    if not any(i.has_alpha for i in infos):
+        free[P.KD_ALPHA] = False
+    for term, idx in (("ambient", P.KA), ("diffuse", P.KD), ("spec_weight", P.KS)):
+        if all(getattr(d, term) is None for d in problem):
+            free[list(idx)] = False
+    if not any(d.has_specular for d in problem):
+        free[P.SHININESS] = False
+
+    def constant(a) -> bool:
+        a = np.asarray(a, float)
+        return bool(np.all(np.ptp(a, axis=1) <= 1e-6 * np.max(np.abs(a), axis=1)))
+
+    if free[list(P.KA)].any() and all(d.ambient is not None and constant(d.ambient)
+                                      for d in problem):
+        free[list(P.KE)] = False
+    return tuple(int(i) for i in np.flatnonzero(free))
+
+
 def identify_batch(F: np.ndarray, x: np.ndarray, infos: Sequence[Sequence[ViewInfo]], *,
                    candidates: np.ndarray | None = None,
                    max_specular: Sequence[float] | np.ndarray = (1.0,),

@@ -105,5 +105,13 @@ def solve(name: str, problem: Problem, x0s, free_idx, opts: Options) -> SolveOut
     return _aot.call(("solve", *key), fn, problem, np.asarray(x0s, problem[0].dtype))
 
 
+def compile_ahead(name: str, problem: Problem, x0s, free_idx, opts: Options) -> None:
+    """Start compiling :func:`solve`'s program for these arguments in the background
+    (:func:`~phongfit._fit._aot.compile_ahead`); the matching :func:`solve` waits for it."""
+    key = (check_solver(name), tuple(int(i) for i in free_idx), opts)
+    _aot.compile_ahead(("solve", *key), compiled_solver(*key), problem,
+                       np.asarray(x0s, problem[0].dtype))
+
+
 __all__ = ["SOLVERS", "DEFAULT_SOLVER", "Options", "SolveOutput", "default_options",
-           "check_solver", "compiled_solver", "solve"]
+           "check_solver", "compiled_solver", "compile_ahead", "solve"]
