@@ -65,7 +65,7 @@ def test_a_failed_background_compile_raises_at_the_call_and_is_retried(monkeypat
     def failing(sig, jitted, args):
         def finish():
             raise RuntimeError("compiler crashed")
-        return finish
+        return finish, None
 
     monkeypatch.setattr(_stored, "lowered", failing)
     jitted = jax.jit(lambda x: x + 1.0)
@@ -116,7 +116,7 @@ def test_the_guess_is_the_identifications_free_set(name, alpha):
     probe = engine.probe_point(x0, settings.candidates)
     info = engine.SingleCalls().information([problem], probe[None])[0]
     ident = engine._identify([info], probe[None], [infos], settings.candidates)[0]
-    assert identify.likely_free(settings.candidates, problem, infos) == ident.free_idx
+    assert identify.likely_free(settings.candidates, infos) == ident.free_idx
 
 
 def test_a_fit_traces_its_solve_once(monkeypatch):
@@ -134,7 +134,7 @@ def test_a_wrong_guess_costs_only_its_compilation(monkeypatch):
     target = phongfit.render(scene)
     expected = phongfit.fit(target, scene)
     keys = _count_lowered(monkeypatch)
-    monkeypatch.setattr(engine, "likely_free", lambda cand, problem, infos: (0, 1, 2))
+    monkeypatch.setattr(engine, "likely_free", lambda cand, infos: (0, 1, 2))
     result = phongfit.fit(target, scene)
     # the guess's program (the identification's is the one `expected` compiled)
     assert [k[2] for k in _solves(keys)] == [(0, 1, 2)]

@@ -36,8 +36,15 @@ COMPILE_SECONDS = [0.0]  # running total (a list so that importers see updates)
 def _signature(key: Any, args: tuple) -> tuple:
     leaves, tree = jax.tree.flatten(args)
     # the sharding is part of the signature: an executable is compiled for its layout
-    return (key, tree, tuple((np.shape(x), _dtype(x), getattr(x, "sharding", None))
-                             for x in leaves))
+    # (one on the default device is the layout of a host array or a jax.ShapeDtypeStruct)
+    return (key, tree, tuple((np.shape(x), _dtype(x), _sharding(x)) for x in leaves))
+
+
+def _sharding(x):
+    s = getattr(x, "sharding", None)
+    if isinstance(s, jax.sharding.SingleDeviceSharding) and s.device_set == {jax.devices()[0]}:
+        return None
+    return s
 
 
 def _dtype(x) -> str:
@@ -84,7 +91,7 @@ class _Ahead(NamedTuple):
 _POOL: list[ThreadPoolExecutor] = []
 
 
-def compile_ahead(key: Any, jitted: Callable, *args) -> None:
+def compile_ahead(key: Any, jitted: Callable, *args) -> Any | None:
     """Start compiling ``jitted`` for ``args`` in a background thread, so that the
     caller's next steps overlap XLA's compilation; a later :func:`compiled` (or
     :func:`call`) of the same signature waits for it.  The tracing and lowering are done
@@ -92,12 +99,13 @@ def compile_ahead(key: Any, jitted: Callable, *args) -> None:
     it, run in the background — on two cores a cold fit's solve compiles while the
     identification's program is traced, compiled and run.  Nothing is done for a
     signature already compiled or started.  A compilation that fails re-raises at the
-    :func:`compiled` that waits for it."""
+    :func:`compiled` that waits for it.  Returns the program's result shapes (a pytree of
+    :class:`jax.ShapeDtypeStruct`) when this call started it, else None."""
     sig = _signature(key, args)
     if sig in _CACHE:
-        return
+        return None
     t = time.perf_counter()
-    finish = _stored.lowered(sig, jitted, args)
+    finish, out_info = _stored.lowered(sig, jitted, args)
     COMPILE_SECONDS[0] += time.perf_counter() - t
     if not _POOL:
         _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="phongfit-compile"))
@@ -109,6 +117,7 @@ def compile_ahead(key: Any, jitted: Callable, *args) -> None:
             return finish()
 
     _CACHE[sig] = _Ahead(_POOL[0].submit(run))
+    return out_info
 
 
 def wait_ahead() -> None:

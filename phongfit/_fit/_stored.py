@@ -127,6 +127,10 @@ class _Flat:
     def __init__(self, exe):
         self._exe = exe
 
+    @property
+    def out_info(self):
+        return self._exe.out_info
+
     def __call__(self, *args):
         return self._exe(*jax.tree.leaves(args))
 
@@ -174,15 +178,16 @@ def _discard(path: Path, why: str, then: str = "") -> None:
 def compiled(sig: tuple, jitted, args: tuple) -> Any:
     """The compiled program of ``jitted`` for ``args``: loaded from the store when an
     earlier process stored it, else compiled (and stored)."""
-    return lowered(sig, jitted, args)()
+    return lowered(sig, jitted, args)[0]()
 
 
-def lowered(sig: tuple, jitted, args: tuple) -> Callable[[], Any]:
+def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], Any], Any]:
     """:func:`compiled` in two steps: what needs Python (tracing, lowering, loading a
     stored program) is done here, in the calling thread; the returned function does the
     rest — XLA's compilation and the stores' writes, which hold no Python lock — so that
     another thread can run it while this one traces the next program
-    (:func:`~phongfit._fit._aot.compile_ahead`)."""
+    (:func:`~phongfit._fit._aot.compile_ahead`).  Returned with it: the program's result
+    shapes (a pytree of :class:`jax.ShapeDtypeStruct`)."""
     leaves, in_tree = jax.tree.flatten(args)
     folder = _folder()
     path = (folder / f"{_key(sig)}.program"
@@ -191,7 +196,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> Callable[[], Any]:
     # (traced, and compiled or taken from JAX's own cache)
     if path is None or unloadable(path).exists():
         low = jitted.lower(*args)
-        return lambda: low.compile(compiler_options=compiler_options())
+        return (lambda: low.compile(compiler_options=compiler_options())), low.out_info
     from jax.experimental import serialize_executable as se
 
     def flat(*xs):
@@ -205,7 +210,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> Callable[[], Any]:
             flat_tree, out_tree, blob = pickle.loads(path.read_bytes())
             loaded = _Loaded(se.deserialize_and_load(blob, flat_tree, out_tree), path,
                              compile_flat)
-            return lambda: loaded
+            return (lambda: loaded), loaded.out_info
         except Exception as e:  # noqa: BLE001 — corrupt or foreign: compile afresh
             _discard(path, f"is unreadable ({type(e).__name__})")
 
@@ -221,7 +226,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> Callable[[], Any]:
                 pass
         return _Flat(exe)
 
-    return finish
+    return finish, low.out_info
 
 
 def _self_contained(exe) -> bool:

@@ -68,8 +68,9 @@ def fit(target: Any, scene: Scene | None = None, *, start: Material | str | None
     views = settings.views(as_views(target, scene))
     x0 = start_vector(start, views)
     check_fit_memory(views, settings.dtype, settings.count)
-    result = fit_items([prepare(views, settings, x0)], settings, SingleCalls(),
-                       history=history)[0]
+    calls = SingleCalls()
+    item = prepare(views, settings, x0, calls=None if history else calls)
+    result = fit_items([item], settings, calls, history=history)[0]
     elapsed = time.perf_counter() - t_begin
     compile_s = _aot.COMPILE_SECONDS[0] - compile_before
     return dataclasses.replace(result, time_s=max(elapsed - compile_s, 0.0), compile_s=compile_s)

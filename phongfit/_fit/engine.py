@@ -126,10 +126,19 @@ class SingleCalls:
 
 
 def prepare(views: Sequence[View], settings: FitSettings, x0: np.ndarray, *,
-            host: bool = False) -> Item:
+            host: bool = False, calls: Calls | None = None) -> Item:
     """An :class:`Item`: the views' designs at ``settings.dtype`` (clamped ``"vertex"``
-    views censored at their solution, :func:`settle_vertex_clamp`)."""
-    problem, infos = build_problem(list(views), settings.model, settings.dtype, host=host)
+    views censored at their solution, :func:`settle_vertex_clamp`).  With ``calls`` that
+    compile ahead (:class:`SingleCalls`), the solve for the likely free set is traced
+    while the shading terms compile and then compiles in the background
+    (:func:`_compile_solve_ahead`)."""
+    ahead = None
+    if calls is not None and hasattr(calls, "compile_ahead"):
+        def ahead(problem, infos):
+            _compile_solve_ahead(calls, settings, [problem], [infos], [x0])
+
+    problem, infos = build_problem(list(views), settings.model, settings.dtype, host=host,
+                                   ahead=ahead)
     if any(i.vertex_clamp is not None for i in infos):
         problem, infos = settle_vertex_clamp(settings, problem, infos, x0)
     return Item(tuple(views), problem, infos, np.asarray(x0, float))
@@ -183,6 +192,25 @@ def merge_identification(pre: Identification, post: Identification) -> Identific
                           column_norm=post.column_norm, sine=post.sine)
 
 
+def _compile_solve_ahead(calls: Calls, settings: FitSettings, problems, view_infos, x0s
+                         ) -> None:
+    """Start compiling the solve for each problem's likely free set
+    (:func:`~phongfit._fit.identify.likely_free`) in the background, where ``calls`` can
+    (:meth:`SingleCalls.compile_ahead`): it then compiles while the identification's
+    program is traced, compiled and run, or (from :func:`prepare`) while the shading
+    terms compile; a different free set compiles its own on use.  Nothing is done for a
+    program compiled or started already."""
+    ahead = getattr(calls, "compile_ahead", None)
+    if ahead is None:
+        return
+    guess = [likely_free(settings.candidates, infos) for infos in view_infos]
+    for free_idx in dict.fromkeys(guess):
+        members = [i for i, g in enumerate(guess) if g == free_idx]
+        ahead(settings.solver, [problems[i] for i in members],
+              np.stack([settings.starts(x0s[i], free_idx) for i in members]), free_idx,
+              settings.options)
+
+
 def _identify(infos: Sequence[Information], xs: np.ndarray, view_infos, candidates
               ) -> list[Identification]:
     """:func:`~phongfit._fit.identify.identify_batch` from per-item information."""
@@ -213,17 +241,9 @@ def solve_rounds(items: Sequence[Item], settings: FitSettings, calls: Calls,
     refit/refinement policies of :func:`fit_items`; time fields 0.  Returns the results
     and the information at each one's solution (with the differences)."""
     cand = settings.candidates
-    ahead = getattr(calls, "compile_ahead", None)
-    if ahead is not None and not history:
-        # the solve's program compiles in the background for the likely free set while the
-        # identification's program is compiled and run (a cold process: about a third of
-        # its compile time); a different free set compiles its own on use
-        guess = [likely_free(cand, it.problem, it.infos) for it in items]
-        for free_idx in dict.fromkeys(guess):
-            members = [it for it, g in zip(items, guess, strict=True) if g == free_idx]
-            ahead(settings.solver, [it.problem for it in members],
-                  np.stack([settings.starts(it.x0, free_idx) for it in members]), free_idx,
-                  settings.options)
+    if not history:
+        _compile_solve_ahead(calls, settings, [it.problem for it in items],
+                             [it.infos for it in items], [it.x0 for it in items])
     probes = np.stack([probe_point(it.x0, cand) for it in items])
     idents = _identify(calls.information([it.problem for it in items], probes), probes,
                        [it.infos for it in items], cand)

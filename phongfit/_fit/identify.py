@@ -125,32 +125,28 @@ def identify(F: np.ndarray, x: np.ndarray, infos: Sequence[ViewInfo], *,
                           column_tol=column_tol, rank_tol=rank_tol)[0]
 
 
-def likely_free(candidates: np.ndarray, problem, infos: Sequence[ViewInfo]
-                ) -> tuple[int, ...]:
-    """The free set :func:`identify_batch` is expected to reach, from the structure of the
-    designs alone: the candidates less ka.a and ks.a (never visible), kd.a without a
-    target alpha channel, the colours of a term no view has (no ambient, diffuse or
-    specular light: no influence), and ke where every view's ambient term is one constant
-    per channel (ka·A + ke is then one number per channel; ka is kept).  A guess made
-    before the information matrix exists — the engine compiles the solve for it ahead
-    (:func:`~phongfit._fit._aot.compile_ahead`); the identification decides, and a wrong
-    guess costs only that compilation."""
+def likely_free(candidates: np.ndarray, infos: Sequence[ViewInfo]) -> tuple[int, ...]:
+    """The free set :func:`identify_batch` is expected to reach, from the views' shading
+    plans alone: the candidates less ka.a and ks.a (never visible), kd.a without a target
+    alpha channel, the colours of a term no view has (no ambient, diffuse or specular
+    light: no influence), and ke where every view's only ambient light is the global
+    ambient (the ambient term is then one constant per channel and ka·A + ke one number:
+    ka is kept).  A guess made before any image data is on the device — the engine
+    compiles the solve for it ahead (:func:`~phongfit._fit._aot.compile_ahead`); the
+    identification decides, and a wrong guess costs only that compilation."""
     free = np.asarray(candidates, bool).copy()
     free[[P.KA_ALPHA, P.KS_ALPHA]] = False
+    plans = [i.plan for i in infos]
     if not any(i.has_alpha for i in infos):
         free[P.KD_ALPHA] = False
-    for term, idx in (("ambient", P.KA), ("diffuse", P.KD), ("spec_weight", P.KS)):
-        if all(getattr(d, term) is None for d in problem):
-            free[list(idx)] = False
-    if not any(d.has_specular for d in problem):
-        free[P.SHININESS] = False
-
-    def constant(a) -> bool:
-        a = np.asarray(a, float)
-        return bool(np.all(np.ptp(a, axis=1) <= 1e-6 * np.max(np.abs(a), axis=1)))
-
-    if free[list(P.KA)].any() and all(d.ambient is not None and constant(d.ambient)
-                                      for d in problem):
+    if not any(p.has_ambient for p in plans):
+        free[list(P.KA)] = False
+    if not any(p.has_diffuse for p in plans):
+        free[list(P.KD)] = False
+    if not any(p.has_specular for p in plans):
+        free[list(P.KS) + [P.SHININESS]] = False
+    if free[list(P.KA)].any() and all(p.global_ambient and not any(a for a, _, _ in p.lights)
+                                      for p in plans):
         free[list(P.KE)] = False
     return tuple(int(i) for i in np.flatnonzero(free))
 

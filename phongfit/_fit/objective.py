@@ -362,10 +362,12 @@ def _geometry(gb: GBuffer, npdt: np.dtype, mask, label: str) -> _Geometry:
 
 
 def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *,
-           cache: bool, tag: str = "pixel"):
+           cache: bool, tag: str = "pixel", defer: bool = False):
     """The plan and shading terms of a view, computed once per G-buffer, lights and dtype
     (many targets of one scene — a batch, a noise study — share them); ``tag`` says
-    whether ``geo`` holds the pixels' samples or the mesh's vertices."""
+    whether ``geo`` holds the pixels' samples or the mesh's vertices.  With ``defer``,
+    the terms may come as :class:`_DeferredTerms` (their program compiling in the
+    background)."""
     leaves, tree = jax.tree.flatten(lights)
     key = ("terms", model, spp, tree, ambient.dtype.str, ambient.tobytes(),
            tuple(a.tobytes() for a in leaves), tag)
@@ -376,8 +378,30 @@ def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *
             del per_gb[k]
         plan = make_plan(model, ambient, lights, clamp=False)
         args = (*geo.fields, lights, ambient)
-        per_gb[key] = plan, _aot.call(("terms", plan, spp), _terms_fn(plan, spp), *args)
+        program = ("terms", plan, spp), _terms_fn(plan, spp)
+        shapes = _aot.compile_ahead(*program, *args) if defer else None
+        if shapes is not None:
+            return plan, _DeferredTerms(shapes, program, args, per_gb, key, plan)
+        per_gb[key] = plan, _aot.call(*program, *args)
     return per_gb[key]
+
+
+class _DeferredTerms(NamedTuple):
+    """Shading terms whose program compiles in the background (:func:`_terms` with
+    ``defer``): ``shapes`` the results' :class:`jax.ShapeDtypeStruct`; :meth:`get`
+    waits for the program, runs it and keeps the terms as :func:`_terms` does."""
+
+    shapes: tuple
+    program: tuple
+    args: tuple
+    per_gb: dict
+    key: tuple
+    plan: ShadingPlan
+
+    def get(self) -> tuple:
+        if self.key not in self.per_gb:
+            self.per_gb[self.key] = self.plan, _aot.call(*self.program, *self.args)
+        return self.per_gb[self.key][1]
 
 
 @functools.lru_cache(maxsize=8)
@@ -539,6 +563,26 @@ def check_view(view: View) -> tuple[np.ndarray, bool]:
     return target, has_alpha
 
 
+class StagedDesign(NamedTuple):
+    """A view's design whose shading terms may still be compiling
+    (:func:`stage_design`): ``info``; :meth:`abstract` the design with the terms'
+    shapes in place of their values (None when they are computed already);
+    :meth:`design` the design itself (waiting for the terms' program)."""
+
+    info: ViewInfo
+    terms: Any  # the shading terms (a 5-tuple) or a _DeferredTerms
+    make: Any  # (terms...) -> Design
+
+    def abstract(self) -> Design | None:
+        if not isinstance(self.terms, _DeferredTerms):
+            return None
+        return self.make(*self.terms.shapes)
+
+    def design(self) -> Design:
+        terms = self.terms.get() if isinstance(self.terms, _DeferredTerms) else self.terms
+        return self.make(*terms)
+
+
 def build_design(view: View, model: str | None = None, dtype="float32", *,
                  host: bool = False) -> tuple[Design, ViewInfo]:
     """Precompute the material-independent data of ``view`` (see the module docstring).
@@ -548,6 +592,18 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
     and transfers them once).  Raises
     :class:`~phongfit.errors.InputError` for a wrong size, non-finite pixels, a scene
     without lights or no usable pixel.
+    """
+    staged = stage_design(view, model, dtype, host=host)
+    return staged.design(), staged.info
+
+
+def stage_design(view: View, model: str | None = None, dtype="float32", *,
+                 host: bool = False, defer: bool = False) -> StagedDesign:
+    """:func:`build_design` in two stages: with ``defer``, the shading terms' program
+    compiles in the background (:func:`~phongfit._fit._aot.compile_ahead`) and
+    :meth:`StagedDesign.abstract` gives the design's shapes before it is done, so that a
+    fit can trace its next programs meanwhile.  Arguments and errors as
+    :func:`build_design`.
     """
     label = view.label
     target, has_alpha = check_view(view)
@@ -614,11 +670,11 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
     ambient = np.asarray(scene.global_ambient, npdt)
     vclamp = None
     if scene.shading == "pixel":
-        plan, (amb, dif, sw, slogb, scol) = _terms(gb, geo, scene.model, spp, lights, ambient,
-                                                   cache=view.mask is None)
+        plan, terms = _terms(gb, geo, scene.model, spp, lights, ambient,
+                             cache=view.mask is None, defer=defer)
         design_spp = spp
     else:
-        plan, (amb, dif, sw, slogb, scol), design_spp, vclamp = _vertex_terms(
+        plan, terms, design_spp, vclamp = _vertex_terms(
             gb, geo, scene.shading, scene.model, lights, ambient, npdt,
             cache=view.mask is None)
         # flat: a pixel is its provoking vertex's clamped colour, so the saturation rule
@@ -633,15 +689,18 @@ def build_design(view: View, model: str | None = None, dtype="float32", *,
     else:
         w_dev = put(weight)
         entries = int(np.sum(weight > 0))
-    design = Design(
-        y=put(y), w=w_dev, ambient=amb, diffuse=dif,
-        spec_weight=sw, spec_logb=slogb, spec_colour=scol,
-        num_pixels=int(pixels.size), spp=design_spp)
+    y_dev = put(y)
+
+    def design(amb, dif, sw, slogb, scol) -> Design:
+        return Design(y=y_dev, w=w_dev, ambient=amb, diffuse=dif, spec_weight=sw,
+                      spec_logb=slogb, spec_colour=scol, num_pixels=int(pixels.size),
+                      spp=design_spp)
+
     info = ViewInfo(label=label, plan=plan, num_pixels=int(pixels.size), pixel_index=pixels,
                     num_entries=entries, saturated=n_saturated,
                     sigma_known=sigma_p is not None,
                     has_alpha=has_alpha, shading=scene.shading, vertex_clamp=vclamp)
-    return design, info
+    return StagedDesign(info, terms, design)
 
 
 def censor_vertex_clamp(problem: Problem, infos, x) -> tuple[Problem, tuple, int]:
@@ -673,12 +732,22 @@ def censor_vertex_clamp(problem: Problem, infos, x) -> tuple[Problem, tuple, int
     return tuple(new_problem), tuple(new_infos), added
 
 
-def build_problem(views, model: str | None = None, dtype="float32", *, host: bool = False
-                  ) -> tuple[Problem, tuple[ViewInfo, ...]]:
-    """:func:`build_design` for every view."""
-    built = [build_design(v, model, dtype, host=host) for v in views]
-    return tuple(d for d, _ in built), tuple(i for _, i in built)
+def build_problem(views, model: str | None = None, dtype="float32", *, host: bool = False,
+                  ahead=None) -> tuple[Problem, tuple[ViewInfo, ...]]:
+    """:func:`build_design` for every view.  ``ahead(problem, infos)``, when given, is
+    called with the problem's shapes (:meth:`StagedDesign.abstract`) while the shading
+    terms' programs compile in the background, when they do (a fit traces its solve
+    then)."""
+    staged = [stage_design(v, model, dtype, host=host, defer=ahead is not None)
+              for v in views]
+    infos = tuple(s.info for s in staged)
+    if ahead is not None:
+        abstract = tuple(s.abstract() for s in staged)
+        if all(a is not None for a in abstract):
+            ahead(abstract, infos)
+    return tuple(s.design() for s in staged), infos
 
 
-__all__ = ["View", "Design", "Problem", "ViewInfo", "build_design", "build_problem",
+__all__ = ["View", "Design", "Problem", "ViewInfo", "StagedDesign", "build_design",
+           "stage_design", "build_problem",
            "residual_vector", "cost", "censor_vertex_clamp", "clamped_vertex_entries"]
