@@ -26,7 +26,10 @@ Policy:
 Beside ``xla/``, ``programs/`` keeps the fit's compiled programs in a form that loads
 without tracing phongfit's Python code (:mod:`phongfit._fit._stored`; a few MiB, one entry
 per program and image size, outside the size bound above: delete the folder to reclaim
-it).
+it).  That store needs no process-wide JAX setting, so it is **on in library processes
+too** (:func:`programs_dir`: a script's second run loads its fits' programs instead of
+compiling them), off with the cache (an empty ``PHONGFIT_CACHE_DIR``, ``--no-cache``) or
+with ``PHONGFIT_STORED_PROGRAMS=0``.
 """
 
 from __future__ import annotations
@@ -42,8 +45,9 @@ ENV_MAX_MB = "PHONGFIT_CACHE_MAX_MB"
 DEFAULT_MAX_MB = 1024
 MIN_COMPILE_S = 0.05
 SUBDIR = "xla"
+PROGRAMS = "programs"
 
-_state: dict = {"dir": None, "warned": False, "hooked": False}
+_state: dict = {"dir": None, "warned": False, "hooked": False, "off": False}
 
 
 def cache_root() -> Path | None:
@@ -119,6 +123,32 @@ def enable_cache(root: str | os.PathLike | None = None) -> Path | None:
     _state["dir"] = folder
     _hook_warnings()
     return folder
+
+
+def turn_off() -> None:
+    """No cache in this process (``--no-cache``): neither JAX's nor the program store."""
+    _state["off"] = True
+
+
+def programs_dir() -> Path | None:
+    """The folder of phongfit's stored programs (:mod:`phongfit._fit._stored`), or None:
+    ``programs/`` beside the executables when this process caches (:func:`enable_cache`),
+    else (a library process) ``programs/`` in :func:`cache_root` — unless the cache is
+    off (:func:`turn_off`, an empty ``PHONGFIT_CACHE_DIR``) or that folder is unusable
+    (one warning)."""
+    if _state["off"]:
+        return None
+    if _state["dir"] is not None:
+        return _state["dir"].parent / PROGRAMS
+    if "programs" not in _state:
+        root = cache_root()
+        folder = None if root is None else root / PROGRAMS
+        why = None if folder is None else _usable(folder)
+        if why is not None:
+            warn(f"program store {folder} is not usable ({why}); continuing without it")
+            folder = None
+        _state["programs"] = folder
+    return _state["programs"]
 
 
 def disable(reason: str) -> None:

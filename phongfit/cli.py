@@ -854,7 +854,9 @@ def main(argv: list[str] | None = None, *, serve: bool = True) -> int:
         from . import _cache
         from ._x64 import x64
 
-        if not no_cache:
+        if no_cache:
+            _cache.turn_off()
+        else:
             _cache.enable_cache()
         with x64():
             return args.func(args)

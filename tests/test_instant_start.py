@@ -145,6 +145,11 @@ def test_second_process_reuses_the_cache(target, tmp_path):
                    JAX_LOG_COMPILES=1)
     assert off.returncode == 0 and "cache hit" not in off.stderr
     assert not (tmp_path / "c2").exists()
+    # a fit with --no-cache stores no programs either (the store is on in library use)
+    fit = phongfit(["fit", "target.exr", "--quiet", "--no-cache", "-o", str(tmp_path / "f.json")],
+                   target, PHONGFIT_CACHE_DIR=tmp_path / "c3")
+    assert fit.returncode == 0, fit.stderr
+    assert not (tmp_path / "c3").exists()
     empty = phongfit(args, target, PHONGFIT_CACHE_DIR="")
     assert empty.returncode == 0 and empty.stderr == ""
 
@@ -443,3 +448,31 @@ def test_a_key_marked_unloadable_is_compiled_and_not_stored(tmp_path, monkeypatc
     _stored.unloadable(path).unlink()
     _stored.compiled(sig, jitted, args)
     assert path.exists()
+
+
+def test_a_library_process_stores_its_programs_without_touching_jaxs_cache(target, tmp_path):
+    """A script that never calls enable_cache(): its second run loads the fit's programs
+    from phongfit's store, and JAX's own (process-wide) cache stays off; an empty
+    PHONGFIT_CACHE_DIR keeps the store off too."""
+    code = textwrap.dedent(f"""
+        import json, jax
+        import phongfit
+        from phongfit.io import read_image
+        from phongfit._fit import _aot
+        from jax.experimental import serialize_executable as se
+        loads = []
+        real = se.deserialize_and_load
+        se.deserialize_and_load = lambda *a, **k: loads.append(1) or real(*a, **k)
+        img = read_image({str(target / "target.exr")!r})
+        r = phongfit.fit(img.pixels, phongfit.scene_from_dict(img.metadata["scene"]))
+        print(json.dumps({{"loads": len(loads), "converged": r.converged,
+                          "jax_cache": jax.config.jax_compilation_cache_dir}}))
+    """)
+    cache = tmp_path / "cache"
+    runs = [json.loads(python(code, PHONGFIT_CACHE_DIR=str(cache)).stdout.strip().splitlines()[-1])
+            for _ in range(2)]
+    assert [r["loads"] for r in runs] == [0, 3]  # terms, information, solve
+    assert all(r["converged"] and r["jax_cache"] is None for r in runs)
+    assert not (cache / "xla").exists()
+    off = json.loads(python(code, PHONGFIT_CACHE_DIR="").stdout.strip().splitlines()[-1])
+    assert off["loads"] == 0

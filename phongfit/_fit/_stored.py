@@ -14,12 +14,13 @@ structure, shapes and dtypes), JAX's version, the 64-bit mode, the backend and i
 version, the host CPU (machine and instruction-set flags: XLA:CPU code is built for
 them), ``XLA_FLAGS`` and the JAX options that change a trace, and a hash of phongfit's
 own source files (an edited checkout never reuses a stale program).  Only while the
-persistent cache is on, only for self-contained programs (no host callbacks, no custom
-calls: the generic solvers' LAPACK calls resolve only in a process that traced them;
-those programs trace as before), and only for single-device arguments (sharded batch
-programs compile as usual).
+cache is on (:func:`phongfit._cache.programs_dir`), only for self-contained programs
+(no host callbacks, no custom calls: the generic solvers' LAPACK calls resolve only in a
+process that traced them; those programs trace as before), and only for single-device
+arguments (sharded batch programs compile as usual).
 
-**On with the persistent cache; ``PHONGFIT_STORED_PROGRAMS=0`` turns it off.**  A
+**On by default, in library processes too (it sets nothing process-wide); off with the
+cache or with ``PHONGFIT_STORED_PROGRAMS=0``.**  A
 loaded program's first dispatch is guarded (:class:`_Loaded`): a deserialised XLA:CPU
 executable that fails there (seen on XLA:CPU: "Function add_rsqrt_fusion not found",
 e.g. every time for the solve of an all-black target) is removed with one warning and
@@ -49,7 +50,6 @@ from typing import Any
 
 import jax
 
-SUBDIR = "programs"
 ENV_ON = "PHONGFIT_STORED_PROGRAMS"  # "0": off (see the module docstring)
 
 
@@ -77,8 +77,7 @@ def _folder() -> Path | None:
         return None
     from .. import _cache
 
-    xla = _cache.active_dir()
-    return None if xla is None else xla.parent / SUBDIR
+    return _cache.programs_dir()
 
 
 #: XLA:CPU's options for phongfit's programs (docs/benchmarks.md, "Compile time of a W1
