@@ -28,12 +28,10 @@ def test_nnls_matches_scipy(m):
     M, y = _problems(rng, 24, m)
     free = np.ones((24, m), bool)
     free[5, 0] = False  # a column held at 0 in one problem
-    G = np.einsum("nri,nrj->ijn", M, M)
-    b = np.einsum("nri,nr->in", M, y)
-    yy = np.einsum("nr,nr->n", y, y)
+    yM = np.concatenate([y[:, :, None], M], axis=2)
+    H = np.einsum("nri,nrj->ijn", yM, yM)  # the Gram matrix of [y, M]
     with jax.enable_x64(True):
-        out = jax.jit(nnls)(jnp.asarray(G), jnp.asarray(b), jnp.asarray(yy),
-                            jnp.asarray(free.T))
+        out = jax.jit(nnls)(jnp.asarray(H), jnp.asarray(free.T))
         beta, active, cost, inverse = (np.asarray(a) for a in out)
     for i in range(24):
         cols = np.flatnonzero(free[i] & np.any(M[i] != 0, axis=0))
@@ -53,6 +51,6 @@ def test_nnls_matches_scipy(m):
 def test_no_column_costs_the_whole_target():
     """With every column held there is nothing to solve: β = 0 and the cost is ‖Wy‖²."""
     yy = np.array([2.0, 0.5])
-    out = nnls(jnp.zeros((0, 0, 2)), jnp.zeros((0, 2)), jnp.asarray(yy), jnp.zeros((0, 2), bool))
+    out = nnls(jnp.asarray(yy).reshape(1, 1, 2), jnp.zeros((0, 2), bool))
     np.testing.assert_array_equal(np.asarray(out.cost), yy)
     assert out.beta.shape == (0, 2) and out.inverse.shape == (0, 0, 2)

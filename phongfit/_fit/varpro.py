@@ -88,7 +88,7 @@ class _View(NamedTuple):
     """One view inside variable projection: its design; ``cols`` = W·(the design columns
     among 1, A, D), separate (3, P) arrays (a slice feeding a product is a kernel of its
     own on XLA:CPU); ``yw`` = W·y' (3, P) with y' the target minus the fixed ke, ka, kd
-    contributions; ``left`` = [cols, yw] (3, q + 1, P) for the contractions; ``w``."""
+    contributions; ``left`` = [yw, cols] (3, q + 1, P) for the contractions; ``w``."""
 
     design: Design
     cols: tuple
@@ -98,7 +98,7 @@ class _View(NamedTuple):
 
 
 def _prepare(problem: Problem, x_lin, columns: Columns):
-    """The views and the n-independent Gram matrix of [cols, yw] (q + 1, q + 1, 3)."""
+    """The views and the n-independent Gram matrix of [yw, cols] (q + 1, q + 1, 3)."""
     fixed = jnp.where(columns.free, 0.0, x_lin)  # (3, 4)
     views, gram = [], 0.0
     for d in problem:
@@ -111,15 +111,15 @@ def _prepare(problem: Problem, x_lin, columns: Columns):
         cols = tuple(w if j == 0 else (jnp.zeros_like(w) if base[j] is None else w * base[j])
                      for j in columns.design)
         yw = w * y
-        left = jnp.stack([*cols, yw], axis=1)
-        gram = gram + jnp.einsum("cip,cjp->cij", left, left)
+        left = jnp.stack([yw, *cols], axis=1)
+        gram = gram + jnp.einsum("cip,cjp->ijc", left, left)
         views.append(_View(d, cols, yw, left, w))
-    return views, jnp.moveaxis(gram, 0, -1)
+    return views, gram
 
 
 class _Stats(NamedTuple):
-    """Pixel sums at a batch n (B,), per channel, batch last: ``cross`` [cols, yw]·WS
-    (q + 1, 3, B), ``ss`` WS·WS (3, B); with the derivative, ``dcross`` [cols, yw]·W∂S/∂t,
+    """Pixel sums at a batch n (B,), per channel, batch last: ``cross`` [yw, cols]·WS
+    (q + 1, 3, B), ``ss`` WS·WS (3, B); with the derivative, ``dcross`` [yw, cols]·W∂S/∂t,
     ``sds`` WS·W∂S/∂t and ``dds`` W∂S/∂t·W∂S/∂t."""
 
     cross: jax.Array
@@ -146,73 +146,54 @@ def _pixel_sums(views, sws, dsws=None) -> _Stats:
                        dds=total(lambda v, t: dot(t, t), dsws))
 
 
-def _normal_equations(gram, st: _Stats, ks_fixed, columns: Columns):
-    """G (m, m, 3B), b (m, 3B), yy (3B,) of the NNLS columns, the fixed ks (3,) moved to the
-    right-hand side."""
-    q = len(columns.design)
+def _augmented(gram, st: _Stats, ks_fixed, columns: Columns):
+    """The NNLS matrix (:mod:`~phongfit._fit.nnls`) of every channel and n: the Gram matrix
+    of [W y'', cols, WS] (m + 1, m + 1, 3, B) with y'' = y' − k_s,fixed S (the fixed ks
+    (3,) moved to the right-hand side); without a free ks, of [W y'', cols]."""
     B = st.ss.shape[-1]
-    kf = ks_fixed[:, None]
-    g0 = jnp.broadcast_to(gram[..., None], (q + 1, q + 1, 3, B))
-    rows = [[g0[i, j] for j in range(q)] for i in range(q)]
-    b = [g0[i, q] - kf * st.cross[i] for i in range(q)]
-    if columns.spec:
-        for i in range(q):
-            rows[i].append(st.cross[i])
-        rows.append([st.cross[j] for j in range(q)] + [st.ss])
-        b.append(st.cross[q] - kf * st.ss)
-    yy = g0[q, q] - 2.0 * kf * st.cross[q] + kf ** 2 * st.ss
-    m = len(rows)
-    if m == 0:  # every colour held: nothing to solve
-        return jnp.zeros((0, 0, 3 * B), yy.dtype), jnp.zeros((0, 3 * B), yy.dtype), yy.reshape(-1)
-    G = jnp.stack([jnp.stack(r) for r in rows])
-    return G.reshape(m, m, 3 * B), jnp.stack(b).reshape(m, 3 * B), yy.reshape(-1)
+    g = jnp.broadcast_to(gram[..., None], (*gram.shape, B))
+    H = jnp.concatenate([jnp.concatenate([g, st.cross[:, None]], axis=1),
+                         jnp.concatenate([st.cross, st.ss[None]])[None]])
+    if not columns.free[:, 3].all():  # W y'' = W y' − k_s,fixed WS: row 0, then column 0
+        kf = ks_fixed[:, None]
+        H = jnp.concatenate([H[:1] - kf * H[-1:], H[1:]])
+        H = jnp.concatenate([H[:, :1] - kf * H[:, -1:], H[:, 1:]], axis=1)
+    return H if columns.spec else H[:-1, :-1]
 
 
 def _solve_nnls(gram, st: _Stats, ks_fixed, columns: Columns, cost_only: bool = False):
     """NNLS of every channel and n; results (m, 3, B) (``cost_only``: the least costs
     (3, B) alone, :func:`~phongfit._fit.nnls.least_cost`)."""
-    B = st.ss.shape[-1]
-    G, b, yy = _normal_equations(gram, st, ks_fixed, columns)
-    free = np.broadcast_to(columns.free[:, list(columns.solved)].T[:, :, None],
-                           (len(columns.solved), 3, B)).reshape(-1, 3 * B)
-    if cost_only:
-        return least_cost(G, b, yy, jnp.asarray(free)).reshape(3, B)
-    sol = nnls(G, b, yy, jnp.asarray(free))
-    return jax.tree.map(lambda a: a.reshape(*a.shape[:-1], 3, B), sol)
+    H = _augmented(gram, st, ks_fixed, columns)
+    free = columns.free[:, list(columns.solved)].T[:, :, None]  # (m, 3, 1)
+    return (least_cost if cost_only else nnls)(H, free)
 
 
 def mv(A, v):
-    """Small matrix–vector products, batch last: A (i, j, ...) @ v (j, ...), unrolled over
-    j (batched small ``dot``s run far slower than fused elementwise loops on XLA:CPU)."""
-    if A.shape[1] == 0:
-        return jnp.zeros(A.shape[:1] + v.shape[1:], v.dtype)
-    out = A[:, 0] * v[0]
-    for j in range(1, A.shape[1]):
-        out = out + A[:, j] * v[j]
-    return out
+    """Small matrix–vector products, batch last: A (i, j, ...) @ v (j, ...) as a sum over
+    j of the broadcast product."""
+    return jnp.sum(A * v[None], axis=1)
 
 
 class _Linear(NamedTuple):
-    beta: jax.Array  # (3, B, 4) the linear coefficients (fixed ones included)
-    dbeta: jax.Array  # (3, B, 4) dβ/dt (0 on the inactive and fixed columns)
+    beta: jax.Array  # (m, 3, B) the NNLS columns' coefficients (0 where not free)
+    dbeta: jax.Array  # (m, 3, B) dβ/dt (0 on the inactive columns)
     phi: jax.Array  # (B,) direct-residual RGB cost ‖W r‖²
     dphi: jax.Array  # (B,) φ'(t), t = log n
     d2phi: jax.Array  # (B,) Kaufman's φ''(t)
 
 
-def _full(columns: Columns, x_lin, solved, fill=None):
-    """(3, B, 4) coefficients from the NNLS columns' (m, 3, B): the fixed ones from x_lin
-    (3, 4), or ``fill``."""
+def _full(columns: Columns, x_lin, solved):
+    """(3, B, 4) coefficients from the NNLS columns' (m, 3, B), the fixed ones from x_lin
+    (3, 4) (placed by a static stack)."""
     B = solved.shape[-1]
-    out = []
-    for j in range(4):
-        fixed = jnp.broadcast_to((x_lin[:, j] if fill is None else fill)[:, None], (3, B))
-        if j in columns.solved:
-            free = columns.free[:, j][:, None]
-            out.append(jnp.where(free, solved[columns.solved.index(j)], fixed))
-        else:
-            out.append(fixed)
-    return jnp.stack(out, axis=-1)
+    fixed = jnp.broadcast_to(x_lin[:, None, :], (3, B, 4))
+    if not columns.solved:
+        return fixed
+    zero = jnp.zeros_like(solved[0])
+    placed = jnp.stack([solved[columns.solved.index(j)] if j in columns.solved else zero
+                        for j in range(4)], axis=-1)
+    return jnp.where(columns.free[:, None, :], placed, fixed)
 
 
 def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Linear:
@@ -249,13 +230,11 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
         if design is None:
             design = sum(jnp.einsum("cip,cbp->icb", v.left, r)
                          for v, r in zip(views, rs, strict=True))
-        parts = [design[i] for i in range(q)]
         if columns.spec:
-            parts.append(spec if spec is not None else
-                         sum(jnp.einsum("cbp,cbp->cb", r, sw)
-                             for r, sw in zip(rs, sws, strict=True)))
-        return jnp.stack(parts) if parts else jnp.zeros((0, *ks_fixed.shape, n.shape[0]),
-                                                        ks_fixed.dtype)
+            if spec is None:
+                spec = sum(jnp.einsum("cbp,cbp->cb", r, sw) for r, sw in zip(rs, sws, strict=True))
+            return jnp.concatenate([design[1:], spec[None]])
+        return design[1:]
 
     # one step of iterative refinement with the direct residual, on the active columns
     beta = sol.beta + mv(inv, project(residuals(sol.beta)))
@@ -266,21 +245,17 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
     rdsw = sum(jnp.einsum("cbp,cbp->cb", r, dsw) for r, dsw in zip(rs, dsws, strict=True))
     # W ∂(model)/∂t = ks·W∂S/∂t: its projections from the pixel sums
     vm = ks * project(None, st.dcross, st.sds)
+    ivm = mv(inv, vm)
     # φ' by the envelope theorem, -2 r·v at the optimal β.  β is optimal only to
     # rounding, and r·v then carries δβ·Mᵀv, which dominates when v lies nearly in the
     # span of M (a highlight that the colours almost absorb); subtracting
     # (Mᵀr)ᵀ(MᵀM)⁻¹(Mᵀv) = -δβ·Mᵀv removes that first-order error
-    dphi = -2.0 * (jnp.sum(rdsw * ks, axis=0)
-                   - jnp.sum(project(rs) * mv(inv, vm), axis=(0, 1)))
+    dphi = -2.0 * (jnp.sum(rdsw * ks, axis=0) - jnp.sum(project(rs) * ivm, axis=(0, 1)))
     vv = jnp.sum(ks ** 2 * st.dds, axis=0)
-    d2phi = 2.0 * (vv - jnp.sum(vm * mv(inv, vm), axis=(0, 1)))
-    e_s = np.zeros((len(columns.solved), 1, 1), beta.dtype)
-    if columns.spec:
-        e_s[-1] = 1.0
-    dbeta = mv(inv, rdsw * e_s - vm)
-    zero = jnp.zeros((3,), beta.dtype)
-    return _Linear(_full(columns, x_lin, beta), _full(columns, x_lin, dbeta, zero), phi, dphi,
-                   d2phi)
+    d2phi = 2.0 * (vv - jnp.sum(vm * ivm, axis=(0, 1)))
+    # dβ/dt = (MᵀM)⁻¹(e_s rdsw − Mᵀv): the last column of the inverse times rdsw
+    dbeta = inv[:, -1] * rdsw - ivm if columns.spec else -ivm
+    return _Linear(beta, dbeta, phi, dphi, d2phi)
 
 
 def weighted_alpha(problem: Problem):
@@ -355,16 +330,17 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     alpha_cost = 0.5 * sum(jnp.einsum("p,p->", d.w[3], d.w[3] * (d.y[3] - kd_alpha) ** 2)
                            for d in problem)
 
-    def finish(beta, n, phi, converged, it, evals):
-        x = assemble_vectors(x0, beta, n, kd_alpha, free_mask)
+    def finish(beta, n, phi, converged, it, evals):  # β: the NNLS columns' (m, 3, B)
+        x = assemble_vectors(x0, _full(columns, x_lin, beta), n, kd_alpha, free_mask)
         return SolveOutput(x, converged, it, 0.5 * phi + alpha_cost, evals)
 
     if not (free_mask[P.SHININESS] and any(d.has_specular for d in problem)):
         n = jnp.broadcast_to(x0[P.SHININESS], (1,))
         lin = _solve_linear(views, gram, n, x_lin, columns)  # (β is exact here)
         one = jnp.ones((starts,), jnp.int32)
-        return finish(jnp.broadcast_to(lin.beta, (3, starts, 4)), jnp.broadcast_to(n, (starts,)),
-                      jnp.broadcast_to(lin.phi, (starts,)), one.astype(bool), 0 * one, one)
+        return finish(jnp.broadcast_to(lin.beta, (*lin.beta.shape[:2], starts)),
+                      jnp.broadcast_to(n, (starts,)), jnp.broadcast_to(lin.phi, (starts,)),
+                      one.astype(bool), 0 * one, one)
 
     # 1. coarse grid: n = 0 and a log grid in t = log n; Gram-based costs on (at most
     #    GRID_PIXELS) pixels
@@ -396,7 +372,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     # 2ε√(φ·Σ(Wy)²) + ε²Σ(Wy)² (Cauchy-Schwarz); once Newton's predicted decrease
     # φ'²/(2φ'') is below that, no step can reduce the objective at working precision.
     eps = 8.0 * jnp.finfo(dtype).eps  # (a margin for the summation order)
-    yy_total = jnp.sum(gram[-1, -1])
+    yy_total = jnp.sum(gram[0, 0])
 
     def body(state):
         t, lo, hi, done, it, _, _ = state
@@ -417,8 +393,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
         it = it + (~done).astype(jnp.int32)
         # β at t_new to first order: the step is ≤ tol when a member stops, so the error
         # is O(tol²)
-        beta = lin.beta + lin.dbeta * (t_new - t)[:, None]
-        beta = jnp.where(columns.free[:, None, :], jnp.maximum(beta, 0.0), beta)
+        beta = jnp.maximum(lin.beta + lin.dbeta * (t_new - t), 0.0)
         done = done | frozen | (jnp.abs(t_new - t) <= tol) | resolved
         return t_new, lo, hi, done, it, beta, lin.phi
 
@@ -426,7 +401,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
         return ~jnp.all(state[3]) & (jnp.max(state[4]) < opts.max_steps)
 
     init = (t0, lo, hi, jnp.zeros((starts,), bool), jnp.zeros((starts,), jnp.int32),
-            jnp.zeros((3, starts, 4), dtype), jnp.zeros((starts,), dtype))
+            jnp.zeros((len(columns.solved), 3, starts), dtype), jnp.zeros((starts,), dtype))
     t, _, _, done, it, beta, phi = while_loop(cond, body, init)
     n = jnp.where(frozen, 0.0, jnp.exp(t))
     return finish(beta, n, phi, done, it, it + opts.grid_size + 1)
@@ -451,7 +426,8 @@ def polish_colours(problem: Problem, x, x0, free_idx, opts: Options):
     views, gram = _prepare(problem, x_lin, columns)
     n = x[P.SHININESS][None]
     lin = _solve_linear(views, gram, n, x_lin, columns)
-    out = assemble_vectors(x, lin.beta, n, weighted_alpha(problem), free_mask)[0]
+    beta = _full(columns, x_lin, lin.beta)
+    out = assemble_vectors(x, beta, n, weighted_alpha(problem), free_mask)[0]
     if free_mask[P.SHININESS] and any(d.has_specular for d in problem):
         step = jnp.abs(lin.dphi[0] / jnp.where(lin.d2phi[0] > 0, lin.d2phi[0], jnp.inf))
         t = jnp.log(jnp.maximum(n[0], jnp.finfo(n.dtype).tiny))
