@@ -266,22 +266,25 @@ def weighted_alpha(problem: Problem):
 
 
 def assemble_vectors(x0, beta, n, kd_alpha, free_mask):
-    """Batched (B, 16) vectors from β (3, B, 4) and n (B,) (placed by a static stack, not a
-    scatter: a scatter is several kernels)."""
+    """Batched (B, 16) vectors from β (3, B, 4) and n (B,): the vector's layout
+    (:mod:`~phongfit._fit.params`) is ka, kd, ks each with its alpha, then n and ke, so it is
+    placed by a transpose and two concatenations (not a scatter: a scatter is several
+    kernels; nor one slice per entry: each would be a kernel)."""
+    layout = np.concatenate([np.concatenate([P.LINEAR_INDEX.T[1:], [[P.KA_ALPHA], [P.KD_ALPHA],
+                                                                   [P.KS_ALPHA]]], axis=1).ravel(),
+                             [P.SHININESS], P.LINEAR_INDEX[:, 0]])
+    assert np.array_equal(layout, np.arange(P.NUM_PARAMS))  # (static)
     B = n.shape[0]
-    entries = []
-    for i in range(P.NUM_PARAMS):
-        where = np.argwhere(P.LINEAR_INDEX == i)
-        if len(where):
-            c, j = where[0]
-            entries.append(beta[c, :, j])
-        elif i == P.SHININESS and free_mask[i]:
-            entries.append(n)
-        elif i == P.KD_ALPHA and free_mask[i]:
-            entries.append(jnp.broadcast_to(kd_alpha, (B,)))
-        else:
-            entries.append(jnp.broadcast_to(x0[i], (B,)))
-    return jnp.stack(entries, axis=-1)
+
+    def scalar(i, value=None):  # (B,) entry i: ``value`` when given and free, else x0's
+        return jnp.broadcast_to(value if value is not None and free_mask[i] else x0[i], (B,))
+
+    alphas = jnp.stack([scalar(P.KA_ALPHA), scalar(P.KD_ALPHA, kd_alpha), scalar(P.KS_ALPHA)],
+                       axis=-1)[..., None]  # (B, 3, 1)
+    b = jnp.transpose(beta, (1, 2, 0))  # (B, 4, 3): (ke, ka, kd, ks) × channel
+    rows = jnp.concatenate([b[:, 1:], alphas.astype(b.dtype)], axis=-1).reshape(B, 12)
+    return jnp.concatenate([rows, scalar(P.SHININESS, n)[:, None].astype(b.dtype), b[:, 0]],
+                           axis=-1)
 
 
 def _grid_subset(d: Design) -> Design:
@@ -302,15 +305,19 @@ def _grid_subset(d: Design) -> Design:
     valid = vals > 0
     idx = jnp.concatenate([top, jnp.asarray(np.linspace(0, d.num_pixels - 1, rest).astype(int))])
     keep = jnp.concatenate([valid, jnp.ones((rest,), bool)])
-    samples = (idx[:, None] * d.spp + jnp.arange(d.spp)).reshape(-1)
+    samples = idx if d.spp == 1 else (idx[:, None] * d.spp + jnp.arange(d.spp)).reshape(-1)
 
-    def take(a, cols):
-        return None if a is None else a[:, cols]
+    def take(arrays, cols):  # the columns of several arrays by one gather
+        rows = np.cumsum([0] + [0 if a is None else a.shape[0] for a in arrays])
+        picked = jnp.concatenate([a for a in arrays if a is not None])[:, cols]
+        return [None if a is None else picked[i:j]
+                for a, i, j in zip(arrays, rows[:-1], rows[1:], strict=True)]
 
-    return Design(y=take(d.y, idx), w=take(d.w, idx) * keep, ambient=take(d.ambient, idx),
-                  diffuse=take(d.diffuse, idx), spec_weight=take(d.spec_weight, samples),
-                  spec_logb=take(d.spec_logb, samples), spec_colour=d.spec_colour,
-                  num_pixels=GRID_PIXELS, spp=d.spp)
+    y, w, ambient, diffuse = take((d.y, d.w, d.ambient, d.diffuse), idx)
+    spec_weight, spec_logb = take((d.spec_weight, d.spec_logb), samples)
+    return Design(y=y, w=w * keep, ambient=ambient, diffuse=diffuse, spec_weight=spec_weight,
+                  spec_logb=spec_logb, spec_colour=d.spec_colour, num_pixels=GRID_PIXELS,
+                  spp=d.spp)
 
 
 def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
@@ -330,15 +337,15 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     alpha_cost = 0.5 * sum(jnp.einsum("p,p->", d.w[3], d.w[3] * (d.y[3] - kd_alpha) ** 2)
                            for d in problem)
 
-    def finish(beta, n, phi, converged, it, evals):  # β: the NNLS columns' (m, 3, B)
-        x = assemble_vectors(x0, _full(columns, x_lin, beta), n, kd_alpha, free_mask)
+    def finish(beta, n, phi, converged, it, evals):
+        x = assemble_vectors(x0, beta, n, kd_alpha, free_mask)
         return SolveOutput(x, converged, it, 0.5 * phi + alpha_cost, evals)
 
     if not (free_mask[P.SHININESS] and any(d.has_specular for d in problem)):
         n = jnp.broadcast_to(x0[P.SHININESS], (1,))
         lin = _solve_linear(views, gram, n, x_lin, columns)  # (β is exact here)
         one = jnp.ones((starts,), jnp.int32)
-        return finish(jnp.broadcast_to(lin.beta, (*lin.beta.shape[:2], starts)),
+        return finish(jnp.broadcast_to(_full(columns, x_lin, lin.beta), (3, starts, 4)),
                       jnp.broadcast_to(n, (starts,)), jnp.broadcast_to(lin.phi, (starts,)),
                       one.astype(bool), 0 * one, one)
 
@@ -393,7 +400,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
         it = it + (~done).astype(jnp.int32)
         # β at t_new to first order: the step is ≤ tol when a member stops, so the error
         # is O(tol²)
-        beta = jnp.maximum(lin.beta + lin.dbeta * (t_new - t), 0.0)
+        beta = _full(columns, x_lin, jnp.maximum(lin.beta + lin.dbeta * (t_new - t), 0.0))
         done = done | frozen | (jnp.abs(t_new - t) <= tol) | resolved
         return t_new, lo, hi, done, it, beta, lin.phi
 
@@ -401,7 +408,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
         return ~jnp.all(state[3]) & (jnp.max(state[4]) < opts.max_steps)
 
     init = (t0, lo, hi, jnp.zeros((starts,), bool), jnp.zeros((starts,), jnp.int32),
-            jnp.zeros((len(columns.solved), 3, starts), dtype), jnp.zeros((starts,), dtype))
+            jnp.zeros((3, starts, 4), dtype), jnp.zeros((starts,), dtype))
     t, _, _, done, it, beta, phi = while_loop(cond, body, init)
     n = jnp.where(frozen, 0.0, jnp.exp(t))
     return finish(beta, n, phi, done, it, it + opts.grid_size + 1)
