@@ -43,6 +43,8 @@ for the held parameters.
 
 from __future__ import annotations
 
+import functools
+import operator
 from typing import NamedTuple
 
 import jax
@@ -84,6 +86,11 @@ class Columns(NamedTuple):
         return self.design + ((3,) if self.spec else ())
 
 
+def _total(terms):
+    """The sum of the terms (one per view) without a leading 0 (an operation of its own)."""
+    return functools.reduce(operator.add, terms)
+
+
 class _View(NamedTuple):
     """One view inside variable projection: its design; ``cols`` = W·(the design columns
     among 1, A, D), separate (3, P) arrays (a slice feeding a product is a kernel of its
@@ -100,7 +107,7 @@ class _View(NamedTuple):
 def _prepare(problem: Problem, x_lin, columns: Columns):
     """The views and the n-independent Gram matrix of [yw, cols] (q + 1, q + 1, 3)."""
     fixed = jnp.where(columns.free, 0.0, x_lin)  # (3, 4)
-    views, gram = [], 0.0
+    views, grams = [], []
     for d in problem:
         w = d.w[:3]
         base = [None, d.ambient, d.diffuse]  # (column 0 is the constant 1)
@@ -112,9 +119,9 @@ def _prepare(problem: Problem, x_lin, columns: Columns):
                      for j in columns.design)
         yw = w * y
         left = jnp.stack([yw, *cols], axis=1)
-        gram = gram + jnp.einsum("cip,cjp->ijc", left, left)
+        grams.append(jnp.einsum("cip,cjp->ijc", left, left))
         views.append(_View(d, cols, yw, left, w))
-    return views, gram
+    return views, _total(grams)
 
 
 class _Stats(NamedTuple):
@@ -131,7 +138,7 @@ class _Stats(NamedTuple):
 
 def _pixel_sums(views, sws, dsws=None) -> _Stats:
     def total(fn, *per_view):
-        return sum(fn(*a) for a in zip(views, *per_view, strict=True))
+        return _total(fn(*a) for a in zip(views, *per_view, strict=True))
 
     def cross(v, s):
         return jnp.einsum("cip,cbp->icb", v.left, s)
@@ -228,11 +235,12 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
 
     def project(rs, design=None, spec=None):  # M^T W r (m, 3, B)
         if design is None:
-            design = sum(jnp.einsum("cip,cbp->icb", v.left, r)
+            design = _total(jnp.einsum("cip,cbp->icb", v.left, r)
                          for v, r in zip(views, rs, strict=True))
         if columns.spec:
             if spec is None:
-                spec = sum(jnp.einsum("cbp,cbp->cb", r, sw) for r, sw in zip(rs, sws, strict=True))
+                spec = _total(jnp.einsum("cbp,cbp->cb", r, sw)
+                              for r, sw in zip(rs, sws, strict=True))
             return jnp.concatenate([design[1:], spec[None]])
         return design[1:]
 
@@ -240,9 +248,9 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
     beta = sol.beta + mv(inv, project(residuals(sol.beta)))
     beta = jnp.where(sol.active, jnp.maximum(beta, 0.0), 0.0)
     rs = residuals(beta)
-    phi = sum(jnp.einsum("cbp,cbp->b", r, r) for r in rs)
+    phi = _total(jnp.einsum("cbp,cbp->b", r, r) for r in rs)
     ks = ks_of(beta)  # (3, B)
-    rdsw = sum(jnp.einsum("cbp,cbp->cb", r, dsw) for r, dsw in zip(rs, dsws, strict=True))
+    rdsw = _total(jnp.einsum("cbp,cbp->cb", r, dsw) for r, dsw in zip(rs, dsws, strict=True))
     # W ∂(model)/∂t = ks·W∂S/∂t: its projections from the pixel sums
     vm = ks * project(None, st.dcross, st.sds)
     ivm = mv(inv, vm)
@@ -260,8 +268,8 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
 
 def weighted_alpha(problem: Problem):
     """Weighted mean of the target alpha (kd.a), clipped at 0."""
-    num = sum(jnp.einsum("p,p->", d.w[3] ** 2, d.y[3]) for d in problem)
-    den = sum(jnp.einsum("p,p->", d.w[3], d.w[3]) for d in problem)
+    num = _total(jnp.einsum("p,p->", d.w[3] ** 2, d.y[3]) for d in problem)
+    den = _total(jnp.einsum("p,p->", d.w[3], d.w[3]) for d in problem)
     return jnp.maximum(num / jnp.where(den > 0, den, 1.0), 0.0)
 
 
@@ -334,7 +342,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     views, gram = _prepare(problem, x_lin, columns)
     ks_fixed = jnp.where(columns.free[:, 3], 0.0, x_lin[:, 3])
 
-    alpha_cost = 0.5 * sum(jnp.einsum("p,p->", d.w[3], d.w[3] * (d.y[3] - kd_alpha) ** 2)
+    alpha_cost = 0.5 * _total(jnp.einsum("p,p->", d.w[3], d.w[3] * (d.y[3] - kd_alpha) ** 2)
                            for d in problem)
 
     def finish(beta, n, phi, converged, it, evals):
