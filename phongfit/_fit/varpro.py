@@ -221,13 +221,14 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
     q = len(columns.design)
 
     def ks_of(beta):  # (3, B): the total ks
+        if columns.free[:, 3].all():  # (no fixed ks)
+            return beta[q]
         return (beta[q] if columns.spec else 0.0) + ks_fixed[:, None]
 
-    def residuals(beta):
-        ks = ks_of(beta)[..., None]
+    def residuals(beta, ks):
         out = []
         for v, sw in zip(views, sws, strict=True):
-            r = v.yw[:, None] - ks * sw
+            r = v.yw[:, None] - ks[..., None] * sw
             for i in range(q):
                 r = r - beta[i][..., None] * v.cols[i][:, None]
             out.append(r)
@@ -245,11 +246,11 @@ def _solve_linear(views: list[_View], gram, n, x_lin, columns: Columns) -> _Line
         return design[1:]
 
     # one step of iterative refinement with the direct residual, on the active columns
-    beta = sol.beta + mv(inv, project(residuals(sol.beta)))
+    beta = sol.beta + mv(inv, project(residuals(sol.beta, ks_of(sol.beta))))
     beta = jnp.where(sol.active, jnp.maximum(beta, 0.0), 0.0)
-    rs = residuals(beta)
-    phi = _total(jnp.einsum("cbp,cbp->b", r, r) for r in rs)
     ks = ks_of(beta)  # (3, B)
+    rs = residuals(beta, ks)
+    phi = _total(jnp.einsum("cbp,cbp->b", r, r) for r in rs)
     rdsw = _total(jnp.einsum("cbp,cbp->cb", r, dsw) for r, dsw in zip(rs, dsws, strict=True))
     # W ∂(model)/∂t = ks·W∂S/∂t: its projections from the pixel sums
     vm = ks * project(None, st.dcross, st.sds)
@@ -359,8 +360,10 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
 
     # 1. coarse grid: n = 0 and a log grid in t = log n; Gram-based costs on (at most
     #    GRID_PIXELS) pixels
-    grid = jnp.linspace(np.log(GRID_MIN), np.log(GRID_MAX), opts.grid_size, dtype=dtype)
-    grid_n = jnp.concatenate([jnp.zeros((1,), dtype), jnp.exp(grid)])
+    #    (static: NumPy constants)
+    grid64 = np.linspace(np.log(GRID_MIN), np.log(GRID_MAX), opts.grid_size)
+    grid = jnp.asarray(grid64.astype(dtype))
+    grid_n = jnp.asarray(np.concatenate([[0.0], np.exp(grid64)]).astype(dtype))
     sub = [_grid_subset(d) for d in problem]
     sub_views, sub_gram = _prepare(tuple(sub), x_lin, columns)
     sws = [v.w[:, None] * v.design.specular(grid_n) for v in sub_views]
@@ -377,7 +380,7 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     #    at the n = 0 grid point stays there (evaluated exactly, once)
     frozen = k == 0
     kk = jnp.maximum(k - 1, 0)  # index into `grid`
-    step = (grid[1] - grid[0]) * BRACKET_STEPS
+    step = np.asarray((grid64[1] - grid64[0]) * BRACKET_STEPS, dtype)
     t0 = grid[kk]
     lo = jnp.where(kk == 0, jnp.asarray(np.log(HARD_MIN), dtype), t0 - step)
     hi = jnp.where(kk == opts.grid_size - 1, jnp.asarray(np.log(HARD_MAX), dtype), t0 + step)
