@@ -13,13 +13,15 @@ the one of fewest columns, so that a coefficient whose truth is 0 comes out exac
 Each face is solved by the **sweep operator** (Goodnight 1979) on the Jacobi-scaled H:
 sweeping the pivots of S gives :math:`G_{SS} \to -G_{SS}^{-1}`,
 :math:`b_S \to G_{SS}^{-1}b_S` and :math:`yy \to yy - b_S^TG_{SS}^{-1}b_S` — the inverse,
-the solution and its cost at once.  On a symmetric matrix the sweep on pivot j is one
-symmetric rank-one update: with u its column j except :math:`u_j = -1` and d its pivot,
-:math:`H \to H\circ[i \ne j \wedge k \ne j] - u u^T/d` (which is :math:`H_{ik} -
-H_{ij}H_{jk}/d` off row and column j, :math:`H_{jk}/d` on them and :math:`-1/d` at the
-pivot).  The faces are built as a binary tree: sweeping pivot j of the 2^{j−1} faces so
-far appends the faces that hold column j, so face f holds column j where bit j − 1 of f
-is set (:func:`faces`) and no face is swept on a pivot it does not hold.
+the solution and its cost at once.  On a symmetric matrix the sweep on pivot p (an index
+of H) is one symmetric rank-one update: with u its column p except :math:`u_p = -1` and
+:math:`d = H_{pp}`, :math:`H \to H\circ[i \ne p \wedge k \ne p] - u u^T/d` (which is
+:math:`H_{ik} - H_{ip}H_{pk}/d` off row and column p, :math:`H_{pk}/d` on them and
+:math:`-1/d` at the pivot; the Jacobi scaling, by :math:`s_is_k`, keeps H exactly
+symmetric).  The faces are built as a binary tree: sweeping the pivot of column j (index
+j + 1 of H) on the 2^j faces so far appends the 2^j faces that hold it, so face f holds
+column j where bit j of f is set (:func:`faces`), and no face is swept on a pivot it
+does not hold.
 Each pivot is a Schur complement's diagonal (a squared Cholesky pivot), so Gauss-Jordan
 elimination without pivoting is as safe as a Cholesky factorisation on these symmetric
 positive definite matrices; a pivot below 16ε of the unit-diagonal scaled matrix marks

@@ -17,10 +17,15 @@ is a function of :math:`t = \log n` alone (the variable-projection functional).
    equations, Jacobi-scaled, augmented by the right-hand side and swept on the face —
    Gauss-Jordan elimination, which gives the inverse, the solution and its cost at
    once), keeping the feasible one of lowest cost; among faces tied at rounding, the
-   smallest.  Exact zeros are the active bounds.  One step of iterative refinement with
-   the directly computed residual (not the Gram-based one) removes the
-   :math:`\kappa(M)^2\epsilon` error of the normal equations, so float32 reaches
-   ~3–6·10⁻⁷ on W1.
+   smallest.  Exact zeros are the active bounds.  The augmented matrix is the Gram
+   matrix of [Wy'', W·cols, WS] per channel and n (right-hand side first; y'' is the
+   target less the held colours' terms, cols those of 1, A, D solved for; WS only with a
+   free ks), assembled from the n-independent Gram matrix of [Wy', W·cols] and the pixel
+   sums with WS (:func:`_augmented`).  One step of iterative refinement with the directly
+   computed residual (not the Gram-based one) removes the :math:`\kappa(M)^2\epsilon`
+   error of the normal equations, so float32 reaches ~3–6·10⁻⁷ on W1.  The small
+   quantities are laid out batch last, (columns, 3, B), and their matrix–vector products
+   are sums over an axis (:func:`mv`).
 2. *Global bracket.*  :math:`\phi` (Gram-based; the least feasible face cost, without
    the tie-break among faces of equal cost, which only the solution needs) at n = 0 and
    on a log grid of ``GRID_SIZE`` = 32 points for n in [0.1, 10⁴], all at once, on at
