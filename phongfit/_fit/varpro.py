@@ -321,17 +321,15 @@ def _grid_subset(d: Design) -> Design:
     keep = jnp.concatenate([valid, jnp.ones((rest,), bool)])
     samples = idx if d.spp == 1 else (idx[:, None] * d.spp + jnp.arange(d.spp)).reshape(-1)
 
-    def take(arrays, cols):  # the columns of several arrays by one gather
-        rows = np.cumsum([0] + [0 if a is None else a.shape[0] for a in arrays])
-        picked = jnp.concatenate([a for a in arrays if a is not None])[:, cols]
-        return [None if a is None else picked[i:j]
-                for a, i, j in zip(arrays, rows[:-1], rows[1:], strict=True)]
+    # (one gather per array: a gather of the arrays concatenated runs the solve ~3 %
+    # slower on W1)
+    def take(a, cols):
+        return None if a is None else a[:, cols]
 
-    y, w, ambient, diffuse = take((d.y, d.w, d.ambient, d.diffuse), idx)
-    spec_weight, spec_logb = take((d.spec_weight, d.spec_logb), samples)
-    return Design(y=y, w=w * keep, ambient=ambient, diffuse=diffuse, spec_weight=spec_weight,
-                  spec_logb=spec_logb, spec_colour=d.spec_colour, num_pixels=GRID_PIXELS,
-                  spp=d.spp)
+    return Design(y=take(d.y, idx), w=take(d.w, idx) * keep, ambient=take(d.ambient, idx),
+                  diffuse=take(d.diffuse, idx), spec_weight=take(d.spec_weight, samples),
+                  spec_logb=take(d.spec_logb, samples), spec_colour=d.spec_colour,
+                  num_pixels=GRID_PIXELS, spp=d.spp)
 
 
 def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options, starts: int,
