@@ -169,9 +169,8 @@ class Design(Module):
         short axis far slower than a fused sum)."""
         k = per_node.shape[0]
         if k <= 16:
-            colour = self.spec_colour.T.reshape(3, k, *([1] * (per_node.ndim - 2)))
-            out = functools.reduce(jnp.add, [colour[:, j:j + 1] * per_node[j:j + 1]
-                                             for j in range(k)])
+            out = sum(self.spec_colour[j].reshape(3, *([1] * (per_node.ndim - 1)))
+                      * per_node[j][None] for j in range(k))
         else:
             out = jnp.einsum("kc,k...->c...", self.spec_colour, per_node)
         if self.spp > 1:
