@@ -5,7 +5,9 @@ lowers and compiles explicitly, keeps the executable per abstract signature (pyt
 structure, shapes and dtypes of the arguments) and adds the seconds spent to
 :data:`COMPILE_SECONDS`, so a fit can report its time after compilation.  While the
 persistent cache is on, programs compiled by an earlier process are loaded instead
-(:mod:`._stored`).
+(:mod:`._stored`).  :func:`compile_ahead` starts a compilation in a background thread
+(XLA's compiler holds no Python lock), so that a cold fit traces its next program
+meanwhile; :func:`compiled` waits for it.
 
 Compiler options (:func:`._stored.compiler_options`): on XLA:CPU the programs are compiled with
 XLA's classic loop emitters (``xla_cpu_use_fusion_emitters=False``) instead of the
