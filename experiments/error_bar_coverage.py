@@ -84,10 +84,23 @@ SCENE = {
     "material": {"name": "jade"},
 }
 KINDS = ("gaussian", "8-bit", "jpeg")
-PARAMS = ("ka.r", "ka.g", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "shininess")
+PARAMS = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
+QUALITY = 95
 
 
-def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path):
+def _write_jpeg(path: Path, linear: np.ndarray, quality: int) -> None:
+    """An sRGB JPEG of linear RGB(A) pixels at IJG ``quality``, 4:2:0 chroma (Pillow: at
+    quality 95 the same codes as :func:`phongfit.io.write_image`, tests/test_lossy.py)."""
+    from PIL import Image
+
+    from phongfit.io import srgb_encode
+
+    codes = np.rint(srgb_encode(np.clip(linear[..., :3], 0.0, 1.0)) * 255.0).astype(np.uint8)
+    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=int(quality), subsampling=2)
+
+
+def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path,
+            quality: int = QUALITY):
     """The view of one noisy target of ``kind`` (files read back as a user's would be, with
     :meth:`View.from_image`: a JPEG's view carries its codec)."""
     from phongfit._fit import View
@@ -97,32 +110,47 @@ def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folde
         return View(clean + rng.normal(0.0, 0.01, clean.shape), scene)
     noisy = np.clip(clean + rng.normal(0.0, 0.004, clean.shape), 0.0, 1.0)
     path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
-    write_image(path, noisy)
+    if kind == "8-bit":
+        write_image(path, noisy)
+    else:
+        _write_jpeg(path, noisy, quality)
     return View.from_image(read_image(path), scene)
 
 
-def run(seeds: dict[str, int]) -> list[dict]:
-    """Every fit of every kind: one row per fit and parameter."""
+def scene_dict(material: str = "jade", size: int = 32) -> dict:
+    """The experiment's scene with a table material and a size² image."""
+    return {**SCENE, "image": {"width": int(size), "height": int(size)},
+            "material": {"name": material}}
+
+
+def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str = "jade",
+        size: int = 32, first_seed: int = 0) -> list[dict]:
+    """Every fit of every kind: one row per fit and parameter (seeds first_seed, …)."""
     from phongfit._fit import fit
     from phongfit._fit.api import NEUTRAL_START
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
 
-    scene = scene_from_dict(SCENE)
-    truth = {"ka.r": scene.material.ambient[0], "ka.g": scene.material.ambient[1],
-             "kd.r": scene.material.diffuse[0], "kd.g": scene.material.diffuse[1],
-             "kd.b": scene.material.diffuse[2], "ks.r": scene.material.specular[0],
-             "ks.g": scene.material.specular[1], "shininess": scene.material.shininess}
+    scene = scene_from_dict(scene_dict(material, size))
+    m = scene.material
+    truth = {**{f"{k}.{c}": g[i] for k, g in (("ka", m.ambient), ("kd", m.diffuse),
+                                              ("ks", m.specular))
+                for i, c in enumerate("rgb")}, "shininess": m.shininess}
     clean = np.asarray(render(scene, dtype="float64"), float)
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for kind in seeds:
             t0 = time.perf_counter()
-            for seed in range(seeds[kind]):
+            for seed in range(first_seed, first_seed + seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
-                view = _target(kind, clean, scene, rng, Path(d))
+                view = _target(kind, clean, scene, rng, Path(d), quality)
+                t1 = time.process_time()
                 r = fit(view, start=NEUTRAL_START)
+                cpu = time.process_time() - t1
+                lossy = r.extra.get("lossy", {})
                 for name in PARAMS:
+                    if not r.is_free(name):
+                        continue
                     se = r.stderr_of(name) if r.is_free(name) else None
                     value = r.value(name)
                     err = value - float(truth[name])
@@ -133,22 +161,39 @@ def run(seeds: dict[str, int]) -> list[dict]:
                                  "converged": r.converged, "model_adequate": r.model_adequate,
                                  "noise_source": r.noise_sigma_source,
                                  "correlation_area": r.extra.get("correlation_area"),
-                                 "lossy_corrected": "lossy" in r.extra})
-                if (seed + 1) % 10 == 0:
-                    print(f"  {kind}: {seed + 1}/{seeds[kind]} "
+                                 "lossy_corrected": "bias" in lossy,
+                                 "uncorrected": _entry(lossy, "uncorrected", name),
+                                 "uncorrected_stderr": _entry(lossy, "uncorrected_stderr",
+                                                              name),
+                                 "slope": _entry(lossy, "slope", name),
+                                 "bias": _entry(lossy, "bias", name),
+                                 "tau": lossy.get("noise_sigma_before_codec"),
+                                 "tau_estimate": lossy.get("noise_sigma_estimate"),
+                                 "log_tau_stderr": lossy.get("noise_sigma_log_stderr"),
+                                 "cpu_s": cpu})
+                if (seed + 1 - first_seed) % 10 == 0:
+                    print(f"  {kind}: {seed + 1 - first_seed}/{seeds[kind]} "
                           f"({time.perf_counter() - t0:.0f} s)", flush=True)
             print(f"{kind}: {seeds[kind]} fits in {time.perf_counter() - t0:.1f} s", flush=True)
     return rows
 
 
-def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
+def _entry(record: dict, key: str, name: str):
+    """One parameter's entry of a (16,) vector in FitResult.extra["lossy"], or None."""
+    from phongfit._fit import params as P
+
+    v = record.get(key)
+    return None if v is None else float(np.asarray(v, float)[P.index_of(name)])
+
+
+def summarise(rows: list[dict], seeds: dict[str, int], case: str = "32×32 jade sphere") -> str:
     """summary.md: the share of covering intervals per parameter and kind, RMS z, the
     median correlation area, model adequacy and convergence."""
     kinds = list(seeds)
     lines = ["# Coverage of the 95 % intervals (estimate ± 1.96 reported standard errors)", "",
              "noisy fits per target kind: " + ", ".join(f"{k} {seeds[k]}" for k in kinds)
              + f" ({sum(seeds.values())} in all), "
-             "32×32 jade sphere, float32 varpro, σ not given. "
+             f"{case}, float32 varpro, σ not given. "
              "Cell: share of fits whose interval contains the truth "
              "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
              "and the median correlation area.", "",
@@ -157,7 +202,8 @@ def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
         cells = []
         for kind in kinds:
             sel = [r for r in rows if r["kind"] == kind and r["param"] == name]
-            cells.append(f"{100 * np.mean([r['covered'] for r in sel]):.1f} %")
+            cells.append(f"{100 * np.mean([r['covered'] for r in sel]):.1f} %" if sel
+                         else "not fitted")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     zs = []
     for kind in kinds:
@@ -174,6 +220,17 @@ def summarise(rows: list[dict], seeds: dict[str, int]) -> str:
     conv = [f"{100 * np.mean([r['converged'] for r in rows if r['kind'] == k]):.0f} %"
             for k in kinds]
     lines.append("| converged | " + " | ".join(conv) + " |")
+    lines += ["", "Per parameter: mean z (bias in standard errors) / RMS z "
+              "(1 when honest).", "",
+              "| parameter | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
+    for name in PARAMS:
+        cells = []
+        for kind in kinds:
+            z = [r["z"] for r in rows
+                 if r["kind"] == kind and r["param"] == name and r["z"] is not None]
+            cells.append(f"{np.mean(z):+.2f} / {np.sqrt(np.mean(np.square(z))):.2f}" if z
+                         else "-")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -187,6 +244,13 @@ def main(argv: list[str] | None = None) -> int:
                          "replicates, see phongfit._fit.lossy)")
     ap.add_argument("--kinds", default=",".join(KINDS),
                     help=f"comma-separated target kinds to fit (default {','.join(KINDS)})")
+    ap.add_argument("--quality", type=int, default=QUALITY,
+                    help=f"JPEG quality of the jpeg kind, 1-100 (default {QUALITY})")
+    ap.add_argument("--material", default="jade", help="table material (default jade)")
+    ap.add_argument("--size", type=int, default=32, help="image width = height (default 32)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seed of the first fit of each kind (default 0; fresh seeds for a "
+                         "check of a change tuned on others)")
     add_output_options(ap, f"{QUICK_SEEDS} fits per kind, {QUICK_JPEG_SEEDS} JPEG fits "
                            "(written to the quick/ scratch folder)")
     args = ap.parse_args(argv)
@@ -196,14 +260,20 @@ def main(argv: list[str] | None = None) -> int:
     kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
     if not kinds or any(k not in KINDS for k in kinds):
         ap.error(f"--kinds takes a comma-separated subset of {','.join(KINDS)}")
+    if not 1 <= args.quality <= 100 or not 8 <= args.size <= 512 or args.first_seed < 0:
+        ap.error("--quality takes 1-100, --size 8-512, --first-seed >= 0")
     seeds = {k: count for k in KINDS if k in kinds}
     if "jpeg" in seeds and args.jpeg_seeds is not None:
         seeds["jpeg"] = args.jpeg_seeds
     elif "jpeg" in seeds and args.quick and args.seeds is None:
         seeds["jpeg"] = QUICK_JPEG_SEEDS
-    rows = run(seeds)
+    rows = run(seeds, quality=args.quality, material=args.material, size=args.size,
+               first_seed=args.first_seed)
     out = output_folder(args, STUDY)
-    text = summarise(rows, seeds)
+    case = (f"{args.size}×{args.size} {args.material} sphere"
+            + (f", JPEG quality {args.quality}" if "jpeg" in seeds else "")
+            + f", seeds {args.first_seed}-{args.first_seed + max(seeds.values()) - 1}")
+    text = summarise(rows, seeds, case)
     write_csv(out / "coverage.csv", rows, list(rows[0]))
     write_text(out / "summary.md", text)
     print(text)

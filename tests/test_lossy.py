@@ -201,3 +201,77 @@ def test_replicate_seed_depends_on_the_target():
     assert _seed_of([V(t)], 0) == _seed_of([V(t.copy())], 0)
     assert _seed_of([V(t)], 0) != _seed_of([V(t2)], 0)
     assert _seed_of([V(t)], 0) != _seed_of([V(t)], 1)
+
+
+def test_log_noise_level_by_hand():
+    """Two levels τ = 0.001, 0.004 (ℓ 4·apart in τ: width log 4) with codec residuals of
+    means 2 and 7 (variances 2 and 4, from 2 and 3 replicates); the target's 4.5 lies
+    half way: β = 5/log 4, ℓ̂ = log 0.002, λ = ½ and
+    var ℓ̂ = (½·2 + ½·4 + ¼·2/2 + ¼·4/3)/β² = 3.58333/β²."""
+    from phongfit._fit.lossy import log_noise_level
+
+    est, sd = log_noise_level([0.001, 0.004], [[1.0, 3.0], [5.0, 7.0, 9.0]], 4.5)
+    beta = 5.0 / np.log(4.0)
+    assert est == pytest.approx(np.log(0.002), abs=1e-12)
+    assert sd == pytest.approx(np.sqrt(3.583333333333333) / beta, rel=1e-12)
+    assert sd == pytest.approx(0.524846, rel=1e-5)
+    # the levels in either order; a third level: the bracket is the adjacent pair
+    assert log_noise_level([0.004, 0.001], [[5.0, 7.0, 9.0], [1.0, 3.0]], 4.5)[0] == \
+        pytest.approx(est, abs=1e-12)
+    e3, _ = log_noise_level([0.001, 0.004, 0.016], [[1.0, 3.0], [5.0, 7.0, 9.0],
+                                                    [11.0, 13.0]], 9.5)
+    assert e3 == pytest.approx(np.log(0.004) + 2.5 / (5.0 / np.log(4.0)), abs=1e-12)
+    # far outside: kept one bracket beyond the levels
+    assert log_noise_level([0.001, 0.004], [[1.0, 3.0], [5.0, 7.0]], 100.0)[0] == \
+        pytest.approx(np.log(0.016), abs=1e-12)
+    # no slope: τ not told apart, the nearest level and an infinite standard error
+    est, sd = log_noise_level([0.001, 0.004], [[5.0, 7.0], [1.0, 3.0]], 5.5)
+    assert est == pytest.approx(np.log(0.001)) and sd == np.inf
+
+
+def test_stratified_noise_levels_by_hand():
+    """τ_i = τ̂·exp(w z_i), z_i the normal quantiles at 1/8, 3/8, 5/8, 7/8 (±1.150349,
+    ±0.318639), in a seeded order; w capped at MAX_LOG_NOISE_SD; floored."""
+    from phongfit._fit.lossy import MAX_LOG_NOISE_SD, stratified_noise_levels
+
+    z = np.array([-1.1503494, -0.3186394, 0.3186394, 1.1503494])
+    taus = stratified_noise_levels(np.log(0.004), 0.5, 4, 1e-4, seed=3)
+    assert np.allclose(np.sort(taus), 0.004 * np.exp(0.5 * z), rtol=1e-6)
+    assert np.exp(np.mean(np.log(taus))) == pytest.approx(0.004)  # centred on τ̂
+    wide = stratified_noise_levels(np.log(0.004), np.inf, 4, 1e-4, seed=3)
+    assert np.allclose(np.sort(wide), 0.004 * np.exp(MAX_LOG_NOISE_SD * z), rtol=1e-6)
+    assert stratified_noise_levels(np.log(0.004), 0.5, 4, 0.003, 3).min() == 0.003
+    assert np.array_equal(taus, stratified_noise_levels(np.log(0.004), 0.5, 4, 1e-4, 3))
+
+
+def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
+    """The codec's image of the render at x has codec residual 0 at x (exactly: the codec
+    is deterministic), though its plain residual (the codec's error) is not 0; noise added
+    before the codec raises the codec residual."""
+    import phongfit as pf
+    from phongfit._fit import lossy as L
+    from phongfit._fit import params as P
+
+    scene = pf.scene_from_dict({"image": {"width": 16, "height": 16},
+                                "camera": {"eye": [0, 0, 3]},
+                                "geometry": {"type": "sphere", "radius": 1},
+                                "material": {"name": "jade"},
+                                "lights": [{"type": "directional",
+                                            "direction": [-1, -1, -1]}]})
+    from phongfit.render import render
+
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    path = tmp_path / "t.jpg"
+    from PIL import Image
+
+    codes = np.rint(srgb_encode(np.clip(clean[..., :3], 0, 1)) * 255).astype(np.uint8)
+    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
+    view = View.from_image(read_image(path), scene)
+    x = P.to_vector(scene.material)
+    rgb, inside = L._rendered(view, x, None)
+    coded = L.simulate(view, rgb, 0.0, None)
+    assert np.array_equal(coded[..., :3], np.asarray(view.target, float)[..., :3])
+    assert L.codec_residual([view], x, None, 1.0) == 0.0
+    assert L.residual_variance([view], x, None) > 1e-5  # the codec's own error
+    noisy = L.simulate(view, rgb, 0.01, np.random.default_rng(0))
+    assert L.codec_residual([view], x, None, 1.0, [noisy]) > 1e-5

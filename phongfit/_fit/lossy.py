@@ -271,28 +271,32 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     lossy = [v for v in views if v.lossy is not None]
     s_obs = residual_variance(views, x_hat, model)
 
-    def replicate(x: np.ndarray, tau: float, rng) -> tuple[np.ndarray, float]:
+    spread_bg = 2.0 * float(np.sqrt(s_obs))  # background(): the target's threshold
+
+    def replicate(x: np.ndarray, tau: float, rng) -> tuple[np.ndarray, float, float]:
+        """(the fit, its residual variance, its codec residual) of one replicate at x."""
         reps, lossy_targets = [], []
         for v in views:
             clean, inside = _rendered(v, x, model)
             if v.lossy is not None:
-                t = simulate(v, background(v, clean, inside, 2.0 * float(np.sqrt(s_obs))),
-                             tau, rng)
+                t = simulate(v, background(v, clean, inside, spread_bg), tau, rng)
                 lossy_targets.append(t)
             else:
                 t = _plain_replicate(v, clean, inside, _plain_sigma(v, clean, inside), rng)
             reps.append(dataclasses.replace(v, target=t, lossy=None))
         xr = np.asarray(refit(reps, x).x, float)
-        return xr, residual_variance(views, xr, model, lossy_targets)
+        return (xr, residual_variance(views, xr, model, lossy_targets),
+                codec_residual(views, xr, model, spread_bg, lossy_targets))
 
-    def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float], list[float]]:
         """Replicate fits at u (search coordinates: one point (16,), or one per replicate
         (k, 16)), replicate i with noise τ_i; common random numbers: replicate i has the
-        same noise at every u."""
+        same noise at every u.  Also their residual variances and codec residuals."""
         points = np.broadcast_to(u, (len(taus), P.NUM_PARAMS))
         out = [replicate(_from_search(p), float(t), np.random.default_rng([seed, 2, i]))
                for i, (p, t) in enumerate(zip(points, taus, strict=True))]
-        return _to_search(np.array([o[0] for o in out])), [o[1] for o in out]
+        return (_to_search(np.array([o[0] for o in out])), [o[1] for o in out],
+                [o[2] for o in out])
 
     def step(u: np.ndarray, m: np.ndarray, slope) -> np.ndarray:
         """The secant step towards m(u) = û, colours kept ≥ 0."""
@@ -308,12 +312,16 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     floor = _quantisation_floor(lossy)
     u_hat = _to_search(x_hat)
     v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
-    rough = np.full(k_bias, float(np.sqrt(max(s_obs - v0, floor ** 2))))
-    first = fits(u_hat, rough)[0]
+    rough = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
+    first, _, d_first = fits(u_hat, np.full(k_bias, rough))
     u1 = step(u_hat, first.mean(axis=0), 1.0)  # the bias ~ does not need τ
-    v1 = replicate(_from_search(u1), 0.0, np.random.default_rng([seed, 4]))[1]
-    taus = _noise_levels(lambda t: fits(u1, np.full(k_bias, t))[1], v1, s_obs, floor,
-                         int(replicates), seed)
+    levels_run = [k_bias]
+    def trial(t: float) -> list[float]:
+        levels_run.append(k_bias)
+        return fits(u1, np.full(k_bias, t))[2]
+    taus, log_tau, log_tau_sd = _noise_levels(
+        trial, (rough, d_first), codec_residual(views, x_hat, model, spread_bg), floor,
+        int(replicates), seed)
     # the slopes: antithetic pairs u1 ± D_i∘Δ along orthogonal sign columns (module
     # docstring), Δ = half the probe's reach: the codec's rounding makes paired fits differ
     # almost as much as unpaired ones, so the points must be several spreads apart
@@ -327,7 +335,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     jac = design_jacobian(signs, delta, plus, minus)
     slope = _clipped(np.diag(jac), delta > 0)
     u2 = step(centre, 0.5 * (plus + minus).mean(axis=0), slope)
-    us, rv = fits(u2, taus)
+    us, rv, _ = fits(u2, taus)
     slope = _clipped(effective_slopes(jac, np.cov(us, rowvar=False), delta > 0), delta > 0)
     u3 = step(u2, us.mean(axis=0), slope)
     # a last secant step from u3: m̄(u3) = m̄(u2) + the paired change of k_bias replicates
@@ -350,8 +358,10 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + 3 * k_bias + 2 * len(signs) + 2,  # refits run
+        "replicates": len(xs) + sum(levels_run) + k_bias + 2 * len(signs) + 1,  # refits
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
+        "noise_sigma_estimate": float(np.exp(log_tau)),  # τ̂ (codec_residual)
+        "noise_sigma_log_stderr": log_tau_sd,  # se(log τ̂) (inf: not told apart)
         "residual_rms_observed": float(np.sqrt(s_obs)),
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
         # (16,) vectors, NaN where not fitted (FIT.json: per-field, null)
@@ -481,45 +491,136 @@ under-corrected and given too short an error bar."""
 SLOPE_RANGE = (0.25, 2.0)
 
 
-def _noise_levels(residuals: Callable[[float], list[float]], v0: float, s_obs: float,
-                  floor: float, count: int, seed: int) -> np.ndarray:
-    r"""The noise levels τ_i (count,) of the replicates: stratified draws from what the
-    target's residual says about τ.
+def codec_residual(views, x: np.ndarray, model: str | None, spread: float,
+                   targets: Sequence[np.ndarray] | None = None) -> float:
+    r"""Mean squared RGB difference over the object pixels of the lossy views between the
+    target (``targets`` replacing it when given) and the **codec's image of the render at
+    x**, :math:`C(\text{render}(x))` (:func:`simulate` with τ = 0 on its
+    :func:`background`, ``spread`` its threshold): the statistic that tells the noise level
+    τ (:func:`log_noise_level`).
 
-    The replicates' refit residual variance is :math:`v(\tau^2) \approx v_0 + g\tau^2`
-    (``v0``: the codec alone, τ = 0).  ``residuals(τ_a)`` returns the residual variances of
-    a few replicates at a trial :math:`\tau_a`: their mean gives g, their scatter
-    :math:`s_v` how far one image's residual strays from v by chance.  With a codec
-    error far above the noise (JPEG's rounding at quality 95 is ~5× an 8-bit sensor's
-    noise), one residual pins τ only loosely: the estimate :math:`\hat\tau^2 =
-    (s_\text{obs} - v_0)/g` has the standard error :math:`s_v/g`, often as large as
-    itself.  Every replicate gets its own :math:`\tau_i^2` from a log-normal
-    distribution with that mean (floored at the 8-bit rounding noise ``floor``²) and
-    that standard error (at stratified quantiles, rescaled so that their mean is the
-    estimate exactly, in a seeded order), so that
+    The plain residual y − render(x̂) is dominated by the codec's own, deterministic error
+    (chroma bleeding, DCT rounding of the smooth image), which does not change with τ: on
+    the 32 × 32 jade sphere at quality 85 its mean over replicates at the truth was
+    1.18·10⁻³ for every τ from 0.001 to 0.016 (scatter ±5·10⁻⁵), so it carries no
+    information on τ.  Subtracting the codec's image of the fit removes that part and
+    leaves what the noise did through the codec: 5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ for
+    τ = 0.001, 0.002, 0.004, 0.008, 0.016 (scatter ±1·10⁻⁴), about linear in log τ."""
+    total, count = 0.0, 0
+    k = 0
+    for v in views:
+        if v.lossy is None:
+            continue
+        rgb, inside = _rendered(v, x, model)
+        coded = simulate(v, background(v, rgb, inside, spread), 0.0, None)[..., :3]
+        t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
+        k += 1
+        d = (t - coded)[inside]
+        total += float(np.sum(d ** 2))
+        count += d.size
+    return total / max(count, 1)
 
-    * the replicates' mean noise variance is the estimate: the bias and the scatter of a
-      fit are to first order linear in τ², so both are then estimated without bias (a
-      normal distribution truncated at 0 has a mean above its centre whenever the
-      standard error is as large as the estimate: on the jade sphere its RMS τ was 0.006
-      against a truth of 0.004, which shifted the shininess's bias and widened the
-      noise-driven standard errors by 40 %);
-    * their spread of τ² is that of the estimate, so the spread of the replicate fits
-      includes how far the bias moves with the uncertain τ."""
+
+NOISE_LEVEL_RATIO = 4.0
+"""The ratio of the trial noise levels that calibrate :func:`codec_residual` against log τ
+(:func:`_noise_levels`)."""
+
+OUTSIDE = float(np.log(1.5))
+"""A third trial level is added at the estimate of log τ when it falls more than this
+outside the two (the line is only a local model)."""
+
+
+def log_noise_level(levels: Sequence[float], d: Sequence[Sequence[float]],
+                    d_obs: float) -> tuple[float, float]:
+    r"""(log τ̂, its standard error) from the codec residuals ``d[a]`` of replicates at the
+    trial noise levels ``levels[a]`` (the two nearest the estimate are used) and the
+    target's ``d_obs``.
+
+    The codec residual is about linear in :math:`\ell = \log\tau`
+    (:func:`codec_residual`): through the level means :math:`\bar d_a, \bar d_b` at
+    :math:`\ell_a < \ell_b`, :math:`\beta = (\bar d_b - \bar d_a)/(\ell_b - \ell_a)`
+    and :math:`\hat\ell = \ell_a + (d_\text{obs} - \bar d_a)/\beta`.  With
+    :math:`\lambda = (\hat\ell - \ell_a)/(\ell_b - \ell_a)` (clipped to [0, 1] for
+    the scatter),
+
+    .. math:: \operatorname{var}\hat\ell = \frac{(1-\lambda)s_a^2 + \lambda s_b^2
+              + (1-\lambda)^2 s_a^2/k_a + \lambda^2 s_b^2/k_b}{\beta^2}:
+
+    the target's own residual is one draw (the interpolated replicate variance) and the
+    two means are estimated from :math:`k_a, k_b` replicates (their derivatives
+    :math:`-(1-\lambda)/\beta`, :math:`-\lambda/\beta`).  A slope that is not positive
+    (τ not told apart at these levels) gives :math:`\hat\ell` at the level whose mean
+    is nearest and an infinite standard error.  The estimate is kept within one bracket
+    beyond the levels (the line is only a local model)."""
+    ell = np.log(np.asarray(levels, float))
+    means = np.array([np.mean(x) for x in d])
+    order = np.argsort(ell)
+    ell, means = ell[order], means[order]
+    var = np.array([np.var(d[i], ddof=1) for i in order])
+    counts = np.array([len(d[i]) for i in order])
+    # the bracket: the two adjacent levels around d_obs (or the end pair)
+    j = int(np.clip(np.searchsorted(means, d_obs), 1, len(ell) - 1))
+    a, b = j - 1, j
+    width = ell[b] - ell[a]
+    beta = (means[b] - means[a]) / width
+    if not beta > 0:
+        return float(ell[int(np.argmin(np.abs(means - d_obs)))]), float("inf")
+    est = float(np.clip(ell[a] + (d_obs - means[a]) / beta, ell[0] - width, ell[-1] + width))
+    lam = float(np.clip((est - ell[a]) / width, 0.0, 1.0))
+    spread = ((1 - lam) * var[a] + lam * var[b] + (1 - lam) ** 2 * var[a] / counts[a]
+              + lam ** 2 * var[b] / counts[b])
+    return est, float(np.sqrt(spread)) / beta
+
+
+MAX_LOG_NOISE_SD = 1.0
+"""The widest spread of log τ given to the replicates (a factor e each way at one
+standard deviation): where the codec residual cannot tell τ, the replicates span that."""
+
+
+def stratified_noise_levels(log_tau: float, log_sd: float, count: int, floor: float,
+                            seed: int) -> np.ndarray:
+    r"""(count,) noise levels :math:`\tau_i = \exp(\hat\ell + w z_i)`, :math:`z_i` the
+    normal quantiles at :math:`(i + 1/2)/\text{count}` in a seeded order, w = ``log_sd``
+    (at most :data:`MAX_LOG_NOISE_SD`), floored at ``floor``: the replicates' noise
+    levels spread as the estimate's uncertainty, so that the spread of their fits
+    includes how far the bias moves with the uncertain τ (the variance of the fits is
+    :math:`E[\operatorname{var}(\text{fit}\mid\tau)] +
+    \operatorname{var}(E[\text{fit}\mid\tau])`)."""
     from statistics import NormalDist
 
-    tau_a = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
-    va = np.asarray(residuals(tau_a), float)
-    g = max((float(va.mean()) - v0) / tau_a ** 2, 0.1)
-    mean = max((s_obs - v0) / g, floor ** 2)
-    sd = float(va.std(ddof=1)) / g
-    width = float(np.sqrt(np.log1p((sd / mean) ** 2)))  # log-normal with that mean and sd
     unit = NormalDist()
     z = np.array([unit.inv_cdf((i + 0.5) / count) for i in range(count)])
-    t2 = np.exp(width * z)
-    t2 *= mean / t2.mean()
+    w = min(float(log_sd), MAX_LOG_NOISE_SD)
     order = np.random.default_rng([seed, 3]).permutation(count)
-    return np.sqrt(np.maximum(t2[order], floor ** 2))
+    return np.maximum(np.exp(log_tau + w * z[order]), floor)
+
+
+def _noise_levels(trial: Callable[[float], list[float]], first: tuple[float, list[float]],
+                  d_obs: float, floor: float, count: int,
+                  seed: int) -> tuple[np.ndarray, float, float]:
+    r"""(τ_i (count,), log τ̂, its standard error): the replicates' noise levels, from the
+    target's codec residual ``d_obs`` (:func:`codec_residual`) calibrated by replicates.
+
+    ``first`` = (τ_a, the codec residuals of replicates at τ_a) (those of the one-step
+    correction); ``trial(τ)`` returns those of a few replicates at τ.  The second level is
+    τ_a × or ÷ :data:`NOISE_LEVEL_RATIO` (towards ``d_obs``; up when that would go below
+    the 8-bit rounding noise ``floor``); a third at the estimate when it falls more than
+    a factor e^OUTSIDE = 1.5 outside them.  Then :func:`log_noise_level` and
+    :func:`stratified_noise_levels`."""
+    tau_a, d_a = first
+    up = d_obs > float(np.mean(d_a)) or tau_a / NOISE_LEVEL_RATIO < floor
+    tau_b = tau_a * NOISE_LEVEL_RATIO if up else tau_a / NOISE_LEVEL_RATIO
+    levels, d = [tau_a, tau_b], [list(d_a), list(trial(tau_b))]
+    est, sd = log_noise_level(levels, d, d_obs)
+    lo, hi = np.log(min(levels)), np.log(max(levels))
+    if not (lo - OUTSIDE <= est <= hi + OUTSIDE) or not np.isfinite(sd):
+        tau_c = max(float(np.exp(est)), floor)
+        if all(abs(np.log(tau_c / t)) > 0.1 for t in levels):
+            levels.append(tau_c)
+            d.append(list(trial(tau_c)))
+            est, sd = log_noise_level(levels, d, d_obs)
+    est = max(est, float(np.log(floor)))
+    return stratified_noise_levels(est, sd, count, floor, seed), est, sd
 
 
 def _plain_sigma(view, clean: np.ndarray, inside: np.ndarray) -> float:
