@@ -275,3 +275,76 @@ def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
     assert L.residual_variance([view], x, None) > 1e-5  # the codec's own error
     noisy = L.simulate(view, rgb, 0.01, np.random.default_rng(0))
     assert L.codec_residual([view], x, None, 1.0, [noisy]) > 1e-5
+
+
+def test_student_factor_against_the_t_table():
+    """t_{ν,0.975} from a table (Fisher & Yates): ν = 3: 3.182, 4: 2.776, 10: 2.228,
+    23: 2.069; ν → ∞: z; ν below 3 is taken as 3."""
+    from phongfit._fit.lossy import student_factor
+
+    z = 1.959964
+    for nu, t in ((3, 3.182), (4, 2.776), (10, 2.228), (23, 2.069)):
+        assert student_factor(nu) * z == pytest.approx(t, abs=0.004)
+    assert student_factor(np.inf) == 1.0
+    assert student_factor(1) == student_factor(3)
+
+
+def test_effective_dof_by_hand():
+    """K = 24 replicates alone: ν = 23; with var ŝ/s² = 0.01, α = 0.5 and w = 0.2:
+    2/ν_A = 2/23 + 0.04 + 4·0.01 = 0.166957, ν_A = 11.979; with an equal last step
+    (A = B = 1, one degree of freedom): ν = 4/(1/ν_A + 1) = 3.6918; w above
+    MAX_LOG_NOISE_SD is capped; no last step and no variance: ν infinite."""
+    from phongfit._fit.lossy import MAX_LOG_NOISE_SD, effective_dof
+
+    one, zero = np.ones(1), np.zeros(1)
+    assert effective_dof(24, zero, zero, 0.3, one, zero)[0] == pytest.approx(23.0)
+    rel = 2 / 23 + 4 * 0.01 + 4 * (0.5 * 0.2) ** 2
+    assert 2 / rel == pytest.approx(11.979, abs=1e-3)
+    nu = effective_dof(24, np.array([0.01, 0.01]), np.array([0.5, 0.5]), 0.2,
+                       np.array([1.0, 1.0]), np.array([0.0, 1.0]))
+    assert nu == pytest.approx([2 / rel, 4 / (rel / 2 + 1)])
+    assert nu[1] == pytest.approx(3.6918, abs=1e-4)
+    capped = effective_dof(24, zero, one, np.inf, one, zero)[0]
+    assert capped == pytest.approx(2 / (2 / 23 + 4 * MAX_LOG_NOISE_SD ** 2))
+    assert effective_dof(24, zero, zero, 0.3, zero, zero)[0] == np.inf
+
+
+def test_slope_variance_by_hand_and_against_the_design():
+    """Two coordinates with covariance [[1, 0.5], [0.5, 4]] (c_·0 = (1, 0.5), c_·1 =
+    (0.125, 1)), spreads (1, 2), Δ = (3, 6), N = 16 pairs:
+    var ŝ_0 = 2·1/64·(1/9 + 0.25/36) = 0.003689, var ŝ_1 = 2·4/64·(0.015625/9 + 1/36)
+    = 0.0036892; and the design's own scatter agrees (paired fits independent, σ_e² =
+    2 s*²)."""
+    from phongfit._fit.lossy import (
+        design_jacobian,
+        effective_slopes,
+        hadamard_columns,
+        slope_variance,
+    )
+
+    cov = np.array([[1.0, 0.5], [0.5, 4.0]])
+    spread, delta, active = np.sqrt(np.diag(cov)), np.array([3.0, 6.0]), np.ones(2, bool)
+    v = slope_variance(spread, delta, cov, active, 16)
+    assert v[0] == pytest.approx(2 / 64 * (1 / 9 + 0.25 / 36))
+    assert v[1] == pytest.approx(2 * 4 / 64 * (0.125 ** 2 / 9 + 1 / 36))
+    signs = hadamard_columns(15)[:, :2]  # 16 pairs, orthogonal balanced columns
+    jac = np.array([[0.7, 0.1], [0.2, 0.6]])
+    rng = np.random.default_rng(0)
+    chol = np.linalg.cholesky(cov)
+    draws = []
+    for _ in range(2000):  # plus and minus: independent noise of covariance cov
+        plus = (signs * delta) @ jac.T + rng.normal(size=(16, 2)) @ chol.T
+        minus = -(signs * delta) @ jac.T + rng.normal(size=(16, 2)) @ chol.T
+        draws.append(effective_slopes(design_jacobian(signs, delta, plus, minus), cov,
+                                      active))
+    assert np.var(draws, axis=0) == pytest.approx(v, rel=0.1)
+
+
+def test_noise_exponent_by_hand():
+    """Spreads 1 → 2 over τ × 4: α = log 2/log 4 = ½; growing faster than τ: 1; shrinking:
+    0; a spread of 0: 0 (not defined)."""
+    from phongfit._fit.lossy import noise_exponent
+
+    a = noise_exponent(np.array([1.0, 1.0, 2.0, 0.0]), np.array([2.0, 8.0, 1.0, 0.0]),
+                       0.001, 0.004)
+    assert np.allclose(a, [0.5, 1.0, 0.0, 0.0])

@@ -145,14 +145,86 @@ BIAS_REPLICATES = 8
 means and spreads set the design's centre, its step and τ's calibration)."""
 
 
-def student_factor(dof: int, z: float = 1.959964) -> float:
-    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated from ν + 1 replicates,
-    scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t quantile by
-    its Cornish–Fisher series :math:`t \approx z + \frac{z^3 + z}{4\nu} +
-    \frac{5z^5 + 16z^3 + 3z}{96\nu^2}`, within 0.2 % for ν ≥ 10: ν = 23 gives 2.069)."""
-    nu = float(max(dof, 1))
-    t = z + (z ** 3 + z) / (4 * nu) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * nu ** 2)
+def student_factor(dof: float, z: float = 1.959964) -> float:
+    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated with ν degrees of
+    freedom, scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t
+    quantile by its Cornish–Fisher series :math:`t \approx z + \frac{g_1}{\nu} +
+    \frac{g_2}{\nu^2} + \frac{g_3}{\nu^3} + \frac{g_4}{\nu^4}`, :math:`g_1 = (z^3 +
+    z)/4`, :math:`g_2 = (5z^5 + 16z^3 + 3z)/96`, :math:`g_3 = (3z^7 + 19z^5 + 17z^3 -
+    15z)/384`, :math:`g_4 = (79z^9 + 776z^7 + 1482z^5 - 1920z^3 - 945z)/92160`: ν = 23
+    gives 2.069, ν = 4 2.775 (exact 2.776), ν = 3 3.180 (3.182); ν is taken ≥ 3, where
+    the series holds to 0.1 %)."""
+    nu = float(max(dof, 3.0))
+    g = ((z ** 3 + z) / 4, (5 * z ** 5 + 16 * z ** 3 + 3 * z) / 96,
+         (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / 384,
+         (79 * z ** 9 + 776 * z ** 7 + 1482 * z ** 5 - 1920 * z ** 3 - 945 * z) / 92160)
+    t = z + sum(gi / nu ** (i + 1) for i, gi in enumerate(g))
     return t / z
+
+
+def effective_dof(count: int, slope_rel_var: np.ndarray, alpha: np.ndarray,
+                  log_tau_sd: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    r"""ν per coordinate (Welch–Satterthwaite): the degrees of freedom of the squared
+    standard error :math:`\operatorname{se}^2 = A + B`, A = ``a`` = :math:`s^{*2}/s^2\,
+    (1 + 1/K)` and B = ``b`` = :math:`(\tilde u - u_3)^2` (the last secant step: one
+    draw of how well the fixed point is known, 1 degree of freedom):
+
+    .. math:: \nu = \frac{(A + B)^2}{A^2/\nu_A + B^2}, \qquad
+              \nu_A = 2\Big/\Bigl(\frac{2}{K-1} + 4\frac{\operatorname{var}\hat s}
+              {s^2} + 4\alpha^2 w^2\Bigr),
+
+    :math:`2/\nu_A` the relative variance of A: the replicates' variance from K of them
+    (χ², 2/(K − 1)), the slope from the design (``slope_rel_var`` =
+    :math:`\operatorname{var}\hat s/s^2`, :func:`slope_variance`), and the noise level:
+    the spread grows as :math:`\tau^\alpha` (``alpha``, :func:`noise_exponent`) and
+    log τ is known to w = ``log_tau_sd`` (at most :data:`MAX_LOG_NOISE_SD`), so the
+    spread at τ̂ is off by :math:`\alpha\,\delta\log\tau`.  A standard error that is
+    itself this uncertain covers less than its nominal 95 % (a random interval width
+    loses coverage to Jensen's inequality); the Student factor of ν
+    (:func:`student_factor`) makes up for it, as for a variance from ν + 1 normal
+    draws."""
+    w = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
+    rel = 2.0 / max(count - 1, 1) + 4.0 * np.asarray(slope_rel_var) \
+        + 4.0 * (np.asarray(alpha) * w) ** 2
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nu = np.square(a + b) / (np.square(a) * rel / 2.0 + np.square(b))
+    return np.where(np.isfinite(nu), nu, np.inf)
+
+
+def slope_variance(spread: np.ndarray, delta: np.ndarray, cov: np.ndarray,
+                   active: np.ndarray, pairs: int) -> np.ndarray:
+    r"""var :math:`\hat s_j` of the effective slopes (:func:`effective_slopes`) from the
+    design's noise: :math:`\hat s_j = \sum_k \hat J_{jk} c_{kj}` and the noise terms of
+    :math:`\hat J_{jk}` (:func:`design_jacobian`) are uncorrelated across k (orthogonal
+    sign columns) with variance :math:`\sigma_{e,j}^2/(4\Delta_k^2 N)`, so with
+    :math:`\sigma_{e,j}^2 \le 2 s^{*2}_j` (paired fits at worst independent; ``spread``
+    = s*, ``pairs`` = N)
+
+    .. math:: \operatorname{var}\hat s_j = \frac{2 s^{*2}_j}{4N}
+              \sum_k \frac{c_{kj}^2}{\Delta_k^2},
+              \qquad c_{kj} = \Sigma_{kj}/\Sigma_{jj}
+
+    (c taken as known).  NaN where not active."""
+    idx = np.flatnonzero(active)
+    out = np.full(cov.shape[0], np.nan)
+    sub = cov[np.ix_(idx, idx)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = sub / np.diag(sub)[None, :]
+        out[idx] = (2.0 * np.square(spread[idx]) / (4.0 * pairs)
+                    * np.sum(np.square(c) / np.square(delta[idx])[:, None], axis=0))
+    return out
+
+
+def noise_exponent(sd_a: np.ndarray, sd_b: np.ndarray, tau_a: float,
+                   tau_b: float) -> np.ndarray:
+    r"""α per coordinate: the replicates' spread grows as :math:`\tau^\alpha` between two
+    noise levels, :math:`\alpha = \log(s_b/s_a)/\log(\tau_b/\tau_a)`, clipped to
+    [0, 1] (without a codec the spread is proportional to τ, α = 1; the codec's rounding
+    adds scatter that does not grow with τ, α < 1); 0 where not defined."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.log(np.asarray(sd_b) / np.asarray(sd_a)) / np.log(tau_b / tau_a)
+    return np.clip(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
 
 # --------------------------------------------------------------------------- simulation
 
@@ -315,10 +387,12 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     rough = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
     first, _, d_first = fits(u_hat, np.full(k_bias, rough))
     u1 = step(u_hat, first.mean(axis=0), 1.0)  # the bias ~ does not need τ
-    levels_run = [k_bias]
+    level_fits = {rough: first}  # the replicate fits at each trial noise level
+
     def trial(t: float) -> list[float]:
-        levels_run.append(k_bias)
-        return fits(u1, np.full(k_bias, t))[2]
+        level_fits[t], _, d = fits(u1, np.full(k_bias, t))
+        return d
+
     taus, log_tau, log_tau_sd = _noise_levels(
         trial, (rough, d_first), codec_residual(views, x_hat, model, spread_bg), floor,
         int(replicates), seed)
@@ -346,8 +420,16 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     corrected = np.where(free, _from_search(ut), x_hat)
     # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
     # the last secant step: the fixed point is known only to about that step
-    spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
-                     + (ut - u3) ** 2) * student_factor(len(us) - 1)
+    sd_star = us.std(axis=0, ddof=1)
+    a_part = (sd_star / slope) ** 2 * (1.0 + 1.0 / len(us))
+    (tau_a, fits_a), (tau_b, fits_b) = list(level_fits.items())[:2]
+    alpha = noise_exponent(fits_a.std(axis=0, ddof=1), fits_b.std(axis=0, ddof=1),
+                           tau_a, tau_b)
+    cov = np.cov(us, rowvar=False)
+    slope_rel = slope_variance(sd_star, delta, cov, delta > 0, len(signs)) / slope ** 2
+    dof = effective_dof(len(us), np.nan_to_num(slope_rel), alpha, log_tau_sd,
+                        np.nan_to_num(a_part), (ut - u3) ** 2)
+    spread = np.sqrt(a_part + (ut - u3) ** 2) * np.array([student_factor(v) for v in dof])
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
     xs = us
     bias = x_hat - corrected
@@ -358,7 +440,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + sum(levels_run) + k_bias + 2 * len(signs) + 1,  # refits
+        "replicates": len(xs) + k_bias * (len(level_fits) + 1) + 2 * len(signs) + 1,
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "noise_sigma_estimate": float(np.exp(log_tau)),  # τ̂ (codec_residual)
         "noise_sigma_log_stderr": log_tau_sd,  # se(log τ̂) (inf: not told apart)
@@ -367,6 +449,10 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         # (16,) vectors, NaN where not fitted (FIT.json: per-field, null)
         "bias": np.where(free, bias, np.nan),
         "slope": np.where(free, slope, np.nan),  # effective ∂m/∂u (u: log n)
+        "replicate_spread": np.where(free, us.std(axis=0, ddof=1), np.nan),  # s*_j
+        "last_step": np.where(free, ut - u3, np.nan),  # ũ − u3 (search coordinates)
+        "dof": np.where(free, dof, np.nan),  # effective_dof of the standard error
+        "noise_exponent": np.where(free, alpha, np.nan),  # α: spread ∝ τ^α
         "uncorrected": x_hat,
         "uncorrected_stderr": result.stderr,
     }
