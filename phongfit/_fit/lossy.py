@@ -39,8 +39,8 @@ at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
 
 1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
    :math:`\hat u` (slope 1; their spread sets the design's step below);
-2. the noise levels :math:`\tau_i` from 8 replicates at :math:`u_1`
-   (:func:`_noise_levels`);
+2. the noise levels :math:`\tau_i` from those and 8 (or 16) replicates at
+   :math:`u_1` at other trial levels (:func:`_noise_levels`, below);
 3. the Jacobian :math:`J = \partial m/\partial u` from N antithetic pairs at
    :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`; :func:`_design_centre` raises
    a colour whose minus side would be negative; D the orthogonal sign columns
@@ -71,36 +71,58 @@ The standard error is that of :math:`\tilde u = m^{-1}(\hat u)`:
 
 .. math::
 
-    \operatorname{se}(\tilde u_j) = \sqrt{\frac{s^{*2}_j}{s_j^2}\Bigl(1 + \frac1K\Bigr)
-    + (\tilde u_j - u_{3,j})^2},
+    \operatorname{se}(\tilde u_j) = \frac{t_{\nu_j}}{z}\sqrt{\frac{s^{*2}_j}{s_j^2}
+    \Bigl(1 + \frac1K\Bigr) + (\tilde u_j - u_{3,j})^2},
 
 :math:`s^*_j` the standard deviation of the K replicate fits at :math:`u_2`
 (the scatter of the estimator *through the codec*: noise that the DCT quantisation
 removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
-secant step :math:`\tilde u - u_3` (the fixed point is known to about that step), all
-times
-:math:`t_{K-1}/z` (:func:`student_factor`: the standard error is itself estimated from
-K replicates).  For n,
+secant step :math:`\tilde u - u_3` (the fixed point is known to about that step).  The
+standard error is itself an estimate, and an uncertain one: from K replicates, through a
+slope estimated from the design, at an estimated noise level, plus a one-draw last step.
+:math:`t_{\nu}/z` (:func:`student_factor`) with the Welch–Satterthwaite degrees of
+freedom of all four (:func:`effective_dof`, :func:`slope_variance`,
+:func:`noise_exponent`) makes up for that: an interval whose width is random covers
+less than one of its mean width (on the jade sphere at quality 85 the standard errors of
+the blue and green colours varied by 25-45 % from fit to fit, and ν came out 5-15
+there, 15-25 for the well-pinned parameters).  For n,
 :math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
 kept at its bound (≥ 0).
 
-The noise level :math:`\tau` is the weak link: a replicate's refit residual variance is
-:math:`v(\tau^2) \approx v_0 + g\tau^2` (:math:`v_0` the codec alone), and at quality 95
-the codec's own error is several times an 8-bit sensor's noise and varies from one noise
-realisation to the next, so one image's residual pins :math:`\tau` only loosely (on the
-jade sphere :math:`\tau^2` to about ±150 %).  The replicates therefore get *different*
-noise levels, drawn with the estimate's mean and standard error (:func:`_noise_levels`),
-so their spread includes the uncertainty of :math:`\tau` (the bias of the shininess
-moves by about −1.7 in log n per unit τ).
+The noise level τ
+-----------------
+τ, the noise the image carried before compression, sets both the replicates' scatter and
+(to second order) the bias.  It is not the residual's level: the plain residual
+y − render(x̂) is dominated by the codec's own, deterministic error, which does not
+change with τ (on the 32 × 32 jade sphere at quality 85 its mean over replicates at the
+truth was 1.18·10⁻³ for every τ from 0.001 to 0.016, scatter ±5·10⁻⁵).  Estimating τ
+from it (as this module did) gave τ̂ anywhere in 0.0012-0.033 for a truth of 0.004
+(median 0.002; 40 fits): a fit with a low τ̂ got short error bars (RMS z 1.4-2.3 on the
+lower half), one with a high τ̂ a wrong correction (the blue colours' corrected errors
+scattered 3-4× their uncorrected ones).  The statistic used instead is the **codec
+residual** y − C(render(x̂)) (:func:`codec_residual`): the codec's image of the fit has
+the same deterministic error, so what remains is what the noise did through the codec
+(5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ there for τ = 0.001 … 0.016, about linear in log τ).
+It is calibrated against log τ by replicates at two trial levels a factor 4 apart (a
+third at the estimate when that falls outside them), and the target's value is
+interpolated (:func:`log_noise_level`, with its standard error from the replicates'
+scatter and the calibration's own noise): τ̂ then had median 0.0039 and a log-scatter of
+0.34 (reported 0.31) on those fits.  The replicates get *different* noise levels,
+:math:`\log\tau_i` at stratified normal quantiles of that distribution
+(:func:`stratified_noise_levels`), so that their spread includes how far the bias moves
+with the uncertain τ.
 
-Cost: 2 + 3·8 + 2N + K refits (K = :data:`REPLICATES`; N = 16 for 8-15 fitted
-coordinates: 82 for the 11 of a jade sphere) of the target's size, each started at its
+Cost: 1 + 8 + 8 (+ 8 for a third noise level) + 2N + 8 + K refits (K = :data:`REPLICATES`;
+N = 16 for 8-15 fitted coordinates: 81 or 89 for the 11 of a jade sphere) of the
+target's size, each started at its
 point (a few tenths of a second on a 32 × 32 target).  The replicates' noise is seeded
 by ``seed`` and the target's pixels (:func:`_seed_of`): the same file gives the same
 result, two noise realisations independent replicates.
 ``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
-standard errors, the bias, the slopes (those four (16,) parameter vectors, per field in
-FIT.json; the slopes are the effective ones) and the noise level.
+standard errors, the bias, the slopes (the effective ones), the replicates' spread, the
+last secant step, the degrees of freedom and noise exponents of the standard errors (the
+(16,) parameter vectors, per field in FIT.json), and the noise level (τ̂, its log standard
+error, the RMS of the τ_i).
 
 Known limits
 ------------
