@@ -39,8 +39,8 @@ at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
 
 1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
    :math:`\hat u` (slope 1; their spread sets the design's step below);
-2. the noise levels :math:`\tau_i` from those and 8 (or 16) replicates at
-   :math:`u_1` at other trial levels (:func:`_noise_levels`, below);
+2. the noise levels :math:`\tau_i` from 16 (or 24) replicates at :math:`u_1` at two
+   (or three) trial levels (:func:`_noise_levels`, below);
 3. the Jacobian :math:`J = \partial m/\partial u` from N antithetic pairs at
    :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`; :func:`_design_centre` raises
    a colour whose minus side would be negative; D the orthogonal sign columns
@@ -103,8 +103,8 @@ scattered 3-4× their uncorrected ones).  The statistic used instead is the **co
 residual** y − C(render(x̂)) (:func:`codec_residual`): the codec's image of the fit has
 the same deterministic error, so what remains is what the noise did through the codec
 (5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ there for τ = 0.001 … 0.016, about linear in log τ).
-It is calibrated against log τ by replicates at two trial levels a factor 4 apart (a
-third at the estimate when that falls outside them), and the target's value is
+It is calibrated against log τ by replicates at :math:`u_1` at two trial levels a factor
+4 apart (a third at the estimate when that falls outside them), and the target's value is
 interpolated (:func:`log_noise_level`, with its standard error from the replicates'
 scatter and the calibration's own noise): τ̂ then had median 0.0039 and a log-scatter of
 0.34 (reported 0.31) on those fits.  The replicates get *different* noise levels,
@@ -112,9 +112,9 @@ scatter and the calibration's own noise): τ̂ then had median 0.0039 and a log-
 (:func:`stratified_noise_levels`), so that their spread includes how far the bias moves
 with the uncertain τ.
 
-Cost: 1 + 8 + 8 (+ 8 for a third noise level) + 2N + 8 + K refits (K = :data:`REPLICATES`;
-N = 16 for 8-15 fitted coordinates: 81 or 89 for the 11 of a jade sphere) of the
-target's size, each started at its
+Cost: 1 + 8 + 16 (+ 8 for a third noise level) + 2N + 8 + K refits (K =
+:data:`REPLICATES`; N = 16 for 8-15 fitted coordinates: 89 or 97 for the 11 of a jade
+sphere) of the target's size, each started at its
 point (a few tenths of a second on a 32 × 32 target).  The replicates' noise is seeded
 by ``seed`` and the target's pixels (:func:`_seed_of`): the same file gives the same
 result, two noise realisations independent replicates.
@@ -407,17 +407,19 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     u_hat = _to_search(x_hat)
     v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
     rough = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
-    first, _, d_first = fits(u_hat, np.full(k_bias, rough))
+    first = fits(u_hat, np.full(k_bias, rough))[0]
     u1 = step(u_hat, first.mean(axis=0), 1.0)  # the bias ~ does not need τ
-    level_fits = {rough: first}  # the replicate fits at each trial noise level
+    level_fits = {}  # the replicate fits at each trial noise level, all at u1 (the codec
+    # residual depends on the material too: calibrated at û and u1, copper's τ̂ came out
+    # 2.4× the truth at quality 95, its shininess being biased by 3)
 
     def trial(t: float) -> list[float]:
         level_fits[t], _, d = fits(u1, np.full(k_bias, t))
         return d
 
     taus, log_tau, log_tau_sd = _noise_levels(
-        trial, (rough, d_first), codec_residual(views, x_hat, model, spread_bg), floor,
-        int(replicates), seed)
+        trial, (rough, trial(rough)), codec_residual(views, x_hat, model, spread_bg),
+        floor, int(replicates), seed)
     # the slopes: antithetic pairs u1 ± D_i∘Δ along orthogonal sign columns (module
     # docstring), Δ = half the probe's reach: the codec's rounding makes paired fits differ
     # almost as much as unpaired ones, so the points must be several spreads apart
@@ -462,7 +464,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + k_bias * (len(level_fits) + 1) + 2 * len(signs) + 1,
+        "replicates": len(xs) + k_bias * (len(level_fits) + 2) + 2 * len(signs) + 1,
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "noise_sigma_estimate": float(np.exp(log_tau)),  # τ̂ (codec_residual)
         "noise_sigma_log_stderr": log_tau_sd,  # se(log τ̂) (inf: not told apart)
@@ -709,8 +711,8 @@ def _noise_levels(trial: Callable[[float], list[float]], first: tuple[float, lis
     r"""(τ_i (count,), log τ̂, its standard error): the replicates' noise levels, from the
     target's codec residual ``d_obs`` (:func:`codec_residual`) calibrated by replicates.
 
-    ``first`` = (τ_a, the codec residuals of replicates at τ_a) (those of the one-step
-    correction); ``trial(τ)`` returns those of a few replicates at τ.  The second level is
+    ``first`` = (τ_a, the codec residuals of replicates at τ_a); ``trial(τ)`` returns
+    those of a few replicates at τ (all at one point, u1).  The second level is
     τ_a × or ÷ :data:`NOISE_LEVEL_RATIO` (towards ``d_obs``; up when that would go below
     the 8-bit rounding noise ``floor``); a third at the estimate when it falls more than
     a factor e^OUTSIDE = 1.5 outside them.  Then :func:`log_noise_level` and
