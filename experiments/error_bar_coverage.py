@@ -25,20 +25,32 @@ start):
 Before the lossy correction (70 fits per kind) the JPEG coverage was 0-1.4 % for kd and
 0 % for ks.r (RMS z 2.88).  The first correction (a secant along the bias step for the
 slopes, one replicate seed for every fit, noise levels from a truncated normal) left the
-shininess at 82 % and ka at 99 % (100 fits): its slopes were unresolved or mixed with
-the other coordinates' (the shininess's anywhere in 0.3-1.6), a fit whose slope came out
-high was under-corrected *and* given too short an error bar, and the noise levels were
-biased high.  The current one (:mod:`phongfit._fit.lossy`: an orthogonal antithetic
-design for the Jacobian, effective slopes, log-normal noise levels with the estimate's
-mean, a last paired secant step, replicates seeded by the target) gives 93.0-97.0 % for
-every parameter over 200 JPEG fits (seeds 0-99, those looked at while developing it:
-93-99 %; seeds 100-199, fresh: 88-97 %, kd.r the lowest).
+shininess at 82 % and ka at 99 % (100 fits).  The second (an orthogonal antithetic
+design for the Jacobian, effective slopes, log-normal noise levels, a last paired secant
+step, replicates seeded by the target) gave 93.0-97.0 % on this case (200 fits) but
+under-covered at quality 85 (jade: kd.b 75 %, ks.b 80 %, RMS z 1.35; 40 fits): it took the
+pre-codec noise level τ from the plain residual, which at quality 85 does not change with
+τ at all, so τ̂ ranged over 0.0012-0.033 for a truth of 0.004.  The current one
+(:mod:`phongfit._fit.lossy`) reads τ from the *codec residual* (target minus the codec's
+image of the fit) and widens each standard error by the Student factor of its
+Welch–Satterthwaite degrees of freedom; its table is ``summary.md`` (seeds 1000-1199,
+fresh: not looked at while developing it) and the other cases are in the README.
 
-Usage (from the repository root; the table committed here took about 17 minutes on a
-shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~25 s, 200 JPEG fits ~5 s
-each, 82 replicate refits per JPEG fit)::
+``--quality``, ``--material``, ``--size`` and ``--first-seed`` change the JPEG quality
+(written with Pillow, 4:2:0 chroma: at quality 95 the same codes as
+:func:`phongfit.io.write_image`), the table material, the image size and the first seed
+(fresh seeds for checking a change).  Every fitted RGB parameter (ka, kd, ks) and n is
+counted; ``coverage.csv`` also records, for JPEG fits, the uncorrected estimate, the
+bias, the slope, the replicates' spread, the last secant step, the degrees of freedom, τ̂
+and the CPU seconds of the fit.
 
-    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 [--out DIR]
+Usage (from the repository root; the table committed here took about 15 minutes on a
+shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~25 s, 200 JPEG fits ~2.5 s of
+CPU each, 89-97 replicate refits per JPEG fit)::
+
+    python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000
+    python experiments/error_bar_coverage.py --kinds jpeg --jpeg-seeds 80 --first-seed 1000 \\
+        --quality 85 --material copper --size 40 --out DIR
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).  ``--quick`` (a smoke test:
@@ -244,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"fits per kind (default {SEEDS}, --quick {QUICK_SEEDS})")
     ap.add_argument("--jpeg-seeds", type=int, default=None,
                     help="fits of the JPEG kind (default --seeds, --quick "
-                         f"{QUICK_JPEG_SEEDS}; each JPEG fit refits about 50 simulated "
+                         f"{QUICK_JPEG_SEEDS}; each JPEG fit refits about 90 simulated "
                          "replicates, see phongfit._fit.lossy)")
     ap.add_argument("--kinds", default=",".join(KINDS),
                     help=f"comma-separated target kinds to fit (default {','.join(KINDS)})")

@@ -348,3 +348,30 @@ def test_noise_exponent_by_hand():
     a = noise_exponent(np.array([1.0, 1.0, 2.0, 0.0]), np.array([2.0, 8.0, 1.0, 0.0]),
                        0.001, 0.004)
     assert np.allclose(a, [0.5, 1.0, 0.0, 0.0])
+
+
+@pytest.mark.slow
+def test_noise_level_of_a_quality_85_jpeg_is_found(tmp_path):
+    """A 32 × 32 jade sphere with noise τ = 0.004 before a quality-85 JPEG: the codec
+    residual gives τ̂ within a factor 2 of the truth (the plain residual cannot: its
+    level does not change with τ there, module docstring), and the fit records it."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from experiments.error_bar_coverage import _target, scene_dict
+    from phongfit._fit import fit
+    from phongfit._fit.api import NEUTRAL_START
+    from phongfit.render import render
+    from phongfit.scene import scene_from_dict
+
+    scene = scene_from_dict(scene_dict("jade", 32))
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    for seed in (0, 1):
+        view = _target("jpeg", clean, scene, np.random.default_rng(seed), tmp_path, 85)
+        rec = fit(view, start=NEUTRAL_START).extra["lossy"]
+        assert "quality 85" in rec["codec"]
+        assert 0.002 < rec["noise_sigma_estimate"] < 0.008
+        assert 0.0 < rec["noise_sigma_log_stderr"] < 1.0
+        dof = rec["dof"][np.isfinite(rec["slope"])]  # inf where the spread is 0
+        assert np.all(dof > 0) and not np.any(np.isnan(dof))
