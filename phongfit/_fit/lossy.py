@@ -126,14 +126,35 @@ error, the RMS of the τ_i).
 
 Known limits
 ------------
-Measured with 40 fits each (noise 0.004, sphere of ``experiments/error_bar_coverage.py``,
-σ not given): copper at quality 95 covers 85-97.5 % per parameter (ks.b, a channel of
-0.086, the lowest); at quality 85 the intervals are too short for several colour
-parameters (jade: kd.b 77.5 %, ks.b 72.5 %, ks.r 82.5 %; copper 40 × 40: ks.g 82.5 %,
-kd.b and ks.b 85 %; RMS z up to 2), with biases left of up to 0.9 standard errors.  More
-secant steps at the same replicates did not help there (tried on copper 40 × 40: the
-biases stayed, the shininess fell to 72.5 % as the last step shrank); the cause is not
-identified yet.
+Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
+given; fresh seeds 1000-…, not used while developing): jade 32 × 32 at quality 95, 200
+fits, 93.0-99.0 % per parameter (the shininess 99.0 % and ks.g 98.5 %, RMS z 0.81 for
+both: slightly wide); jade at quality 85, gold at quality 85 and copper 40 × 40 at quality
+85, 80 fits each: 91.2-96.2 %, 91.2-98.8 % and 93.8-100 % (copper's ka.g: wide).  On the
+seeds developed on (0-39, 40 fits) jade at quality 85 gave 82.5-97.5 % (ka.b 85 %,
+ks.b 82.5 %, kd.b 87.5 %): four of the same targets missed in several blue and green
+colours at once.  What remains:
+
+* **the spread is evaluated at the estimate, and it depends on the material.**  On the
+  jade sphere at quality 85 (40 replicates each at τ = 0.004) ks.b's replicate spread
+  was 0.0109 at the truth, 0.0068 at a point offset as those targets' fits were
+  (kd.b +0.026, ks.b −0.025, ka.b −0.044, kd.g −0.016) and 0.0156 at the opposite offset
+  (kd.b: 0.0070, 0.0061, 0.0089), so a fit that errs towards a smaller spread gets a
+  shorter interval (over 40 fits the spread correlated with |error| at −0.42 for ks.b,
+  −0.34 for kd.b).  An interval from inverting the test (the set of x with
+  :math:`|m(x) - \hat u| \le 1.96\,\operatorname{sd}(x)`), or the spread's gradient
+  from the design's pairs, would address it; neither is done;
+* **the widening is conservative where the codec's error is small against the noise**:
+  the Satterthwaite factor and the one-draw last step give RMS z 0.8-0.9 at quality 95 on
+  copper and for the shininess on jade (up to 100 % on single parameters over 40-80
+  fits).  Replacing the last step by the variance of the last paired mean (8 pairs, 7
+  degrees of freedom) was tried: RMS z 0.87 on copper at quality 95 (0.83 kept), 1.10 on
+  jade at quality 85 (1.05), so not kept;
+* **τ̂ depends on where it is calibrated**: the codec residual changes with the material
+  as well as with τ (jade at quality 85, τ = 0.004: 9.8·10⁻⁴ at the offset above, 1.01·10⁻³
+  at the truth), so it is calibrated at one point, u1 (with one level at the uncorrected
+  fit, copper's τ̂ at quality 95 had median 0.0098 for a truth of 0.004; at u1 0.0032,
+  jade's 0.0037-0.0041); what is left of that dependence biases τ̂ by up to −20 %.
 
 Which formats
 -------------
