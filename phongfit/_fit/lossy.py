@@ -129,8 +129,10 @@ Known limits
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
 given; fresh seeds 1000-…, not used while developing): jade 32 × 32 at quality 95, 200
 fits, 93.0-99.0 % per parameter (the shininess 99.0 % and ks.g 98.5 %, RMS z 0.81 for
-both: slightly wide); jade at quality 85, gold at quality 85 and copper 40 × 40 at quality
-85, 80 fits each: 91.2-96.2 %, 91.2-98.8 % and 93.8-100 % (copper's ka.g: wide).  On the
+both: slightly wide); 80 fits each: jade at quality 85 91.2-96.2 %, gold at quality 85
+91.2-98.8 %, copper 40 × 40 at quality 85 93.8-100 % (ka.g: wide), jade at quality 75
+91.2-100 % (kd.r and ks.r: wide), copper 32 × 32 at quality 95 88.8-98.8 % (ks.r 71 of
+80, the one parameter below 90 %; RMS z 0.98).  On the
 seeds developed on (0-39, 40 fits) jade at quality 85 gave 82.5-97.5 % (ka.b 85 %,
 ks.b 82.5 %, kd.b 87.5 %): four of the same targets missed in several blue and green
 colours at once.  What remains:
