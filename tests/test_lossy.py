@@ -201,3 +201,177 @@ def test_replicate_seed_depends_on_the_target():
     assert _seed_of([V(t)], 0) == _seed_of([V(t.copy())], 0)
     assert _seed_of([V(t)], 0) != _seed_of([V(t2)], 0)
     assert _seed_of([V(t)], 0) != _seed_of([V(t)], 1)
+
+
+def test_log_noise_level_by_hand():
+    """Two levels τ = 0.001, 0.004 (ℓ 4·apart in τ: width log 4) with codec residuals of
+    means 2 and 7 (variances 2 and 4, from 2 and 3 replicates); the target's 4.5 lies
+    half way: β = 5/log 4, ℓ̂ = log 0.002, λ = ½ and
+    var ℓ̂ = (½·2 + ½·4 + ¼·2/2 + ¼·4/3)/β² = 3.58333/β²."""
+    from phongfit._fit.lossy import log_noise_level
+
+    est, sd = log_noise_level([0.001, 0.004], [[1.0, 3.0], [5.0, 7.0, 9.0]], 4.5)
+    beta = 5.0 / np.log(4.0)
+    assert est == pytest.approx(np.log(0.002), abs=1e-12)
+    assert sd == pytest.approx(np.sqrt(3.583333333333333) / beta, rel=1e-12)
+    assert sd == pytest.approx(0.524846, rel=1e-5)
+    # the levels in either order; a third level: the bracket is the adjacent pair
+    assert log_noise_level([0.004, 0.001], [[5.0, 7.0, 9.0], [1.0, 3.0]], 4.5)[0] == \
+        pytest.approx(est, abs=1e-12)
+    e3, _ = log_noise_level([0.001, 0.004, 0.016], [[1.0, 3.0], [5.0, 7.0, 9.0],
+                                                    [11.0, 13.0]], 9.5)
+    assert e3 == pytest.approx(np.log(0.004) + 2.5 / (5.0 / np.log(4.0)), abs=1e-12)
+    # far outside: kept one bracket beyond the levels
+    assert log_noise_level([0.001, 0.004], [[1.0, 3.0], [5.0, 7.0]], 100.0)[0] == \
+        pytest.approx(np.log(0.016), abs=1e-12)
+    # no slope: τ not told apart, the nearest level and an infinite standard error
+    est, sd = log_noise_level([0.001, 0.004], [[5.0, 7.0], [1.0, 3.0]], 5.5)
+    assert est == pytest.approx(np.log(0.001)) and sd == np.inf
+
+
+def test_stratified_noise_levels_by_hand():
+    """τ_i = τ̂·exp(w z_i), z_i the normal quantiles at 1/8, 3/8, 5/8, 7/8 (±1.150349,
+    ±0.318639), in a seeded order; w capped at MAX_LOG_NOISE_SD; floored."""
+    from phongfit._fit.lossy import MAX_LOG_NOISE_SD, stratified_noise_levels
+
+    z = np.array([-1.1503494, -0.3186394, 0.3186394, 1.1503494])
+    taus = stratified_noise_levels(np.log(0.004), 0.5, 4, 1e-4, seed=3)
+    assert np.allclose(np.sort(taus), 0.004 * np.exp(0.5 * z), rtol=1e-6)
+    assert np.exp(np.mean(np.log(taus))) == pytest.approx(0.004)  # centred on τ̂
+    wide = stratified_noise_levels(np.log(0.004), np.inf, 4, 1e-4, seed=3)
+    assert np.allclose(np.sort(wide), 0.004 * np.exp(MAX_LOG_NOISE_SD * z), rtol=1e-6)
+    assert stratified_noise_levels(np.log(0.004), 0.5, 4, 0.003, 3).min() == 0.003
+    assert np.array_equal(taus, stratified_noise_levels(np.log(0.004), 0.5, 4, 1e-4, 3))
+
+
+def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
+    """The codec's image of the render at x has codec residual 0 at x (exactly: the codec
+    is deterministic), though its plain residual (the codec's error) is not 0; noise added
+    before the codec raises the codec residual."""
+    import phongfit as pf
+    from phongfit._fit import lossy as L
+    from phongfit._fit import params as P
+
+    scene = pf.scene_from_dict({"image": {"width": 16, "height": 16},
+                                "camera": {"eye": [0, 0, 3]},
+                                "geometry": {"type": "sphere", "radius": 1},
+                                "material": {"name": "jade"},
+                                "lights": [{"type": "directional",
+                                            "direction": [-1, -1, -1]}]})
+    from phongfit.render import render
+
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    path = tmp_path / "t.jpg"
+    from PIL import Image
+
+    codes = np.rint(srgb_encode(np.clip(clean[..., :3], 0, 1)) * 255).astype(np.uint8)
+    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
+    view = View.from_image(read_image(path), scene)
+    x = P.to_vector(scene.material)
+    rgb, inside = L._rendered(view, x, None)
+    coded = L.simulate(view, rgb, 0.0, None)
+    assert np.array_equal(coded[..., :3], np.asarray(view.target, float)[..., :3])
+    assert L.codec_residual([view], x, None, 1.0) == 0.0
+    assert L.residual_variance([view], x, None) > 1e-5  # the codec's own error
+    noisy = L.simulate(view, rgb, 0.01, np.random.default_rng(0))
+    assert L.codec_residual([view], x, None, 1.0, [noisy]) > 1e-5
+
+
+def test_student_factor_against_the_t_table():
+    """t_{ν,0.975} from a table (Fisher & Yates): ν = 3: 3.182, 4: 2.776, 10: 2.228,
+    23: 2.069; ν → ∞: z; ν below 3 is taken as 3."""
+    from phongfit._fit.lossy import student_factor
+
+    z = 1.959964
+    for nu, t in ((3, 3.182), (4, 2.776), (10, 2.228), (23, 2.069)):
+        assert student_factor(nu) * z == pytest.approx(t, abs=0.004)
+    assert student_factor(np.inf) == 1.0
+    assert student_factor(1) == student_factor(3)
+
+
+def test_effective_dof_by_hand():
+    """K = 24 replicates alone: ν = 23; with var ŝ/s² = 0.01, α = 0.5 and w = 0.2:
+    2/ν_A = 2/23 + 0.04 + 4·0.01 = 0.166957, ν_A = 11.979; with an equal last step
+    (A = B = 1, one degree of freedom): ν = 4/(1/ν_A + 1) = 3.6918; w above
+    MAX_LOG_NOISE_SD is capped; no last step and no variance: ν infinite."""
+    from phongfit._fit.lossy import MAX_LOG_NOISE_SD, effective_dof
+
+    one, zero = np.ones(1), np.zeros(1)
+    assert effective_dof(24, zero, zero, 0.3, one, zero)[0] == pytest.approx(23.0)
+    rel = 2 / 23 + 4 * 0.01 + 4 * (0.5 * 0.2) ** 2
+    assert 2 / rel == pytest.approx(11.979, abs=1e-3)
+    nu = effective_dof(24, np.array([0.01, 0.01]), np.array([0.5, 0.5]), 0.2,
+                       np.array([1.0, 1.0]), np.array([0.0, 1.0]))
+    assert nu == pytest.approx([2 / rel, 4 / (rel / 2 + 1)])
+    assert nu[1] == pytest.approx(3.6918, abs=1e-4)
+    capped = effective_dof(24, zero, one, np.inf, one, zero)[0]
+    assert capped == pytest.approx(2 / (2 / 23 + 4 * MAX_LOG_NOISE_SD ** 2))
+    assert effective_dof(24, zero, zero, 0.3, zero, zero)[0] == np.inf
+
+
+def test_slope_variance_by_hand_and_against_the_design():
+    """Two coordinates with covariance [[1, 0.5], [0.5, 4]] (c_·0 = (1, 0.5), c_·1 =
+    (0.125, 1)), spreads (1, 2), Δ = (3, 6), N = 16 pairs:
+    var ŝ_0 = 2·1/64·(1/9 + 0.25/36) = 0.003689, var ŝ_1 = 2·4/64·(0.015625/9 + 1/36)
+    = 0.0036892; and the design's own scatter agrees (paired fits independent, σ_e² =
+    2 s*²)."""
+    from phongfit._fit.lossy import (
+        design_jacobian,
+        effective_slopes,
+        hadamard_columns,
+        slope_variance,
+    )
+
+    cov = np.array([[1.0, 0.5], [0.5, 4.0]])
+    spread, delta, active = np.sqrt(np.diag(cov)), np.array([3.0, 6.0]), np.ones(2, bool)
+    v = slope_variance(spread, delta, cov, active, 16)
+    assert v[0] == pytest.approx(2 / 64 * (1 / 9 + 0.25 / 36))
+    assert v[1] == pytest.approx(2 * 4 / 64 * (0.125 ** 2 / 9 + 1 / 36))
+    signs = hadamard_columns(15)[:, :2]  # 16 pairs, orthogonal balanced columns
+    jac = np.array([[0.7, 0.1], [0.2, 0.6]])
+    rng = np.random.default_rng(0)
+    chol = np.linalg.cholesky(cov)
+    draws = []
+    for _ in range(2000):  # plus and minus: independent noise of covariance cov
+        plus = (signs * delta) @ jac.T + rng.normal(size=(16, 2)) @ chol.T
+        minus = -(signs * delta) @ jac.T + rng.normal(size=(16, 2)) @ chol.T
+        draws.append(effective_slopes(design_jacobian(signs, delta, plus, minus), cov,
+                                      active))
+    assert np.var(draws, axis=0) == pytest.approx(v, rel=0.1)
+
+
+def test_noise_exponent_by_hand():
+    """Spreads 1 → 2 over τ × 4: α = log 2/log 4 = ½; growing faster than τ: 1; shrinking:
+    0; a spread of 0: 0 (not defined)."""
+    from phongfit._fit.lossy import noise_exponent
+
+    a = noise_exponent(np.array([1.0, 1.0, 2.0, 0.0]), np.array([2.0, 8.0, 1.0, 0.0]),
+                       0.001, 0.004)
+    assert np.allclose(a, [0.5, 1.0, 0.0, 0.0])
+
+
+@pytest.mark.slow
+def test_noise_level_of_a_quality_85_jpeg_is_found(tmp_path):
+    """A 32 × 32 jade sphere with noise τ = 0.004 before a quality-85 JPEG: the codec
+    residual gives τ̂ within a factor 2 of the truth (the plain residual cannot: its
+    level does not change with τ there, module docstring), and the fit records it."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from experiments.error_bar_coverage import _target, scene_dict
+    from phongfit._fit import fit
+    from phongfit._fit.api import NEUTRAL_START
+    from phongfit.render import render
+    from phongfit.scene import scene_from_dict
+
+    scene = scene_from_dict(scene_dict("jade", 32))
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    for seed in (0, 1):
+        view = _target("jpeg", clean, scene, np.random.default_rng(seed), tmp_path, 85)
+        rec = fit(view, start=NEUTRAL_START).extra["lossy"]
+        assert "quality 85" in rec["codec"]
+        assert 0.002 < rec["noise_sigma_estimate"] < 0.008
+        assert 0.0 < rec["noise_sigma_log_stderr"] < 1.0
+        dof = rec["dof"][np.isfinite(rec["slope"])]  # inf where the spread is 0
+        assert np.all(dof > 0) and not np.any(np.isnan(dof))

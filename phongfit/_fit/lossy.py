@@ -39,8 +39,8 @@ at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
 
 1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
    :math:`\hat u` (slope 1; their spread sets the design's step below);
-2. the noise levels :math:`\tau_i` from 8 replicates at :math:`u_1`
-   (:func:`_noise_levels`);
+2. the noise levels :math:`\tau_i` from 16 (or 24) replicates at :math:`u_1` at two
+   (or three) trial levels (:func:`_noise_levels`, below);
 3. the Jacobian :math:`J = \partial m/\partial u` from N antithetic pairs at
    :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`; :func:`_design_centre` raises
    a colour whose minus side would be negative; D the orthogonal sign columns
@@ -71,47 +71,92 @@ The standard error is that of :math:`\tilde u = m^{-1}(\hat u)`:
 
 .. math::
 
-    \operatorname{se}(\tilde u_j) = \sqrt{\frac{s^{*2}_j}{s_j^2}\Bigl(1 + \frac1K\Bigr)
-    + (\tilde u_j - u_{3,j})^2},
+    \operatorname{se}(\tilde u_j) = \frac{t_{\nu_j}}{z}\sqrt{\frac{s^{*2}_j}{s_j^2}
+    \Bigl(1 + \frac1K\Bigr) + (\tilde u_j - u_{3,j})^2},
 
 :math:`s^*_j` the standard deviation of the K replicate fits at :math:`u_2`
 (the scatter of the estimator *through the codec*: noise that the DCT quantisation
 removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
-secant step :math:`\tilde u - u_3` (the fixed point is known to about that step), all
-times
-:math:`t_{K-1}/z` (:func:`student_factor`: the standard error is itself estimated from
-K replicates).  For n,
+secant step :math:`\tilde u - u_3` (the fixed point is known to about that step).  The
+standard error is itself an estimate, and an uncertain one: from K replicates, through a
+slope estimated from the design, at an estimated noise level, plus a one-draw last step.
+:math:`t_{\nu}/z` (:func:`student_factor`) with the Welch–Satterthwaite degrees of
+freedom of all four (:func:`effective_dof`, :func:`slope_variance`,
+:func:`noise_exponent`) makes up for that: an interval whose width is random covers
+less than one of its mean width (on the jade sphere at quality 85 the standard errors of
+the blue and green colours varied by 25-45 % from fit to fit, and ν came out 5-15
+there, 15-25 for the well-pinned parameters).  For n,
 :math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
 kept at its bound (≥ 0).
 
-The noise level :math:`\tau` is the weak link: a replicate's refit residual variance is
-:math:`v(\tau^2) \approx v_0 + g\tau^2` (:math:`v_0` the codec alone), and at quality 95
-the codec's own error is several times an 8-bit sensor's noise and varies from one noise
-realisation to the next, so one image's residual pins :math:`\tau` only loosely (on the
-jade sphere :math:`\tau^2` to about ±150 %).  The replicates therefore get *different*
-noise levels, drawn with the estimate's mean and standard error (:func:`_noise_levels`),
-so their spread includes the uncertainty of :math:`\tau` (the bias of the shininess
-moves by about −1.7 in log n per unit τ).
+The noise level τ
+-----------------
+τ, the noise the image carried before compression, sets both the replicates' scatter and
+(to second order) the bias.  It is not the residual's level: the plain residual
+y − render(x̂) is dominated by the codec's own, deterministic error, which does not
+change with τ (on the 32 × 32 jade sphere at quality 85 its mean over replicates at the
+truth was 1.18·10⁻³ for every τ from 0.001 to 0.016, scatter ±5·10⁻⁵).  Estimating τ
+from it (as this module did) gave τ̂ anywhere in 0.0012-0.033 for a truth of 0.004
+(median 0.002; 40 fits): a fit with a low τ̂ got short error bars (RMS z 1.4-2.3 on the
+lower half), one with a high τ̂ a wrong correction (the blue colours' corrected errors
+scattered 3-4× their uncorrected ones).  The statistic used instead is the **codec
+residual** y − C(render(x̂)) (:func:`codec_residual`): the codec's image of the fit has
+the same deterministic error, so what remains is what the noise did through the codec
+(5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ there for τ = 0.001 … 0.016, about linear in log τ).
+It is calibrated against log τ by replicates at :math:`u_1` at two trial levels a factor
+4 apart (a third at the estimate when that falls outside them), and the target's value is
+interpolated (:func:`log_noise_level`, with its standard error from the replicates'
+scatter and the calibration's own noise): τ̂ then had median 0.0039 and a log-scatter of
+0.34 (reported 0.31) on those fits.  The replicates get *different* noise levels,
+:math:`\log\tau_i` at stratified normal quantiles of that distribution
+(:func:`stratified_noise_levels`), so that their spread includes how far the bias moves
+with the uncertain τ.
 
-Cost: 2 + 3·8 + 2N + K refits (K = :data:`REPLICATES`; N = 16 for 8-15 fitted
-coordinates: 82 for the 11 of a jade sphere) of the target's size, each started at its
+Cost: 1 + 8 + 16 (+ 8 for a third noise level) + 2N + 8 + K refits (K =
+:data:`REPLICATES`; N = 16 for 8-15 fitted coordinates: 89 or 97 for the 11 of a jade
+sphere) of the target's size, each started at its
 point (a few tenths of a second on a 32 × 32 target).  The replicates' noise is seeded
 by ``seed`` and the target's pixels (:func:`_seed_of`): the same file gives the same
 result, two noise realisations independent replicates.
 ``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
-standard errors, the bias, the slopes (those four (16,) parameter vectors, per field in
-FIT.json; the slopes are the effective ones) and the noise level.
+standard errors, the bias, the slopes (the effective ones), the replicates' spread, the
+last secant step, the degrees of freedom and noise exponents of the standard errors (the
+(16,) parameter vectors, per field in FIT.json), and the noise level (τ̂, its log standard
+error, the RMS of the τ_i).
 
 Known limits
 ------------
-Measured with 40 fits each (noise 0.004, sphere of ``experiments/error_bar_coverage.py``,
-σ not given): copper at quality 95 covers 85-97.5 % per parameter (ks.b, a channel of
-0.086, the lowest); at quality 85 the intervals are too short for several colour
-parameters (jade: kd.b 77.5 %, ks.b 72.5 %, ks.r 82.5 %; copper 40 × 40: ks.g 82.5 %,
-kd.b and ks.b 85 %; RMS z up to 2), with biases left of up to 0.9 standard errors.  More
-secant steps at the same replicates did not help there (tried on copper 40 × 40: the
-biases stayed, the shininess fell to 72.5 % as the last step shrank); the cause is not
-identified yet.
+Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
+given; fresh seeds 1000-…, not used while developing): jade 32 × 32 at quality 95, 200
+fits, 93.0-99.0 % per parameter (the shininess 99.0 % and ks.g 98.5 %, RMS z 0.81 for
+both: slightly wide); 80 fits each: jade at quality 85 91.2-96.2 %, gold at quality 85
+91.2-98.8 %, copper 40 × 40 at quality 85 93.8-100 % (ka.g: wide), jade at quality 75
+91.2-100 % (kd.r and ks.r: wide), copper 32 × 32 at quality 95 88.8-98.8 % (ks.r 71 of
+80, the one parameter below 90 %; RMS z 0.98).  On the
+seeds developed on (0-39, 40 fits) jade at quality 85 gave 82.5-97.5 % (ka.b 85 %,
+ks.b 82.5 %, kd.b 87.5 %): four of the same targets missed in several blue and green
+colours at once.  What remains:
+
+* **the spread is evaluated at the estimate, and it depends on the material.**  On the
+  jade sphere at quality 85 (40 replicates each at τ = 0.004) ks.b's replicate spread
+  was 0.0109 at the truth, 0.0068 at a point offset as those targets' fits were
+  (kd.b +0.026, ks.b −0.025, ka.b −0.044, kd.g −0.016) and 0.0156 at the opposite offset
+  (kd.b: 0.0070, 0.0061, 0.0089), so a fit that errs towards a smaller spread gets a
+  shorter interval (over 40 fits the spread correlated with |error| at −0.42 for ks.b,
+  −0.34 for kd.b).  An interval from inverting the test (the set of x with
+  :math:`|m(x) - \hat u| \le 1.96\,\operatorname{sd}(x)`), or the spread's gradient
+  from the design's pairs, would address it; neither is done;
+* **the widening is conservative where the codec's error is small against the noise**:
+  the Satterthwaite factor and the one-draw last step give RMS z 0.8-0.9 at quality 95 on
+  copper and for the shininess on jade (up to 100 % on single parameters over 40-80
+  fits).  Replacing the last step by the variance of the last paired mean (8 pairs, 7
+  degrees of freedom) was tried: RMS z 0.87 on copper at quality 95 (0.83 kept), 1.10 on
+  jade at quality 85 (1.05), so not kept;
+* **τ̂ depends on where it is calibrated**: the codec residual changes with the material
+  as well as with τ (jade at quality 85, τ = 0.004: 9.8·10⁻⁴ at the offset above, 1.01·10⁻³
+  at the truth), so it is calibrated at one point, u1 (with one level at the uncorrected
+  fit, copper's τ̂ at quality 95 had median 0.0098 for a truth of 0.004; at u1 0.0032,
+  jade's 0.0037-0.0041); what is left of that dependence biases τ̂ by up to −20 %.
 
 Which formats
 -------------
@@ -145,14 +190,86 @@ BIAS_REPLICATES = 8
 means and spreads set the design's centre, its step and τ's calibration)."""
 
 
-def student_factor(dof: int, z: float = 1.959964) -> float:
-    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated from ν + 1 replicates,
-    scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t quantile by
-    its Cornish–Fisher series :math:`t \approx z + \frac{z^3 + z}{4\nu} +
-    \frac{5z^5 + 16z^3 + 3z}{96\nu^2}`, within 0.2 % for ν ≥ 10: ν = 23 gives 2.069)."""
-    nu = float(max(dof, 1))
-    t = z + (z ** 3 + z) / (4 * nu) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * nu ** 2)
+def student_factor(dof: float, z: float = 1.959964) -> float:
+    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated with ν degrees of
+    freedom, scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t
+    quantile by its Cornish–Fisher series :math:`t \approx z + \frac{g_1}{\nu} +
+    \frac{g_2}{\nu^2} + \frac{g_3}{\nu^3} + \frac{g_4}{\nu^4}`, :math:`g_1 = (z^3 +
+    z)/4`, :math:`g_2 = (5z^5 + 16z^3 + 3z)/96`, :math:`g_3 = (3z^7 + 19z^5 + 17z^3 -
+    15z)/384`, :math:`g_4 = (79z^9 + 776z^7 + 1482z^5 - 1920z^3 - 945z)/92160`: ν = 23
+    gives 2.069, ν = 4 2.775 (exact 2.776), ν = 3 3.180 (3.182); ν is taken ≥ 3, where
+    the series holds to 0.1 %)."""
+    nu = float(max(dof, 3.0))
+    g = ((z ** 3 + z) / 4, (5 * z ** 5 + 16 * z ** 3 + 3 * z) / 96,
+         (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / 384,
+         (79 * z ** 9 + 776 * z ** 7 + 1482 * z ** 5 - 1920 * z ** 3 - 945 * z) / 92160)
+    t = z + sum(gi / nu ** (i + 1) for i, gi in enumerate(g))
     return t / z
+
+
+def effective_dof(count: int, slope_rel_var: np.ndarray, alpha: np.ndarray,
+                  log_tau_sd: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    r"""ν per coordinate (Welch–Satterthwaite): the degrees of freedom of the squared
+    standard error :math:`\operatorname{se}^2 = A + B`, A = ``a`` = :math:`s^{*2}/s^2\,
+    (1 + 1/K)` and B = ``b`` = :math:`(\tilde u - u_3)^2` (the last secant step: one
+    draw of how well the fixed point is known, 1 degree of freedom):
+
+    .. math:: \nu = \frac{(A + B)^2}{A^2/\nu_A + B^2}, \qquad
+              \nu_A = 2\Big/\Bigl(\frac{2}{K-1} + 4\frac{\operatorname{var}\hat s}
+              {s^2} + 4\alpha^2 w^2\Bigr),
+
+    :math:`2/\nu_A` the relative variance of A: the replicates' variance from K of them
+    (χ², 2/(K − 1)), the slope from the design (``slope_rel_var`` =
+    :math:`\operatorname{var}\hat s/s^2`, :func:`slope_variance`), and the noise level:
+    the spread grows as :math:`\tau^\alpha` (``alpha``, :func:`noise_exponent`) and
+    log τ is known to w = ``log_tau_sd`` (at most :data:`MAX_LOG_NOISE_SD`), so the
+    spread at τ̂ is off by :math:`\alpha\,\delta\log\tau`.  A standard error that is
+    itself this uncertain covers less than its nominal 95 % (a random interval width
+    loses coverage to Jensen's inequality); the Student factor of ν
+    (:func:`student_factor`) makes up for it, as for a variance from ν + 1 normal
+    draws."""
+    w = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
+    rel = 2.0 / max(count - 1, 1) + 4.0 * np.asarray(slope_rel_var) \
+        + 4.0 * (np.asarray(alpha) * w) ** 2
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nu = np.square(a + b) / (np.square(a) * rel / 2.0 + np.square(b))
+    return np.where(np.isfinite(nu), nu, np.inf)
+
+
+def slope_variance(spread: np.ndarray, delta: np.ndarray, cov: np.ndarray,
+                   active: np.ndarray, pairs: int) -> np.ndarray:
+    r"""var :math:`\hat s_j` of the effective slopes (:func:`effective_slopes`) from the
+    design's noise: :math:`\hat s_j = \sum_k \hat J_{jk} c_{kj}` and the noise terms of
+    :math:`\hat J_{jk}` (:func:`design_jacobian`) are uncorrelated across k (orthogonal
+    sign columns) with variance :math:`\sigma_{e,j}^2/(4\Delta_k^2 N)`, so with
+    :math:`\sigma_{e,j}^2 \le 2 s^{*2}_j` (paired fits at worst independent; ``spread``
+    = s*, ``pairs`` = N)
+
+    .. math:: \operatorname{var}\hat s_j = \frac{2 s^{*2}_j}{4N}
+              \sum_k \frac{c_{kj}^2}{\Delta_k^2},
+              \qquad c_{kj} = \Sigma_{kj}/\Sigma_{jj}
+
+    (c taken as known).  NaN where not active."""
+    idx = np.flatnonzero(active)
+    out = np.full(cov.shape[0], np.nan)
+    sub = cov[np.ix_(idx, idx)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = sub / np.diag(sub)[None, :]
+        out[idx] = (2.0 * np.square(spread[idx]) / (4.0 * pairs)
+                    * np.sum(np.square(c) / np.square(delta[idx])[:, None], axis=0))
+    return out
+
+
+def noise_exponent(sd_a: np.ndarray, sd_b: np.ndarray, tau_a: float,
+                   tau_b: float) -> np.ndarray:
+    r"""α per coordinate: the replicates' spread grows as :math:`\tau^\alpha` between two
+    noise levels, :math:`\alpha = \log(s_b/s_a)/\log(\tau_b/\tau_a)`, clipped to
+    [0, 1] (without a codec the spread is proportional to τ, α = 1; the codec's rounding
+    adds scatter that does not grow with τ, α < 1); 0 where not defined."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.log(np.asarray(sd_b) / np.asarray(sd_a)) / np.log(tau_b / tau_a)
+    return np.clip(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
 
 # --------------------------------------------------------------------------- simulation
 
@@ -271,28 +388,32 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     lossy = [v for v in views if v.lossy is not None]
     s_obs = residual_variance(views, x_hat, model)
 
-    def replicate(x: np.ndarray, tau: float, rng) -> tuple[np.ndarray, float]:
+    spread_bg = 2.0 * float(np.sqrt(s_obs))  # background(): the target's threshold
+
+    def replicate(x: np.ndarray, tau: float, rng) -> tuple[np.ndarray, float, float]:
+        """(the fit, its residual variance, its codec residual) of one replicate at x."""
         reps, lossy_targets = [], []
         for v in views:
             clean, inside = _rendered(v, x, model)
             if v.lossy is not None:
-                t = simulate(v, background(v, clean, inside, 2.0 * float(np.sqrt(s_obs))),
-                             tau, rng)
+                t = simulate(v, background(v, clean, inside, spread_bg), tau, rng)
                 lossy_targets.append(t)
             else:
                 t = _plain_replicate(v, clean, inside, _plain_sigma(v, clean, inside), rng)
             reps.append(dataclasses.replace(v, target=t, lossy=None))
         xr = np.asarray(refit(reps, x).x, float)
-        return xr, residual_variance(views, xr, model, lossy_targets)
+        return (xr, residual_variance(views, xr, model, lossy_targets),
+                codec_residual(views, xr, model, spread_bg, lossy_targets))
 
-    def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    def fits(u: np.ndarray, taus: np.ndarray) -> tuple[np.ndarray, list[float], list[float]]:
         """Replicate fits at u (search coordinates: one point (16,), or one per replicate
         (k, 16)), replicate i with noise τ_i; common random numbers: replicate i has the
-        same noise at every u."""
+        same noise at every u.  Also their residual variances and codec residuals."""
         points = np.broadcast_to(u, (len(taus), P.NUM_PARAMS))
         out = [replicate(_from_search(p), float(t), np.random.default_rng([seed, 2, i]))
                for i, (p, t) in enumerate(zip(points, taus, strict=True))]
-        return _to_search(np.array([o[0] for o in out])), [o[1] for o in out]
+        return (_to_search(np.array([o[0] for o in out])), [o[1] for o in out],
+                [o[2] for o in out])
 
     def step(u: np.ndarray, m: np.ndarray, slope) -> np.ndarray:
         """The secant step towards m(u) = û, colours kept ≥ 0."""
@@ -308,12 +429,20 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     floor = _quantisation_floor(lossy)
     u_hat = _to_search(x_hat)
     v0 = replicate(x_hat, 0.0, np.random.default_rng([seed, 4]))[1]
-    rough = np.full(k_bias, float(np.sqrt(max(s_obs - v0, floor ** 2))))
-    first = fits(u_hat, rough)[0]
+    rough = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
+    first = fits(u_hat, np.full(k_bias, rough))[0]
     u1 = step(u_hat, first.mean(axis=0), 1.0)  # the bias ~ does not need τ
-    v1 = replicate(_from_search(u1), 0.0, np.random.default_rng([seed, 4]))[1]
-    taus = _noise_levels(lambda t: fits(u1, np.full(k_bias, t))[1], v1, s_obs, floor,
-                         int(replicates), seed)
+    level_fits = {}  # the replicate fits at each trial noise level, all at u1 (the codec
+    # residual depends on the material too: calibrated at û and u1, copper's τ̂ came out
+    # 2.4× the truth at quality 95, its shininess being biased by 3)
+
+    def trial(t: float) -> list[float]:
+        level_fits[t], _, d = fits(u1, np.full(k_bias, t))
+        return d
+
+    taus, log_tau, log_tau_sd = _noise_levels(
+        trial, (rough, trial(rough)), codec_residual(views, x_hat, model, spread_bg),
+        floor, int(replicates), seed)
     # the slopes: antithetic pairs u1 ± D_i∘Δ along orthogonal sign columns (module
     # docstring), Δ = half the probe's reach: the codec's rounding makes paired fits differ
     # almost as much as unpaired ones, so the points must be several spreads apart
@@ -327,7 +456,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     jac = design_jacobian(signs, delta, plus, minus)
     slope = _clipped(np.diag(jac), delta > 0)
     u2 = step(centre, 0.5 * (plus + minus).mean(axis=0), slope)
-    us, rv = fits(u2, taus)
+    us, rv, _ = fits(u2, taus)
     slope = _clipped(effective_slopes(jac, np.cov(us, rowvar=False), delta > 0), delta > 0)
     u3 = step(u2, us.mean(axis=0), slope)
     # a last secant step from u3: m̄(u3) = m̄(u2) + the paired change of k_bias replicates
@@ -338,8 +467,16 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     corrected = np.where(free, _from_search(ut), x_hat)
     # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
     # the last secant step: the fixed point is known only to about that step
-    spread = np.sqrt((us.std(axis=0, ddof=1) / slope) ** 2 * (1.0 + 1.0 / len(us))
-                     + (ut - u3) ** 2) * student_factor(len(us) - 1)
+    sd_star = us.std(axis=0, ddof=1)
+    a_part = (sd_star / slope) ** 2 * (1.0 + 1.0 / len(us))
+    (tau_a, fits_a), (tau_b, fits_b) = list(level_fits.items())[:2]
+    alpha = noise_exponent(fits_a.std(axis=0, ddof=1), fits_b.std(axis=0, ddof=1),
+                           tau_a, tau_b)
+    cov = np.cov(us, rowvar=False)
+    slope_rel = slope_variance(sd_star, delta, cov, delta > 0, len(signs)) / slope ** 2
+    dof = effective_dof(len(us), np.nan_to_num(slope_rel), alpha, log_tau_sd,
+                        np.nan_to_num(a_part), (ut - u3) ** 2)
+    spread = np.sqrt(a_part + (ut - u3) ** 2) * np.array([student_factor(v) for v in dof])
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
     xs = us
     bias = x_hat - corrected
@@ -350,13 +487,19 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    f"the fitted material with the file's codec ({q.describe()}) and "
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
-        "replicates": len(xs) + 3 * k_bias + 2 * len(signs) + 2,  # refits run
+        "replicates": len(xs) + k_bias * (len(level_fits) + 2) + 2 * len(signs) + 1,
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
+        "noise_sigma_estimate": float(np.exp(log_tau)),  # τ̂ (codec_residual)
+        "noise_sigma_log_stderr": log_tau_sd,  # se(log τ̂) (inf: not told apart)
         "residual_rms_observed": float(np.sqrt(s_obs)),
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
         # (16,) vectors, NaN where not fitted (FIT.json: per-field, null)
         "bias": np.where(free, bias, np.nan),
         "slope": np.where(free, slope, np.nan),  # effective ∂m/∂u (u: log n)
+        "replicate_spread": np.where(free, us.std(axis=0, ddof=1), np.nan),  # s*_j
+        "last_step": np.where(free, ut - u3, np.nan),  # ũ − u3 (search coordinates)
+        "dof": np.where(free, dof, np.nan),  # effective_dof of the standard error
+        "noise_exponent": np.where(free, alpha, np.nan),  # α: spread ∝ τ^α
         "uncorrected": x_hat,
         "uncorrected_stderr": result.stderr,
     }
@@ -481,45 +624,136 @@ under-corrected and given too short an error bar."""
 SLOPE_RANGE = (0.25, 2.0)
 
 
-def _noise_levels(residuals: Callable[[float], list[float]], v0: float, s_obs: float,
-                  floor: float, count: int, seed: int) -> np.ndarray:
-    r"""The noise levels τ_i (count,) of the replicates: stratified draws from what the
-    target's residual says about τ.
+def codec_residual(views, x: np.ndarray, model: str | None, spread: float,
+                   targets: Sequence[np.ndarray] | None = None) -> float:
+    r"""Mean squared RGB difference over the object pixels of the lossy views between the
+    target (``targets`` replacing it when given) and the **codec's image of the render at
+    x**, :math:`C(\text{render}(x))` (:func:`simulate` with τ = 0 on its
+    :func:`background`, ``spread`` its threshold): the statistic that tells the noise level
+    τ (:func:`log_noise_level`).
 
-    The replicates' refit residual variance is :math:`v(\tau^2) \approx v_0 + g\tau^2`
-    (``v0``: the codec alone, τ = 0).  ``residuals(τ_a)`` returns the residual variances of
-    a few replicates at a trial :math:`\tau_a`: their mean gives g, their scatter
-    :math:`s_v` how far one image's residual strays from v by chance.  With a codec
-    error far above the noise (JPEG's rounding at quality 95 is ~5× an 8-bit sensor's
-    noise), one residual pins τ only loosely: the estimate :math:`\hat\tau^2 =
-    (s_\text{obs} - v_0)/g` has the standard error :math:`s_v/g`, often as large as
-    itself.  Every replicate gets its own :math:`\tau_i^2` from a log-normal
-    distribution with that mean (floored at the 8-bit rounding noise ``floor``²) and
-    that standard error (at stratified quantiles, rescaled so that their mean is the
-    estimate exactly, in a seeded order), so that
+    The plain residual y − render(x̂) is dominated by the codec's own, deterministic error
+    (chroma bleeding, DCT rounding of the smooth image), which does not change with τ: on
+    the 32 × 32 jade sphere at quality 85 its mean over replicates at the truth was
+    1.18·10⁻³ for every τ from 0.001 to 0.016 (scatter ±5·10⁻⁵), so it carries no
+    information on τ.  Subtracting the codec's image of the fit removes that part and
+    leaves what the noise did through the codec: 5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ for
+    τ = 0.001, 0.002, 0.004, 0.008, 0.016 (scatter ±1·10⁻⁴), about linear in log τ."""
+    total, count = 0.0, 0
+    k = 0
+    for v in views:
+        if v.lossy is None:
+            continue
+        rgb, inside = _rendered(v, x, model)
+        coded = simulate(v, background(v, rgb, inside, spread), 0.0, None)[..., :3]
+        t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
+        k += 1
+        d = (t - coded)[inside]
+        total += float(np.sum(d ** 2))
+        count += d.size
+    return total / max(count, 1)
 
-    * the replicates' mean noise variance is the estimate: the bias and the scatter of a
-      fit are to first order linear in τ², so both are then estimated without bias (a
-      normal distribution truncated at 0 has a mean above its centre whenever the
-      standard error is as large as the estimate: on the jade sphere its RMS τ was 0.006
-      against a truth of 0.004, which shifted the shininess's bias and widened the
-      noise-driven standard errors by 40 %);
-    * their spread of τ² is that of the estimate, so the spread of the replicate fits
-      includes how far the bias moves with the uncertain τ."""
+
+NOISE_LEVEL_RATIO = 4.0
+"""The ratio of the trial noise levels that calibrate :func:`codec_residual` against log τ
+(:func:`_noise_levels`)."""
+
+OUTSIDE = float(np.log(1.5))
+"""A third trial level is added at the estimate of log τ when it falls more than this
+outside the two (the line is only a local model)."""
+
+
+def log_noise_level(levels: Sequence[float], d: Sequence[Sequence[float]],
+                    d_obs: float) -> tuple[float, float]:
+    r"""(log τ̂, its standard error) from the codec residuals ``d[a]`` of replicates at the
+    trial noise levels ``levels[a]`` (the two nearest the estimate are used) and the
+    target's ``d_obs``.
+
+    The codec residual is about linear in :math:`\ell = \log\tau`
+    (:func:`codec_residual`): through the level means :math:`\bar d_a, \bar d_b` at
+    :math:`\ell_a < \ell_b`, :math:`\beta = (\bar d_b - \bar d_a)/(\ell_b - \ell_a)`
+    and :math:`\hat\ell = \ell_a + (d_\text{obs} - \bar d_a)/\beta`.  With
+    :math:`\lambda = (\hat\ell - \ell_a)/(\ell_b - \ell_a)` (clipped to [0, 1] for
+    the scatter),
+
+    .. math:: \operatorname{var}\hat\ell = \frac{(1-\lambda)s_a^2 + \lambda s_b^2
+              + (1-\lambda)^2 s_a^2/k_a + \lambda^2 s_b^2/k_b}{\beta^2}:
+
+    the target's own residual is one draw (the interpolated replicate variance) and the
+    two means are estimated from :math:`k_a, k_b` replicates (their derivatives
+    :math:`-(1-\lambda)/\beta`, :math:`-\lambda/\beta`).  A slope that is not positive
+    (τ not told apart at these levels) gives :math:`\hat\ell` at the level whose mean
+    is nearest and an infinite standard error.  The estimate is kept within one bracket
+    beyond the levels (the line is only a local model)."""
+    ell = np.log(np.asarray(levels, float))
+    means = np.array([np.mean(x) for x in d])
+    order = np.argsort(ell)
+    ell, means = ell[order], means[order]
+    var = np.array([np.var(d[i], ddof=1) for i in order])
+    counts = np.array([len(d[i]) for i in order])
+    # the bracket: the two adjacent levels around d_obs (or the end pair)
+    j = int(np.clip(np.searchsorted(means, d_obs), 1, len(ell) - 1))
+    a, b = j - 1, j
+    width = ell[b] - ell[a]
+    beta = (means[b] - means[a]) / width
+    if not beta > 0:
+        return float(ell[int(np.argmin(np.abs(means - d_obs)))]), float("inf")
+    est = float(np.clip(ell[a] + (d_obs - means[a]) / beta, ell[0] - width, ell[-1] + width))
+    lam = float(np.clip((est - ell[a]) / width, 0.0, 1.0))
+    spread = ((1 - lam) * var[a] + lam * var[b] + (1 - lam) ** 2 * var[a] / counts[a]
+              + lam ** 2 * var[b] / counts[b])
+    return est, float(np.sqrt(spread)) / beta
+
+
+MAX_LOG_NOISE_SD = 1.0
+"""The widest spread of log τ given to the replicates (a factor e each way at one
+standard deviation): where the codec residual cannot tell τ, the replicates span that."""
+
+
+def stratified_noise_levels(log_tau: float, log_sd: float, count: int, floor: float,
+                            seed: int) -> np.ndarray:
+    r"""(count,) noise levels :math:`\tau_i = \exp(\hat\ell + w z_i)`, :math:`z_i` the
+    normal quantiles at :math:`(i + 1/2)/\text{count}` in a seeded order, w = ``log_sd``
+    (at most :data:`MAX_LOG_NOISE_SD`), floored at ``floor``: the replicates' noise
+    levels spread as the estimate's uncertainty, so that the spread of their fits
+    includes how far the bias moves with the uncertain τ (the variance of the fits is
+    :math:`E[\operatorname{var}(\text{fit}\mid\tau)] +
+    \operatorname{var}(E[\text{fit}\mid\tau])`)."""
     from statistics import NormalDist
 
-    tau_a = float(np.sqrt(max(s_obs - v0, 4.0 * floor ** 2)))
-    va = np.asarray(residuals(tau_a), float)
-    g = max((float(va.mean()) - v0) / tau_a ** 2, 0.1)
-    mean = max((s_obs - v0) / g, floor ** 2)
-    sd = float(va.std(ddof=1)) / g
-    width = float(np.sqrt(np.log1p((sd / mean) ** 2)))  # log-normal with that mean and sd
     unit = NormalDist()
     z = np.array([unit.inv_cdf((i + 0.5) / count) for i in range(count)])
-    t2 = np.exp(width * z)
-    t2 *= mean / t2.mean()
+    w = min(float(log_sd), MAX_LOG_NOISE_SD)
     order = np.random.default_rng([seed, 3]).permutation(count)
-    return np.sqrt(np.maximum(t2[order], floor ** 2))
+    return np.maximum(np.exp(log_tau + w * z[order]), floor)
+
+
+def _noise_levels(trial: Callable[[float], list[float]], first: tuple[float, list[float]],
+                  d_obs: float, floor: float, count: int,
+                  seed: int) -> tuple[np.ndarray, float, float]:
+    r"""(τ_i (count,), log τ̂, its standard error): the replicates' noise levels, from the
+    target's codec residual ``d_obs`` (:func:`codec_residual`) calibrated by replicates.
+
+    ``first`` = (τ_a, the codec residuals of replicates at τ_a); ``trial(τ)`` returns
+    those of a few replicates at τ (all at one point, u1).  The second level is
+    τ_a × or ÷ :data:`NOISE_LEVEL_RATIO` (towards ``d_obs``; up when that would go below
+    the 8-bit rounding noise ``floor``); a third at the estimate when it falls more than
+    a factor e^OUTSIDE = 1.5 outside them.  Then :func:`log_noise_level` and
+    :func:`stratified_noise_levels`."""
+    tau_a, d_a = first
+    up = d_obs > float(np.mean(d_a)) or tau_a / NOISE_LEVEL_RATIO < floor
+    tau_b = tau_a * NOISE_LEVEL_RATIO if up else tau_a / NOISE_LEVEL_RATIO
+    levels, d = [tau_a, tau_b], [list(d_a), list(trial(tau_b))]
+    est, sd = log_noise_level(levels, d, d_obs)
+    lo, hi = np.log(min(levels)), np.log(max(levels))
+    if not (lo - OUTSIDE <= est <= hi + OUTSIDE) or not np.isfinite(sd):
+        tau_c = max(float(np.exp(est)), floor)
+        if all(abs(np.log(tau_c / t)) > 0.1 for t in levels):
+            levels.append(tau_c)
+            d.append(list(trial(tau_c)))
+            est, sd = log_noise_level(levels, d, d_obs)
+    est = max(est, float(np.log(floor)))
+    return stratified_noise_levels(est, sd, count, floor, seed), est, sd
 
 
 def _plain_sigma(view, clean: np.ndarray, inside: np.ndarray) -> float:
