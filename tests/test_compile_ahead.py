@@ -65,7 +65,7 @@ def test_a_failed_background_compile_raises_at_the_call_and_is_retried(monkeypat
     def failing(sig, jitted, args):
         def finish():
             raise RuntimeError("compiler crashed")
-        return finish, None
+        return finish, None  # (no result shapes)
 
     monkeypatch.setattr(_stored, "lowered", failing)
     jitted = jax.jit(lambda x: x + 1.0)

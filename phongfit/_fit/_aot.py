@@ -91,7 +91,6 @@ class _Ahead(NamedTuple):
 
 
 _POOL: list[ThreadPoolExecutor] = []
-_STORES: list[Future] = []  # the background compilations' store writes
 
 
 def compile_ahead(key: Any, jitted: Callable, *args) -> Any | None:
@@ -117,13 +116,7 @@ def compile_ahead(key: Any, jitted: Callable, *args) -> Any | None:
 
     def run():
         with jax.enable_x64(x64):
-            exe, store = finish()
-        if store is not None:  # after the compilations queued behind this one
-            try:
-                _STORES.append(_POOL[0].submit(store))
-            except RuntimeError:  # the interpreter is shutting down: no new tasks
-                store()
-        return exe
+            return finish()
 
     _CACHE[sig] = _Ahead(_POOL[0].submit(run))
     return out_info
@@ -137,8 +130,6 @@ def wait_ahead() -> None:
         if isinstance(entry, _Ahead):
             exception = entry.future.exception  # (waits; never raises the compile's error)
             exception()
-    while _STORES:
-        _STORES.pop().exception()
 
 
 def inlined(fn: Callable) -> Callable:

@@ -177,20 +177,19 @@ def _discard(path: Path, why: str, then: str = "") -> None:
 def compiled(sig: tuple, jitted, args: tuple) -> Any:
     """The compiled program of ``jitted`` for ``args``: loaded from the store when an
     earlier process stored it, else compiled (and stored)."""
-    exe, store = lowered(sig, jitted, args)[0]()
-    if store is not None:
-        store()
-    return exe
+    return lowered(sig, jitted, args)[0]()
 
 
-def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], tuple], Any]:
-    """:func:`compiled` in steps: what needs Python (tracing, lowering, loading a stored
-    program) is done here, in the calling thread; the returned ``finish()`` does the rest,
-    which holds no Python lock, so that another thread can run it while this one traces
-    the next program (:func:`~phongfit._fit._aot.compile_ahead`).  ``finish()`` returns
-    the program and ``store`` — None, or the writing of a compiled program into the store,
-    left to the caller so that the program is used before it is written.  Returned with
-    ``finish``: the program's result shapes (a pytree of :class:`jax.ShapeDtypeStruct`).
+def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], Any], Any]:
+    """:func:`compiled` in two steps: what needs Python (tracing, lowering, loading a
+    stored program) is done here, in the calling thread; the returned ``finish()`` does
+    the rest — XLA's compilation and the store's write, which hold no Python lock — so
+    that another thread can run it while this one traces the next program
+    (:func:`~phongfit._fit._aot.compile_ahead`).  Returned with it: the program's result
+    shapes (a pytree of :class:`jax.ShapeDtypeStruct`).  The program is written before it
+    is returned: with the write deferred to run beside the program's first call, an entry
+    went missing in 2 of about 10 runs under load (the cause not pinned down), never so
+    with the write first.
 
     A program phongfit stores is not also written into JAX's persistent cache (one copy;
     JAX's cache is still read): its compilation runs with JAX's minimum compile time for
@@ -203,7 +202,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], tuple], Any]:
     # (traced, and compiled or taken from JAX's own cache)
     if path is None or unloadable(path).exists():
         low = jitted.lower(*args)
-        return (lambda: (low.compile(compiler_options=compiler_options()), None)), low.out_info
+        return (lambda: low.compile(compiler_options=compiler_options())), low.out_info
     from jax.experimental import serialize_executable as se
 
     def flat(*xs):
@@ -217,7 +216,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], tuple], Any]:
             flat_tree, out_tree, blob = pickle.loads(path.read_bytes())
             loaded = _Loaded(se.deserialize_and_load(blob, flat_tree, out_tree), path,
                              compile_flat)
-            return (lambda: (loaded, None)), loaded.out_info
+            return (lambda: loaded), loaded.out_info
         except Exception as e:  # noqa: BLE001 — corrupt or foreign: compile afresh
             _discard(path, f"is unreadable ({type(e).__name__})")
 
@@ -228,16 +227,13 @@ def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], tuple], Any]:
 
         with config.persistent_cache_min_compile_time_secs(float("inf")):
             exe = low.compile(compiler_options=compiler_options())
-
-        def store():
-            if _self_contained(exe):
-                try:
-                    blob, flat_tree, out_tree = se.serialize(exe)
-                    _write(path, pickle.dumps((flat_tree, out_tree, blob)))
-                except Exception:  # noqa: BLE001 — not serialisable (e.g. constants)
-                    pass
-
-        return _Flat(exe), store
+        if _self_contained(exe):
+            try:
+                blob, flat_tree, out_tree = se.serialize(exe)
+                _write(path, pickle.dumps((flat_tree, out_tree, blob)))
+            except Exception:  # noqa: BLE001 — not serialisable (e.g. constants): not stored
+                pass
+        return _Flat(exe)
 
     return finish, low.out_info
 
