@@ -24,9 +24,9 @@ def _count_lowered(monkeypatch) -> list:
     keys: list = []
     real = _stored.lowered
 
-    def counting(sig, jitted, args):
+    def counting(sig, jitted, args, serial=False):
         keys.append(sig[0])
-        return real(sig, jitted, args)
+        return real(sig, jitted, args, serial)
 
     monkeypatch.setattr(_stored, "lowered", counting)
     return keys
@@ -62,7 +62,7 @@ def test_the_background_compile_runs_in_the_callers_precision():
 def test_a_failed_background_compile_raises_at_the_call_and_is_retried(monkeypatch):
     real = _stored.lowered
 
-    def failing(sig, jitted, args):
+    def failing(sig, jitted, args, serial=False):
         def finish():
             raise RuntimeError("compiler crashed")
         return finish, None  # (no result shapes)
@@ -141,3 +141,39 @@ def test_a_wrong_guess_costs_only_its_compilation(monkeypatch):
     _aot.wait_ahead()
     assert result.converged
     np.testing.assert_array_equal(result.x, expected.x)
+
+
+def test_a_compile_beside_a_background_one_is_serial(monkeypatch):
+    """While a background compilation runs, a program compiled in the caller gets one
+    thread of code generation (the other core is busy); otherwise XLA's default."""
+    import threading
+
+    release = threading.Event()
+    seen = []
+    real = _stored.lowered
+
+    def slow(sig, jitted, args, serial=False):
+        finish, shapes = real(sig, jitted, args, serial)
+
+        def held():
+            release.wait(60)
+            return finish()
+        return held, shapes
+
+    def recording(sig, jitted, args, serial=False):
+        seen.append(serial)
+        return real(sig, jitted, args, serial)
+
+    monkeypatch.setattr(_stored, "lowered", slow)
+    big = jax.jit(lambda x: jnp.tanh(x) + 1.0)
+    x = jnp.ones(7)
+    _aot.compile_ahead("ahead-busy", big, x)
+    monkeypatch.setattr(_stored, "lowered", recording)
+    _aot.call("beside-busy", jax.jit(lambda x: x * 3.0), x)  # while the other is pending
+    release.set()
+    _aot.call("ahead-busy", big, x)
+    _aot.call("after-busy", jax.jit(lambda x: x * 4.0), x)  # nothing pending
+    assert seen == [True, False]
+    if jax.default_backend() == "cpu":
+        assert _stored.compiler_options(True)["xla_cpu_parallel_codegen_split_count"] == 1
+        assert "xla_cpu_parallel_codegen_split_count" not in _stored.compiler_options(False)

@@ -72,10 +72,17 @@ def compiled(key: Any, jitted: Callable, *args) -> Callable:
         _CACHE.move_to_end(sig)
         return hit
     t = time.perf_counter()
-    exe = _stored.compiled(sig, jitted, args)  # (loaded, when an earlier process stored it)
+    # (loaded, when an earlier process stored it); beside a background compilation, XLA's
+    # code generation gets one thread (the other core is compiling)
+    exe = _stored.compiled(sig, jitted, args, serial=_compiling())
     COMPILE_SECONDS[0] += time.perf_counter() - t
     _remember(sig, exe)
     return exe
+
+
+def _compiling() -> bool:
+    """Whether a background compilation (:func:`compile_ahead`) is running."""
+    return any(isinstance(e, _Ahead) and not e.future.done() for e in _CACHE.values())
 
 
 def _remember(sig: tuple, exe) -> None:
@@ -93,7 +100,7 @@ class _Ahead(NamedTuple):
 _POOL: list[ThreadPoolExecutor] = []
 
 
-def compile_ahead(key: Any, jitted: Callable, *args) -> Any | None:
+def compile_ahead(key: Any, jitted: Callable, *args, serial: bool = False) -> Any | None:
     """Start compiling ``jitted`` for ``args`` in a background thread, so that the
     caller's next steps overlap XLA's compilation; a later :func:`compiled` (or
     :func:`call`) of the same signature waits for it.  The tracing and lowering are done
@@ -102,12 +109,14 @@ def compile_ahead(key: Any, jitted: Callable, *args) -> Any | None:
     identification's program is traced, compiled and run.  Nothing is done for a
     signature already compiled or started.  A compilation that fails re-raises at the
     :func:`compiled` that waits for it.  Returns the program's result shapes (a pytree of
-    :class:`jax.ShapeDtypeStruct`) when this call started it, else None."""
+    :class:`jax.ShapeDtypeStruct`) when this call started it, else None.  ``serial``: one
+    thread of XLA's code generation (:func:`~._stored.compiler_options`), for a program
+    that compiles while the caller traces the next one."""
     sig = _signature(key, args)
     if sig in _CACHE:
         return None
     t = time.perf_counter()
-    finish, out_info = _stored.lowered(sig, jitted, args)
+    finish, out_info = _stored.lowered(sig, jitted, args, serial)
     COMPILE_SECONDS[0] += time.perf_counter() - t
     if not _POOL:
         _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="phongfit-compile"))

@@ -90,11 +90,22 @@ CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False,
                                "xla_backend_optimization_level": 2}
 
 
+#: XLA:CPU's option for a program compiled beside another compilation or the caller's
+#: tracing (:func:`compiler_options` with ``serial``): one thread of code generation, as
+#: the other core is busy — a cold W1 fit, whose shading terms compile while the solve is
+#: traced and whose information program while the solve compiles, took 0.07 s less (6
+#: interleaved rounds, every round lower; the same fitted material)
+SERIAL_OPTIONS: dict[str, Any] = {"xla_cpu_parallel_codegen_split_count": 1}
+
+
 @functools.cache
-def compiler_options() -> dict[str, Any] | None:
+def compiler_options(serial: bool = False) -> dict[str, Any] | None:
     """The XLA options phongfit compiles its programs with on this process's backend
-    (:data:`CPU_OPTIONS` on XLA:CPU; other backends keep their defaults)."""
-    return dict(CPU_OPTIONS) if jax.default_backend() == "cpu" else None
+    (:data:`CPU_OPTIONS` on XLA:CPU, with :data:`SERIAL_OPTIONS` when ``serial``; other
+    backends keep their defaults)."""
+    if jax.default_backend() != "cpu":
+        return None
+    return {**CPU_OPTIONS, **SERIAL_OPTIONS} if serial else dict(CPU_OPTIONS)
 
 
 def _single_device(leaves) -> bool:
@@ -174,13 +185,15 @@ def _discard(path: Path, why: str, then: str = "") -> None:
         pass
 
 
-def compiled(sig: tuple, jitted, args: tuple) -> Any:
+def compiled(sig: tuple, jitted, args: tuple, serial: bool = False) -> Any:
     """The compiled program of ``jitted`` for ``args``: loaded from the store when an
-    earlier process stored it, else compiled (and stored)."""
-    return lowered(sig, jitted, args)[0]()
+    earlier process stored it, else compiled (and stored); ``serial``: see
+    :func:`compiler_options`."""
+    return lowered(sig, jitted, args, serial)[0]()
 
 
-def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], Any], Any]:
+def lowered(sig: tuple, jitted, args: tuple, serial: bool = False
+            ) -> tuple[Callable[[], Any], Any]:
     """:func:`compiled` in two steps: what needs Python (tracing, lowering, loading a
     stored program) is done here, in the calling thread; the returned ``finish()`` does
     the rest — XLA's compilation and the store's write, which hold no Python lock — so
@@ -202,7 +215,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], Any], Any]:
     # (traced, and compiled or taken from JAX's own cache)
     if path is None or unloadable(path).exists():
         low = jitted.lower(*args)
-        return (lambda: low.compile(compiler_options=compiler_options())), low.out_info
+        return (lambda: low.compile(compiler_options=compiler_options(serial))), low.out_info
     from jax.experimental import serialize_executable as se
 
     def flat(*xs):
@@ -226,7 +239,7 @@ def lowered(sig: tuple, jitted, args: tuple) -> tuple[Callable[[], Any], Any]:
         from jax._src import config
 
         with config.persistent_cache_min_compile_time_secs(float("inf")):
-            exe = low.compile(compiler_options=compiler_options())
+            exe = low.compile(compiler_options=compiler_options(serial))
         if _self_contained(exe):
             try:
                 blob, flat_tree, out_tree = se.serialize(exe)

@@ -379,7 +379,8 @@ def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *
         plan = make_plan(model, ambient, lights, clamp=False)
         args = (*geo.fields, lights, ambient)
         program = ("terms", plan, spp), _terms_fn(plan, spp)
-        shapes = _aot.compile_ahead(*program, *args) if defer else None
+        # (one thread of code generation: it compiles while the caller traces the solve)
+        shapes = _aot.compile_ahead(*program, *args, serial=True) if defer else None
         if shapes is not None:
             return plan, _DeferredTerms(shapes, program, args, per_gb, key, plan)
         per_gb[key] = plan, _aot.call(*program, *args)
