@@ -326,6 +326,12 @@ def residual_variance(views, x: np.ndarray, model: str | None,
                       targets: Sequence[np.ndarray] | None = None) -> float:
     """Mean squared RGB residual (target − render at x) over the object pixels of the
     lossy views (``targets`` replacing their targets when given)."""
+    return _mean_square_difference(views, x, model, targets, lambda v, rgb, inside: rgb)
+
+
+def _mean_square_difference(views, x, model, targets, reference) -> float:
+    """Mean of (target − reference(view, render at x, object mask))² over the object RGB
+    entries of the lossy views (``targets`` replacing their targets when given)."""
     total, count = 0.0, 0
     k = 0
     for v in views:
@@ -334,7 +340,7 @@ def residual_variance(views, x: np.ndarray, model: str | None,
         rgb, inside = _rendered(v, x, model)
         t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
         k += 1
-        d = (t - rgb)[inside]
+        d = (t - reference(v, rgb, inside))[inside]
         total += float(np.sum(d ** 2))
         count += d.size
     return total / max(count, 1)
@@ -639,19 +645,10 @@ def codec_residual(views, x: np.ndarray, model: str | None, spread: float,
     information on τ.  Subtracting the codec's image of the fit removes that part and
     leaves what the noise did through the codec: 5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ for
     τ = 0.001, 0.002, 0.004, 0.008, 0.016 (scatter ±1·10⁻⁴), about linear in log τ."""
-    total, count = 0.0, 0
-    k = 0
-    for v in views:
-        if v.lossy is None:
-            continue
-        rgb, inside = _rendered(v, x, model)
-        coded = simulate(v, background(v, rgb, inside, spread), 0.0, None)[..., :3]
-        t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
-        k += 1
-        d = (t - coded)[inside]
-        total += float(np.sum(d ** 2))
-        count += d.size
-    return total / max(count, 1)
+    def coded(v, rgb, inside):
+        return simulate(v, background(v, rgb, inside, spread), 0.0, None)[..., :3]
+
+    return _mean_square_difference(views, x, model, targets, coded)
 
 
 NOISE_LEVEL_RATIO = 4.0
