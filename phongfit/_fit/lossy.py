@@ -135,7 +135,12 @@ both: slightly wide); 80 fits each: jade at quality 85 91.2-96.2 %, gold at qual
 80, the one parameter below 90 %; RMS z 0.98).  On the
 seeds developed on (0-39, 40 fits) jade at quality 85 gave 82.5-97.5 % (ka.b 85 %,
 ks.b 82.5 %, kd.b 87.5 %): four of the same targets missed in several blue and green
-colours at once.  What remains:
+colours at once.  Checked afterwards on two cases chosen after the change (40 fits each,
+``--kinds jpeg --jpeg-seeds 40``): pearl 36 × 36 at quality 90, seeds 7000-7039, too wide
+(six parameters 100 %, RMS z 0.73; the shininess 90 % with mean z +0.64); silver
+32 × 32 at quality 80, seeds 8000-8039, too short (ks.r, ks.g, ks.b 80, 82.5, 80 %,
+kd.r 87.5 %, RMS z 1.30; its median correlation area 1.00, against 12.1 on pearl).
+JPEG coverage is not yet general.  What remains:
 
 * **the spread is evaluated at the estimate, and it depends on the material.**  On the
   jade sphere at quality 85 (40 replicates each at τ = 0.004) ks.b's replicate spread
