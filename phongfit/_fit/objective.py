@@ -381,16 +381,17 @@ def _terms(gb: GBuffer, geo: _Geometry, model: str, spp: int, lights, ambient, *
         program = ("terms", plan, spp), _terms_fn(plan, spp)
         # (one thread of code generation: it compiles while the caller traces the solve)
         shapes = _aot.compile_ahead(*program, *args, serial=True) if defer else None
+        terms = _DeferredTerms(shapes, program, args, per_gb, key, plan)
         if shapes is not None:
-            return plan, _DeferredTerms(shapes, program, args, per_gb, key, plan)
-        per_gb[key] = plan, _aot.call(*program, *args)
+            return plan, terms
+        terms.get()
     return per_gb[key]
 
 
 class _DeferredTerms(NamedTuple):
     """Shading terms whose program compiles in the background (:func:`_terms` with
     ``defer``): ``shapes`` the results' :class:`jax.ShapeDtypeStruct`; :meth:`get`
-    waits for the program, runs it and keeps the terms as :func:`_terms` does."""
+    waits for the program, runs it and keeps the terms in the G-buffer's cache."""
 
     shapes: tuple
     program: tuple

@@ -96,21 +96,24 @@ def compiled_solver(name: str, free_idx: tuple[int, ...], opts: Options):
     return jax.jit(run)
 
 
+def _program(name: str, problem: Problem, x0s, free_idx, opts: Options) -> tuple:
+    """The key, jitted program and arguments of :func:`solve`'s call (one program per
+    solver, free set and options)."""
+    key = (check_solver(name), tuple(int(i) for i in free_idx), opts)
+    # (x0s converted on the host: an eager conversion compiles a program of its own)
+    return ("solve", *key), compiled_solver(*key), problem, np.asarray(x0s, problem[0].dtype)
+
+
 def solve(name: str, problem: Problem, x0s, free_idx, opts: Options) -> SolveOutput:
     """Run solver ``name`` on ``problem`` from the starts ``x0s`` (B, 16) (compiled ahead
     of time once per solver, free set, options and problem shapes)."""
-    key = (check_solver(name), tuple(int(i) for i in free_idx), opts)
-    fn = compiled_solver(*key)
-    # (x0s converted on the host: an eager conversion compiles a program of its own)
-    return _aot.call(("solve", *key), fn, problem, np.asarray(x0s, problem[0].dtype))
+    return _aot.call(*_program(name, problem, x0s, free_idx, opts))
 
 
 def compile_ahead(name: str, problem: Problem, x0s, free_idx, opts: Options) -> None:
     """Start compiling :func:`solve`'s program for these arguments in the background
     (:func:`~phongfit._fit._aot.compile_ahead`); the matching :func:`solve` waits for it."""
-    key = (check_solver(name), tuple(int(i) for i in free_idx), opts)
-    _aot.compile_ahead(("solve", *key), compiled_solver(*key), problem,
-                       np.asarray(x0s, problem[0].dtype))
+    _aot.compile_ahead(*_program(name, problem, x0s, free_idx, opts))
 
 
 __all__ = ["SOLVERS", "DEFAULT_SOLVER", "Options", "SolveOutput", "default_options",
