@@ -39,12 +39,13 @@ def _signature(key: Any, args: tuple) -> tuple:
     leaves, tree = jax.tree.flatten(args)
     # the sharding is part of the signature: an executable is compiled for its layout
     # (one on the default device is the layout of a host array or a jax.ShapeDtypeStruct)
-    return (key, tree, tuple((np.shape(x), _dtype(x), _sharding(x)) for x in leaves))
+    default = {jax.devices()[0]}
+    return (key, tree, tuple((np.shape(x), _dtype(x), _sharding(x, default)) for x in leaves))
 
 
-def _sharding(x):
+def _sharding(x, default: set):
     s = getattr(x, "sharding", None)
-    if isinstance(s, jax.sharding.SingleDeviceSharding) and s.device_set == {jax.devices()[0]}:
+    if isinstance(s, jax.sharding.SingleDeviceSharding) and s.device_set == default:
         return None
     return s
 
