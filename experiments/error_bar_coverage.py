@@ -30,19 +30,24 @@ design for the Jacobian, effective slopes, log-normal noise levels, a last paire
 step, replicates seeded by the target) gave 93.0-97.0 % on this case (200 fits) but
 under-covered at quality 85 (jade: kd.b 75 %, ks.b 80 %, RMS z 1.35; 40 fits): it took the
 pre-codec noise level τ from the plain residual, which at quality 85 does not change with
-τ at all, so τ̂ ranged over 0.0012-0.033 for a truth of 0.004.  The current one
-(:mod:`phongfit._fit.lossy`) reads τ from the *codec residual* (target minus the codec's
-image of the fit) and widens each standard error by the Student factor of its
-Welch–Satterthwaite degrees of freedom; its table is ``summary.md`` (seeds 1000-1199,
-fresh: not looked at while developing it) and the other cases are in the README.
+τ at all, so τ̂ ranged over 0.0012-0.033 for a truth of 0.004.  The third read τ from
+the *codec residual* (target minus the codec's image of the fit) and widened each
+standard error by a Student factor; it covered 80-82.5 % for the specular colours of a
+silver sphere at quality 80 (a case chosen afterwards), whose codec keeps the highlight's
+luminance but not its colour: a per-coordinate slope cannot describe that.  The current
+one (:mod:`phongfit._fit.lossy`) computes the mean fit's Jacobian through the file's
+codec (:mod:`phongfit._fit.codec_response`), checks it against the replicates' design,
+steps and maps the scatter with the whole matrix, and widens by a coverage factor
+simulated from the standard error's own uncertainty; its table is ``summary.md`` (seeds
+1000-1199) and the other cases are in the README.
 
 ``--quality``, ``--material``, ``--size`` and ``--first-seed`` change the JPEG quality
 (written with Pillow, 4:2:0 chroma: at quality 95 the same codes as
 :func:`phongfit.io.write_image`), the table material, the image size and the first seed
 (fresh seeds for checking a change).  Every fitted RGB parameter (ka, kd, ks) and n is
 counted; ``coverage.csv`` also records, for JPEG fits, the uncorrected estimate, the
-bias, the slope, the replicates' spread, the last secant step, the degrees of freedom, τ̂
-and the CPU seconds of the fit.
+bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, the
+coverage factor, τ̂ and the CPU seconds of the fit.
 
 Usage (from the repository root; the table committed here took about 15 minutes on a
 shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~25 s, 200 JPEG fits ~2.5 s of
@@ -181,7 +186,8 @@ def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str = "jade"
                                  "bias": _entry(lossy, "bias", name),
                                  "replicate_spread": _entry(lossy, "replicate_spread", name),
                                  "last_step": _entry(lossy, "last_step", name),
-                                 "dof": _entry(lossy, "dof", name),
+                                 "coverage_factor": _entry(lossy, "coverage_factor",
+                                                           name),
                                  "alpha": _entry(lossy, "noise_exponent", name),
                                  "tau": lossy.get("noise_sigma_before_codec"),
                                  "tau_estimate": lossy.get("noise_sigma_estimate"),

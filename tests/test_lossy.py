@@ -166,26 +166,6 @@ def test_design_jacobian_of_a_mean_fit_map_with_cross_terms():
     assert np.sqrt(np.mean(errors ** 2)) < 0.25 and np.abs(np.mean(errors)) < 0.1
 
 
-def test_effective_slopes_by_hand():
-    r"""(J c_j)_j, c_j = Σ_{·j}/Σ_jj, for a 2 × 2 case worked by hand: J = [[0.8, 0.2],
-    [-0.5, 0.9]], Σ = [[4, 3], [3, 9]]: c_0 = (1, 0.75), s_0 = 0.8 + 0.2·0.75 = 0.95;
-    c_1 = (1/3, 1), s_1 = -0.5/3 + 0.9 = 0.7333…; a coordinate not active is NaN.  For
-    the slope that maps the fit's scatter: the noise e = (e_0, e_1) moves the mean fit by
-    J e, whose regression on e_1 has the slope (J Σ_{·1})_1 / Σ_11 = s_1 (checked on
-    draws)."""
-    from phongfit._fit.lossy import effective_slopes
-
-    jac = np.zeros((3, 3))
-    jac[:2, :2] = [[0.8, 0.2], [-0.5, 0.9]]
-    cov = np.zeros((3, 3))
-    cov[:2, :2] = [[4.0, 3.0], [3.0, 9.0]]
-    s = effective_slopes(jac, cov, np.array([True, True, False]))
-    assert np.allclose(s[:2], [0.95, 0.9 - 0.5 / 3.0]) and np.isnan(s[2])
-    e = np.random.default_rng(0).multivariate_normal([0, 0], cov[:2, :2], 200_000)
-    moved = e @ jac[:2, :2].T
-    assert abs(np.polyfit(e[:, 1], moved[:, 1], 1)[0] - s[1]) < 0.01
-
-
 def test_replicate_seed_depends_on_the_target():
     """Two noise realisations get independent replicates (else every fit of an experiment
     shares the error of the same K replicate means); the same file, the same result."""
@@ -277,69 +257,6 @@ def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
     assert L.codec_residual([view], x, None, 1.0, [noisy]) > 1e-5
 
 
-def test_student_factor_against_the_t_table():
-    """t_{ν,0.975} from a table (Fisher & Yates): ν = 3: 3.182, 4: 2.776, 10: 2.228,
-    23: 2.069; ν → ∞: z; ν below 3 is taken as 3."""
-    from phongfit._fit.lossy import student_factor
-
-    z = 1.959964
-    for nu, t in ((3, 3.182), (4, 2.776), (10, 2.228), (23, 2.069)):
-        assert student_factor(nu) * z == pytest.approx(t, abs=0.004)
-    assert student_factor(np.inf) == 1.0
-    assert student_factor(1) == student_factor(3)
-
-
-def test_effective_dof_by_hand():
-    """K = 24 replicates alone: ν = 23; with var ŝ/s² = 0.01, α = 0.5 and w = 0.2:
-    2/ν_A = 2/23 + 0.04 + 4·0.01 = 0.166957, ν_A = 11.979; with an equal last step
-    (A = B = 1, one degree of freedom): ν = 4/(1/ν_A + 1) = 3.6918; w above
-    MAX_LOG_NOISE_SD is capped; no last step and no variance: ν infinite."""
-    from phongfit._fit.lossy import MAX_LOG_NOISE_SD, effective_dof
-
-    one, zero = np.ones(1), np.zeros(1)
-    assert effective_dof(24, zero, zero, 0.3, one, zero)[0] == pytest.approx(23.0)
-    rel = 2 / 23 + 4 * 0.01 + 4 * (0.5 * 0.2) ** 2
-    assert 2 / rel == pytest.approx(11.979, abs=1e-3)
-    nu = effective_dof(24, np.array([0.01, 0.01]), np.array([0.5, 0.5]), 0.2,
-                       np.array([1.0, 1.0]), np.array([0.0, 1.0]))
-    assert nu == pytest.approx([2 / rel, 4 / (rel / 2 + 1)])
-    assert nu[1] == pytest.approx(3.6918, abs=1e-4)
-    capped = effective_dof(24, zero, one, np.inf, one, zero)[0]
-    assert capped == pytest.approx(2 / (2 / 23 + 4 * MAX_LOG_NOISE_SD ** 2))
-    assert effective_dof(24, zero, zero, 0.3, zero, zero)[0] == np.inf
-
-
-def test_slope_variance_by_hand_and_against_the_design():
-    """Two coordinates with covariance [[1, 0.5], [0.5, 4]] (c_·0 = (1, 0.5), c_·1 =
-    (0.125, 1)), spreads (1, 2), Δ = (3, 6), N = 16 pairs:
-    var ŝ_0 = 2·1/64·(1/9 + 0.25/36) = 0.003689, var ŝ_1 = 2·4/64·(0.015625/9 + 1/36)
-    = 0.0036892; and the design's own scatter agrees (paired fits independent, σ_e² =
-    2 s*²)."""
-    from phongfit._fit.lossy import (
-        design_jacobian,
-        effective_slopes,
-        hadamard_columns,
-        slope_variance,
-    )
-
-    cov = np.array([[1.0, 0.5], [0.5, 4.0]])
-    spread, delta, active = np.sqrt(np.diag(cov)), np.array([3.0, 6.0]), np.ones(2, bool)
-    v = slope_variance(spread, delta, cov, active, 16)
-    assert v[0] == pytest.approx(2 / 64 * (1 / 9 + 0.25 / 36))
-    assert v[1] == pytest.approx(2 * 4 / 64 * (0.125 ** 2 / 9 + 1 / 36))
-    signs = hadamard_columns(15)[:, :2]  # 16 pairs, orthogonal balanced columns
-    jac = np.array([[0.7, 0.1], [0.2, 0.6]])
-    rng = np.random.default_rng(0)
-    chol = np.linalg.cholesky(cov)
-    draws = []
-    for _ in range(2000):  # plus and minus: independent noise of covariance cov
-        plus = (signs * delta) @ jac.T + rng.normal(size=(16, 2)) @ chol.T
-        minus = -(signs * delta) @ jac.T + rng.normal(size=(16, 2)) @ chol.T
-        draws.append(effective_slopes(design_jacobian(signs, delta, plus, minus), cov,
-                                      active))
-    assert np.var(draws, axis=0) == pytest.approx(v, rel=0.1)
-
-
 def test_noise_exponent_by_hand():
     """Spreads 1 → 2 over τ × 4: α = log 2/log 4 = ½; growing faster than τ: 1; shrinking:
     0; a spread of 0: 0 (not defined)."""
@@ -375,3 +292,163 @@ def test_noise_level_of_a_quality_85_jpeg_is_found(tmp_path):
         assert 0.0 < rec["noise_sigma_log_stderr"] < 1.0
         dof = rec["dof"][np.isfinite(rec["slope"])]  # inf where the spread is 0
         assert np.all(dof > 0) and not np.any(np.isnan(dof))
+
+
+def test_coverage_factor_is_the_student_factor_for_a_chi2_variance():
+    """With the variance from K replicates alone, k = t_{K−1,0.975}/z (Fisher & Yates:
+    K − 1 = 3: 3.182, 23: 2.069); a log-normal noise level (α = 1, w = 0.3) widens it far
+    less than a χ² with the same relative variance would (Satterthwaite ν = 2/(2/23 +
+    0.36) = 4.5: t/z = 1.36); a last step as large as the variance, with one degree of
+    freedom, widens more; nothing estimated: 1."""
+    from phongfit._fit.lossy import coverage_factor
+
+    one, zero = np.ones(1), np.zeros(1)
+    rng = np.random.default_rng(0)
+    z = 1.959964
+    assert coverage_factor(one, zero, 4, zero, zero, 0.0, rng, 20000)[0] * z == \
+        pytest.approx(3.182, abs=0.02)
+    k23 = coverage_factor(one, zero, 24, zero, zero, 0.0, rng, 20000)[0]
+    assert k23 * z == pytest.approx(2.069, abs=0.01)
+    k_tau = coverage_factor(one, zero, 24, zero, one, 0.3, rng, 20000)[0]
+    assert k23 < k_tau < 1.25
+    assert coverage_factor(one, one, 24, zero, zero, 0.0, rng, 20000)[0] > k_tau
+    assert coverage_factor(zero, zero, 24, zero, zero, 0.0, rng)[0] == 1.0
+    # the factor does what it says: intervals from such estimates cover 95 %
+    draws = rng.standard_normal(40000)
+    est = np.sqrt(rng.chisquare(23, 40000) / 23 * np.exp(0.6 * rng.standard_normal(40000)))
+    cover = np.mean(np.abs(draws) <= z * k_tau * est)
+    assert cover == pytest.approx(0.95, abs=0.005)
+
+
+def test_newton_step_by_hand():
+    """The damped step J⁺_λ r in spread units: for J = diag(0.5, 0.01) (spreads 1) and
+    λ = 0.1, σ/(σ² + λ²) = 0.5/0.26 = 1.923 and 0.01/0.0101 = 0.990; undamped (λ → 0)
+    it is J⁻¹ r; spreads rescale J but not a diagonal step; a coordinate without a
+    column steps by r; a scalar J divides."""
+    from phongfit._fit.lossy import newton_step
+
+    free = np.zeros(16, bool)
+    free[[0, 1, 2]] = True
+    jac = np.zeros((16, 16))
+    jac[0, 0], jac[1, 1] = 0.5, 0.01
+    r = np.zeros(16)
+    r[[0, 1, 2]] = 1.0
+    step = newton_step(jac, r, free, damping=0.1)
+    assert step[:3] == pytest.approx([0.5 / 0.26, 0.01 / 0.0101, 1.0])
+    assert newton_step(jac, r, free, damping=1e-9)[:2] == pytest.approx([2.0, 100.0])
+    spread = np.ones(16)
+    spread[1] = 7.0
+    assert newton_step(jac, r, free, spread, 0.1)[:3] == pytest.approx(step[:3])
+    mixed = jac.copy()
+    mixed[0, 1] = 0.3
+    exact = np.linalg.solve(mixed[:2, :2], [1.0, 1.0])
+    assert newton_step(mixed, r, free, damping=1e-9)[:2] == pytest.approx(exact)
+    assert newton_step(2.0, r, free)[0] == 0.5
+
+
+def test_mapped_variance_by_hand_and_its_floor():
+    """diag(J⁻¹ΣJ⁻ᵀ): J = [[0.5, 0], [0.25, 1]], Σ = diag(4, 1): J⁻¹ = [[2, 0], [−0.5, 1]],
+    variances 16 and 0.25·4 + 1 = 2; a singular J (σ = 0 in spread units) is floored at
+    SINGULAR_FLOOR: variance Σ_jj/floor² along it, not 0 (a pseudo-inverse's)."""
+    from phongfit._fit.lossy import SINGULAR_FLOOR, mapped_variance
+
+    active = np.zeros(16, bool)
+    active[:2] = True
+    jac = np.zeros((16, 16))
+    jac[:2, :2] = [[0.5, 0.0], [0.25, 1.0]]
+    cov = np.zeros((16, 16))
+    cov[0, 0], cov[1, 1] = 4.0, 1.0
+    assert mapped_variance(jac, cov, active)[:2] == pytest.approx([16.0, 2.0])
+    flat = np.zeros((16, 16))
+    flat[:2, :2] = [[1.0, 0.0], [0.0, 0.0]]
+    flat[1, 0] = 1e-12  # a column for coordinate 1 (else it is outside the block)
+    flat[1, 1] = 1e-14
+    v = mapped_variance(flat, cov, active)
+    assert v[1] == pytest.approx(1.0 / SINGULAR_FLOOR ** 2, rel=1e-6)
+
+
+def test_design_noise_and_checked_rows_on_a_linear_map():
+    """A linear mean-fit map with known noise: the design's entry noise comes out as
+    σ_e/(2Δ√N); a computed Jacobian equal to the truth keeps every row; one whose
+    row 1 is off by 1 in norm (0.32 per entry, 5.6 times the noise) gets that row from
+    the design."""
+    from phongfit._fit.lossy import (
+        checked_rows,
+        design_jacobian,
+        design_noise,
+        hadamard_columns,
+    )
+
+    p, n = 10, 16  # the jade sphere's size: 16 pairs for 10 coordinates
+    signs = np.zeros((n, 16))
+    signs[:, :p] = hadamard_columns(p)
+    active = np.zeros(16, bool)
+    active[:p] = True
+    jac = np.eye(16) * 0.8
+    jac[0, 1] = 0.3
+    spread = np.where(active, 1.0, 0.0)
+    delta = 3.0 * spread
+    rng = np.random.default_rng(4)
+    ratios, rejected = [], []
+    for _ in range(200):
+        plus = (signs * delta) @ jac.T + rng.normal(0, 1.0, (n, 16)) * spread
+        minus = -(signs * delta) @ jac.T + rng.normal(0, 1.0, (n, 16)) * spread
+        measured = design_jacobian(signs, delta, plus, minus)
+        noise = design_noise(signs, delta, plus, minus, measured, spread, active)
+        ratios.append(noise[0, 0] / (np.sqrt(2.0) / (2 * 3.0 * np.sqrt(n))))
+        rejected.append(checked_rows(jac, measured, noise, active)[1][:p])
+        off = jac.copy()
+        off[1, :p] += 1.0 / np.sqrt(p)
+        got, rows = checked_rows(off, measured, noise, active)
+        assert rows[1] and np.allclose(got[1], measured[1])
+    assert np.median(ratios) == pytest.approx(1.0, abs=0.1)
+    assert np.mean(rejected) < 0.01  # the 0.999 quantile: few false rejections
+
+
+def test_chi2_quantile_against_the_table():
+    """χ²_{ν, 0.999}: 16.27 (ν = 3), 29.59 (10), 45.31 (20) (tables); within 2 %."""
+    from phongfit._fit.lossy import chi2_quantile
+
+    for nu, q in ((3, 16.27), (10, 29.59), (20, 45.31)):
+        assert chi2_quantile(nu) == pytest.approx(q, rel=0.02)
+
+
+def test_spread_at_interpolates_in_log_noise():
+    """Spreads 1 and 2 at τ = 0.001, 0.004 (α = ½): at τ = 0.002 √2; beyond, the same
+    line; one level alone: its spread."""
+    from phongfit._fit.lossy import spread_at
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((400, 16))
+    a = (a - a.mean(axis=0)) / a.std(axis=0, ddof=1)
+    fits = {0.001: a, 0.004: 2.0 * a}
+    assert spread_at(fits, 0.002) == pytest.approx(np.full(16, np.sqrt(2.0)))
+    assert spread_at(fits, 0.016) == pytest.approx(np.full(16, 4.0))
+    assert spread_at({0.001: a}, 0.5) == pytest.approx(np.ones(16))
+
+
+def test_interval_jacobian_finds_the_self_consistent_scale():
+    """A codec whose response grows with the range it is taken over, σ(reach) =
+    reach/(1 + reach) on one coordinate (spread 1): the se it gives, 1/σ, must satisfy
+    reach = 1.96 se, i.e. se = 1 + 1/(1.96 se) → se = (1 + √(1 + 4/1.96))/2 = 1.3719;
+    the design's rows, where flagged, are kept as measured."""
+    from phongfit._fit.lossy import interval_jacobian
+
+    class Response:
+        def jacobian(self, reach, joint=False):
+            j = np.zeros((16, 16))
+            j[0, 0] = reach[0] / (1.0 + reach[0])
+            j[1, 1] = 0.5
+            return j
+
+    active = np.zeros(16, bool)
+    active[:2] = True
+    cov = np.diag(np.where(active, 1.0, 0.0))
+    measured = np.zeros((16, 16))
+    measured[1, 1] = 0.8
+    flags = np.zeros(16, bool)
+    flags[1] = True
+    jac, se = interval_jacobian(Response(), measured, flags, cov, active,
+                                np.where(active, 1.0, 0.0), iterations=40)
+    assert se[0] == pytest.approx((1.0 + np.sqrt(1.0 + 4.0 / 1.959964)) / 2.0, rel=1e-3)
+    assert jac[1, 1] == 0.8 and se[1] == pytest.approx(1.25, rel=1e-3)

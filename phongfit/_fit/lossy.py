@@ -33,59 +33,60 @@ With :math:`m(x) = E[\text{fit of a replicate at } x] = x + b(x)` (b the bias), 
 corrected estimate solves :math:`m(\tilde x) = \hat x`.  The one-step bootstrap
 correction :math:`\tilde x = \hat x - b(\hat x)` is not enough: the bias changes with x
 (measured on the jade sphere: the shininess's bias at :math:`\hat x` is a third of that
-at the truth), so the solve takes secant steps :math:`u_{k+1} = u_k - (m(u_k) -
-\hat u)/s` per coordinate, in the coordinates the solvers search (:math:`u` = x with
-:math:`\log n` for n):
+at the truth), so the solve takes damped Newton steps :math:`u_{k+1} = u_k -
+J^{+}_\lambda(\bar m(u_k) - \hat u)` (:func:`newton_step`), in the coordinates the solvers
+search (:math:`u` = x with :math:`\log n` for n):
 
 1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
-   :math:`\hat u` (slope 1; their spread sets the design's step below);
+   :math:`\hat u` (slope 1);
 2. the noise levels :math:`\tau_i` from 16 (or 24) replicates at :math:`u_1` at two
-   (or three) trial levels (:func:`_noise_levels`, below);
-3. the Jacobian :math:`J = \partial m/\partial u` from N antithetic pairs at
-   :math:`u_1 \pm D_i\circ\Delta` (:func:`design_jacobian`; :func:`_design_centre` raises
-   a colour whose minus side would be negative; D the orthogonal sign columns
-   of a Hadamard matrix, N the smallest power of 2 above the number of fitted
-   coordinates, :math:`2\Delta` = :data:`PROBE_SPREADS` replicate spreads).  The
-   points must be that far apart: the codec re-rounds its DCT coefficients for a
-   slightly different material, so paired replicates (the same noise at both points)
-   differ almost as much as unpaired ones, and a secant over the bias step alone
-   (a fraction of a spread) leaves the slope unresolved.  Orthogonal columns make every
-   other coordinate's effect cancel exactly: moving all coordinates one way at once
-   measures :math:`(J d)_j/d_j`, which for the shininess (correlated with the specular
-   colour) came out anywhere in 0.3-1.6 from fit to fit;
-4. :math:`u_2 = u_1 - (\bar m(u_1) - \hat u)/J_{jj}`, K replicates there, and
-   :math:`u_3 = u_2 - (\bar m(u_2) - \hat u)/s` with the *effective* slopes
-   :math:`s_j = (J c_j)_j`, :math:`c_j = \Sigma_{\cdot j}/\Sigma_{jj}` (Σ the K
-   replicates' covariance: the direction in which the noise moves the fit,
-   :func:`effective_slopes`).  To first order :math:`\tilde u - u = J^{-1}(\hat u -
-   m(u))`; :math:`\hat J^{-1}` itself would amplify the noise of :math:`\hat J`, the
-   scalar :math:`s_j` averages it;
-5. :math:`\tilde u = u_3 - (\bar m(u_3) - \hat u)/s`, :math:`\bar m(u_3)` as
+   (or three) trial levels (:func:`_noise_levels`, below), and the replicates' spreads
+   :math:`\sigma` at τ̂ from them (:func:`spread_at`);
+3. the Jacobian :math:`J = \partial m/\partial u`, **computed** from the file's codec
+   settings (:mod:`phongfit._fit.codec_response`: the render's Jacobian through the codec
+   linearised with the dithered gains of its quantisers, and the fit's least-squares
+   response to that, averaged over τ̂'s uncertainty), and **checked** row by row
+   against N antithetic pairs of replicates at :math:`u_1 \pm D_i\circ\Delta`
+   (:func:`design_jacobian`; D the orthogonal sign columns of a Hadamard matrix, N the
+   smallest power of 2 above the number of fitted coordinates, :math:`2\Delta` =
+   :data:`PROBE_SPREADS` spreads): a row that differs from the design's beyond the
+   design's noise (:func:`design_noise`, :func:`checked_rows`) is taken from the design
+   (the codes' saturation, which the computation leaves out: pearl's kd.r = 1).  The
+   design alone knows each entry to about 0.06 spreads, far too little where the codec
+   nearly removes a direction (the chroma of a small highlight: singular values 0.03-0.07
+   on the silver sphere at quality 80), and a scalar slope per coordinate (the previous
+   method) cannot represent such a J: the fit's three specular colours there follow the
+   highlight's luminance, so each responds to ks.g more than to itself.  J is taken over
+   the scale of the intervals it gives (:func:`interval_jacobian`: through the codec's
+   rounding the mean fit is a staircase at small scales and smooth at large ones);
+4. :math:`u_2 = u_1 - J^{+}_\lambda(\bar m(u_1) - \hat u)` (:math:`\bar m(u_1)` from the
+   8 replicates at the trial level nearest τ̂), K replicates there (their covariance Σ),
+   J again for that Σ, and :math:`u_3 = u_2 - J^{+}_\lambda(\bar m(u_2) - \hat u)`.
+   :math:`J^{+}_\lambda` is J's Tikhonov inverse in spread units (λ =
+   :data:`STEP_DAMPING`): a direction the codec keeps almost nothing of is not stepped
+   along (its undamped step would be the mean's own noise divided by a singular value
+   near 0);
+5. :math:`\tilde u = u_3 - J^{+}_\lambda(\bar m(u_3) - \hat u)`, :math:`\bar m(u_3)` as
    :math:`\bar m(u_2)` plus the mean change of 8 of its replicates refitted at
    :math:`u_3` (the same noise at two close points: the change is far less noisy than a
-   fresh mean).  The bias is large (the shininess's and kd.b's about 5 spreads on the
-   jade sphere) and not linear in x, so this step removes what the previous one left
-   (the shininess's mean z over 46 fits: +0.1 → −0.1).
+   fresh mean).
 
 The standard error is that of :math:`\tilde u = m^{-1}(\hat u)`:
 
 .. math::
 
-    \operatorname{se}(\tilde u_j) = \frac{t_{\nu_j}}{z}\sqrt{\frac{s^{*2}_j}{s_j^2}
-    \Bigl(1 + \frac1K\Bigr) + (\tilde u_j - u_{3,j})^2},
+    \operatorname{se}(\tilde u_j) = k_j\sqrt{[J^{-1}\Sigma J^{-\top}]_{jj}
+    \Bigl(1 + \frac1K\Bigr) + (\tilde u_j - u_{3,j})^2}
 
-:math:`s^*_j` the standard deviation of the K replicate fits at :math:`u_2`
-(the scatter of the estimator *through the codec*: noise that the DCT quantisation
-removes or spreads is accounted for exactly), 1/K the noise of their mean, and the last
-secant step :math:`\tilde u - u_3` (the fixed point is known to about that step).  The
-standard error is itself an estimate, and an uncertain one: from K replicates, through a
-slope estimated from the design, at an estimated noise level, plus a one-draw last step.
-:math:`t_{\nu}/z` (:func:`student_factor`) with the Welch–Satterthwaite degrees of
-freedom of all four (:func:`effective_dof`, :func:`slope_variance`,
-:func:`noise_exponent`) makes up for that: an interval whose width is random covers
-less than one of its mean width (on the jade sphere at quality 85 the standard errors of
-the blue and green colours varied by 25-45 % from fit to fit, and ν came out 5-15
-there, 15-25 for the well-pinned parameters).  For n,
+(:func:`mapped_variance`; J's singular values in spread units floored at
+:data:`SINGULAR_FLOOR`, not damped: a direction the codec removes is *not known*, and
+its variance says so): Σ is the scatter of the estimator *through the codec* (noise that
+the DCT quantisation removes or spreads is accounted for exactly), 1/K the noise of
+their mean, and the last step :math:`\tilde u - u_3` (the fixed point is known to about
+that step).  The standard error is itself an estimate: from K replicates, at an estimated
+noise level, with some Jacobian rows from the design, plus a one-draw last step;
+:math:`k_j` (:func:`coverage_factor`) makes the ±1.96 se interval cover 95 % over that
+uncertainty, by simulation of the estimate's own error.  For n,
 :math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
 kept at its bound (≥ 0).
 
@@ -114,15 +115,16 @@ with the uncertain τ.
 
 Cost: 1 + 8 + 16 (+ 8 for a third noise level) + 2N + 8 + K refits (K =
 :data:`REPLICATES`; N = 16 for 8-15 fitted coordinates: 89 or 97 for the 11 of a jade
-sphere) of the target's size, each started at its
-point (a few tenths of a second on a 32 × 32 target).  The replicates' noise is seeded
-by ``seed`` and the target's pixels (:func:`_seed_of`): the same file gives the same
-result, two noise realisations independent replicates.
+sphere) of the target's size, each started at its point (a few tenths of a second on a
+32 × 32 target), and the computed Jacobian (2 renders per fitted coordinate and some
+hundred linearised codec passes: about 0.5 s on a 32 × 32 target).  The replicates'
+noise is seeded by ``seed`` and the target's pixels (:func:`_seed_of`): the same file
+gives the same result, two noise realisations independent replicates.
 ``FitResult.extra["lossy"]`` records the codec, the method, the uncorrected estimate and
-standard errors, the bias, the slopes (the effective ones), the replicates' spread, the
-last secant step, the degrees of freedom and noise exponents of the standard errors (the
-(16,) parameter vectors, per field in FIT.json), and the noise level (τ̂, its log standard
-error, the RMS of the τ_i).
+standard errors, the bias, the Jacobian's diagonal ("slope") and which of its rows came
+from the design, the replicates' spread, the last step, the coverage factors and noise
+exponents of the standard errors (the (16,) parameter vectors, per field in FIT.json),
+and the noise level (τ̂, its log standard error, the RMS of the τ_i).
 
 Known limits
 ------------
@@ -184,6 +186,9 @@ import numpy as np
 
 from ..io import quantisation_width, srgb_decode, srgb_encode
 from . import params as P
+from .codec_response import CodecResponse
+
+Z95 = 1.959964
 
 REPLICATES = 24
 """K, the replicates at the last point: the standard error's own relative error is
@@ -195,75 +200,79 @@ BIAS_REPLICATES = 8
 means and spreads set the design's centre, its step and τ's calibration)."""
 
 
-def student_factor(dof: float, z: float = 1.959964) -> float:
-    r""":math:`t_{\nu,0.975}/z_{0.975}`: a standard error estimated with ν degrees of
-    freedom, scaled by this, gives ±1.96 se intervals of 95 % coverage (the Student-t
-    quantile by its Cornish–Fisher series :math:`t \approx z + \frac{g_1}{\nu} +
-    \frac{g_2}{\nu^2} + \frac{g_3}{\nu^3} + \frac{g_4}{\nu^4}`, :math:`g_1 = (z^3 +
-    z)/4`, :math:`g_2 = (5z^5 + 16z^3 + 3z)/96`, :math:`g_3 = (3z^7 + 19z^5 + 17z^3 -
-    15z)/384`, :math:`g_4 = (79z^9 + 776z^7 + 1482z^5 - 1920z^3 - 945z)/92160`: ν = 23
-    gives 2.069, ν = 4 2.775 (exact 2.776), ν = 3 3.180 (3.182); ν is taken ≥ 3, where
-    the series holds to 0.1 %)."""
-    nu = float(max(dof, 3.0))
-    g = ((z ** 3 + z) / 4, (5 * z ** 5 + 16 * z ** 3 + 3 * z) / 96,
-         (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / 384,
-         (79 * z ** 9 + 776 * z ** 7 + 1482 * z ** 5 - 1920 * z ** 3 - 945 * z) / 92160)
-    t = z + sum(gi / nu ** (i + 1) for i, gi in enumerate(g))
-    return t / z
+def _normal_cdf(x: np.ndarray) -> np.ndarray:
+    """Φ(x) (Abramowitz & Stegun 7.1.26 for erf: error below 1.5·10⁻⁷), vectorised."""
+    t = np.abs(np.asarray(x, float)) / np.sqrt(2.0)
+    k = 1.0 / (1.0 + 0.3275911 * t)
+    poly = k * (0.254829592 + k * (-0.284496736 + k * (1.421413741 + k * (
+        -1.453152027 + k * 1.061405429))))
+    erf = 1.0 - poly * np.exp(-t * t)
+    return 0.5 * (1.0 + np.sign(x) * erf)
 
 
-def effective_dof(count: int, slope_rel_var: np.ndarray, alpha: np.ndarray,
-                  log_tau_sd: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    r"""ν per coordinate (Welch–Satterthwaite): the degrees of freedom of the squared
-    standard error :math:`\operatorname{se}^2 = A + B`, A = ``a`` = :math:`s^{*2}/s^2\,
-    (1 + 1/K)` and B = ``b`` = :math:`(\tilde u - u_3)^2` (the last secant step: one
-    draw of how well the fixed point is known, 1 degree of freedom):
+def coverage_factor(a: np.ndarray, b: np.ndarray, count: int, a_rel_var: np.ndarray,
+                    alpha: np.ndarray, log_tau_sd: float, rng: np.random.Generator,
+                    draws: int = 4000, level: float = 0.95) -> np.ndarray:
+    r"""k per coordinate: the reported standard error is :math:`k\sqrt{A + B}`, so that
+    ±1.96 of it covers the truth ``level`` of the time although :math:`\sqrt{A + B}` is
+    itself an estimate (an interval whose width is random covers less than one of its
+    mean width).  A = ``a`` = :math:`[J^{-1}\Sigma J^{-\top}]_{jj}(1 + 1/K)`, B = ``b`` =
+    the last step squared (one draw of how well the fixed point is known).  Their
+    estimates are modelled as :math:`\hat A = A\,\frac{\chi^2_{K-1}}{K-1}\,
+    e^{2\alpha w Z_1 + s_J Z_2}` (Σ from K replicates; the spread grows as
+    :math:`\tau^\alpha`, ``alpha``, and log τ̂ is off by w Z₁, w = ``log_tau_sd`` ≤
+    :data:`MAX_LOG_NOISE_SD`; the Jacobian's design rows, :math:`s_J^2 = \log(1 +`
+    ``a_rel_var``:math:`)`) and :math:`\hat B = B\chi^2_1`, and k solves
 
-    .. math:: \nu = \frac{(A + B)^2}{A^2/\nu_A + B^2}, \qquad
-              \nu_A = 2\Big/\Bigl(\frac{2}{K-1} + 4\frac{\operatorname{var}\hat s}
-              {s^2} + 4\alpha^2 w^2\Bigr),
+    .. math:: E\bigl[2\Phi(1.96\,k\,R) - 1\bigr] = 0.95, \qquad
+              R = \sqrt{(\hat A + \hat B)/(A + B)},
 
-    :math:`2/\nu_A` the relative variance of A: the replicates' variance from K of them
-    (χ², 2/(K − 1)), the slope from the design (``slope_rel_var`` =
-    :math:`\operatorname{var}\hat s/s^2`, :func:`slope_variance`), and the noise level:
-    the spread grows as :math:`\tau^\alpha` (``alpha``, :func:`noise_exponent`) and
-    log τ is known to w = ``log_tau_sd`` (at most :data:`MAX_LOG_NOISE_SD`), so the
-    spread at τ̂ is off by :math:`\alpha\,\delta\log\tau`.  A standard error that is
-    itself this uncertain covers less than its nominal 95 % (a random interval width
-    loses coverage to Jensen's inequality); the Student factor of ν
-    (:func:`student_factor`) makes up for it, as for a variance from ν + 1 normal
-    draws."""
-    w = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
-    rel = 2.0 / max(count - 1, 1) + 4.0 * np.asarray(slope_rel_var) \
-        + 4.0 * (np.asarray(alpha) * w) ** 2
+    over ``draws`` seeded draws (bisection).  This replaces the Student factor of a
+    Welch–Satterthwaite ν, which treated the noise level's log-normal uncertainty as a
+    χ² one: that has a far heavier lower tail (ν = 5.5, the 30 % of a τ̂ known to
+    e^{±0.3}, puts 5 % of the standard errors below half their value, the log-normal
+    1 %), and widened the intervals by 25-60 % where 5-8 % was due (RMS z 0.5-0.8 on the
+    silver sphere at quality 80, 40 fits)."""
+    z = 1.959964
     a, b = np.asarray(a, float), np.asarray(b, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        nu = np.square(a + b) / (np.square(a) * rel / 2.0 + np.square(b))
-    return np.where(np.isfinite(nu), nu, np.inf)
-
-
-def slope_variance(spread: np.ndarray, delta: np.ndarray, cov: np.ndarray,
-                   active: np.ndarray, pairs: int) -> np.ndarray:
-    r"""var :math:`\hat s_j` of the effective slopes (:func:`effective_slopes`) from the
-    design's noise: :math:`\hat s_j = \sum_k \hat J_{jk} c_{kj}` and the noise terms of
-    :math:`\hat J_{jk}` (:func:`design_jacobian`) are uncorrelated across k (orthogonal
-    sign columns) with variance :math:`\sigma_{e,j}^2/(4\Delta_k^2 N)`, so with
-    :math:`\sigma_{e,j}^2 \le 2 s^{*2}_j` (paired fits at worst independent; ``spread``
-    = s*, ``pairs`` = N)
-
-    .. math:: \operatorname{var}\hat s_j = \frac{2 s^{*2}_j}{4N}
-              \sum_k \frac{c_{kj}^2}{\Delta_k^2},
-              \qquad c_{kj} = \Sigma_{kj}/\Sigma_{jj}
-
-    (c taken as known).  NaN where not active."""
-    idx = np.flatnonzero(active)
-    out = np.full(cov.shape[0], np.nan)
-    sub = cov[np.ix_(idx, idx)]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = sub / np.diag(sub)[None, :]
-        out[idx] = (2.0 * np.square(spread[idx]) / (4.0 * pairs)
-                    * np.sum(np.square(c) / np.square(delta[idx])[:, None], axis=0))
+    w = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
+    n = max(int(count) - 1, 1)
+    chi_a = rng.chisquare(n, draws) / n
+    chi_b = rng.chisquare(1, draws)
+    z1, z2 = rng.standard_normal(draws), rng.standard_normal(draws)
+    out = np.ones(a.shape)
+    for j in np.flatnonzero(np.isfinite(a) & np.isfinite(b) & (a + b > 0)):
+        s_j = np.sqrt(np.log1p(max(float(np.nan_to_num(a_rel_var[j])), 0.0)))
+        ratio = np.sqrt((a[j] * chi_a * np.exp(2.0 * float(alpha[j]) * w * z1 + s_j * z2)
+                         + b[j] * chi_b) / (a[j] + b[j]))
+        lo, hi = 0.5, 10.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if np.mean(2.0 * _normal_cdf(z * mid * ratio) - 1.0) < level:
+                lo = mid
+            else:
+                hi = mid
+        out[j] = 0.5 * (lo + hi)
     return out
+
+
+def spread_at(level_fits: dict[float, np.ndarray], tau: float) -> np.ndarray:
+    r"""(16,) the replicates' spread per coordinate at noise level ``tau``, interpolated
+    from replicate fits at trial levels (``level_fits``: τ → (k, 16) fits): through the
+    two levels nearest τ (in log τ), :math:`\log s = \log s_a + \alpha(\log\tau -
+    \log\tau_a)` with α = :func:`noise_exponent` (clipped to [0, 1], so the line does
+    not run away beyond the levels).  The slopes' design is scaled by it: scaled by the
+    spread at the first, rough level instead (the 8-bit rounding floor where the codec's
+    error hides the noise), the design on a 32 × 32 silver sphere at quality 80 spanned
+    about 1 spread, not 6, and its Jacobian came out with condition numbers of 100-550
+    (5-10 on the other cases)."""
+    levels = sorted(level_fits, key=lambda t: abs(np.log(t / tau)))[:2]
+    sds = [np.asarray(level_fits[t], float).std(axis=0, ddof=1) for t in levels]
+    if len(levels) < 2:
+        return sds[0]
+    (ta, tb), (sa, sb) = levels, sds
+    alpha = noise_exponent(sa, sb, ta, tb)
+    return sa * np.exp(alpha * np.log(tau / ta))
 
 
 def noise_exponent(sd_a: np.ndarray, sd_b: np.ndarray, tau_a: float,
@@ -426,9 +435,10 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         return (_to_search(np.array([o[0] for o in out])), [o[1] for o in out],
                 [o[2] for o in out])
 
-    def step(u: np.ndarray, m: np.ndarray, slope) -> np.ndarray:
-        """The secant step towards m(u) = û, colours kept ≥ 0."""
-        nxt = u - (m - u_hat) / slope
+    def step(u: np.ndarray, m: np.ndarray, jac, spread=None) -> np.ndarray:
+        """The damped Newton step towards m(u) = û (``jac`` the map's (16, 16) Jacobian,
+        or a scalar slope; :func:`newton_step`), colours kept ≥ 0."""
+        nxt = u - newton_step(jac, m - u_hat, free, spread)
         nxt = np.where(free, nxt, u_hat)
         colours = np.arange(P.NUM_PARAMS) != P.SHININESS
         return np.where(colours, np.maximum(nxt, 0.0), nxt)
@@ -454,41 +464,60 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     taus, log_tau, log_tau_sd = _noise_levels(
         trial, (rough, trial(rough)), codec_residual(views, x_hat, model, spread_bg),
         floor, int(replicates), seed)
-    # the slopes: antithetic pairs u1 ± D_i∘Δ along orthogonal sign columns (module
-    # docstring), Δ = half the probe's reach: the codec's rounding makes paired fits differ
-    # almost as much as unpaired ones, so the points must be several spreads apart
+    # the map's Jacobian: the codec's, computed (codec_response), checked row by row
+    # against antithetic pairs u1 ± D_i∘Δ along orthogonal sign columns (module docstring):
+    # the design's row replaces the computed one where they differ beyond its noise
+    tau_hat = float(np.exp(log_tau))
+    sd_tau = spread_at(level_fits, tau_hat)
     signs = np.zeros((_design_size(int(free.sum())), P.NUM_PARAMS))
     signs[:, free] = hadamard_columns(int(free.sum()))
-    centre, delta = _design_centre(u1, 0.5 * PROBE_SPREADS * first.std(axis=0, ddof=1),
-                                   free)
+    centre, delta = _design_centre(u1, 0.5 * PROBE_SPREADS * sd_tau, free)
+    active = delta > 0
     paired = taus[np.arange(len(signs)) % len(taus)]
     plus = fits(centre + signs * delta, paired)[0]
     minus = fits(centre - signs * delta, paired)[0]
-    jac = design_jacobian(signs, delta, plus, minus)
-    slope = _clipped(np.diag(jac), delta > 0)
-    u2 = step(centre, 0.5 * (plus + minus).mean(axis=0), slope)
+    # τ̂ is uncertain (log-sd w): the codec's response averaged over τ̂·e^{±√3 w} and τ̂
+    # (3-point Gauss–Hermite), as the replicates' noise levels spread over it
+    w_tau = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
+    response = CodecResponse(views, centre, tau_hat * np.exp(w_tau * np.sqrt(3.0)
+                                                            * np.array([-1.0, 0.0, 1.0])),
+                             active, lambda v, u: _rendered(v, _from_search(u), model),
+                             weights=(1.0, 4.0, 1.0))
+    measured = design_jacobian(signs, delta, plus, minus)
+    noise = design_noise(signs, delta, plus, minus, measured, sd_tau, active)
+    _, from_design = checked_rows(response.jacobian(delta, joint=True), measured, noise,
+                                  active)
+    # m̄(u1) from the replicates at the trial level nearest τ̂ (the design's mean is
+    # biased by the map's curvature over ±Δ: by 2-3 spreads on the pearl sphere)
+    nearest = min(level_fits, key=lambda t: abs(np.log(t / tau_hat)))
+    jac, _ = interval_jacobian(response, measured, from_design, np.diag(sd_tau ** 2),
+                               active, sd_tau)
+    u2 = step(u1, level_fits[nearest].mean(axis=0), jac, sd_tau)
     us, rv, _ = fits(u2, taus)
-    slope = _clipped(effective_slopes(jac, np.cov(us, rowvar=False), delta > 0), delta > 0)
-    u3 = step(u2, us.mean(axis=0), slope)
-    # a last secant step from u3: m̄(u3) = m̄(u2) + the paired change of k_bias replicates
-    # (the same noise at two close points: far less noisy than a fresh mean)
-    near = fits(u3, taus[:k_bias])[0]
-    ut = step(u3, us.mean(axis=0) + (near - us[:k_bias]).mean(axis=0), slope)
-    tau = float(np.sqrt(np.mean(np.square(taus))))
-    corrected = np.where(free, _from_search(ut), x_hat)
-    # the replicates' scatter through the map (× √(1 + 1/K): the mean's own noise), and
-    # the last secant step: the fixed point is known only to about that step
-    sd_star = us.std(axis=0, ddof=1)
-    a_part = (sd_star / slope) ** 2 * (1.0 + 1.0 / len(us))
     (tau_a, fits_a), (tau_b, fits_b) = list(level_fits.items())[:2]
     alpha = noise_exponent(fits_a.std(axis=0, ddof=1), fits_b.std(axis=0, ddof=1),
                            tau_a, tau_b)
     cov = np.cov(us, rowvar=False)
-    slope_rel = slope_variance(sd_star, delta, cov, delta > 0, len(signs)) / slope ** 2
-    dof = effective_dof(len(us), np.nan_to_num(slope_rel), alpha, log_tau_sd,
-                        np.nan_to_num(a_part), (ut - u3) ** 2)
-    spread = np.sqrt(a_part + (ut - u3) ** 2) * np.array([student_factor(v) for v in dof])
+    jac, _ = interval_jacobian(response, measured, from_design, cov, active, sd_tau)
+    u3 = step(u2, us.mean(axis=0), jac, sd_tau)
+    # a last step from u3: m̄(u3) = m̄(u2) + the paired change of k_bias replicates
+    # (the same noise at two close points: far less noisy than a fresh mean)
+    near = fits(u3, taus[:k_bias])[0]
+    ut = step(u3, us.mean(axis=0) + (near - us[:k_bias]).mean(axis=0), jac, sd_tau)
+    tau = float(np.sqrt(np.mean(np.square(taus))))
+    corrected = np.where(free, _from_search(ut), x_hat)
+    # the replicates' scatter through the inverse map (× (1 + 1/K): the mean's own
+    # noise), and the last step: the fixed point is known only to about that step
+    a_part = mapped_variance(jac, cov, active) * (1.0 + 1.0 / len(us))
+    a_rel = mapped_variance_noise(jac, cov, noise * from_design[:, None], active,
+                                  np.random.default_rng([seed, 5]))
+    # (τ̂'s uncertainty is already in Σ: the replicates' noise levels spread over it)
+    factor = coverage_factor(np.nan_to_num(a_part), (ut - u3) ** 2, len(us),
+                             np.nan_to_num(a_rel), alpha, 0.0,
+                             np.random.default_rng([seed, 6]))
+    spread = np.sqrt(a_part + (ut - u3) ** 2) * factor
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
+    slope = np.diag(jac)
     xs = us
     bias = x_hat - corrected
     q = lossy[0].lossy
@@ -506,10 +535,11 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         "residual_rms_replicates": float(np.sqrt(np.mean(rv))),
         # (16,) vectors, NaN where not fitted (FIT.json: per-field, null)
         "bias": np.where(free, bias, np.nan),
-        "slope": np.where(free, slope, np.nan),  # effective ∂m/∂u (u: log n)
+        "slope": np.where(free, slope, np.nan),  # ∂m_j/∂u_j (u: log n)
+        "jacobian_rows_from_design": [P.NAMES[j] for j in np.flatnonzero(from_design)],
         "replicate_spread": np.where(free, us.std(axis=0, ddof=1), np.nan),  # s*_j
         "last_step": np.where(free, ut - u3, np.nan),  # ũ − u3 (search coordinates)
-        "dof": np.where(free, dof, np.nan),  # effective_dof of the standard error
+        "coverage_factor": np.where(free, factor, np.nan),  # k (coverage_factor)
         "noise_exponent": np.where(free, alpha, np.nan),  # α: spread ∝ τ^α
         "uncorrected": x_hat,
         "uncorrected_stderr": result.stderr,
@@ -595,31 +625,180 @@ def design_jacobian(signs: np.ndarray, delta: np.ndarray, plus: np.ndarray,
     return np.where((delta > 0)[None, :], np.nan_to_num(jac), 0.0)
 
 
-def effective_slopes(jac: np.ndarray, cov: np.ndarray, active: np.ndarray) -> np.ndarray:
-    r"""Per coordinate j, the slope of the mean-fit map along the direction in which the
-    noise moves the fit: :math:`s_j = (J c_j)_j` with :math:`c_j = \Sigma_{\cdot j} /
-    \Sigma_{jj}` (Σ the replicates' covariance, ``cov``: when noise moves fit j by δ, the
-    others move by :math:`c_{kj}\delta` on average).  Where the fitted coordinates are
-    correlated (the shininess with the specular colour) this differs much from
-    :math:`J_{jj}`, and it is what relates the scatter of :math:`\tilde u_j` to that of
-    :math:`\hat u_j` to first order: :math:`\operatorname{se}(\tilde u_j) \approx
-    \operatorname{sd}(\hat u_j)/s_j` (exact when J is diagonal or the noise lies along
-    :math:`c_j`).  A scalar per coordinate, so the noise of :math:`\hat J` is averaged,
-    not amplified as in :math:`\hat J^{-1}`.  NaN where not active or Σ_jj = 0."""
+def design_noise(signs: np.ndarray, delta: np.ndarray, plus: np.ndarray, minus: np.ndarray,
+                 measured: np.ndarray, spread: np.ndarray, active: np.ndarray) -> np.ndarray:
+    r"""(16, 16) the standard deviation of each entry of the design's Jacobian
+    (:func:`design_jacobian`): :math:`\sigma_{e,j}/(2\Delta_k\sqrt N)`, the pairs'
+    scatter about the linear map :math:`\sigma_{e,j} = \rho\,s_j` (``spread`` = s) with
+    one ratio ρ pooled over the rows from the residuals
+    :math:`e_i = f^+_i - f^-_i - 2\hat J(D_i\circ\Delta)` (N − p degrees of freedom per
+    row, p the active coordinates).  0 outside the active block."""
     idx = np.flatnonzero(active)
-    out = np.full(jac.shape[0], np.nan)
-    sub = cov[np.ix_(idx, idx)]
-    var = np.diag(sub)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = sub / var[None, :]  # column j: c_j over the active coordinates
-        out[idx] = np.einsum("jk,kj->j", jac[np.ix_(idx, idx)], c)
+    out = np.zeros((signs.shape[1], signs.shape[1]))
+    n, p = signs.shape[0], idx.size
+    if p == 0 or n <= p:
+        return out
+    resid = (plus - minus) - 2.0 * (signs * delta) @ measured.T
+    ratio2 = np.mean(np.sum(np.square(resid[:, idx]), axis=0) / (n - p)
+                     / np.square(spread[idx]))
+    sigma_e = np.sqrt(ratio2) * spread[idx]
+    out[np.ix_(idx, idx)] = sigma_e[:, None] / (2.0 * delta[idx][None, :] * np.sqrt(n))
     return out
 
 
-def _clipped(slope: np.ndarray, active: np.ndarray) -> np.ndarray:
-    """Slopes clipped to ``SLOPE_RANGE``; 1 where not defined."""
-    ok = active & np.isfinite(slope)
-    return np.where(ok, np.clip(np.nan_to_num(slope), *SLOPE_RANGE), 1.0)
+def chi2_quantile(dof: int, p: float = 0.999) -> float:
+    r"""The χ² quantile by Wilson–Hilferty: :math:`\nu(1 - 2/(9\nu) + z_p\sqrt{2/(9\nu)})^3`
+    (within 1 % of the exact for ν ≥ 3 at p = 0.999: 16.27, 29.59 for ν = 3, 10)."""
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf(p)
+    nu = float(dof)
+    return nu * (1.0 - 2.0 / (9.0 * nu) + z * np.sqrt(2.0 / (9.0 * nu))) ** 3
+
+
+ROW_CHECK_P = 0.999
+"""A computed Jacobian row is replaced by the design's when their difference's χ² (in the
+design's noise) exceeds this quantile."""
+
+
+def checked_rows(computed: np.ndarray, measured: np.ndarray, noise: np.ndarray,
+                 active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""(J, from_design): the computed Jacobian (:func:`~phongfit._fit.codec_response.
+    response_jacobian`, noise-free but first order, without the codes' saturation) with
+    row j replaced by the design's where :math:`T_j = \sum_k ((\hat J_{jk} -
+    J^c_{jk})/\epsilon_{jk})^2` (ε = ``noise``, :func:`design_noise`) exceeds the
+    :data:`ROW_CHECK_P` quantile of :math:`\chi^2_p` (p the active coordinates).  On
+    the pearl sphere (kd.r = 1: a saturated red) the red rows differ by 0.4-0.6
+    spreads against a noise of 0.06 and are taken from the design; elsewhere the
+    computed rows are kept: the design's noise (a spectral norm of about 0.4 for a
+    10 × 10 J) would swamp the small singular values the codec makes."""
+    idx = np.flatnonzero(active)
+    jac = np.array(computed, float)
+    from_design = np.zeros(jac.shape[0], bool)
+    if idx.size == 0:
+        return jac, from_design
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = (measured - computed)[np.ix_(idx, idx)] / noise[np.ix_(idx, idx)]
+    t = np.sum(np.square(np.nan_to_num(z)), axis=1)
+    from_design[idx] = t > chi2_quantile(idx.size, ROW_CHECK_P)
+    jac[from_design] = measured[from_design]
+    return jac, from_design
+
+
+def _block(jac: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """The indices of the Jacobian's fitted block: free coordinates with a column."""
+    return np.flatnonzero(free & np.any(jac != 0, axis=0))
+
+
+STEP_DAMPING = 0.03
+r"""λ of the steps' regularised inverse (:func:`newton_step`), in replicate spreads: a
+direction in which the map's singular value σ is below it (the codec keeps almost
+nothing of it) is not stepped along in full, since :math:`J^{-1}` would turn the
+replicate mean's own noise (about 0.2 spreads for K = 24) into a step of 0.2/σ spreads,
+far beyond where the linear map holds (the undamped steps diverged on the silver sphere
+at quality 80 with the local J).  It is small: the standard errors are those of the
+undamped inverse (:func:`mapped_variance`), and an estimate that has not travelled the
+whole way is no longer that inverse's (with λ = 0.1 the intervals were 15-25 % wider
+than the estimates' scatter on four cases, and 0.03 covered 92.5-97.5 % on the silver
+sphere, against 97.5-100 %)."""
+
+
+def newton_step(jac, r: np.ndarray, free: np.ndarray, spread: np.ndarray | None = None,
+                damping: float = STEP_DAMPING) -> np.ndarray:
+    r"""The step :math:`J^{+}_\lambda r` over the fitted block (a scalar ``jac``:
+    r / jac): in units of the replicate spreads s (``spread``; :math:`J_s = S^{-1} J S`,
+    S = diag s, SVD :math:`J_s = U\,\mathrm{diag}\,\sigma\,V^\top`) the Tikhonov
+    inverse :math:`V\,\mathrm{diag}(\sigma/(\sigma^2 + \lambda^2))\,U^\top`, λ =
+    ``damping`` (:data:`STEP_DAMPING`): :math:`1/\sigma` for σ ≫ λ, nearly 0 for σ ≪ λ.
+    Coordinates outside the block (no column: replicates that do not move) step by r."""
+    if np.ndim(jac) == 0:
+        return np.asarray(r, float) / float(jac)
+    out = np.array(r, float)
+    idx = _block(jac, free)
+    if idx.size:
+        s = np.ones(jac.shape[0]) if spread is None else np.asarray(spread, float)
+        inv = _scaled_inverse(jac, idx, s, lambda sv: sv / (sv ** 2 + damping ** 2))
+        out[idx] = inv @ out[idx]
+    return out
+
+
+SINGULAR_FLOOR = 0.05
+r"""The smallest singular value of the map's Jacobian (in replicate spreads) that the
+standard errors use (:func:`mapped_variance`): the computed J is known to about 0.05 per
+entry (0.073 RMS against a brute-force estimate whose own noise is 0.056), so a direction
+the codec removes entirely (σ = 0: every colour row the same, the luminance) gets a
+standard error of 1/0.05 = 20 spreads, not a pseudo-inverse's 0 (which dropped it: a
+32 × 32 silver sphere at quality 80 with τ̂ a quarter of the truth got a z of 4.4 on
+ks.r)."""
+
+
+def _scaled_inverse(jac: np.ndarray, idx: np.ndarray, spread: np.ndarray,
+                    shrink) -> np.ndarray:
+    """J⁻¹ on the block ``idx`` through the SVD of J in spread units, each singular value
+    σ inverted as ``shrink(σ)``."""
+    s = np.where(spread[idx] > 0, spread[idx], 1.0)
+    u, sv, vt = np.linalg.svd(jac[np.ix_(idx, idx)] * s[None, :] / s[:, None])
+    return (s[:, None] * (vt.T * shrink(sv)[None, :]) @ u.T) / s[None, :]
+
+
+def mapped_variance(jac: np.ndarray, cov: np.ndarray, active: np.ndarray,
+                    floor: float = SINGULAR_FLOOR) -> np.ndarray:
+    r"""(16,) :math:`\operatorname{diag}(J^{-1}\Sigma J^{-\top})`: the variance of
+    :math:`\tilde u = m^{-1}(\hat u)` to first order (Σ = ``cov``, the replicates'
+    covariance), with J's singular values in units of the replicates' spreads taken ≥
+    ``floor`` (:data:`SINGULAR_FLOOR`); Σ's own diagonal outside the block."""
+    out = np.array(np.diag(cov), float)
+    idx = _block(jac, active)
+    if idx.size:
+        spread = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        inv = _scaled_inverse(jac, idx, spread, lambda sv: 1.0 / np.maximum(sv, floor))
+        out[idx] = np.einsum("ij,jk,ik->i", inv, cov[np.ix_(idx, idx)], inv)
+    return out
+
+
+INTERVAL_ITERATIONS = 6
+
+
+def interval_jacobian(response: CodecResponse, measured: np.ndarray, from_design: np.ndarray,
+                      cov: np.ndarray, active: np.ndarray, spread: np.ndarray,
+                      iterations: int = INTERVAL_ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
+    r"""(J, se): the map's Jacobian over the scale of the intervals it gives.  Through
+    the JPEG codec's rounding the mean fit is a staircase at small scales and smooth at
+    large ones, so J depends on the range it is taken over (on the silver sphere at
+    quality 80 its smallest singular value, in replicate spreads, was 0.03 over ±2
+    spreads, 0.11 over ±12, 0.30 over ±50).  What an interval ±1.96 se needs is the
+    secant across it: J's columns are computed (:meth:`CodecResponse.jacobian`) with
+    each coordinate's range ±1.96 se_k, se = sqrt(diag J⁻¹ΣJ⁻ᵀ) (``cov`` = Σ) from that J,
+    rows ``from_design`` replaced by the design's (``measured``), iterated from se =
+    ``spread``.  The plain iteration alternates between two values, so each round takes
+    the geometric mean of the old and the new se."""
+    se = np.array(spread, float)
+    jac = np.zeros_like(measured)
+    for _ in range(int(iterations)):
+        jac = response.jacobian(Z95 * se)
+        jac[from_design] = measured[from_design]
+        new = np.sqrt(np.maximum(mapped_variance(jac, cov, active), 0.0))
+        se = np.sqrt(se * np.where(np.isfinite(new), new, se))
+    return jac, se
+
+
+def mapped_variance_noise(jac: np.ndarray, cov: np.ndarray, noise: np.ndarray,
+                          active: np.ndarray, rng: np.random.Generator,
+                          draws: int = 200) -> np.ndarray:
+    r"""(16,) the relative variance of :func:`mapped_variance` from the Jacobian's own
+    noise (``noise``: per entry, 0 for computed rows), by ``draws`` perturbed Jacobians;
+    robust (the median absolute deviation, ×1.4826, over the median: a draw that makes
+    J nearly singular does not dominate).  0 where J has no noise."""
+    out = np.zeros(jac.shape[0])
+    if not np.any(noise):
+        return out
+    samples = np.array([mapped_variance(jac + noise * rng.standard_normal(jac.shape), cov,
+                                        active) for _ in range(int(draws))])
+    med = np.median(samples, axis=0)
+    mad = 1.4826 * np.median(np.abs(samples - med), axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.square(mad / med)
+    return np.where(np.isfinite(rel), rel, 0.0)
 
 
 PROBE_SPREADS = 6.0
@@ -630,9 +809,6 @@ still small against the bias (5 spreads for the shininess on the jade sphere), a
 design's curvature cancels (antithetic pairs).  With 4 spreads the effective slopes
 scattered ±0.15 from fit to fit, and a fit whose slope came out high was both
 under-corrected and given too short an error bar."""
-
-
-SLOPE_RANGE = (0.25, 2.0)
 
 
 def codec_residual(views, x: np.ndarray, model: str | None, spread: float,
