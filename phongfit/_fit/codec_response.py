@@ -51,12 +51,14 @@ log n for n) and :math:`D` the linearised codec,
 
 .. math:: J = (A^\top A)^{-1} A^\top D A
 
-(:func:`response_jacobian`): the fit of the codec's response to each column.  Without a
+(:class:`CodecResponse`): the fit of the codec's response to each column.  Without a
 codec D = I and J = I.  Checked against J measured by brute force (40 replicates with
-common noise at ±2 spreads in each coordinate, 840 refits, ``tests/test_codec_response.py``
-on a small case): on the 32 × 32 silver sphere at quality 80 the entries agreed to 0.073
-RMS in spread units (the brute-force estimate's own noise is about 0.056) and the
-singular values to within the noise (0.04 and 0.03 against 0.07 and 0.04 smallest).
+common noise at ±2 spreads in each coordinate, 840 refits) on the 32 × 32 silver sphere
+at quality 80: the entries agreed to 0.073 RMS in spread units (the brute-force
+estimate's own noise is about 0.056) and the singular values to within that noise (0.05
+and 0.03 smallest, against 0.07 and 0.04); ``tests/test_codec_response.py`` repeats the
+check on a 16 × 16 jade sphere at quality 70 (3 columns, 24 replicates: 0.099 RMS, both
+0.3 from the identity), and checks the linearised codec against Pillow's own round trips.
 
 What it leaves out: the saturation of the codes (entries at 0 or 255 are censored by the
 fit, and which ones are depends on the noise: pearl's kd.r = 1), the clipping of the

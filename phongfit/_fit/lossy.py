@@ -129,41 +129,40 @@ and the noise level (τ̂, its log standard error, the RMS of the τ_i).
 Known limits
 ------------
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
-given; fresh seeds 1000-…, not used while developing): jade 32 × 32 at quality 95, 200
-fits, 93.0-99.0 % per parameter (the shininess 99.0 % and ks.g 98.5 %, RMS z 0.81 for
-both: slightly wide); 80 fits each: jade at quality 85 91.2-96.2 %, gold at quality 85
-91.2-98.8 %, copper 40 × 40 at quality 85 93.8-100 % (ka.g: wide), jade at quality 75
-91.2-100 % (kd.r and ks.r: wide), copper 32 × 32 at quality 95 88.8-98.8 % (ks.r 71 of
-80, the one parameter below 90 %; RMS z 0.98).  On the
-seeds developed on (0-39, 40 fits) jade at quality 85 gave 82.5-97.5 % (ka.b 85 %,
-ks.b 82.5 %, kd.b 87.5 %): four of the same targets missed in several blue and green
-colours at once.  Checked afterwards on two cases chosen after the change (40 fits each,
-``--kinds jpeg --jpeg-seeds 40``): pearl 36 × 36 at quality 90, seeds 7000-7039, too wide
-(six parameters 100 %, RMS z 0.73; the shininess 90 % with mean z +0.64); silver
-32 × 32 at quality 80, seeds 8000-8039, too short (ks.r, ks.g, ks.b 80, 82.5, 80 %,
-kd.r 87.5 %, RMS z 1.30; its median correlation area 1.00, against 12.1 on pearl).
-JPEG coverage is not yet general.  What remains:
+given, 40 fits per case; the table in the README).  The cases the method was developed
+on: silver 32 × 32 at quality 80 (seeds 8000-8039) 92.5-97.5 % per parameter (the
+previous method: 80-82.5 % on the specular colours), pearl 36 × 36 at quality 90
+(7000-7039) 92.5-100 %, jade 32 × 32 at quality 85 (0-39) 90-100 %, copper 32 × 32 at
+quality 95 (0-39) 92.5-100 %.  Fresh cases, chosen and run once after the method was
+fixed (the README's table): most cells 90-100 %, with single specular colours below
+(gold 40 × 40 at quality 70: ks.r 85 %; emerald at quality 90: ks.b 87.5 %).  What
+remains:
 
-* **the spread is evaluated at the estimate, and it depends on the material.**  On the
-  jade sphere at quality 85 (40 replicates each at τ = 0.004) ks.b's replicate spread
-  was 0.0109 at the truth, 0.0068 at a point offset as those targets' fits were
-  (kd.b +0.026, ks.b −0.025, ka.b −0.044, kd.g −0.016) and 0.0156 at the opposite offset
-  (kd.b: 0.0070, 0.0061, 0.0089), so a fit that errs towards a smaller spread gets a
-  shorter interval (over 40 fits the spread correlated with |error| at −0.42 for ks.b,
-  −0.34 for kd.b).  An interval from inverting the test (the set of x with
-  :math:`|m(x) - \hat u| \le 1.96\,\operatorname{sd}(x)`), or the spread's gradient
-  from the design's pairs, would address it; neither is done;
-* **the widening is conservative where the codec's error is small against the noise**:
-  the Satterthwaite factor and the one-draw last step give RMS z 0.8-0.9 at quality 95 on
-  copper and for the shininess on jade (up to 100 % on single parameters over 40-80
-  fits).  Replacing the last step by the variance of the last paired mean (8 pairs, 7
-  degrees of freedom) was tried: RMS z 0.87 on copper at quality 95 (0.83 kept), 1.10 on
-  jade at quality 85 (1.05), so not kept;
-* **τ̂ depends on where it is calibrated**: the codec residual changes with the material
-  as well as with τ (jade at quality 85, τ = 0.004: 9.8·10⁻⁴ at the offset above, 1.01·10⁻³
-  at the truth), so it is calibrated at one point, u1 (with one level at the uncorrected
-  fit, copper's τ̂ at quality 95 had median 0.0098 for a truth of 0.004; at u1 0.0032,
-  jade's 0.0037-0.0041); what is left of that dependence biases τ̂ by up to −20 %.
+* **too wide more often than too short.**  About a third of the cells are at 100 %
+  (RMS z 0.6-0.9 on those parameters; with 40 fits a true 96 % shows as 100 % one time
+  in five).  Measured on the four development cases: the inverse Jacobian's
+  amplification of the replicates' scatter matches the estimates' (median ratio
+  0.91-1.10; with λ = 0.1 it was 15 % high), the replicates' scatter matches the
+  estimator's at the truth except where τ̂ comes out high (pearl: median τ̂ 0.0054 for a
+  truth of 0.004, scatter 1.15× the estimator's; recalibrating τ̂ at u2 from the K
+  replicates' codec residuals was tried and changed nothing), and the last step, the
+  1/K and the coverage factor add 5-10 %.  The replicates' noise levels spread over τ̂'s
+  uncertainty, which widens Σ once; the coverage factor no longer widens for it a second
+  time;
+* **directions the codec nearly removes.**  Where J's singular value is near 0 (a small
+  highlight's colour at low quality) the interval is that of J's floored inverse
+  (:data:`SINGULAR_FLOOR`): wide, and right only as far as the computed J is right
+  there (about 0.05 per entry).  A coloured highlight (gold's, emerald's) is where the
+  fresh cases fell short;
+* **the spread is evaluated near the estimate, not the truth**, and it depends on the
+  material (a grey material's chroma is a dead zone of the codec: the silver sphere's
+  replicates scatter less at the truth than at the estimates);
+* **τ̂ can fail outright**: on one silver target of 40 (seed 8034) τ̂ was 0.0009 for a
+  truth of 0.004 and ks.b's z was 8.4;
+* **the computed J is first order**: it leaves out the codes' saturation (the design's
+  rows replace it there), the clipping of decoded values and libjpeg's integer
+  arithmetic (against Pillow's own mean round trip at quality 50 it leaves 0.19 of the
+  codec's change unexplained, the identity 0.67).
 
 Which formats
 -------------
@@ -192,7 +191,7 @@ Z95 = 1.959964
 
 REPLICATES = 24
 """K, the replicates at the last point: the standard error's own relative error is
-about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`student_factor` makes up for."""
+about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`coverage_factor` makes up for."""
 
 
 BIAS_REPLICATES = 8
@@ -663,8 +662,8 @@ design's noise) exceeds this quantile."""
 
 def checked_rows(computed: np.ndarray, measured: np.ndarray, noise: np.ndarray,
                  active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    r"""(J, from_design): the computed Jacobian (:func:`~phongfit._fit.codec_response.
-    response_jacobian`, noise-free but first order, without the codes' saturation) with
+    r"""(J, from_design): the computed Jacobian (:class:`~phongfit._fit.codec_response.
+    CodecResponse`, noise-free but first order, without the codes' saturation) with
     row j replaced by the design's where :math:`T_j = \sum_k ((\hat J_{jk} -
     J^c_{jk})/\epsilon_{jk})^2` (ε = ``noise``, :func:`design_noise`) exceeds the
     :data:`ROW_CHECK_P` quantile of :math:`\chi^2_p` (p the active coordinates).  On
