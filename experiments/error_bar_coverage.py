@@ -49,13 +49,14 @@ counted; ``coverage.csv`` also records, for JPEG fits, the uncorrected estimate,
 bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, the
 coverage factor, τ̂ and the CPU seconds of the fit.
 
-Usage (from the repository root; the table committed here took about 15 minutes on a
-shared 2-core machine: 200 Gaussian and 200 8-bit fits in ~25 s, 200 JPEG fits ~2.5 s of
-CPU each, 89-97 replicate refits per JPEG fit)::
+Usage (from the repository root; the table committed here took about 13 minutes on a
+shared 2-core machine with another run beside it: 200 Gaussian and 200 8-bit fits in
+~11 s after compiling, 200 JPEG fits in 750 s, ~3.5 s of CPU each: 89-97 replicate
+refits and the computed Jacobian per JPEG fit)::
 
     python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000
-    python experiments/error_bar_coverage.py --kinds jpeg --jpeg-seeds 80 --first-seed 1000 \\
-        --quality 85 --material copper --size 40 --out DIR
+    python experiments/error_bar_coverage.py --kinds jpeg --jpeg-seeds 40 --first-seed 9000 \\
+        --quality 70 --material gold --size 40 --out DIR
 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).  ``--quick`` (a smoke test:

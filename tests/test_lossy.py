@@ -296,29 +296,28 @@ def test_noise_level_of_a_quality_85_jpeg_is_found(tmp_path):
 
 def test_coverage_factor_is_the_student_factor_for_a_chi2_variance():
     """With the variance from K replicates alone, k = t_{K−1,0.975}/z (Fisher & Yates:
-    K − 1 = 3: 3.182, 23: 2.069); a log-normal noise level (α = 1, w = 0.3) widens it far
-    less than a χ² with the same relative variance would (Satterthwaite ν = 2/(2/23 +
-    0.36) = 4.5: t/z = 1.36); a last step as large as the variance, with one degree of
-    freedom, widens more; nothing estimated: 1."""
+    K − 1 = 3: 3.182, 23: 2.069); a log-normal uncertainty of the Jacobian's part (s_J =
+    0.6) widens it far less than a χ² of the same relative variance would
+    (Satterthwaite ν = 2/(2/23 + 0.43) = 3.9: t/z = 1.42); a last step as large as the
+    variance, with one degree of freedom, widens more; nothing estimated: 1; and the
+    factor does what it says: intervals from such estimates cover 95 %."""
     from phongfit._fit.lossy import coverage_factor
 
     one, zero = np.ones(1), np.zeros(1)
     rng = np.random.default_rng(0)
     z = 1.959964
-    assert coverage_factor(one, zero, 4, zero, zero, 0.0, rng, 20000)[0] * z == \
+    assert coverage_factor(one, zero, 4, zero, rng, 20000)[0] * z == \
         pytest.approx(3.182, abs=0.02)
-    k23 = coverage_factor(one, zero, 24, zero, zero, 0.0, rng, 20000)[0]
+    k23 = coverage_factor(one, zero, 24, zero, rng, 20000)[0]
     assert k23 * z == pytest.approx(2.069, abs=0.01)
-    k_tau = coverage_factor(one, zero, 24, zero, one, 0.3, rng, 20000)[0]
-    assert k23 < k_tau < 1.25
-    assert coverage_factor(one, one, 24, zero, zero, 0.0, rng, 20000)[0] > k_tau
-    assert coverage_factor(zero, zero, 24, zero, zero, 0.0, rng)[0] == 1.0
-    # the factor does what it says: intervals from such estimates cover 95 %
+    rel = np.array([np.expm1(0.36)])  # s_J² = log(1 + rel) = 0.36
+    k_j = coverage_factor(one, zero, 24, rel, rng, 20000)[0]
+    assert k23 < k_j < 1.25
+    assert coverage_factor(one, one, 24, zero, rng, 20000)[0] > k_j
+    assert coverage_factor(zero, zero, 24, zero, rng)[0] == 1.0
     draws = rng.standard_normal(40000)
     est = np.sqrt(rng.chisquare(23, 40000) / 23 * np.exp(0.6 * rng.standard_normal(40000)))
-    cover = np.mean(np.abs(draws) <= z * k_tau * est)
-    assert cover == pytest.approx(0.95, abs=0.005)
-
+    assert np.mean(np.abs(draws) <= z * k_j * est) == pytest.approx(0.95, abs=0.005)
 
 def test_newton_step_by_hand():
     """The damped step J⁺_λ r in spread units: for J = diag(0.5, 0.01) (spreads 1) and
@@ -452,3 +451,25 @@ def test_interval_jacobian_finds_the_self_consistent_scale():
                                 np.where(active, 1.0, 0.0), iterations=40)
     assert se[0] == pytest.approx((1.0 + np.sqrt(1.0 + 4.0 / 1.959964)) / 2.0, rel=1e-3)
     assert jac[1, 1] == 0.8 and se[1] == pytest.approx(1.25, rel=1e-3)
+
+
+def test_trusted_step_keeps_its_direction_within_the_trust_region():
+    """A step of (12, 3) spreads (spreads 0.01, 0.1 → step (0.12, 0.3)) is halved as a
+    whole to reach 6 spreads at most; a short one, a coordinate not fitted and no spreads
+    leave it as it is."""
+    from phongfit._fit.lossy import TRUST_SPREADS, trusted
+
+    free = np.zeros(16, bool)
+    free[:2] = True
+    spread = np.zeros(16)
+    spread[:2] = [0.01, 0.1]
+    step = np.zeros(16)
+    step[:2] = [0.12, 0.3]
+    step[5] = 9.0  # not fitted: not counted, scaled with the rest
+    cut = trusted(step, spread, free)
+    assert TRUST_SPREADS == 6.0
+    assert cut[:2] == pytest.approx([0.06, 0.15]) and cut[5] == pytest.approx(4.5)
+    short = np.zeros(16)
+    short[:2] = [0.02, 0.1]
+    assert np.array_equal(trusted(short, spread, free), short)
+    assert np.array_equal(trusted(step, None, free), step)

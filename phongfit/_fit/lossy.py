@@ -35,7 +35,8 @@ correction :math:`\tilde x = \hat x - b(\hat x)` is not enough: the bias changes
 (measured on the jade sphere: the shininess's bias at :math:`\hat x` is a third of that
 at the truth), so the solve takes damped Newton steps :math:`u_{k+1} = u_k -
 J^{+}_\lambda(\bar m(u_k) - \hat u)` (:func:`newton_step`), in the coordinates the solvers
-search (:math:`u` = x with :math:`\log n` for n):
+search (:math:`u` = x with :math:`\log n` for n), each at most :data:`TRUST_SPREADS`
+replicate spreads in any coordinate (:func:`trusted`: the linear map is a local model):
 
 1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
    :math:`\hat u` (slope 1);
@@ -76,14 +77,15 @@ The standard error is that of :math:`\tilde u = m^{-1}(\hat u)`:
 .. math::
 
     \operatorname{se}(\tilde u_j) = k_j\sqrt{[J^{-1}\Sigma J^{-\top}]_{jj}
-    \Bigl(1 + \frac1K\Bigr) + (\tilde u_j - u_{3,j})^2}
+    \Bigl(1 + \frac1K\Bigr) + \delta_j^2}
 
 (:func:`mapped_variance`; J's singular values in spread units floored at
 :data:`SINGULAR_FLOOR`, not damped: a direction the codec removes is *not known*, and
 its variance says so): Σ is the scatter of the estimator *through the codec* (noise that
 the DCT quantisation removes or spreads is accounted for exactly), 1/K the noise of
-their mean, and the last step :math:`\tilde u - u_3` (the fixed point is known to about
-that step).  The standard error is itself an estimate: from K replicates, at an estimated
+their mean, and the last step δ, whole (:math:`J^{+}_\lambda(\bar m(u_3) - \hat u)`
+before the trust region and the colours' bound cut it: the fixed point is known to about
+that step, and a step cut short says the solve has not arrived).  The standard error is itself an estimate: from K replicates, at an estimated
 noise level, with some Jacobian rows from the design, plus a one-draw last step;
 :math:`k_j` (:func:`coverage_factor`) makes the ±1.96 se interval cover 95 % over that
 uncertainty, by simulation of the estimate's own error.  For n,
@@ -210,40 +212,40 @@ def _normal_cdf(x: np.ndarray) -> np.ndarray:
 
 
 def coverage_factor(a: np.ndarray, b: np.ndarray, count: int, a_rel_var: np.ndarray,
-                    alpha: np.ndarray, log_tau_sd: float, rng: np.random.Generator,
-                    draws: int = 4000, level: float = 0.95) -> np.ndarray:
+                    rng: np.random.Generator, draws: int = 4000,
+                    level: float = 0.95) -> np.ndarray:
     r"""k per coordinate: the reported standard error is :math:`k\sqrt{A + B}`, so that
     ±1.96 of it covers the truth ``level`` of the time although :math:`\sqrt{A + B}` is
     itself an estimate (an interval whose width is random covers less than one of its
     mean width).  A = ``a`` = :math:`[J^{-1}\Sigma J^{-\top}]_{jj}(1 + 1/K)`, B = ``b`` =
     the last step squared (one draw of how well the fixed point is known).  Their
-    estimates are modelled as :math:`\hat A = A\,\frac{\chi^2_{K-1}}{K-1}\,
-    e^{2\alpha w Z_1 + s_J Z_2}` (Σ from K replicates; the spread grows as
-    :math:`\tau^\alpha`, ``alpha``, and log τ̂ is off by w Z₁, w = ``log_tau_sd`` ≤
-    :data:`MAX_LOG_NOISE_SD`; the Jacobian's design rows, :math:`s_J^2 = \log(1 +`
-    ``a_rel_var``:math:`)`) and :math:`\hat B = B\chi^2_1`, and k solves
+    estimates are modelled as :math:`\hat A = A\,\frac{\chi^2_{K-1}}{K-1}\,e^{s_J Z}`
+    (Σ from K replicates; the Jacobian's rows from the design, log-normal with
+    :math:`s_J^2 = \log(1 +` ``a_rel_var``:math:`)`, :func:`mapped_variance_noise`) and
+    :math:`\hat B = B\chi^2_1`, and k solves
 
     .. math:: E\bigl[2\Phi(1.96\,k\,R) - 1\bigr] = 0.95, \qquad
               R = \sqrt{(\hat A + \hat B)/(A + B)},
 
-    over ``draws`` seeded draws (bisection).  This replaces the Student factor of a
-    Welch–Satterthwaite ν, which treated the noise level's log-normal uncertainty as a
-    χ² one: that has a far heavier lower tail (ν = 5.5, the 30 % of a τ̂ known to
-    e^{±0.3}, puts 5 % of the standard errors below half their value, the log-normal
-    1 %), and widened the intervals by 25-60 % where 5-8 % was due (RMS z 0.5-0.8 on the
-    silver sphere at quality 80, 40 fits)."""
+    over ``draws`` seeded draws (bisection); for A alone it is Student's
+    :math:`t_{K-1}/z`.  The noise level's uncertainty is not in it: the replicates' noise
+    levels already spread over τ̂'s (:func:`stratified_noise_levels`), which widens Σ.
+    This replaces a Student factor of Welch–Satterthwaite degrees of freedom that also
+    counted τ̂'s log-normal uncertainty as a χ² one (a far heavier lower tail: ν = 5.5
+    puts 5 % of the standard errors below half their value, a log-normal of the same
+    spread 1 %), and with it widened the intervals by 25-60 % where 5-8 % was due (RMS z
+    0.5-0.8 on the silver sphere at quality 80, 40 fits)."""
     z = 1.959964
     a, b = np.asarray(a, float), np.asarray(b, float)
-    w = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
     n = max(int(count) - 1, 1)
     chi_a = rng.chisquare(n, draws) / n
     chi_b = rng.chisquare(1, draws)
-    z1, z2 = rng.standard_normal(draws), rng.standard_normal(draws)
+    normal = rng.standard_normal(draws)
     out = np.ones(a.shape)
     for j in np.flatnonzero(np.isfinite(a) & np.isfinite(b) & (a + b > 0)):
         s_j = np.sqrt(np.log1p(max(float(np.nan_to_num(a_rel_var[j])), 0.0)))
-        ratio = np.sqrt((a[j] * chi_a * np.exp(2.0 * float(alpha[j]) * w * z1 + s_j * z2)
-                         + b[j] * chi_b) / (a[j] + b[j]))
+        ratio = np.sqrt((a[j] * chi_a * np.exp(s_j * normal) + b[j] * chi_b)
+                        / (a[j] + b[j]))
         lo, hi = 0.5, 10.0
         for _ in range(40):
             mid = 0.5 * (lo + hi)
@@ -436,8 +438,9 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
 
     def step(u: np.ndarray, m: np.ndarray, jac, spread=None) -> np.ndarray:
         """The damped Newton step towards m(u) = û (``jac`` the map's (16, 16) Jacobian,
-        or a scalar slope; :func:`newton_step`), colours kept ≥ 0."""
-        nxt = u - newton_step(jac, m - u_hat, free, spread)
+        or a scalar slope; :func:`newton_step`), at most :data:`TRUST_SPREADS` spreads in
+        any coordinate (:func:`trusted`), colours kept ≥ 0."""
+        nxt = u - trusted(newton_step(jac, m - u_hat, free, spread), spread, free)
         nxt = np.where(free, nxt, u_hat)
         colours = np.arange(P.NUM_PARAMS) != P.SHININESS
         return np.where(colours, np.maximum(nxt, 0.0), nxt)
@@ -502,7 +505,11 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     # a last step from u3: m̄(u3) = m̄(u2) + the paired change of k_bias replicates
     # (the same noise at two close points: far less noisy than a fresh mean)
     near = fits(u3, taus[:k_bias])[0]
-    ut = step(u3, us.mean(axis=0) + (near - us[:k_bias]).mean(axis=0), jac, sd_tau)
+    m3 = us.mean(axis=0) + (near - us[:k_bias]).mean(axis=0)
+    ut = step(u3, m3, jac, sd_tau)
+    # how far the fixed point still is: the whole last step, before the trust region and
+    # the colours' bound cut it (a step cut to ks.b = 0 is not a small step)
+    last = np.where(free, newton_step(jac, m3 - u_hat, free, sd_tau), 0.0)
     tau = float(np.sqrt(np.mean(np.square(taus))))
     corrected = np.where(free, _from_search(ut), x_hat)
     # the replicates' scatter through the inverse map (× (1 + 1/K): the mean's own
@@ -510,11 +517,9 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     a_part = mapped_variance(jac, cov, active) * (1.0 + 1.0 / len(us))
     a_rel = mapped_variance_noise(jac, cov, noise * from_design[:, None], active,
                                   np.random.default_rng([seed, 5]))
-    # (τ̂'s uncertainty is already in Σ: the replicates' noise levels spread over it)
-    factor = coverage_factor(np.nan_to_num(a_part), (ut - u3) ** 2, len(us),
-                             np.nan_to_num(a_rel), alpha, 0.0,
-                             np.random.default_rng([seed, 6]))
-    spread = np.sqrt(a_part + (ut - u3) ** 2) * factor
+    factor = coverage_factor(np.nan_to_num(a_part), last ** 2, len(us),
+                             np.nan_to_num(a_rel), np.random.default_rng([seed, 6]))
+    spread = np.sqrt(a_part + last ** 2) * factor
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
     slope = np.diag(jac)
     xs = us
@@ -537,7 +542,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         "slope": np.where(free, slope, np.nan),  # ∂m_j/∂u_j (u: log n)
         "jacobian_rows_from_design": [P.NAMES[j] for j in np.flatnonzero(from_design)],
         "replicate_spread": np.where(free, us.std(axis=0, ddof=1), np.nan),  # s*_j
-        "last_step": np.where(free, ut - u3, np.nan),  # ũ − u3 (search coordinates)
+        "last_step": np.where(free, last, np.nan),  # the last step, uncut (search coords)
         "coverage_factor": np.where(free, factor, np.nan),  # k (coverage_factor)
         "noise_exponent": np.where(free, alpha, np.nan),  # α: spread ∝ τ^α
         "uncorrected": x_hat,
@@ -729,6 +734,28 @@ the codec removes entirely (σ = 0: every colour row the same, the luminance) ge
 standard error of 1/0.05 = 20 spreads, not a pseudo-inverse's 0 (which dropped it: a
 32 × 32 silver sphere at quality 80 with τ̂ a quarter of the truth got a z of 4.4 on
 ks.r)."""
+
+
+TRUST_SPREADS = 6.0
+"""The longest step of the bias solve in any coordinate, in replicate spreads: the linear
+map is a local model, and on a brass sphere at quality 80 (ks.r = 0.99: a saturated
+highlight) uncut steps sent n from 28 to 3 or 53 and ks.b to its bound 0 with standard
+errors of a twentieth of the move.  The cut steps leave the fixed point unreached there,
+and the last (uncut) step then widens the standard error."""
+
+
+def trusted(step: np.ndarray, spread: np.ndarray | None, free: np.ndarray,
+            limit: float = TRUST_SPREADS) -> np.ndarray:
+    """``step`` scaled down as a whole (its direction kept) so that no fitted coordinate
+    moves more than ``limit`` spreads; unchanged without spreads."""
+    if spread is None:
+        return step
+    s = np.asarray(spread, float)
+    ok = free & (s > 0)
+    if not ok.any():
+        return step
+    reach = float(np.max(np.abs(step[ok]) / s[ok]))
+    return step * min(1.0, limit / reach) if reach > 0 else step
 
 
 def _scaled_inverse(jac: np.ndarray, idx: np.ndarray, spread: np.ndarray,
