@@ -473,3 +473,32 @@ def test_trusted_step_keeps_its_direction_within_the_trust_region():
     short[:2] = [0.02, 0.1]
     assert np.array_equal(trusted(short, spread, free), short)
     assert np.array_equal(trusted(step, None, free), step)
+
+
+def test_a_coefficient_at_its_bound_keeps_a_standard_error(tmp_path):
+    """Red plastic has ka = 0 and kd.g = kd.b = 0: a JPEG of it fits those at the bound 0,
+    every replicate stays there, and the corrected fit must still report a positive,
+    finite standard error for them (a spread of 0 would claim them known exactly; the
+    coverage experiment counted 0 of 40 such intervals as covering before)."""
+    from PIL import Image
+
+    from phongfit._fit import fit
+    from phongfit._fit.api import NEUTRAL_START
+    from phongfit.render import render
+    from phongfit.scene import scene_from_dict
+
+    scene = scene_from_dict({
+        "image": {"width": 16, "height": 16}, "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
+        "geometry": {"type": "sphere", "radius": 1}, "global_ambient": [0.2, 0.2, 0.2],
+        "lights": [{"type": "directional", "direction": [-1, -1, -1],
+                    "diffuse": [0.8, 0.8, 0.8], "specular": [1, 1, 1]}],
+        "material": {"name": "red_plastic"}})
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    noisy = np.clip(clean + np.random.default_rng(1).normal(0, 0.004, clean.shape), 0, 1)
+    codes = np.rint(srgb_encode(noisy[..., :3]) * 255).astype(np.uint8)
+    Image.fromarray(codes, "RGB").save(tmp_path / "t.jpg", "JPEG", quality=85, subsampling=2)
+    r = fit(View.from_image(read_image(tmp_path / "t.jpg"), scene), start=NEUTRAL_START)
+    assert "bias" in r.extra["lossy"]  # corrected
+    for name in ("ka.g", "kd.g"):
+        assert r.value(name) == 0.0
+        assert 0.0 < r.stderr_of(name) < 1.0

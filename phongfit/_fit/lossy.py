@@ -90,7 +90,8 @@ noise level, with some Jacobian rows from the design, plus a one-draw last step;
 :math:`k_j` (:func:`coverage_factor`) makes the ±1.96 se interval cover 95 % over that
 uncertainty, by simulation of the estimate's own error.  For n,
 :math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
-kept at its bound (≥ 0).
+kept at its bound (≥ 0); one the replicates do not move at all (every one of them at
+the bound: a black channel) keeps the fit's own standard error.
 
 The noise level τ
 -----------------
@@ -521,6 +522,9 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                              np.nan_to_num(a_rel), np.random.default_rng([seed, 6]))
     spread = np.sqrt(a_part + last ** 2) * factor
     spread[P.SHININESS] *= corrected[P.SHININESS]  # se(n) = n·se(log n)
+    # a coordinate the replicates do not move (all at its bound: red plastic's ka.g = 0)
+    # keeps the fit's own standard error: a spread of 0 would claim it known exactly
+    spread = np.where(free & ~active, np.asarray(result.stderr, float), spread)
     slope = np.diag(jac)
     xs = us
     bias = x_hat - corrected
