@@ -85,10 +85,11 @@ its variance says so): Σ is the scatter of the estimator *through the codec* (n
 the DCT quantisation removes or spreads is accounted for exactly), 1/K the noise of
 their mean, and the last step δ, whole (:math:`J^{+}_\lambda(\bar m(u_3) - \hat u)`
 before the trust region and the colours' bound cut it: the fixed point is known to about
-that step, and a step cut short says the solve has not arrived).  The standard error is itself an estimate: from K replicates, at an estimated
-noise level, with some Jacobian rows from the design, plus a one-draw last step;
-:math:`k_j` (:func:`coverage_factor`) makes the ±1.96 se interval cover 95 % over that
-uncertainty, by simulation of the estimate's own error.  For n,
+that step, and a step cut short says the solve has not arrived).  The standard error
+is itself an estimate: from K replicates, with some Jacobian rows from the design, plus
+a one-draw last step; :math:`k_j` (:func:`coverage_factor`) makes the ±1.96 se interval
+cover 95 % over that uncertainty, by simulation of the estimate's own error (the noise
+level's uncertainty is already in Σ: the replicates' noise levels spread over it).  For n,
 :math:`\operatorname{se}(n) = \tilde n\,\operatorname{se}(\log n)`.  A coefficient is
 kept at its bound (≥ 0); one the replicates do not move at all (every one of them at
 the bound: a black channel) keeps the fit's own standard error.
