@@ -49,9 +49,9 @@ counted; ``coverage.csv`` also records, for JPEG fits, the uncorrected estimate,
 bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, the
 coverage factor, τ̂ and the CPU seconds of the fit.
 
-Usage (from the repository root; the table committed here took about 13 minutes on a
+Usage (from the repository root; the table committed here took about 16 minutes on a
 shared 2-core machine with another run beside it: 200 Gaussian and 200 8-bit fits in
-~11 s after compiling, 200 JPEG fits in 750 s, ~3.5 s of CPU each: 89-97 replicate
+~13 s after compiling, 200 JPEG fits in 920 s, ~4.5 s of CPU each: 89-97 replicate
 refits and the computed Jacobian per JPEG fit)::
 
     python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000
