@@ -126,9 +126,10 @@ def dither_mean(a: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
     r""":math:`E[Q\,\mathrm{round}((a + e)/Q)] - Q\,k_0`, e ~ N(0, s²), with
     :math:`k_0 = \lfloor a/Q \rfloor` (the mean itself, less a whole number of steps
     that two nearby a share): the integral of :func:`dither_gain`, for exact secants
-    (:meth:`LinearisedJpeg.response` with ``secant``).  By the thresholds within 4 Q of
-    a; s is taken ≤ Q (beyond, the rounding is linear to 10⁻⁸⁵ and a finite sum is not
-    needed: use the gain)."""
+    (:meth:`LinearisedJpeg.response` with ``secant``), by the 9 thresholds within 4.5 Q
+    of a.  s is capped at Q: there the mean's ripple about a straight line is below
+    3·10⁻⁹ of a step (:math:`e^{-2\pi^2}/\pi`) and the thresholds left out add below
+    10⁻⁵."""
     a, q, s = np.broadcast_arrays(np.asarray(a, float), np.asarray(q, float),
                                   np.clip(np.asarray(s, float), 1e-9, None))
     s = np.minimum(s, q)
@@ -136,14 +137,19 @@ def dither_mean(a: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
     out = np.zeros(a.shape)
     for j in range(-4, 5):
         t = (k0 + j + 0.5) * q
-        out += q * (_normal_cdf_scalar((a - t) / s) - (j < 0))
+        out += q * (normal_cdf((a - t) / s) - (j < 0))
     return out
 
 
-def _normal_cdf_scalar(x: np.ndarray) -> np.ndarray:
-    from math import erf
-
-    return 0.5 * (1.0 + np.vectorize(erf)(np.asarray(x) / np.sqrt(2.0)))
+def normal_cdf(x: np.ndarray) -> np.ndarray:
+    """Φ(x), vectorised (Abramowitz & Stegun 7.1.26 for erf: error below 1.5·10⁻⁷)."""
+    x = np.asarray(x, float)
+    t = np.abs(x) / np.sqrt(2.0)
+    k = 1.0 / (1.0 + 0.3275911 * t)
+    poly = k * (0.254829592 + k * (-0.284496736 + k * (1.421413741 + k * (
+        -1.453152027 + k * 1.061405429))))
+    erf = 1.0 - poly * np.exp(-t * t)
+    return 0.5 * (1.0 + np.sign(x) * erf)
 
 
 def _pad(plane: np.ndarray, m: int) -> np.ndarray:

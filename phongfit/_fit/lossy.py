@@ -189,7 +189,7 @@ import numpy as np
 
 from ..io import quantisation_width, srgb_decode, srgb_encode
 from . import params as P
-from .codec_response import CodecResponse
+from .codec_response import CodecResponse, normal_cdf
 
 Z95 = 1.959964
 
@@ -201,16 +201,6 @@ about :math:`1/\\sqrt{2(K-1)}` ≈ 15 %, which :func:`coverage_factor` makes up 
 BIAS_REPLICATES = 8
 """Replicates of the one-step correction at û and of the trial noise level (their
 means and spreads set the design's centre, its step and τ's calibration)."""
-
-
-def _normal_cdf(x: np.ndarray) -> np.ndarray:
-    """Φ(x) (Abramowitz & Stegun 7.1.26 for erf: error below 1.5·10⁻⁷), vectorised."""
-    t = np.abs(np.asarray(x, float)) / np.sqrt(2.0)
-    k = 1.0 / (1.0 + 0.3275911 * t)
-    poly = k * (0.254829592 + k * (-0.284496736 + k * (1.421413741 + k * (
-        -1.453152027 + k * 1.061405429))))
-    erf = 1.0 - poly * np.exp(-t * t)
-    return 0.5 * (1.0 + np.sign(x) * erf)
 
 
 def coverage_factor(a: np.ndarray, b: np.ndarray, count: int, a_rel_var: np.ndarray,
@@ -251,7 +241,7 @@ def coverage_factor(a: np.ndarray, b: np.ndarray, count: int, a_rel_var: np.ndar
         lo, hi = 0.5, 10.0
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            if np.mean(2.0 * _normal_cdf(z * mid * ratio) - 1.0) < level:
+            if np.mean(2.0 * normal_cdf(z * mid * ratio) - 1.0) < level:
                 lo = mid
             else:
                 hi = mid
