@@ -404,12 +404,15 @@ def test_design_noise_and_checked_rows_on_a_linear_map():
     assert np.mean(rejected) < 0.01  # the 0.999 quantile: few false rejections
 
 
-def test_chi2_quantile_against_the_table():
-    """χ²_{ν, 0.999}: 16.27 (ν = 3), 29.59 (10), 45.31 (20) (tables); within 2 %."""
-    from phongfit._fit.lossy import chi2_quantile
+def test_row_check_threshold_against_the_table():
+    """The rows' test rejects at χ²_{ν, 0.999}: 16.27 (ν = 3), 29.59 (10), 45.31 (20)
+    (tables), the quantiles at which the model-adequacy test's chi2_sf gives 10⁻³
+    (within 2 % in the quantile)."""
+    from phongfit._fit.adequacy import chi2_sf
+    from phongfit._fit.lossy import ROW_CHECK_P
 
     for nu, q in ((3, 16.27), (10, 29.59), (20, 45.31)):
-        assert chi2_quantile(nu) == pytest.approx(q, rel=0.02)
+        assert chi2_sf(q * 0.98, nu) > 1 - ROW_CHECK_P > chi2_sf(q * 1.02, nu)
 
 
 def test_spread_at_interpolates_in_log_noise():

@@ -189,6 +189,7 @@ import numpy as np
 
 from ..io import quantisation_width, srgb_decode, srgb_encode
 from . import params as P
+from .adequacy import chi2_sf
 from .codec_response import CodecResponse, normal_cdf
 
 Z95 = 1.959964
@@ -645,16 +646,6 @@ def design_noise(signs: np.ndarray, delta: np.ndarray, plus: np.ndarray, minus: 
     return out
 
 
-def chi2_quantile(dof: int, p: float = 0.999) -> float:
-    r"""The χ² quantile by Wilson–Hilferty: :math:`\nu(1 - 2/(9\nu) + z_p\sqrt{2/(9\nu)})^3`
-    (within 1 % of the exact for ν ≥ 3 at p = 0.999: 16.27, 29.59 for ν = 3, 10)."""
-    from statistics import NormalDist
-
-    z = NormalDist().inv_cdf(p)
-    nu = float(dof)
-    return nu * (1.0 - 2.0 / (9.0 * nu) + z * np.sqrt(2.0 / (9.0 * nu))) ** 3
-
-
 ROW_CHECK_P = 0.999
 """A computed Jacobian row is replaced by the design's when their difference's χ² (in the
 design's noise) exceeds this quantile."""
@@ -666,7 +657,8 @@ def checked_rows(computed: np.ndarray, measured: np.ndarray, noise: np.ndarray,
     CodecResponse`, noise-free but first order, without the codes' saturation) with
     row j replaced by the design's where :math:`T_j = \sum_k ((\hat J_{jk} -
     J^c_{jk})/\epsilon_{jk})^2` (ε = ``noise``, :func:`design_noise`) exceeds the
-    :data:`ROW_CHECK_P` quantile of :math:`\chi^2_p` (p the active coordinates).  On
+    :data:`ROW_CHECK_P` quantile of :math:`\chi^2_p` (p the active coordinates;
+    :func:`~phongfit._fit.adequacy.chi2_sf`, the model-adequacy test's own χ² tail).  On
     the pearl sphere (kd.r = 1: a saturated red) the red rows differ by 0.4-0.6
     spreads against a noise of 0.06 and are taken from the design; elsewhere the
     computed rows are kept: the design's noise (a spectral norm of about 0.4 for a
@@ -679,7 +671,7 @@ def checked_rows(computed: np.ndarray, measured: np.ndarray, noise: np.ndarray,
     with np.errstate(divide="ignore", invalid="ignore"):
         z = (measured - computed)[np.ix_(idx, idx)] / noise[np.ix_(idx, idx)]
     t = np.sum(np.square(np.nan_to_num(z)), axis=1)
-    from_design[idx] = t > chi2_quantile(idx.size, ROW_CHECK_P)
+    from_design[idx] = [chi2_sf(float(tj), int(idx.size)) < 1.0 - ROW_CHECK_P for tj in t]
     jac[from_design] = measured[from_design]
     return jac, from_design
 
