@@ -64,7 +64,8 @@ What it leaves out: the saturation of the codes (entries at 0 or 255 are censore
 fit, and which ones are depends on the noise: pearl's kd.r = 1), the clipping of the
 decoded values, and the fit's nonlinearity beyond first order.  :mod:`phongfit._fit.lossy`
 therefore checks J against the replicates' antithetic design and keeps the design's
-value in a row where they differ by more than the design's noise (:func:`shrunk_rows`).
+value in a row where they differ by more than the design's noise
+(:func:`~phongfit._fit.lossy.checked_rows`).
 """
 
 from __future__ import annotations
@@ -268,14 +269,13 @@ class LinearisedJpeg:
             coefficients, window, secant), strict=True)])
 
 
-def _encode_slope(linear: np.ndarray) -> np.ndarray:
-    """d(8-bit sRGB code)/d(linear value), at values clipped to [0, 1]."""
-    from ..io import srgb_encode
+def _codes_per_linear(linear: np.ndarray) -> np.ndarray:
+    """8-bit sRGB codes per linear unit at each RGB entry: one over the linear width of a
+    code (:func:`phongfit.io.quantisation_width`, the width the fit weights by), so that A
+    in these units is the fit's own weighted residual."""
+    from ..io import quantisation_width
 
-    v = np.clip(linear, 0.0, 1.0)
-    h = 1e-6
-    return (srgb_encode(np.minimum(v + h, 1.0)) - srgb_encode(np.maximum(v - h, 0.0))) \
-        / (np.minimum(v + h, 1.0) - np.maximum(v - h, 0.0)) * 255.0
+    return 1.0 / quantisation_width(linear, 1.0 / 255.0, "srgb")
 
 
 def code_moments(linear: np.ndarray, tau: float, nodes: int = 121) -> tuple[np.ndarray,
@@ -320,7 +320,7 @@ class CodecResponse:
         self.parts = []  # per view: (usable mask, columns, codec or None, coefficients)
         for v in views:
             rgb, inside = render(v, u)
-            slope = _encode_slope(rgb)
+            slope = _codes_per_linear(rgb)
             columns = []
             for k in self.idx:
                 e = np.zeros(self.size)
@@ -341,6 +341,13 @@ class CodecResponse:
         self.projection = np.linalg.pinv(np.concatenate(
             [np.array([c[usable] for c in columns]).T for usable, columns, _, _ in self.parts]
         )) if self.idx.size else None
+
+    def _mean_gains(self, codecs, coefficients, window) -> list[np.ndarray]:
+        """Each plane's gains (:meth:`LinearisedJpeg.gains`) averaged over the noise
+        levels' codecs with their weights."""
+        levels = [codec.gains(coefficients, window) for codec in codecs]
+        return [sum(wt * level[p] for wt, level in zip(self.weights, levels, strict=True))
+                for p in range(len(coefficients))]
 
     def jacobian(self, reach: np.ndarray, joint: bool = False) -> np.ndarray:
         r"""(16, 16) J with each gain averaged over its coefficient's excursion when the
@@ -367,14 +374,9 @@ class CodecResponse:
                 else:
                     windows = [[np.abs(c) * r[j] for c in cs]
                                for j, cs in enumerate(coefficients)]
-                responses = []
-                for cs, w in zip(coefficients, windows, strict=True):
-                    gains = [sum(wt * g for wt, g in zip(self.weights, per_plane,
-                                                         strict=True))
-                             for per_plane in zip(*(codec.gains(cs, w) for codec in codecs),
-                                                  strict=True)]
-                    responses.append(codecs[0].decode([c * g for c, g in zip(cs, gains,
-                                                                             strict=True)]))
+                responses = [codecs[0].decode([c * g for c, g in zip(
+                    cs, self._mean_gains(codecs, cs, w), strict=True)])
+                    for cs, w in zip(coefficients, windows, strict=True)]
             rows_d.append(np.array([c[usable] for c in responses]).T)
         out[np.ix_(self.idx, self.idx)] = self.projection @ np.concatenate(rows_d)
         return out
