@@ -429,14 +429,17 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         return (_to_search(np.array([o[0] for o in out])), [o[1] for o in out],
                 [o[2] for o in out])
 
-    def step(u: np.ndarray, m: np.ndarray, jac, spread=None) -> np.ndarray:
-        """The damped Newton step towards m(u) = û (``jac`` the map's (16, 16) Jacobian,
-        or a scalar slope; :func:`newton_step`), at most :data:`TRUST_SPREADS` spreads in
-        any coordinate (:func:`trusted`), colours kept ≥ 0."""
-        nxt = u - trusted(newton_step(jac, m - u_hat, free, spread), spread, free)
-        nxt = np.where(free, nxt, u_hat)
+    def advance(u: np.ndarray, delta: np.ndarray, spread=None) -> np.ndarray:
+        """u − delta, the step at most :data:`TRUST_SPREADS` spreads in any coordinate
+        (:func:`trusted`), colours kept ≥ 0."""
+        nxt = np.where(free, u - trusted(delta, spread, free), u_hat)
         colours = np.arange(P.NUM_PARAMS) != P.SHININESS
         return np.where(colours, np.maximum(nxt, 0.0), nxt)
+
+    def step(u: np.ndarray, m: np.ndarray, jac, spread=None) -> np.ndarray:
+        """The damped Newton step towards m(u) = û (``jac`` the map's (16, 16) Jacobian,
+        or a scalar slope; :func:`newton_step`), taken by :func:`advance`."""
+        return advance(u, newton_step(jac, m - u_hat, free, spread), spread)
 
     # m(u) = E[fit of a replicate at u] = u + b(u); solve m(ũ) = û (module docstring), in
     # the coordinates the solvers search (t = log n: the shininess's bias and scatter are
@@ -499,10 +502,10 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     # (the same noise at two close points: far less noisy than a fresh mean)
     near = fits(u3, taus[:k_bias])[0]
     m3 = us.mean(axis=0) + (near - us[:k_bias]).mean(axis=0)
-    ut = step(u3, m3, jac, sd_tau)
     # how far the fixed point still is: the whole last step, before the trust region and
     # the colours' bound cut it (a step cut to ks.b = 0 is not a small step)
     last = np.where(free, newton_step(jac, m3 - u_hat, free, sd_tau), 0.0)
+    ut = advance(u3, last, sd_tau)
     tau = float(np.sqrt(np.mean(np.square(taus))))
     corrected = np.where(free, _from_search(ut), x_hat)
     # the replicates' scatter through the inverse map (× (1 + 1/K): the mean's own
