@@ -620,23 +620,17 @@ def _residual_noise_views(item: Item, first: FitResult,
     entry is :math:`\sigma_i^2 = \sigma_{q,i}^2 + \tau^2` (quantisation plus a uniform
     excess estimated from the residual, :math:`\tau^2 = \max(0, \sum_i (r_i^2 -
     \sigma_{q,i}^2)/(m - p))`), not the quantisation noise scaled: dark sRGB codes are
-    narrow but carry the same sensor noise.  Returns the views with those σ (to fit again,
-    so the estimates are efficient and the standard errors right) and τ², or None when
-    there is no excess or a view is not a quantised target without a given σ.  ``info``
-    is the information at ``first``'s solution, with the differences."""
+    narrow but carry the same sensor noise.  τ is estimated for the colour entries and,
+    apart, for the alpha entries (:func:`_excess_noise`): alpha is not colour, and a
+    noisy alpha is clipped at 1 where the pixel is opaque, so its residual shows a
+    third of the noise's variance (pooled, it made τ 9 % low on a 32² jade sphere and
+    the colours' standard errors as much too short).  Returns the views with those σ (to
+    fit again, so the estimates are efficient and the standard errors right) and the
+    colours' τ², or None when there is no colour excess or a view is not a quantised
+    target without a given σ.  ``info`` is the information at ``first``'s solution,
+    with the differences."""
     views = list(item.views)
-    # over the entries the fit used: a clamped "vertex" view's censored entries (weight 0)
-    # are not the linear model, so their residual is model error, not noise (counted,
-    # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_vertex_clamp_noise.py)
-    excess, m = 0.0, 0
-    for d, diff in zip(item.problem, info.difference, strict=True):
-        w = np.asarray(d.w, float)
-        used = w > 0
-        r = np.asarray(diff, float)  # model − target
-        excess += float(np.sum(np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)))
-        m += int(used.sum())
-    dof = m - int(np.isfinite(first.stderr).sum())
-    tau2 = max(excess / max(dof, 1), 0.0)
+    tau2, alpha_tau2 = _excess_noise(item, first, info)
     if not (tau2 > 0 and all(v.quantization_step is not None and v.sigma is None
                              for v in views)):
         return None
@@ -648,8 +642,32 @@ def _residual_noise_views(item: Item, first: FitResult,
         if target.shape[2] == 3:
             target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
         sq = quantisation_width(target, float(v.quantization_step), v.encoding) / np.sqrt(12)
-        noisy.append(dataclasses.replace(v, sigma=np.sqrt(sq ** 2 + tau2)))
+        excess = np.array([tau2, tau2, tau2, alpha_tau2])
+        noisy.append(dataclasses.replace(v, sigma=np.sqrt(sq ** 2 + excess)))
     return noisy, tau2
+
+
+def _excess_noise(item: Item, first: FitResult, info: Information) -> tuple[float, float]:
+    """The noise variance beyond quantisation, τ², of the colour entries and of the alpha
+    entries of ``item`` at ``first``'s solution (:func:`_residual_noise_views`), each over
+    the entries the fit used and the degrees of freedom of its own parameters (alpha's:
+    the free ``*.a``)."""
+    # over the entries the fit used: a clamped "vertex" view's censored entries (weight 0)
+    # are not the linear model, so their residual is model error, not noise (counted,
+    # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_vertex_clamp_noise.py)
+    excess, m = np.zeros(2), np.zeros(2, int)
+    for d, diff in zip(item.problem, info.difference, strict=True):
+        w = np.asarray(d.w, float)
+        used = w > 0
+        r = np.asarray(diff, float)  # model − target, (4, P)
+        e = np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)
+        excess += [e[:3].sum(), e[3].sum()]
+        m += [int(used[:3].sum()), int(used[3].sum())]
+    free = np.isfinite(first.stderr)
+    alpha_p = int(free[[P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA]].sum())
+    dof = m - np.array([int(free.sum()) - alpha_p, alpha_p])
+    tau2 = np.maximum(excess / np.maximum(dof, 1), 0.0)
+    return float(tau2[0]), float(tau2[1])
 
 
 def _with_residual_noise(second: FitResult, first: FitResult, tau2: float) -> FitResult:
