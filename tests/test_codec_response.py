@@ -13,8 +13,11 @@ from phongfit._fit.codec_response import (
     DCT8,
     CodecResponse,
     LinearisedJpeg,
+    censored_response,
     code_moments,
     dither_gain,
+    dither_variance,
+    mean_code_slope,
 )
 from phongfit.io.codecs import JpegCodec
 
@@ -65,6 +68,90 @@ def test_dither_gain_against_monte_carlo_and_its_limits():
                                                          rel=1e-6)
     a = np.linspace(0.0, 10.0, 2001)[:-1]
     assert np.mean(dither_gain(a, 10.0, 0.7)) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_dither_variance_against_monte_carlo_and_its_limits():
+    rng = np.random.default_rng(4)
+    e = rng.standard_normal(400_000)
+    for a, q, s in ((3.0, 10.0, 0.8), (4.6, 10.0, 2.0), (-7.0, 6.0, 4.0), (0.4, 2.0, 1.5)):
+        draws = q * np.round((a + s * e) / q)
+        want = draws.var()
+        # the variance of a sample variance: (μ4 − σ⁴)/n, 5 of its sd
+        tol = 5 * np.sqrt(np.mean((draws - draws.mean()) ** 4) - want ** 2) / np.sqrt(e.size)
+        assert dither_variance(a, q, s) == pytest.approx(want, abs=tol + 1e-9)
+    assert dither_variance(1.0, 10.0, 12.0) == pytest.approx(144.0 + 100.0 / 12.0)
+    assert dither_variance(0.0, 10.0, 0.5) < 1e-9  # the dead zone removes the noise
+    # the two branches meet at s = Q (the uniform rounding error is exact there to e^{-2π²};
+    # the 9 levels of the narrow sum leave out 4·10⁻⁴ of it)
+    a = np.linspace(-5.0, 5.0, 11)
+    assert np.allclose(dither_variance(a, 10.0, 9.9999), 10.0 ** 2 + 100.0 / 12.0,
+                       rtol=1e-3)
+
+
+def test_censored_response_against_monte_carlo():
+    """P is the chance a code is kept (not 0 or 255), G the derivative of the mean term
+    E[1{kept}(y − r)] in μ (central differences with common random numbers)."""
+    e = np.random.default_rng(6).standard_normal(2_000_000)
+
+    def term(mu, s, r):
+        y = mu + s * e
+        return np.mean(((y > 0.5) & (y < 254.5)) * (y - r))
+
+    for mu, s, r in ((253.8, 1.0, 253.8), (254.6, 1.2, 258.0), (1.0, 0.8, 1.0),
+                     (120.0, 3.0, 120.0), (255.5, 1.0, 262.0)):
+        kept, gain = censored_response(np.array(mu), np.array(s), np.array(r))
+        y = mu + s * e
+        assert kept == pytest.approx(np.mean((y > 0.5) & (y < 254.5)), abs=2e-3)
+        h = 0.05
+        fd = (term(mu + h, s, r) - term(mu - h, s, r)) / (2 * h)
+        assert gain == pytest.approx(fd, abs=0.01 + 0.01 * abs(fd))
+    kept, gain = censored_response(np.array(100.0), np.array(2.0))
+    assert kept == pytest.approx(1.0) and gain == pytest.approx(1.0)
+
+
+def test_mean_code_slope_is_the_derivative_of_the_mean_code():
+    """Against the derivative of E[code] by a fine trapezoid over the noise (the clip's
+    kink resolved by 400 001 points), at black, on the curve and at white."""
+    from phongfit.io import srgb_encode
+
+    tau = 0.004
+    z = np.linspace(-8.0, 8.0, 400_001)
+    phi = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+
+    def mean_code(v):
+        return np.trapezoid(255.0 * srgb_encode(np.clip(v + tau * z, 0.0, 1.0)) * phi, z)
+
+    v = np.array([0.0, 0.002, 0.03, 0.4, 0.97, 0.995, 1.0, 1.01])
+    h = 2e-5
+    want = np.array([(mean_code(x + h) - mean_code(x - h)) / (2 * h) for x in v])
+    assert np.allclose(mean_code_slope(v, tau), want, rtol=2e-3)
+    assert mean_code_slope(np.array([1.1]), tau)[0] == 0.0  # a highlight above white
+
+
+def test_decoded_moments_against_pillows_round_trips():
+    """The decoded codes' mean and scatter (before the decoder's clip) over noisy round
+    trips at quality 90, 4:2:0: the mean is the chroma-averaged image, the scatter the
+    pixels' own noise plus what the coefficients' rounding adds (and removes)."""
+    codec = _codec(90, 2)
+    h = w = 32
+    yy, xx = np.mgrid[0:h, 0:w]
+    base = np.stack([120 + 60 * np.sin(xx / 5.0), 110 + 50 * np.cos(yy / 6.0),
+                     100 + 40 * np.sin((xx + yy) / 7.0)], axis=-1)
+    base[8:14, 20:26] = [40.0, 200.0, 60.0]  # a coloured patch: chroma to bleed
+    sigma = np.where(xx < 16, 0.6, 2.5)[..., None] * np.ones(3)  # heteroscedastic
+    rng = np.random.default_rng(8)
+    draws = np.array([_round_trip(codec, base + sigma * rng.standard_normal(base.shape))
+                      for _ in range(300)])
+    lin = LinearisedJpeg(base, sigma ** 2 + 1.0 / 12.0, codec)
+    mean, variance = lin.decoded_moments()
+    measured_sd = draws.std(axis=0, ddof=1)
+    model_sd = np.sqrt(variance + 1.0 / 12.0)  # and the decoder's rounding to integers
+    assert np.median(np.abs(mean - draws.mean(axis=0))) < 0.5
+    ratio = model_sd / measured_sd
+    assert 0.85 < np.median(ratio) < 1.15
+    # the scatter follows the pixels' own noise, not the block's mean
+    for side in (xx < 12, xx >= 20):
+        assert 0.8 < np.median(ratio[side]) < 1.25
 
 
 def test_code_moments_against_monte_carlo_and_the_black_closed_form():
@@ -148,9 +235,10 @@ def test_linear_codec_gain_against_pillows_mean_round_trip():
 
 def test_jacobian_against_brute_force_refits(tmp_path, monkeypatch):
     """The computed J of a 16 × 16 jade sphere written at quality 70 against J measured
-    by refitting 24 replicates with common noise at ±2 spreads of three coordinates
-    (kd.g, ks.g, n; 168 refits through the fit engine itself): within the brute-force
-    estimate's noise, while both are far from the identity (the codec matters here)."""
+    by refitting 24 replicates with common noise at ±2 spreads of four coordinates
+    (ka.b, kd.g, ks.g, n; 216 refits through the fit engine itself): within the
+    brute-force estimate's noise, while both are far from the identity (the codec
+    matters here)."""
     from phongfit._fit import fit, lossy
     from phongfit._fit import params as P
     from phongfit._fit.api import NEUTRAL_START
@@ -178,12 +266,15 @@ def test_jacobian_against_brute_force_refits(tmp_path, monkeypatch):
     captured = {}
 
     def capture(result, views, refit, model, replicates, seed):
-        captured.update(views=views, refit=refit, free=result.free)
+        captured.update(views=views, refit=refit, free=result.free,
+                        excess=result.extra.get("noise_excess_sigma", 0.0))
         return result
 
     monkeypatch.setattr(lossy, "_corrected", capture)
     fit(view, start=NEUTRAL_START)
     views, refit, free = captured["views"], captured["refit"], captured["free"]
+    # the fits weigh by the noise their residual shows (far above the codes' width)
+    assert captured["excess"] > 3 * tau
     u0 = lossy._to_search(np.asarray(P.to_vector(scene.material), float))
 
     def fits(u):
@@ -200,22 +291,26 @@ def test_jacobian_against_brute_force_refits(tmp_path, monkeypatch):
 
     base = fits(u0)
     spread = base.std(axis=0, ddof=1)
-    cols = [P.index_of(n) for n in ("kd.g", "ks.g", "shininess")]
+    cols = [P.index_of(n) for n in ("ka.b", "kd.g", "ks.g", "shininess")]
     brute = np.zeros((16, len(cols)))
     for j, k in enumerate(cols):
         d = np.zeros(16)
         d[k] = 2 * spread[k]
         brute[:, j] = (fits(u0 + d) - fits(u0 - d)).mean(axis=0) / (2 * d[k])
     active = free & (spread > 0)
-    computed = CodecResponse(views, u0, tau, active, lambda v, u: lossy._rendered(
-        v, lossy._from_search(u), None)).jacobian(2 * spread)
+    def computed(excess):
+        jac = CodecResponse(views, u0, tau, active, lambda v, u: lossy._rendered(
+            v, lossy._from_search(u), None), excess_sigma=excess).jacobian(2 * spread)
+        return jac[np.ix_(rows, cols)] / scale
+
     rows = np.flatnonzero(active)
     scale = spread[rows][:, None] / spread[cols][None, :]  # J in spread units
-    got = computed[np.ix_(rows, cols)] / scale
     want = brute[rows] / scale
     identity = np.eye(16)[np.ix_(rows, cols)] / scale
-    # brute-force noise per entry: about sqrt(2)/(2·2·sqrt(24)) = 0.07 spreads
-    assert np.sqrt(np.mean((got - want) ** 2)) < 0.15
+    error = np.sqrt(np.mean((computed(captured["excess"]) - want) ** 2))
+    # brute-force noise per entry: about sqrt(2)/(2·2·sqrt(24)) = 0.07 spreads (measured:
+    # 0.068; projected with the codes' weights instead of the fit's, 0.089)
+    assert error < 0.1
     assert np.sqrt(np.mean((want - identity) ** 2)) > 0.2
 
 

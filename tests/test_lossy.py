@@ -366,6 +366,30 @@ def test_mapped_variance_by_hand_and_its_floor():
     assert v[1] == pytest.approx(1.0 / SINGULAR_FLOOR ** 2, rel=1e-6)
 
 
+def test_mapped_variance_of_a_removed_direction_whose_noise_is_removed_too():
+    """Both coordinates follow their sum (J = ½[[1, 1], [1, 1]] in spread units: the
+    difference is removed) and so does the noise (correlation 0.99: the difference's
+    noise variance is n = 0.01 spread²).  Along the difference the estimate is unknown:
+    its variance is 1/floor² spreads² (each coordinate half of it), not n/floor²
+    (the silver sphere's ks.b: a standard error of half a spread, z = 14)."""
+    from phongfit._fit.lossy import SINGULAR_FLOOR, mapped_variance
+
+    active = np.zeros(16, bool)
+    active[:2] = True
+    spread = np.array([2.0, 0.5])
+    jac = np.zeros((16, 16))
+    jac[:2, :2] = 0.5 * np.outer(spread, 1.0 / spread)  # ½ in spread units
+    cov = np.zeros((16, 16))
+    cov[:2, :2] = np.outer(spread, spread) * np.array([[1.0, 0.99], [0.99, 1.0]])
+    v = mapped_variance(jac, cov, active)[:2] / spread ** 2
+    # the sum: singular value 1, noise (1 + 0.99) along it: 1.99 / 2 per coordinate
+    assert v == pytest.approx(0.5 * (1.99 + 1.0 / SINGULAR_FLOOR ** 2), rel=1e-9)
+    # with the difference's noise at 1 spread² (uncorrelated) nothing is added
+    cov[:2, :2] = np.diag(spread ** 2)
+    v = mapped_variance(jac, cov, active)[:2] / spread ** 2
+    assert v == pytest.approx(0.5 * (1.0 + 1.0 / SINGULAR_FLOOR ** 2), rel=1e-9)
+
+
 def test_design_noise_and_checked_rows_on_a_linear_map():
     """A linear mean-fit map with known noise: the design's entry noise comes out as
     σ_e/(2Δ√N); a computed Jacobian equal to the truth keeps every row; one whose

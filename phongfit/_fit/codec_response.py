@@ -43,28 +43,43 @@ sRGB curve, :math:`255\,\tau\,d\,\mathrm{enc}/d\,\mathrm{lin}`, and the 8-bit ro
 
 The fit, linearised
 -------------------
-A target's fit is least squares weighted by the quantisation width of its codes
-(:mod:`phongfit._fit.objective`), i.e. least squares in code units over the object's
-unsaturated entries.  With :math:`A = \partial\,\mathrm{codes}(r)/\partial u` (the
-render's Jacobian in code units, by central differences in the search coordinates u:
-log n for n) and :math:`D` the linearised codec,
+A target's fit is least squares weighted by the noise of its entries
+(:mod:`phongfit._fit.objective`): the quantisation width of the codes and, since a JPEG's
+residual is far above that width, the excess noise the residual shows
+(:func:`phongfit._fit.engine._residual_noise_views`, ``excess_sigma`` here): in code
+units the weight of an entry is :math:`\omega = 1/(1/12 + c'^2\tau_e^2)`, c' the codes
+per linear unit, so bright entries count far more than dark ones.  Decoded codes at 0 or
+255 are censored (weight 0); which are depends on the noise, so the fit's mean response
+counts each entry with the chance P that it is kept and the mean response G of its
+term of the normal equations (:func:`censored_response`, from the decoded codes' mean
+and scatter, :meth:`LinearisedJpeg.decoded_moments`).  With :math:`A = \partial\,
+\mathrm{codes}(r)/\partial u` (the render's Jacobian in code units, by central
+differences in the search coordinates u: log n for n), B the same for the codes' *mean*
+(:func:`mean_code_slope`: 0 where a highlight is clipped at white before the codec) and
+D the linearised codec,
 
-.. math:: J = (A^\top A)^{-1} A^\top D A
+.. math:: J = (A^\top\Omega P A)^{-1} A^\top \Omega G\, D B
 
 (:class:`CodecResponse`): the fit of the codec's response to each column.  Without a
-codec D = I and J = I.  Checked against J measured by brute force (40 replicates with
-common noise at ±2 spreads in each coordinate, 840 refits) on the 32 × 32 silver sphere
-at quality 80: the entries agreed to 0.073 RMS in spread units (the brute-force
-estimate's own noise is about 0.056) and the singular values to within that noise (0.05
-and 0.03 smallest, against 0.07 and 0.04); ``tests/test_codec_response.py`` repeats the
-check on a 16 × 16 jade sphere at quality 70 (3 columns, 24 replicates: 0.099 RMS, both
-0.3 from the identity), and checks the linearised codec against Pillow's own round trips.
+codec D = I and J = I.  Checked against J measured by brute force:
 
-What it leaves out: the saturation of the codes (entries at 0 or 255 are censored by the
-fit, and which ones are depends on the noise: pearl's kd.r = 1), the clipping of the
-decoded values, and the fit's nonlinearity beyond first order.  :mod:`phongfit._fit.lossy`
-therefore checks J against the replicates' antithetic design and keeps the design's
-value in a row where they differ by more than the design's noise
+* 40 replicates with common noise at ±2 spreads in each coordinate (840 refits) on the
+  32 × 32 silver sphere at quality 80: the entries agreed to 0.072 RMS in spread units
+  (the brute-force estimate's own noise is about 0.056);
+* 24 replicates at ±3 spreads (504 refits) on the 32 × 32 jade sphere at quality 95:
+  0.054 RMS (0.091 with the codes' weights and no censoring, as this module computed
+  before: the fit's ambient colours follow the codec's change 0.9, not 0.65-0.77), and
+  :math:`\sqrt{\operatorname{diag}J^{-1}\Sigma J^{-\top}}` 1.10-1.30 spreads against
+  1.14-1.39 from the brute-force J (1.27-1.78 before);
+* ``tests/test_codec_response.py`` repeats the check on a 16 × 16 jade sphere at
+  quality 70 (4 columns, 24 replicates: 0.068 RMS, both 0.3 from the identity), and
+  checks the linearised codec, its decoded moments and the censored response against
+  Pillow's own round trips and Monte Carlo.
+
+What it leaves out: the clipping of the decoded values beyond the censoring, libjpeg's
+integer arithmetic, and the fit's nonlinearity beyond first order.
+:mod:`phongfit._fit.lossy` therefore checks J against the replicates' antithetic design
+and keeps the design's value in a row where they differ by more than the design's noise
 (:func:`~phongfit._fit.lossy.checked_rows`).
 """
 
@@ -142,6 +157,27 @@ def dither_mean(a: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def dither_variance(a: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+    r""":math:`\operatorname{Var}[Q\,\mathrm{round}((a + e)/Q)]`, e ~ N(0, s²): the
+    quantised coefficient's scatter, :math:`s^2 + Q^2/12` where the noise spans the
+    steps (s ≥ Q: the rounding error is then uniform and independent of e but for a
+    ripple of relative size :math:`e^{-2\pi^2 s^2/Q^2}` ≤ 3·10⁻⁹; at s = Q/2 it is still
+    2.5 %), else by the 9 levels within 4.5 Q of a (0 for a coefficient whose noise never
+    crosses a threshold: JPEG's dead zone)."""
+    a, q, s = np.broadcast_arrays(np.asarray(a, float), np.asarray(q, float),
+                                  np.clip(np.asarray(s, float), 1e-9, None))
+    k0 = np.floor(a / q + 0.5)
+    first = np.zeros(a.shape)
+    second = np.zeros(a.shape)
+    for j in range(-4, 5):
+        level = (k0 + j) * q
+        chance = normal_cdf((level + 0.5 * q - a) / s) - normal_cdf((level - 0.5 * q - a) / s)
+        first += chance * (level - a)
+        second += chance * (level - a) ** 2
+    narrow = np.maximum(second - first ** 2, 0.0)
+    return np.where(s >= q, s ** 2 + q ** 2 / 12.0, narrow)
+
+
 def normal_cdf(x: np.ndarray) -> np.ndarray:
     """Φ(x), vectorised (Abramowitz & Stegun 7.1.26 for erf: error below 1.5·10⁻⁷)."""
     x = np.asarray(x, float)
@@ -196,10 +232,11 @@ class LinearisedJpeg:
         planes = np.einsum("ij,hwj->ihw", YCC, np.asarray(codes, float))
         planes[1:] += 128.0
         noise = np.einsum("ij,hwj->ihw", YCC ** 2, np.asarray(variance, float))
-        self.clean, self.noise = [], []
+        self.clean, self.noise, self.pixel_noise = [], [], []
         for c in range(3):
             p = self._down(c, planes[c]) - 128.0
             v = self._down(c, noise[c]) / (1.0 if c == 0 else float(np.prod(self.factors)))
+            self.pixel_noise.append(v)
             self.clean.append(self._dct(p))
             self.noise.append(np.sqrt(np.maximum(_blocks(v).mean(axis=(2, 3)),
                                                  1e-12))[..., None, None])
@@ -260,6 +297,33 @@ class LinearisedJpeg:
         planes = [self._up(c, self._idct(coef)) for c, coef in enumerate(coefficients)]
         return np.einsum("ij,jhw->hwi", _INVERSE, np.array(planes))
 
+    def decoded_moments(self) -> tuple[np.ndarray, np.ndarray]:
+        r"""(mean, variance) of the decoded codes (H, W, 3), before the decoder's clip
+        to 0…255 and its rounding: the mean is the decode of every coefficient's mean
+        quantised value (:func:`dither_mean`; the chroma averaged and upsampled); the
+        variance the pixel's own noise (through the chroma averaging)
+        plus what the rounding adds to it, :math:`\operatorname{Var}[Q\,\mathrm{round}((a
+        + e)/Q)] - s^2` (:func:`dither_variance`; negative where the dead zone removes the
+        noise) averaged over each block's 64 coefficients (an orthonormal DCT: a pixel's
+        variance is :math:`\sum_k B_k(p)^2 v_k`, whose mean over the block is the mean of
+        the :math:`v_k`), upsampled as the plane is, and through the inverse colour
+        transform (planes independent)."""
+        mean = self.decode([dither_mean(a, self.q[c][None, None], self.noise[c])
+                            + self.q[c][None, None] * np.floor(a / self.q[c][None, None])
+                            for c, a in enumerate(self.clean)])
+        planes = []
+        for c in range(3):
+            added = dither_variance(self.clean[c], self.q[c][None, None],
+                                    self.noise[c]) - self.noise[c] ** 2
+            block = np.broadcast_to(added.mean(axis=(2, 3))[..., None, None], added.shape)
+            own = self.pixel_noise[c]
+            planes.append(self._up(c, np.maximum(own + _unblocks(block)[:own.shape[0],
+                                                                         :own.shape[1]],
+                                                 0.0)))
+        variance = np.einsum("ij,jhw->hwi", _INVERSE ** 2, np.array(planes))
+        # the clean coefficients' decode carries the level shift of the chroma planes
+        return mean + np.einsum("ij,j->i", _INVERSE, [128.0, 0.0, 0.0]), variance
+
     def response(self, d: np.ndarray, window: Sequence[np.ndarray] | None = None,
                  secant: bool = False) -> np.ndarray:
         """D d: the decoded codes' mean change (H, W, 3) for a code perturbation d, every
@@ -276,6 +340,16 @@ def _codes_per_linear(linear: np.ndarray) -> np.ndarray:
     from ..io import quantisation_width
 
     return 1.0 / quantisation_width(linear, 1.0 / 255.0, "srgb")
+
+
+def _model_codes(linear: np.ndarray) -> np.ndarray:
+    """The render in 8-bit sRGB codes, continued straight above white (the fit's model is
+    not clipped: a highlight above 1 is a residual)."""
+    from ..io import srgb_encode
+
+    v = np.asarray(linear, float)
+    top = 255.0 * (1.0 - srgb_encode(1.0 - 1e-6)) / 1e-6  # codes per linear unit at 1
+    return np.where(v > 1.0, 255.0 + top * (v - 1.0), 255.0 * srgb_encode(np.clip(v, 0.0, 1.0)))
 
 
 def code_moments(linear: np.ndarray, tau: float, nodes: int = 121) -> tuple[np.ndarray,
@@ -299,48 +373,130 @@ def code_moments(linear: np.ndarray, tau: float, nodes: int = 121) -> tuple[np.n
     return mean, np.maximum(np.square(codes) @ w - np.square(mean), 0.0)
 
 
+_LEGENDRE = np.polynomial.legendre.leggauss(24)
+
+
+def srgb_slope(linear: np.ndarray) -> np.ndarray:
+    r"""d enc/d v of the sRGB curve (IEC 61966-2-1: 12.92 on the linear segment below
+    0.0031308, :math:`1.055/2.4\,v^{1/2.4 - 1}` above)."""
+    v = np.asarray(linear, float)
+    return np.where(v <= 0.0031308, 12.92,
+                    (1.055 / 2.4) * np.maximum(v, 0.0031308) ** (1.0 / 2.4 - 1.0))
+
+
+def mean_code_slope(linear: np.ndarray, tau: float) -> np.ndarray:
+    r""":math:`\partial E[\mathrm{code}]/\partial v` of each linear entry v, the code
+    :math:`255\,\mathrm{enc}(\mathrm{clip}(v + e, 0, 1))` with e ~ N(0, τ²):
+    :math:`255\int_{z_0}^{z_1}\mathrm{enc}'(v + \tau z)\varphi(z)\,dz` over the z that
+    keep v + τz inside [0, 1] (within ±6), by 24-point Gauss–Legendre on that interval
+    split at the curve's knee (the clip is an end, not a kink inside): the slope of the
+    curve averaged over the noise, 0 where the noise is clipped (a highlight above 1
+    does not move its codes)."""
+    v = np.asarray(linear, float)
+    if tau <= 0:
+        return np.where((v > 0) & (v < 1), 255.0 * srgb_slope(v), 0.0)
+    lo = np.clip(-v / tau, -6.0, 6.0)
+    hi = np.clip((1.0 - v) / tau, -6.0, 6.0)
+    knee = np.clip((0.0031308 - v) / tau, lo, hi)  # where the curve's slope jumps
+    x, w = _LEGENDRE
+    total = np.zeros(v.shape)
+    for a, b in ((lo, knee), (knee, hi)):
+        half = 0.5 * np.maximum(b - a, 0.0)
+        z = (0.5 * (a + b))[..., None] + half[..., None] * x
+        phi = np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+        total += half * ((srgb_slope(v[..., None] + tau * z) * phi) @ w)
+    return 255.0 * total
+
+
+def censored_response(mean: np.ndarray, sd: np.ndarray, model: np.ndarray | None = None,
+                      low: float = 0.5, high: float = 254.5) -> tuple[np.ndarray, np.ndarray]:
+    r"""(P, G) per entry: the chance that a decoded code y ~ N(μ = ``mean``, s² =
+    ``sd``²) is kept by the fit (:math:`P = \Phi(z_h) + \Phi(z_l) - 1`, :math:`z_l = (\mu
+    - l)/s`, :math:`z_h = (h - \mu)/s`: codes 0 and 255 are censored, weight 0) and the
+    mean response of its term of the normal equations to μ,
+
+    .. math:: G = \partial_\mu E[1\{l < y < h\}(y - r)] = P - z_l\varphi(z_l)
+              - z_h\varphi(z_h) + (\mu - r)\,\frac{\varphi(z_l) - \varphi(z_h)}{s},
+
+    r = ``model`` (the render in codes, not clipped; μ when not given).  Far from the
+    clips P = G = 1; the fit of entries next to one responds less (G/P = 0.71 at 1 s below
+    it), and an entry whose render is above white but whose codes are sometimes kept (the
+    chroma of its neighbours pulls them below 255) responds far more: its residual is
+    large, and how often it is kept moves with μ."""
+    mean, sd = np.asarray(mean, float), np.maximum(np.asarray(sd, float), 1e-9)
+    z_lo, z_hi = (mean - low) / sd, (high - mean) / sd
+    phi_lo, phi_hi = (np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi) for z in (z_lo, z_hi))
+    kept = np.maximum(normal_cdf(z_hi) + normal_cdf(z_lo) - 1.0, 0.0)
+    gain = kept - z_lo * phi_lo - z_hi * phi_hi
+    if model is not None:
+        gain = gain + (mean - np.asarray(model, float)) * (phi_lo - phi_hi) / sd
+    return kept, gain
+
+
 class CodecResponse:
-    r"""The pieces of :math:`J = (A^\top A)^{-1}A^\top D A` at one search point u (module
-    docstring), computed once: the render's Jacobian A in code units (central
-    differences, 2 renders per active coordinate), the linearised codec of each lossy
-    view (noise τ before the codec; several τ with ``weights``: the responses are
-    averaged over them, as the replicates' mean is over their noise levels) and each
-    column's DCT coefficients.
+    r"""The pieces of :math:`J = (A^\top\Omega P A)^{-1}A^\top\Omega G\,D B` at one search
+    point u (module docstring), computed once: the render's Jacobian A in code units
+    (central differences, 2 renders per active coordinate) and B of the codes' mean, the
+    fit's weights Ω (``excess_sigma``: the noise its weights add to the codes' width),
+    the censoring's P and G, the linearised codec of each lossy view (noise τ before the
+    codec; several τ with ``weights``: the responses are averaged over them, as the
+    replicates' mean is over their noise levels) and each column's DCT coefficients.
     :meth:`jacobian` then gives J for any window of the gains (cheap).  ``render(view,
     u)`` gives (RGB (H, W, 3), object mask); lossless views have D = I."""
 
     def __init__(self, views, u: np.ndarray, tau: float | Sequence[float], active: np.ndarray,
                  render: Callable[[object, np.ndarray], tuple[np.ndarray, np.ndarray]],
-                 step: float = 1e-4, weights: Sequence[float] | None = None) -> None:
+                 step: float = 1e-4, weights: Sequence[float] | None = None,
+                 excess_sigma: float = 0.0) -> None:
         self.size = int(np.asarray(u).size)
         self.taus = np.atleast_1d(np.asarray(tau, float))
         w = np.ones(self.taus.size) if weights is None else np.asarray(weights, float)
         self.weights = w / w.sum()
         self.idx = np.flatnonzero(active)
-        self.parts = []  # per view: (usable mask, columns, codec or None, coefficients)
+        self.parts = []  # per view: (usable, fit columns, codecs or None, coefficients, gain)
+        rows = []  # per view: (entries, the fit's columns, weights, chance kept)
+        middle = float(self.taus[self.taus.size // 2])
         for v in views:
             rgb, inside = render(v, u)
-            slope = _codes_per_linear(rgb)
-            columns = []
+            slope = _codes_per_linear(np.minimum(rgb, 0.99))  # above white: as code 254
+            derivatives = []
             for k in self.idx:
                 e = np.zeros(self.size)
                 h = step * max(1.0, abs(float(u[k])))
                 e[k] = h
-                columns.append((render(v, u + e)[0] - render(v, u - e)[0]) / (2 * h) * slope)
-            usable = inside[..., None] & (rgb > 0.0) & (rgb < 1.0 - 0.5 / 255.0)
+                derivatives.append((render(v, u + e)[0] - render(v, u - e)[0]) / (2 * h))
+            columns = [d * slope for d in derivatives]  # the model's, as the fit weighs it
+            omega = 1.0 / (1.0 / 12.0 + (slope * float(excess_sigma)) ** 2)
             if v.lossy is None:
-                self.parts.append((usable, columns, None, None))
+                usable = inside[..., None] & (rgb > 0.0) & (rgb < 1.0 - 0.5 / 255.0)
+                self.parts.append((usable, columns, None, None, None))
+                rows.append((usable, columns, omega, np.ones(rgb.shape)))
                 continue
+            usable = np.broadcast_to(inside[..., None], rgb.shape)
             codecs = []
             for t in self.taus:
                 mean, variance = code_moments(rgb, t)
                 codecs.append(LinearisedJpeg(mean, variance + 1.0 / 12.0, v.lossy))
+            # which decoded codes the fit censors (at 0 or 255), from their mean (a white
+            # highlight on a green object bleeds its chroma into its neighbours) and
+            # scatter (the coefficients' rounding adds to the noise)
+            decoded, spread = codecs[self.taus.size // 2].decoded_moments()
+            kept, gain = censored_response(decoded, np.sqrt(spread + 1.0 / 12.0),
+                                           _model_codes(rgb))
+            # the codes' mean moves by E[code'] (clipped where v ± τ leaves [0, 1])
+            coded = mean_code_slope(rgb, middle)
             self.parts.append((usable, columns, codecs,
-                               [codecs[0].coefficients(c) for c in columns]))
-        # the fit's linear response to the decoded change: (AᵀA)⁻¹Aᵀ over usable entries
-        self.projection = np.linalg.pinv(np.concatenate(
-            [np.array([c[usable] for c in columns]).T for usable, columns, _, _ in self.parts]
-        )) if self.idx.size else None
+                               [codecs[0].coefficients(d * coded) for d in derivatives], gain))
+            rows.append((usable, columns, omega, kept))
+        # the fit's linear response to the decoded change d: (AᵀΩPA)⁻¹AᵀΩ(G d) over the
+        # object's entries, P the chance an entry is kept (not at 0 or 255) and G its
+        # mean response (censored_response)
+        self.projection = None
+        if self.idx.size:
+            a = np.concatenate([np.array([c[m] for c in cols]).T for m, cols, _, _ in rows])
+            om = np.concatenate([o[m] for m, _, o, _ in rows])
+            pk = np.concatenate([k[m] for m, _, _, k in rows])
+            self.projection = np.linalg.pinv((a * (om * pk)[:, None]).T @ a) @ (a * om[:, None]).T
 
     def _mean_gains(self, codecs, coefficients, window) -> list[np.ndarray]:
         """Each plane's gains (:meth:`LinearisedJpeg.gains`) averaged over the noise
@@ -362,7 +518,7 @@ class CodecResponse:
             return out
         r = np.asarray(reach, float)[self.idx] / np.sqrt(3.0)
         rows_d = []
-        for usable, columns, codecs, coefficients in self.parts:
+        for usable, columns, codecs, coefficients, gain in self.parts:
             if codecs is None:
                 responses = columns
             else:
@@ -377,6 +533,7 @@ class CodecResponse:
                 responses = [codecs[0].decode([c * g for c, g in zip(
                     cs, self._mean_gains(codecs, cs, w), strict=True)])
                     for cs, w in zip(coefficients, windows, strict=True)]
+                responses = [gain * c for c in responses]
             rows_d.append(np.array([c[usable] for c in responses]).T)
         out[np.ix_(self.idx, self.idx)] = self.projection @ np.concatenate(rows_d)
         return out

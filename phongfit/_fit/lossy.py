@@ -480,7 +480,8 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     response = CodecResponse(views, centre, tau_hat * np.exp(w_tau * np.sqrt(3.0)
                                                             * np.array([-1.0, 0.0, 1.0])),
                              active, lambda v, u: _rendered(v, _from_search(u), model),
-                             weights=(1.0, 4.0, 1.0))
+                             weights=(1.0, 4.0, 1.0),
+                             excess_sigma=float(result.extra.get("noise_excess_sigma", 0.0)))
     measured = design_jacobian(signs, delta, plus, minus)
     noise = design_noise(signs, delta, plus, minus, measured, sd_tau, active)
     _, from_design = checked_rows(response.jacobian(delta, joint=True), measured, noise,
@@ -762,13 +763,31 @@ def mapped_variance(jac: np.ndarray, cov: np.ndarray, active: np.ndarray,
     r"""(16,) :math:`\operatorname{diag}(J^{-1}\Sigma J^{-\top})`: the variance of
     :math:`\tilde u = m^{-1}(\hat u)` to first order (Σ = ``cov``, the replicates'
     covariance), with J's singular values in units of the replicates' spreads taken ≥
-    ``floor`` (:data:`SINGULAR_FLOOR`); Σ's own diagonal outside the block."""
+    ``floor`` (:data:`SINGULAR_FLOOR`); Σ's own diagonal outside the block.
+
+    A direction :math:`v_k` whose singular value is below the floor is one the codec
+    nearly removes, and with it the replicates' noise along its image :math:`u_k`
+    (:math:`n_k = u_k^\top\Sigma_s u_k` ≪ 1 in spread units: the chroma of a small
+    highlight carries neither the colour nor its noise).  There the estimate is not
+    known at all (the correction cannot move it), so its variance along :math:`v_k` is
+    at least :math:`1/\text{floor}^2` spreads², not :math:`n_k/\text{floor}^2` (which
+    gave ks.b on a 32 × 32 silver sphere at quality 80 a standard error of half a
+    spread and a z of 14)."""
     out = np.array(np.diag(cov), float)
     idx = _block(jac, active)
     if idx.size:
-        spread = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        inv = _scaled_inverse(jac, idx, spread, lambda sv: 1.0 / np.maximum(sv, floor))
-        out[idx] = np.einsum("ij,jk,ik->i", inv, cov[np.ix_(idx, idx)], inv)
+        spread = np.sqrt(np.maximum(np.diag(cov), 0.0))[idx]
+        s = np.where(spread > 0, spread, 1.0)
+        u, sv, vt = np.linalg.svd(jac[np.ix_(idx, idx)] * s[None, :] / s[:, None])
+        noise = cov[np.ix_(idx, idx)] / (s[:, None] * s[None, :])  # Σ in spread units
+        inverse = (vt.T / np.maximum(sv, floor)[None, :]) @ u.T
+        scaled = inverse @ noise @ inverse.T
+        low = sv < floor
+        if low.any():
+            along = np.einsum("ik,ij,jk->k", u[:, low], noise, u[:, low])
+            scaled = scaled + (vt[low].T * (np.maximum(1.0 - along, 0.0) / floor ** 2)) \
+                @ vt[low]
+        out[idx] = np.diag(scaled) * s ** 2
     return out
 
 
