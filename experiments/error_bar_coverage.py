@@ -38,8 +38,14 @@ luminance but not its colour: a per-coordinate slope cannot describe that.  The 
 one (:mod:`phongfit._fit.lossy`) computes the mean fit's Jacobian through the file's
 codec (:mod:`phongfit._fit.codec_response`), checks it against the replicates' design,
 steps and maps the scatter with the whole matrix, and widens by a coverage factor
-simulated from the standard error's own uncertainty; its table is ``summary.md`` (seeds
-1000-1199) and the other cases are in the README.
+simulated from the standard error's own uncertainty.  As first computed, that J projected
+the codec's change with the codes' weights and ignored the censoring of codes at 0 and
+255: against brute-force refits the ambient colours' response was 0.65-0.77 for a true
+0.90, and the intervals 10-25 % too wide (97-98.5 % on ka and kd here); with the fit's own
+weights, the censoring and the clipped highlight's codes it is within the brute force's
+noise.  The 8-bit kind's τ̂ was 10-16 % low (alpha pooled with the colours), now
+estimated apart.  The table is ``summary.md`` (seeds 1000-1199) and the other cases are
+in the README.
 
 ``--quality``, ``--material``, ``--size`` and ``--first-seed`` change the JPEG quality
 (written with Pillow, 4:2:0 chroma: at quality 95 the same codes as
@@ -49,10 +55,10 @@ counted; ``coverage.csv`` also records, for JPEG fits, the uncorrected estimate,
 bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, the
 coverage factor, τ̂ and the CPU seconds of the fit.
 
-Usage (from the repository root; the table committed here took about 16 minutes on a
-shared 2-core machine with another run beside it: 200 Gaussian and 200 8-bit fits in
-~13 s after compiling, 200 JPEG fits in 920 s, ~4.5 s of CPU each: 89-97 replicate
-refits and the computed Jacobian per JPEG fit)::
+Usage (from the repository root; the table committed here was run on the 2-core machine
+as two halves of 100 JPEG fits side by side, 484 s each, ~4.3 s of CPU per fit: 89-97
+replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits take ~13 s
+after compiling; the per-fit rows do not depend on how the seeds are split)::
 
     python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000
     python experiments/error_bar_coverage.py --kinds jpeg --jpeg-seeds 40 --first-seed 9000 \\

@@ -133,40 +133,32 @@ and the noise level (τ̂, its log standard error, the RMS of the τ_i).
 Known limits
 ------------
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
-given, 40 fits per case; the table in the README).  The cases the method was developed
-on: silver 32 × 32 at quality 80 (seeds 8000-8039) 92.5-97.5 % per parameter (the
-previous method: 80-82.5 % on the specular colours), pearl 36 × 36 at quality 90
-(7000-7039) 92.5-100 %, jade 32 × 32 at quality 85 (0-39) 90-100 %, copper 32 × 32 at
-quality 95 (0-39) 92.5-100 %.  Fresh cases, chosen and run once after the method was
-fixed (the README's table): most cells 90-100 %, with single specular colours below
-(gold 40 × 40 at quality 70: ks.r 85 %; emerald at quality 90: ks.b 87.5 %).  What
-remains:
+given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 fits:
+93.5-98.0 % per parameter, RMS z 0.95 (seeds 1000-1199; 100 fresh ones: 91-99 %, RMS z
+1.00).  Twelve other cases of 40 fits (six materials at qualities 70-95, 32²-40²): mean
+95.3 % over their 120 cells, 10 cells below 90 % (about 6 expected by chance at 40
+fits), 4 of them brass's.  What remains:
 
-* **too wide more often than too short.**  About a third of the cells are at 100 %
-  (RMS z 0.6-0.9 on those parameters; with 40 fits a true 96 % shows as 100 % one time
-  in five).  Measured on the four development cases: the inverse Jacobian's
-  amplification of the replicates' scatter matches the estimates' (median ratio
-  0.91-1.10; with λ = 0.1 it was 15 % high), the replicates' scatter matches the
-  estimator's at the truth except where τ̂ comes out high (pearl: median τ̂ 0.0054 for a
-  truth of 0.004, scatter 1.15× the estimator's; recalibrating τ̂ at u2 from the K
-  replicates' codec residuals was tried and changed nothing), and the last step, the
-  1/K and the coverage factor add 5-10 %.  The replicates' noise levels spread over τ̂'s
-  uncertainty, which widens Σ once; the coverage factor no longer widens for it a second
-  time;
-* **directions the codec nearly removes.**  Where J's singular value is near 0 (a small
-  highlight's colour at low quality) the interval is that of J's floored inverse
-  (:data:`SINGULAR_FLOOR`): wide, and right only as far as the computed J is right
-  there (about 0.05 per entry).  A coloured highlight (gold's, emerald's) is where the
-  fresh cases fell short;
+* **a clipped highlight far from linear**: brass (ks.r = 0.99, its red highlight above
+  white) has uncorrected specular colours 20-25 replicate spreads low, and over that
+  range the mean-fit map is not the local linear model the Newton steps and the
+  standard errors use: the corrected ks.g stops short (77.5 % covered, z down to -4.6)
+  and ks.r scatters over 0.64-2.42 for a truth of 0.99 (RMS z 1.30).  A test-inversion
+  interval (the set of x whose replicates' mean explains x̂) would cover it, at the cost
+  of a search per coordinate;
+* **too wide on some materials**: 29 of the 120 cells are at 100 % (15 expected).  Where
+  the codec removes a direction together with its noise (silver's specular chroma) the
+  variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), and τ̂
+  comes out high on saturated materials (pearl's median 0.0053, brass's 0.0071, for a
+  truth of 0.004: the codec residual is calibrated at the first corrected point, which
+  for them is far from the truth);
 * **the spread is evaluated near the estimate, not the truth**, and it depends on the
-  material (a grey material's chroma is a dead zone of the codec: the silver sphere's
-  replicates scatter less at the truth than at the estimates);
-* **τ̂ can fail outright**: on one silver target of 40 (seed 8034) τ̂ was 0.0009 for a
-  truth of 0.004 and ks.b's z was 8.4;
-* **the computed J is first order**: it leaves out the codes' saturation (the design's
-  rows replace it there), the clipping of decoded values and libjpeg's integer
-  arithmetic (against Pillow's own mean round trip at quality 50 it leaves 0.19 of the
-  codec's change unexplained, the identity 0.67).
+  material (a grey material's chroma is a dead zone of the codec);
+* **the computed J is first order**: it leaves out libjpeg's integer arithmetic and the
+  fit's nonlinearity beyond first order (against Pillow's own mean round trip at quality
+  50 it leaves 0.19 of the codec's change unexplained, the identity 0.67; on brass at
+  quality 80 the linearised codec's change is 21 % off the brute force's in RMS, where
+  the censoring and weights it projects with are right).
 
 Which formats
 -------------
