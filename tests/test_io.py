@@ -158,6 +158,9 @@ def test_quantisation_width_is_one_code_by_hand(tmp_path, bits, encoding):
     # the function the fitter uses (phongfit.io.quantisation_width) is that one
     np.testing.assert_allclose(quantisation_width(d.pixels, 1.0 / top, encoding), want,
                                rtol=1e-9, atol=0)
+    if encoding == "srgb":  # a value above white (a render's highlight) is in the top bin
+        above = quantisation_width(np.array([[1.02, 1.1, 3.0, 1.0]]), 1.0 / top, encoding)
+        np.testing.assert_allclose(above[0, :3], width[-1], rtol=1e-12)
     if encoding == "srgb" and bits == 8:
         # code 1 lies on the curve's linear segment: 1/255 divided by its slope 12.92
         assert d.quantization_step_linear()[0, 1, 0] == pytest.approx(1 / 255 / 12.92,
