@@ -137,7 +137,9 @@ given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 f
 93.5-98.0 % per parameter, RMS z 0.95 (seeds 1000-1199; 100 fresh ones: 91-99 %, RMS z
 1.00).  Twelve other cases of 40 fits (six materials at qualities 70-95, 32²-40²): mean
 95.3 % over their 120 cells, 10 cells below 90 % (about 6 expected by chance at 40
-fits), 4 of them brass's.  What remains:
+fits), 4 of them brass's.  Fresh 200-fit cases: bronze 32² at quality 85 93.5-97.5 %,
+cyan rubber 32² at 90 90.5-97.5 %, polished gold 40² at 85 93.5-99.0 % (kd too wide,
+below).  What remains:
 
 * **a clipped highlight far from linear**: brass (ks.r = 0.99, its red highlight above
   white) has uncorrected specular colours 20-25 replicate spreads low, and over that
@@ -146,7 +148,11 @@ fits), 4 of them brass's.  What remains:
   and ks.r scatters over 0.64-2.42 for a truth of 0.99 (RMS z 1.30).  A test-inversion
   interval (the set of x whose replicates' mean explains x̂) would cover it, at the cost
   of a search per coordinate;
-* **too wide on some materials**: 29 of the 120 cells are at 100 % (15 expected).  Where
+* **too wide on some materials**: 29 of the 120 cells are at 100 % (15 expected), and
+  polished gold's kd covers 98.5-99 % over 200 fits (the standard errors claim 1.18-1.35
+  spreads of amplification where the estimates show 1.09-1.16; the computed J at the
+  truth agrees with the brute force there, so the excess is in J at the fit's own point
+  and τ̂, not pinned down).  Where
   the codec removes a direction together with its noise (silver's specular chroma) the
   variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), and τ̂
   comes out high on saturated materials (pearl's median 0.0053, brass's 0.0071, for a
