@@ -69,9 +69,9 @@ codec D = I and J = I.  Checked against J measured by brute force:
 * 24 replicates at ±3 spreads (504 refits) on the 32 × 32 jade sphere at quality 95:
   0.050 RMS (0.091 with the codes' weights and no censoring, as this module computed
   before: the fit's ambient colours follow the codec's change 0.9, not 0.65-0.77), and
-  :math:`\sqrt{\operatorname{diag}J^{-1}\Sigma J^{-\top}}` 1.09-1.35 spreads against
-  0.86-1.39 from the brute-force J (1.27-1.78 before; the corrected estimates of 200
-  fits scattered 1.09-1.49 times the uncorrected ones);
+  :math:`\sqrt{\operatorname{diag}J^{-1}\Sigma J^{-\top}}` on ka and kd 1.15-1.31
+  spreads against 1.14-1.29 from the brute-force J (1.30-1.77 before; the corrected
+  estimates of 200 fits scattered 1.09-1.49 times the uncorrected ones);
 * ``tests/test_codec_response.py`` repeats the check on a 16 × 16 jade sphere at
   quality 70 (4 columns, 24 replicates: 0.068 RMS, both 0.3 from the identity), and
   checks the linearised codec, its decoded moments and the censored response against
