@@ -5,25 +5,18 @@ coverage 91.5 % on ka.r, RMS z 1.11, before the split)."""
 
 import numpy as np
 import pytest
+from scenes import one_light_sphere
 
 import phongfit as pf
 from phongfit._fit import View, fit
 from phongfit._fit.api import NEUTRAL_START
-
-SCENE = {
-    "image": {"width": 48, "height": 48}, "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
-    "geometry": {"type": "sphere", "radius": 1}, "global_ambient": [0.2, 0.2, 0.2],
-    "lights": [{"type": "directional", "direction": [-1, -1, -1],
-                "diffuse": [0.8, 0.8, 0.8], "specular": [1, 1, 1]}],
-    "material": {"name": "jade"},
-}
 
 
 @pytest.mark.parametrize("alpha_noise", [False, True], ids=["exact-alpha", "noisy-alpha"])
 def test_colour_noise_of_an_rgba_target_is_not_diluted_by_alpha(tmp_path, alpha_noise):
     from phongfit.io import read_image, write_image
 
-    scene = pf.scene_from_dict(SCENE)
+    scene = pf.scene_from_dict(one_light_sphere("jade", 48))
     clean = np.asarray(pf.render(scene, dtype="float64"), float)
     assert np.all(clean[..., 3][clean[..., 3] > 0] == 1.0)  # opaque: alpha 1 on the object
     tau = 0.004  # linear noise before the 8-bit sRGB quantisation

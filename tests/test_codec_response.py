@@ -8,6 +8,7 @@ import io
 
 import numpy as np
 import pytest
+from scenes import one_light_sphere
 
 from phongfit._fit.codec_response import (
     DCT8,
@@ -247,12 +248,7 @@ def test_jacobian_against_brute_force_refits(tmp_path, monkeypatch):
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
 
-    scene = scene_from_dict({
-        "image": {"width": 16, "height": 16}, "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
-        "geometry": {"type": "sphere", "radius": 1}, "global_ambient": [0.2, 0.2, 0.2],
-        "lights": [{"type": "directional", "direction": [-1, -1, -1],
-                    "diffuse": [0.8, 0.8, 0.8], "specular": [1, 1, 1]}],
-        "material": {"name": "jade"}})
+    scene = scene_from_dict(one_light_sphere("jade", 16))
     clean = np.asarray(render(scene, dtype="float64"), float)
     tau = 0.004
     noisy = np.clip(clean + np.random.default_rng(0).normal(0, tau, clean.shape), 0, 1)

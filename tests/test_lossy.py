@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes import one_light_sphere
 
 from phongfit._fit import View
 from phongfit.io import read_image, srgb_encode, write_image
@@ -514,12 +515,7 @@ def test_a_coefficient_at_its_bound_keeps_a_standard_error(tmp_path):
     from phongfit.render import render
     from phongfit.scene import scene_from_dict
 
-    scene = scene_from_dict({
-        "image": {"width": 16, "height": 16}, "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
-        "geometry": {"type": "sphere", "radius": 1}, "global_ambient": [0.2, 0.2, 0.2],
-        "lights": [{"type": "directional", "direction": [-1, -1, -1],
-                    "diffuse": [0.8, 0.8, 0.8], "specular": [1, 1, 1]}],
-        "material": {"name": "red_plastic"}})
+    scene = scene_from_dict(one_light_sphere("red_plastic", 16))
     clean = np.asarray(render(scene, dtype="float64"), float)
     noisy = np.clip(clean + np.random.default_rng(1).normal(0, 0.004, clean.shape), 0, 1)
     codes = np.rint(srgb_encode(noisy[..., :3]) * 255).astype(np.uint8)
