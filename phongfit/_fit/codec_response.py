@@ -349,7 +349,7 @@ def _model_codes(linear: np.ndarray) -> np.ndarray:
     from ..io import srgb_encode
 
     v = np.asarray(linear, float)
-    top = 255.0 * (1.0 - srgb_encode(1.0 - 1e-6)) / 1e-6  # codes per linear unit at 1
+    top = 255.0 * float(srgb_slope(1.0))  # codes per linear unit at white
     return np.where(v > 1.0, 255.0 + top * (v - 1.0), 255.0 * srgb_encode(np.clip(v, 0.0, 1.0)))
 
 

@@ -747,12 +747,18 @@ def trusted(step: np.ndarray, spread: np.ndarray | None, free: np.ndarray,
     return step * min(1.0, limit / reach) if reach > 0 else step
 
 
+def _scaled_svd(jac: np.ndarray, idx: np.ndarray, spread: np.ndarray):
+    r"""(s, U, σ, Vᵀ): the block ``idx`` of J in units of the spreads s (``spread`` over
+    the block, 1 where it is 0), :math:`S^{-1}JS = U\,\mathrm{diag}\,\sigma\,V^\top`."""
+    s = np.where(spread[idx] > 0, spread[idx], 1.0)
+    return (s, *np.linalg.svd(jac[np.ix_(idx, idx)] * s[None, :] / s[:, None]))
+
+
 def _scaled_inverse(jac: np.ndarray, idx: np.ndarray, spread: np.ndarray,
                     shrink) -> np.ndarray:
     """J⁻¹ on the block ``idx`` through the SVD of J in spread units, each singular value
     σ inverted as ``shrink(σ)``."""
-    s = np.where(spread[idx] > 0, spread[idx], 1.0)
-    u, sv, vt = np.linalg.svd(jac[np.ix_(idx, idx)] * s[None, :] / s[:, None])
+    s, u, sv, vt = _scaled_svd(jac, idx, spread)
     return (s[:, None] * (vt.T * shrink(sv)[None, :]) @ u.T) / s[None, :]
 
 
@@ -774,9 +780,7 @@ def mapped_variance(jac: np.ndarray, cov: np.ndarray, active: np.ndarray,
     out = np.array(np.diag(cov), float)
     idx = _block(jac, active)
     if idx.size:
-        spread = np.sqrt(np.maximum(np.diag(cov), 0.0))[idx]
-        s = np.where(spread > 0, spread, 1.0)
-        u, sv, vt = np.linalg.svd(jac[np.ix_(idx, idx)] * s[None, :] / s[:, None])
+        s, u, sv, vt = _scaled_svd(jac, idx, np.sqrt(np.maximum(np.diag(cov), 0.0)))
         noise = cov[np.ix_(idx, idx)] / (s[:, None] * s[None, :])  # Σ in spread units
         inverse = (vt.T / np.maximum(sv, floor)[None, :]) @ u.T
         scaled = inverse @ noise @ inverse.T
