@@ -179,6 +179,12 @@ def dither_variance(a: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
     return np.where(s >= q, s ** 2 + q ** 2 / 12.0, narrow)
 
 
+def normal_pdf(x: np.ndarray) -> np.ndarray:
+    """φ(x), the standard normal density."""
+    x = np.asarray(x, float)
+    return np.exp(-0.5 * x * x) / np.sqrt(2.0 * np.pi)
+
+
 def normal_cdf(x: np.ndarray) -> np.ndarray:
     """Φ(x), vectorised (Abramowitz & Stegun 7.1.26 for erf: error below 1.5·10⁻⁷)."""
     x = np.asarray(x, float)
@@ -404,8 +410,7 @@ def mean_code_slope(linear: np.ndarray, tau: float) -> np.ndarray:
     for a, b in ((lo, knee), (knee, hi)):
         half = 0.5 * np.maximum(b - a, 0.0)
         z = (0.5 * (a + b))[..., None] + half[..., None] * x
-        phi = np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
-        total += half * ((srgb_slope(v[..., None] + tau * z) * phi) @ w)
+        total += half * ((srgb_slope(v[..., None] + tau * z) * normal_pdf(z)) @ w)
     return 255.0 * total
 
 
@@ -426,7 +431,7 @@ def censored_response(mean: np.ndarray, sd: np.ndarray, model: np.ndarray | None
     large, and how often it is kept moves with μ."""
     mean, sd = np.asarray(mean, float), np.maximum(np.asarray(sd, float), 1e-9)
     z_lo, z_hi = (mean - low) / sd, (high - mean) / sd
-    phi_lo, phi_hi = (np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi) for z in (z_lo, z_hi))
+    phi_lo, phi_hi = normal_pdf(z_lo), normal_pdf(z_hi)
     kept = np.maximum(normal_cdf(z_hi) + normal_cdf(z_lo) - 1.0, 0.0)
     gain = kept - z_lo * phi_lo - z_hi * phi_hi
     if model is not None:
