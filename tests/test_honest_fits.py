@@ -150,6 +150,27 @@ def test_jpeg_errors_cover_the_truth_and_the_model_is_flagged(tmp_path, scene, i
 # --------------------------------------------------------------------------- 10. non-finite
 
 
+@pytest.mark.parametrize("sigma", [1e10, 1e-12])
+def test_float32_fit_with_a_far_off_noise_sigma_is_still_right(tmp_path, sigma):
+    """The noise σ scales the objective by 1/σ² and does not move its minimum; the
+    precision-aware stop once compared φ'² and φ·Σ(Wy)² themselves, which underflow
+    (σ = 1e10: φ'² < 1e-38) or overflow (σ = 1e-12) in float32, so it stopped after one
+    step: ``fit --noise-sigma 1e10`` reported kd.r 0.796 (truth 0.751), n 18 (truth 51),
+    ``converged: true``, exit 0 (on this 16² gold sphere)."""
+    small = {**SCENE, "image": {"width": 16, "height": 16}, "material": {"name": "gold"}}
+    truth = scene_from_dict(small).material
+    target = tmp_path / "t.exr"
+    write_image(target, np.asarray(render(scene_from_dict(small), dtype="float64")))
+    scene_file = tmp_path / "s.json"
+    scene_file.write_text(json.dumps(small))
+    out = tmp_path / "f.json"
+    assert main(["fit", str(target), "--scene", str(scene_file), "-o", str(out), "--quiet",
+                 "--noise-sigma", str(sigma), "--dtype", "float32"]) == 0
+    d = json.loads(out.read_text())
+    assert d["material"]["shininess"] == pytest.approx(float(truth.shininess), rel=1e-4)
+    assert d["material"]["diffuse"][:3] == pytest.approx(list(truth.diffuse[:3]), rel=1e-4)
+
+
 def test_float32_overflowing_target_is_refused_not_infinite(scene, image):
     big = image.copy()
     big[..., 3] = 1e37  # alpha sums overflow float32: kd.a = inf before

@@ -394,13 +394,17 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     # φ'²/(2φ'') is below that, no step can reduce the objective at working precision.
     eps = 8.0 * jnp.finfo(dtype).eps  # (a margin for the summation order)
     yy_total = jnp.sum(gram[0, 0])
+    # the test is made on φ, φ', φ'' over Σ(Wy)², which it is invariant to: φ'² and
+    # φ·Σ(Wy)² themselves underflow (σ ≫ the signal) or overflow (σ ≪ it) in float32
+    scale = jnp.where(yy_total > 0, yy_total, 1.0)
 
     def body(state):
         t, lo, hi, done, it, _, _ = state
         n = jnp.where(frozen, 0.0, jnp.exp(t))
         lin = _solve_linear(views, gram, n, x_lin, columns)
-        predicted = 0.5 * lin.dphi ** 2 / jnp.where(lin.d2phi > 0, lin.d2phi, jnp.inf)
-        floor = 2.0 * eps * jnp.sqrt(jnp.maximum(lin.phi, 0.0) * yy_total) + eps ** 2 * yy_total
+        dphi, d2phi = lin.dphi / scale, lin.d2phi / scale
+        predicted = 0.5 * dphi ** 2 / jnp.where(d2phi > 0, d2phi, jnp.inf)
+        floor = 2.0 * eps * jnp.sqrt(jnp.maximum(lin.phi, 0.0) / scale) + eps ** 2
         resolved = (lin.d2phi > 0) & (predicted <= floor)
         lo = jnp.where(lin.dphi < 0, t, lo)
         hi = jnp.where(lin.dphi > 0, t, hi)
