@@ -94,6 +94,11 @@ def test_bad_option_on_a_new_path_creates_nothing(batch, tmp_path, capsys):
     b'{\n  "items": []\n}\n',                               # pretty-printed JSON
     b'{"id":"a","image":"a.exr","status":"ok","result":{}}\nhello',  # a foreign tail
     b"\x89PNG\r\n\x1a\n",
+    # a whole JSON object with an "id" first, not a record, without a newline: once
+    # taken for a torn record and cut (the file emptied, then the results written)
+    b'{"id":"mine","note":"important"}',
+    b'{"id": 7, "status": "pending"}',
+    b'{"id":"a","image":"a.exr","status":"ok","result":{}}\n{"id":"b","status":"queued"}',
 ])
 def test_a_foreign_file_is_never_repaired_or_overwritten(batch, tmp_path, capsys, content):
     out = tmp_path / "other.json"

@@ -194,6 +194,14 @@ def _is_record(rec: Any) -> bool:
             and rec.get("status") in ("ok", "error"))
 
 
+def _is_json(line: bytes) -> bool:
+    try:
+        json.loads(line)
+    except (ValueError, RecursionError):
+        return False
+    return True
+
+
 def _lock_holder(fd: int) -> str:
     """The PID holding a lock on the file open at ``fd`` (from /proc/locks), or "?"."""
     try:
@@ -312,7 +320,9 @@ class ResultsFile:
             if repair:
                 os.write(self._fd, b"\n")
             return None
-        if not tail.lstrip().startswith(_RECORD_START):
+        if not tail.lstrip().startswith(_RECORD_START) or _is_json(tail):
+            # a whole JSON value that is not a record ({"id": 7, "note": ...} without a
+            # newline) is someone else's: only a record cut short is ours to cut
             raise InputError(str(foreign).format(len(complete) + 1))
         return len(data) - len(tail)  # a record cut short by an interrupted run
 
