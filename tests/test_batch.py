@@ -217,6 +217,28 @@ def test_fit_batch_cli_bad_input(tmp_path, capsys):
     assert main(["fit-batch", str(noimg), "-o", str(tmp_path / "nodir" / "r.jsonl")]) == 2
 
 
+@pytest.mark.parametrize("sigma", [1e-320, 1e300, "1e-20"])
+def test_manifest_noise_sigma_has_the_bounds_of_the_option(tmp_path, capsys, sigma):
+    """An item's noise_sigma is --noise-sigma's: 1e-320 failed the item with
+    "LinAlgError: Singular matrix" (1/σ overflows) and 1e300 fitted nothing (every
+    weight 0 in float32) and recorded the start as a converged result, exit 0."""
+    man = tmp_path / "m.json"
+    man.write_text(json.dumps([{"image": "a.exr", "noise_sigma": sigma}]))
+    out = tmp_path / "r.jsonl"
+    assert main(["fit-batch", str(man), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "noise_sigma: must be in [1e-15, 1e+15]" in err[0], err
+    assert not out.exists()
+
+
+def test_api_view_sigma_has_the_bounds_of_noise_sigma():
+    sc = scene_from_dict(scene_dict(size=8))
+    image = np.asarray(render(sc, dtype="float64"))
+    for sigma in (1e-320, 1e300, np.full((8, 8), 1e-30)):
+        with pytest.raises(phongfit.InputError, match="sigma must be in"):
+            fit(View(image, sc, sigma=sigma), dtype="float64")
+
+
 def test_read_data_synthetic_manifest():
     items = read_manifest(ROOT / "data_synthetic" / "manifest.json")
     assert len(items) == 178 and len({i.id for i in items}) == 178

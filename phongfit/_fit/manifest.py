@@ -44,7 +44,7 @@ from typing import Any
 
 from ..errors import InputError
 from ..validate import number
-from .objective import View
+from .objective import MAX_NOISE_SIGMA, MIN_NOISE_SIGMA, View
 
 _KEYS = {"id", "image", "scene", "noise_sigma", "encoding"}
 
@@ -104,7 +104,9 @@ def _sigma(value, where: str) -> float | None:
     if value in (None, ""):
         return None
     s = number(value, f"{where}: noise_sigma", parse=True, lo=0.0)
-    return s if s > 0 else None
+    if s == 0:
+        return None
+    return number(s, f"{where}: noise_sigma", lo=MIN_NOISE_SIGMA, hi=MAX_NOISE_SIGMA)
 
 
 def _item(raw: Any, base: Path, where: str) -> ManifestItem:

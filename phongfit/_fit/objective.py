@@ -507,6 +507,9 @@ def _ones(rows: int, cols: int, npdt: np.dtype):
     return jax.device_put(np.ones((rows, cols), npdt))
 
 
+MIN_NOISE_SIGMA, MAX_NOISE_SIGMA = 1e-15, 1e15  # beyond: no image's noise (1/σ² overflows)
+
+
 def _entry_sigma(sigma, shape, label: str) -> np.ndarray | None:
     if sigma is None:
         return None
@@ -521,6 +524,10 @@ def _entry_sigma(sigma, shape, label: str) -> np.ndarray | None:
                          f"got shape {s.shape}")
     if not np.all(np.isfinite(s)) or np.any(s <= 0):
         raise InputError(f"{label}: sigma must be finite and positive")
+    if np.any(s < MIN_NOISE_SIGMA) or np.any(s > MAX_NOISE_SIGMA):
+        raise InputError(f"{label}: sigma must be in [{MIN_NOISE_SIGMA:g}, "
+                         f"{MAX_NOISE_SIGMA:g}] (linear units), got values in "
+                         f"[{float(s.min()):.3g}, {float(s.max()):.3g}]")
     return s
 
 

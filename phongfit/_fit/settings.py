@@ -27,7 +27,7 @@ from ..material import Material, get_material
 from ..scene import MODELS
 from ..validate import number
 from . import params as P
-from .objective import View
+from .objective import MAX_NOISE_SIGMA, MIN_NOISE_SIGMA, View
 from .presets import Preset, apply_preset, check_preset_conflicts, get_preset
 from .solvers import DEFAULT_SOLVER, Options, check_solver, default_options
 
@@ -37,7 +37,6 @@ NEUTRAL_START = Material(
 """The default start when no material is given: mid-grey diffuse and specular, n = 10."""
 
 MULTISTART_SPREAD = 0.5  # generic solvers: extra starts are start·(1 + 0.5u), u ~ U(−1, 1)
-MIN_NOISE_SIGMA, MAX_NOISE_SIGMA = 1e-15, 1e15  # beyond: no image's noise (1/σ² overflows)
 MAX_STEPS = 1_000_000
 MAX_STARTS = 10_000
 
