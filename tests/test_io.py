@@ -320,6 +320,21 @@ def test_malformed_sidecar(tmp_path, rgba):
         read_metadata(tmp_path / "a.jpg")
 
 
+@pytest.mark.parametrize("text, match", [("[" * 100000 + "]" * 100000, "nested too deeply"),
+                                         ('{"a": 1' + "0" * 5000 + "}", "digits")])
+def test_deep_or_huge_header_metadata_is_malformed(tmp_path, rgba, text, match):
+    """A phongfit:scene header nested 100000 deep: exit 1 (RecursionError) from
+    ``phongfit fit x.exr`` before."""
+    path = tmp_path / "deep.exr"
+    spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], 4, "float")
+    spec.attribute("phongfit:scene", text)
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_image(rgba.astype(np.float32))
+    out.close()
+    with pytest.raises(InputError, match=f"malformed metadata.*{match}"):
+        read_metadata(path)
+
+
 def test_metadata_must_be_json(tmp_path, rgba):
     with pytest.raises((TypeError, ValueError)):
         write_image(tmp_path / "a.exr", rgba, metadata={"x": float("nan")})

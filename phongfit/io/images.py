@@ -318,6 +318,11 @@ def _metadata_from(path: Path, spec: oiio.ImageSpec) -> dict | None:
         meta = json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: malformed metadata in {where}: {e}") from e
+    except RecursionError:
+        raise InputError(f"{path}: malformed metadata in {where}: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer beyond the digit limit
+        raise InputError(f"{path}: malformed metadata in {where}: "
+                         f"{' '.join(str(e).split())}") from None
     if not isinstance(meta, dict):
         raise InputError(f"{path}: malformed metadata in {where}: expected a JSON object")
     return meta
