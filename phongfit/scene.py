@@ -221,7 +221,12 @@ def _transform(value, path: str) -> tuple | None:
         raise InputError(f"{path}: expected a 4x4 matrix (row-major list of 4 rows)")
     rows = tuple(tuple(_number(x, f"{path}[{i}][{j}]") for j, x in enumerate(r))
                  for i, r in enumerate(value))
-    if abs(np.linalg.det(np.array(rows)[:3, :3])) < 1e-12:
+    if rows[3] != (0, 0, 0, 1):
+        raise InputError(f"{path}: must be affine: the last row must be [0, 0, 0, 1], got "
+                         f"{list(rows[3])}")
+    # singular relative to its size: a uniform scale by 1e-5 (det 1e-15) is a transform
+    lin = np.array(rows)[:3, :3]
+    if abs(np.linalg.det(lin)) <= 1e-12 * float(np.max(np.abs(lin))) ** 3:
         raise InputError(f"{path}: the 3x3 part is singular")
     return rows
 

@@ -194,6 +194,18 @@ def test_fit_batch_records_malformed_inline_scenes(tmp_path, capsys):
     (b"\xff\xfe{\x00}", ".json", "not UTF-8"),
     (json.dumps(scene_with(geometry={"type": "sphere", "transform": [[1, 2], 3, 4, 5]})),
      ".json", "transform"),
+    # a last row other than [0, 0, 0, 1]: the sphere inverted the whole 4x4 (exit 1,
+    # LinAlgError, for w = 0; a silently wrong sphere for a projective row) and meshes
+    # ignored the row
+    (json.dumps(scene_with(geometry={"type": "sphere", "transform": [
+        [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]]})), ".json", "affine"),
+    (json.dumps(scene_with(geometry={"type": "sphere", "transform": [
+        [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [1, 1, 1, 0]]})), ".json", "affine"),
+    (json.dumps(scene_with(geometry={"type": "teapot", "transform": [
+        [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 2]]})), ".json", "affine"),
+    (json.dumps(scene_with(image={"width": 8, "height": 8}, geometry={
+        "type": "sphere", "transform": [[1, 0, 0, 0], [0, 1, 0, 0], [2, 2, 0, 0], [0, 0, 0, 1]]})),
+     ".json", "singular"),
 ])
 def test_malformed_scenes_exit_2(tmp_path, capsys, content, suffix, needle):
     path = tmp_path / f"s{suffix}"

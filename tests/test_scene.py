@@ -334,3 +334,11 @@ def test_spot_cutoff_limits_accepted():
         d = minimal(lights=[{"type": "spot", "position": [0, 0, 5], "direction": [0, 0, -1],
                              "cutoff_deg": cutoff}])
         assert scene_from_dict(d).lights[0].cutoff_deg == cutoff
+
+
+def test_a_small_uniform_scale_is_not_singular():
+    """Singularity is judged relative to the matrix's size: a uniform scale by 1e-5
+    (det 1e-15) was refused as "the 3x3 part is singular" by an absolute 1e-12."""
+    d = minimal(geometry={"type": "sphere", "radius": 1e5, "transform": [
+        [1e-5, 0, 0, 0], [0, 1e-5, 0, 0], [0, 0, 1e-5, 0], [0, 0, 0, 1]]})
+    assert scene_from_dict(d).geometry.transform[0][0] == 1e-5
