@@ -119,6 +119,7 @@ def cmd_render(args) -> int:
 
 
 def cmd_materials(args) -> int:
+    _require_stdout()
     try:
         _print_materials(args)
     except BrokenPipeError:  # `phongfit materials | head -1`: the reader has gone
@@ -160,7 +161,7 @@ def cmd_schema(args) -> int:
 
     text = json.dumps(scene_schema(), indent=2, ensure_ascii=False) + "\n"
     if args.output is None:
-        sys.stdout.write(text)
+        _print_stdout(text, end="")
     else:
         from .io import atomic_write_text
 
@@ -301,6 +302,8 @@ def cmd_fit(args) -> int:
 
     out = _check_output(args.output)
     mtl = _check_output(args.mtl) if args.mtl else None
+    if args.json:
+        _require_stdout()
     if mtl is not None:
         mtl_text(mtl, {}, name=args.mtl_name)  # the name is checked before the fit
         if os.fspath(mtl) == os.fspath(out) and os.fspath(out) != "-":
@@ -380,8 +383,16 @@ def _adequacy_warning(d: dict, views, quiet: bool) -> None:
          f"x the assumed noise (chi-squared test); likely causes: {'; '.join(causes)}", False)
 
 
+def _require_stdout() -> None:
+    """Exit 2 before any work (or any file written) when standard output, which the
+    command prints to, was closed at the start (``>&-``: Python's ``sys.stdout`` is None)."""
+    if sys.stdout is None:
+        raise InputError("cannot write to standard output: it is closed")
+
+
 def _print_stdout(text: str, end: str = "\n") -> None:
     """Print to stdout; a closed pipe (``| head``) ends the output quietly, as Unix tools do."""
+    _require_stdout()
     try:
         sys.stdout.write(text + end)
         sys.stdout.flush()
@@ -507,6 +518,7 @@ def cmd_convert(args) -> int:
     from .scene import load_scene
     from .scene_convert import convert_in_scene
 
+    _require_stdout()  # the result is printed (after -o is written)
     out = _check_output(args.output) if args.output else None
     if args.theta_d is not None and not (math.isfinite(args.theta_d)
                                          and 0.0 <= args.theta_d < 90.0):
@@ -905,7 +917,8 @@ def run() -> NoReturn:
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
-            stream.flush()
+            if stream is not None:  # None: started with the descriptor closed (>&-)
+                stream.flush()
         except (BrokenPipeError, ValueError):  # the reader has gone; a closed stream
             pass
     os._exit(code)

@@ -241,6 +241,36 @@ def test_broken_pipe_exits_quietly():
     assert run.returncode == 0
 
 
+@pytest.mark.parametrize("output", ["/dev/stdout", "-"])
+def test_broken_pipe_on_a_special_output_exits_quietly(tmp_path, output):
+    """`-o /dev/stdout | head -c 10`: a write to the special file once failed with
+    "cannot write file: Broken pipe", exit 2 (the 480 KB teapot OBJ fills the pipe, so
+    the reader has gone before the write ends)."""
+    run = subprocess.run(f"{sys.executable} -m phongfit mesh teapot -o {output} --quiet "
+                         "| head -c 10; exit ${PIPESTATUS[0]}", shell=True,
+                         executable="/bin/bash", capture_output=True, timeout=120,
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert (run.returncode, len(run.stdout), run.stderr) == (0, 10, b"")
+
+
+@pytest.mark.parametrize("args", [["materials"], ["schema"], ["schema", "-o", "-"],
+                                  ["mesh", "sphere", "-o", "-"],
+                                  ["convert", "--material", "gold", "-o", "c.json"]])
+def test_closed_stdout_is_exit_2_with_one_line(tmp_path, args):
+    """Started with standard output closed (`>&-`): exit 1 with a traceback
+    (AttributeError: 'NoneType' object has no attribute 'flush') before; now exit 2,
+    one line, nothing written."""
+    import shlex
+
+    run = subprocess.run(f"{sys.executable} -m phongfit {shlex.join(args)} >&-", shell=True,
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert run.returncode == 2, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "standard output" in lines[0] and "closed" in lines[0], lines
+    assert os.listdir(tmp_path) == []
+
+
 def test_ctrl_c_in_fit_batch_exits_130(tmp_path):
     scene = pf.scene_from_dict(SPHERE)
     write_image(tmp_path / "a.exr", np.asarray(pf.render(scene, dtype="float64")),

@@ -13,6 +13,7 @@ renamed).
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -91,18 +92,52 @@ def _write_special(path: str | os.PathLike, write: Callable[[str], None], suffix
     if os.fspath(path) == STDOUT:
         import sys
 
-        sys.stdout.flush()
-        out = sys.stdout.buffer
-        out.write(data)
-        out.flush()
+        if sys.stdout is None:  # `phongfit ... -o - >&-`
+            raise OSError(errno.EBADF, "standard output is closed")
+        try:
+            sys.stdout.flush()
+            out = sys.stdout.buffer
+            out.write(data)
+            out.flush()
+        except BrokenPipeError:  # `| head -1`: the reader has gone, as for Unix tools
+            _stdout_gone()
         return
     fd = os.open(path, os.O_WRONLY)
     try:
         view = memoryview(data)
         while view:
             view = view[os.write(fd, view):]
+    except BrokenPipeError:  # /dev/stdout or a FIFO whose reader has gone
+        out = _fstat_quiet(1)
+        if out is not None and os.path.samestat(os.fstat(fd), out):
+            _stdout_gone()
     finally:
         os.close(fd)
+
+
+def _fstat_quiet(fd: int) -> os.stat_result | None:
+    try:
+        return os.fstat(fd)
+    except OSError:
+        return None
+
+
+def _stdout_gone() -> None:
+    """After a broken pipe on standard output: point it at /dev/null, so that later
+    writes and the exit's flush stay silent (the reader has gone; nothing is wrong)."""
+    import sys
+
+    try:
+        if sys.stdout is not None:
+            try:
+                sys.stdout.flush()
+            except (BrokenPipeError, ValueError):
+                pass
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, 1)
+        os.close(fd)
+    except OSError:
+        pass
 
 
 def _stage(target: Path, write: Callable[[str], None]) -> str:
