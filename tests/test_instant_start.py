@@ -284,6 +284,50 @@ def test_served_equals_in_process(server, target, tmp_path, case):
     assert _served_count(server, target) == before + 1
 
 
+@pytest.mark.parametrize("output", ["/dev/stdout", "/proc/self/fd/1"])
+def test_output_to_this_process_stdout_is_not_served(server, target, tmp_path, output):
+    """`fit -o /dev/stdout > file` with a server running: the server opened its own
+    /dev/stdout, so the user's file stayed empty (0 bytes, exit 0).  Such a command runs
+    in the client's process."""
+    before = _served_count(server, target)
+    run = subprocess.run(f"{sys.executable} -m phongfit fit target.exr -o {output} --quiet "
+                         f"> {tmp_path / 'out.json'}", shell=True, cwd=target,
+                         env=env(XDG_RUNTIME_DIR=server), capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr
+    d = json.loads((tmp_path / "out.json").read_text())
+    assert d["material"]["shininess"] == pytest.approx(JADE_SHININESS, rel=1e-3)
+    assert _served_count(server, target) == before
+
+
+def test_served_output_into_a_closed_pipe_exits_quietly(server, target):
+    """`fit ... --json | head -c 1` through the server: the client's relay of the
+    output raised BrokenPipeError (a traceback, exit 1, in some runs)."""
+    proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit", "target.exr", "-o", "-",
+                             "--json", "--history", "--quiet"], cwd=target,
+                            env=env(XDG_RUNTIME_DIR=server), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.read(1)
+    proc.stdout.close()  # the reader goes; ~40 KB are still to come
+    err = proc.stderr.read()
+    assert proc.wait(timeout=600) == 0 and err == b"", err
+
+
+def test_client_drops_output_to_a_gone_reader():
+    from phongfit.server import client
+
+    class Gone:
+        buffer = None
+
+        def write(self, s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def fileno(self):
+            raise ValueError("no descriptor")
+
+    client._write(Gone(), b"x")  # no exception
+
+
 def _served_count(server, target) -> int:
     status = phongfit(["server", "status"], target, XDG_RUNTIME_DIR=server)
     assert status.returncode == 0, status.stderr

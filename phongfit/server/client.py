@@ -19,9 +19,26 @@ def _request(argv: list[str]) -> dict:
             **W.identity()}
 
 
+def _names_own_descriptors(argv: list[str]) -> bool:
+    """Whether an argument is a path under /dev or /proc (``-o /dev/stdout``,
+    ``/dev/fd/3``, ``/proc/self/fd/1``): in the server those would be the server's own
+    streams and descriptors, not this process's, so such a command runs here."""
+    cwd = os.getcwd()
+    for tok in argv:
+        for part in (tok, tok.partition("=")[2]):
+            if part and os.path.abspath(os.path.join(cwd, part)).startswith(
+                    ("/dev/", "/proc/")):
+                return True
+    return False
+
+
 def forward(argv: list[str]) -> int | None:
     """Run ``phongfit argv`` on the server; its exit code, or None when no (compatible)
-    server is there (the caller then runs the command in-process)."""
+    server is there (the caller then runs the command in-process), or when the command
+    must run here: a standard stream closed at the start (``>&-``), or a path naming
+    this process's own streams (:func:`_names_own_descriptors`)."""
+    if sys.stdout is None or sys.stderr is None or _names_own_descriptors(argv):
+        return None
     sock = W.connect()
     if sock is None:
         return None
@@ -65,14 +82,22 @@ def forward(argv: list[str]) -> int | None:
 
 
 def _write(stream, data: bytes) -> None:
-    buf = getattr(stream, "buffer", None)
-    if buf is not None:
-        stream.flush()
-        buf.write(data)
-        buf.flush()
-    else:
-        stream.write(data.decode(errors="replace"))
-        stream.flush()
+    try:
+        buf = getattr(stream, "buffer", None)
+        if buf is not None:
+            stream.flush()
+            buf.write(data)
+            buf.flush()
+        else:
+            stream.write(data.decode(errors="replace"))
+            stream.flush()
+    except BrokenPipeError:  # `| head -1`: the reader has gone; drop the rest quietly
+        try:
+            fd = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(fd, stream.fileno())
+            os.close(fd)
+        except (OSError, ValueError):
+            pass
 
 
 def _control(op: str, timeout: float) -> dict | None:
