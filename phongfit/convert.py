@@ -115,10 +115,18 @@ def _cos_theta(theta_d_deg: float | None) -> float:
     return math.cos(math.radians(theta))
 
 
+#: The largest exponent taken (a scene's shininess is at most 1e12 too): beyond it the
+#: mappings overflow (4·1e308 is inf) and the image-level fits have nothing to resolve.
+MAX_EXPONENT = 1e12
+#: The smallest roughness taken: its Blinn-Phong exponent 2/α² − 2 is MAX_EXPONENT.
+MIN_ROUGHNESS = math.sqrt(2.0 / (MAX_EXPONENT + 2.0))
+
+
 def _check(values: ArrayLike, name: str) -> np.ndarray:
     x = np.asarray(values, dtype=float)
-    if np.any(~np.isfinite(x)) or np.any(x < 0):
-        raise ValueError(f"{name}: exponents must be finite and >= 0")
+    if np.any(~np.isfinite(x)) or np.any(x < 0) or np.any(x > MAX_EXPONENT):
+        raise ValueError(f"{name}: exponents must be finite and in [0, {MAX_EXPONENT:g}], "
+                         f"got {values!r}")
     return x
 
 
@@ -228,6 +236,9 @@ def blinn_exponent_from_roughness(alpha: ArrayLike):
     a = np.asarray(alpha, dtype=float)
     if np.any(~np.isfinite(a)) or np.any(a <= 0) or np.any(a > 1):
         raise ValueError(f"roughness: expected 0 < α <= 1, got {alpha!r}")
+    if np.any(a < MIN_ROUGHNESS):  # 1/α² overflows (1e-300: ZeroDivisionError)
+        raise ValueError(f"roughness: expected α >= {MIN_ROUGHNESS:.4g} (Blinn-Phong exponent "
+                         f"<= {MAX_EXPONENT:g}), got {alpha!r}")
     return _out(2.0 / (a * a) - 2.0)
 
 

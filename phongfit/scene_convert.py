@@ -114,6 +114,8 @@ def light_highlights(scene: Scene, model: str, value: float) -> list[LightHighli
     lobe parameter ``value`` (see the module docstring)."""
     lobe = LOBES[model]
     terms, index, (_, view, points) = specular_terms(scene, lobe.base)
+    if terms.spec_weight is None:  # no light, or none with a specular colour
+        raise ValueError("scene: no light has a specular colour")
     out = []
     energies = []
     for t, (w, b, colour) in enumerate(zip(terms.spec_weight, terms.spec_base,

@@ -325,6 +325,29 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_cli_extreme_values_and_specular_free_scenes_exit_2(tmp_path, capsys):
+    """Each exited 1 before: 1e308 overflowed to inf ("Out of range float values are not
+    JSON compliant"), roughness 1e-300 divided by zero (2/α² with α² = 0), and a scene
+    with no light, or no light with a specular colour, was TypeError ('NoneType' object
+    is not iterable) in light_highlights."""
+    _bad(["convert", "--from", "phong", "--shininess", "1e308"], capsys)
+    _bad(["convert", "--from", "blinn-phong", "--to", "ggx", "--shininess", "1e13"], capsys)
+    _bad(["convert", "--from", "ggx", "--roughness", "1e-300"], capsys)
+    base = {"image": {"width": 16, "height": 16}, "camera": {"eye": [0, 0, 3]},
+            "geometry": {"type": "sphere"}, "material": {"name": "gold"}}
+    for lights in ([], [{"type": "directional", "direction": [-1, -1, -1],
+                         "specular": [0, 0, 0]}]):
+        scene = tmp_path / "s.json"
+        scene.write_text(json.dumps({**base, "lights": lights}))
+        err = _bad(["convert", "--scene", str(scene)], capsys)
+        assert "no light has a specular colour" in err
+        scene.unlink()
+    assert list(tmp_path.iterdir()) == []
+    # the largest accepted values still convert
+    assert main(["convert", "--from", "phong", "--shininess", "1e12", "--theta-d", "89"]) == 0
+    assert main(["convert", "--from", "ggx", "--roughness", "1.5e-6"]) == 0
+
+
 @pytest.mark.slow
 def test_image_fit_agrees_with_phongfits_own_fitter(w1_like):
     """phongfit.fit (float64, ks RGB and shininess free, Blinn-Phong) on the W1-like scene's
