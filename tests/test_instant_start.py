@@ -328,6 +328,19 @@ def test_client_drops_output_to_a_gone_reader():
     client._write(Gone(), b"x")  # no exception
 
 
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "0"])
+def test_bad_idle_timeout_is_exit_2_and_starts_nothing(tmp_path, value):
+    """--idle-timeout nan passed the "> 0" check (NaN compares false) and the server
+    failed to start: exit 1 ("ValueError: Invalid value NaN")."""
+    run = tmp_path / "xdg"
+    run.mkdir(mode=0o700)
+    r = phongfit(["server", "start", "--idle-timeout", value], tmp_path, XDG_RUNTIME_DIR=run)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--idle-timeout" in lines[0], lines
+    assert not (run / "phongfit" / "server.sock").exists()
+
+
 def _served_count(server, target) -> int:
     status = phongfit(["server", "status"], target, XDG_RUNTIME_DIR=server)
     assert status.returncode == 0, status.stderr

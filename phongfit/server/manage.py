@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -21,8 +22,9 @@ def _describe(info: dict) -> str:
 
 def start(idle_timeout: float = W.DEFAULT_IDLE_S, quiet: bool = False) -> int:
     """Start the server in the background; return once it accepts requests."""
-    if idle_timeout <= 0:
-        raise InputError(f"server start: --idle-timeout must be positive, got {idle_timeout}")
+    if not (math.isfinite(idle_timeout) and 0 < idle_timeout <= 1e9):  # nan: exit 1 before
+        raise InputError(f"server start: --idle-timeout must be a positive number of seconds "
+                         f"(at most 1e9), got {idle_timeout}")
     info = client.ping()
     if info is not None:
         if not quiet:
