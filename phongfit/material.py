@@ -140,6 +140,8 @@ def material_names() -> list[str]:
 
 
 def get_entry(name: str) -> MaterialEntry:
+    if not isinstance(name, str):  # 3.strip(): AttributeError before
+        raise TypeError(f"material name: expected a string, got {type(name).__name__}")
     try:
         return _index()[name.strip().lower()]
     except KeyError:

@@ -215,6 +215,23 @@ def make_shader(scene: Scene, dtype: str = "float32", gbuffer: GBuffer | None = 
 
 
 @scoped
+def _check_material_values(material: Material) -> None:
+    """InputError unless the material's (concrete) values are finite and non-negative: a
+    shininess of -1 or NaN rendered an image (NaN pixels for NaN) without a word.
+    Traced values (render under jax.jit / grad) are not checked."""
+    for name in ("ambient", "diffuse", "specular", "shininess", "emission"):
+        value = getattr(material, name)
+        if value is None or isinstance(value, jax.core.Tracer):
+            continue
+        try:
+            v = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"material.{name}: expected numbers") from None
+        if not np.all(np.isfinite(v)) or np.any(v < 0):
+            raise InputError(f"material.{name}: values must be finite and non-negative, got "
+                             f"{np.round(v, 6).tolist()}")
+
+
 def render(scene: Scene, dtype: str = "float32", material: Material | None = None,
            gbuffer: GBuffer | None = None) -> jnp.ndarray:
     """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4).
@@ -228,6 +245,7 @@ def render(scene: Scene, dtype: str = "float32", material: Material | None = Non
         raise TypeError(f"scene: expected a phongfit Scene, got {type(scene).__name__}")
     if material is not None and not isinstance(material, Material):
         raise TypeError(f"material: expected a phongfit Material, got {type(material).__name__}")
+    _check_material_values(scene.material if material is None else material)
     check_dtype(dtype)
     shader = make_shader(scene, dtype, gbuffer)
     mat = as_dtype(scene.material if material is None else material, shader.dtype)

@@ -328,3 +328,32 @@ def test_render_arguments_are_named_in_errors():
         pf.render(scene, material={"diffuse": [1, 1, 1]})
     with pytest.raises(InputError, match="dtype"):
         pf.make_shader(scene, dtype="int8")
+
+
+def test_render_refuses_negative_or_nan_material_values():
+    """shininess -1 rendered a (wrong) image and NaN an image of NaN pixels, silently."""
+    scene = pf.scene_from_dict(SPHERE)
+    for mat in (pf.Material(shininess=np.array(-1.0)), pf.Material(shininess=np.array(np.nan)),
+                pf.Material(diffuse=np.array([0.5, -0.1, 0.5, 1.0])),
+                pf.Material(emission=np.array([np.inf, 0.0, 0.0]))):
+        with pytest.raises(InputError, match="material.*finite and non-negative"):
+            pf.render(scene, material=mat)
+    # traced materials (gradients through render) are not checked
+    import jax
+
+    g = jax.grad(lambda n: pf.render(scene, material=pf.Material(
+        specular=np.ones(4), shininess=n), dtype="float64")[..., 0].sum())(10.0)
+    assert np.isfinite(g)
+
+
+def test_fit_view_without_a_scene_and_non_string_names_are_type_errors():
+    """View(image, None) and View(image, {...}) raised AttributeError ('NoneType' object
+    has no attribute 'material'); get_material(3) AttributeError ('int' object has no
+    attribute 'strip')."""
+    scene = pf.scene_from_dict(SPHERE)
+    image = np.asarray(pf.render(scene, dtype="float64"))
+    for bad in (None, SPHERE):
+        with pytest.raises(TypeError, match="View.scene: expected a phongfit Scene"):
+            fit(View(image, bad), dtype="float64")
+    with pytest.raises(TypeError, match="material name"):
+        pf.get_material(3)

@@ -101,6 +101,12 @@ class View:
         lossy: the codec of a lossy file (:class:`phongfit.io.codecs.JpegCodec` for a
             JPEG, from :meth:`from_image`); None for lossless targets.  A fit of a lossy
             view corrects the codec's bias (:mod:`phongfit._fit.lossy`).
+        white_margin: codes below white that are also taken as saturated (excluded) in a
+            quantised target, 0 by default: a lossy codec spreads a highlight clipped at
+            white over the codes below 255 (JPEG ringing), and a clipped entry decoded
+            at 250 is not a measurement of an unclipped 0.96.  Set by the lossy
+            correction from the codec's own image of the fit
+            (:func:`phongfit._fit.lossy.white_margin`), and kept by its replicates.
     """
 
     target: Any
@@ -111,6 +117,7 @@ class View:
     encoding: str = "linear"
     name: str = ""
     lossy: Any = None
+    white_margin: int = 0
 
     @classmethod
     def from_image(cls, image, scene: Scene, **kw) -> View:
@@ -266,8 +273,11 @@ def as_views(target, scene: Scene | None = None) -> list[View]:
     """The views ``fit`` was given: a :class:`View`, a list of them, a ``(target, scene)``
     pair, or a target image with ``scene``."""
     if scene is not None:
-        return [View(target, scene)]
+        return as_views(View(target, scene))
     if isinstance(target, View):
+        if not isinstance(target.scene, Scene):  # None, a dict: AttributeError before
+            raise TypeError(f"{target.label}: View.scene: expected a phongfit Scene, got "
+                            f"{type(target.scene).__name__}")
         return [target]
     if (isinstance(target, tuple) and len(target) == 2 and isinstance(target[1], Scene)):
         return [View(*target)]
@@ -646,7 +656,8 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
         qstep = float(view.quantization_step)
         if not (0 < qstep < 1):
             raise InputError(f"{label}: quantization_step must be in (0, 1), got {qstep}")
-        from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
+        # when needed: phongfit.io loads OpenImageIO
+        from ..io import quantisation_width, srgb_decode
 
         width = quantisation_width(target, qstep, view.encoding).reshape(h * w, 4)[pixels]
         if sigma is None:
@@ -654,6 +665,11 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
         else:
             sigma_p = sigma.reshape(h * w, 4)[pixels]
         tol_hi = 0.5 * width[:, :3]
+        margin = int(view.white_margin)
+        if margin > 0:  # codes 255 - margin … 255 are saturated too (View.white_margin)
+            edge = 1.0 - (margin + 0.5) * qstep
+            floor = float(srgb_decode(edge)) if view.encoding == "srgb" else edge
+            tol_hi = np.maximum(tol_hi, 1.0 - floor)
     else:
         sigma_p = None if sigma is None else sigma.reshape(h * w, 4)[pixels]
         tol_hi = FLOAT_SATURATION_TOL
