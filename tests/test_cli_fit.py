@@ -56,6 +56,20 @@ def test_fit_json_on_stdout(target, tmp_path, capsys):
     assert printed["model"] == "blinn-phong" and "phongfit_version" in printed
 
 
+def test_multistart_beyond_the_shininess_grid(target, tmp_path):
+    """--multistart 34 (more starts than the 33 points of varpro's shininess grid) exited
+    1: "incompatible shapes for broadcasting: (33,), (34,)"; the extra starts repeat the
+    best grid minimum."""
+    t, s = target
+    out = tmp_path / "f.json"
+    assert main(["fit", str(t), "--scene", str(s), "-o", str(out), "--multistart", "34",
+                 "--quiet", "--dtype", "float64"]) == 0
+    d = json.loads(out.read_text())
+    assert d["multistart"]["starts"] == 34
+    np.testing.assert_allclose(d["material"]["shininess"], get_entry("jade").shininess,
+                               rtol=1e-5)
+
+
 def test_fit_preset(target, tmp_path, capsys):
     """--preset picks a measured setting (accurate: float64) and refuses explicit
     solver/dtype flags beside it."""

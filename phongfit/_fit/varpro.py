@@ -376,7 +376,10 @@ def varpro_solve(problem: Problem, x0, free_idx: tuple[int, ...], opts: Options,
     inf = jnp.full((1,), jnp.inf, dtype)
     is_min = ((costs <= jnp.concatenate([inf, costs[:-1]]))
               & (costs <= jnp.concatenate([costs[1:], inf])))
-    order = jnp.argsort(jnp.where(is_min, costs, jnp.inf))[:starts]
+    ranked = jnp.argsort(jnp.where(is_min, costs, jnp.inf))
+    if starts > ranked.shape[0]:  # more starts than grid points (--multistart 34 > 33)
+        ranked = jnp.concatenate([ranked, jnp.broadcast_to(ranked[0], (starts - ranked.shape[0],))])
+    order = ranked[:starts]
     k = jnp.where(is_min[order], order, order[0])  # fewer minima than starts: repeat the best
 
     # 2. safeguarded Newton on φ'(t) = 0 in the brackets, batched over the starts; a start
