@@ -12,6 +12,7 @@ import pytest
 from phongfit.errors import InputError
 from phongfit.io import (
     atomic_write_text,
+    atomic_write_texts,
     quantisation_width,
     read_image,
     read_metadata,
@@ -414,6 +415,27 @@ def test_failed_rename_cleans_up(tmp_path, rgba):
     with pytest.raises(InputError, match="e.tif: cannot write image"):
         write_image(tmp_path / "e.tif", rgba, metadata=SCENE)
     assert sorted(os.listdir(tmp_path)) == ["d.png", "e.tif"]
+
+
+def test_ctrl_c_between_two_staged_files_leaves_no_temporary(tmp_path, monkeypatch):
+    """`fit -o fit.json --mtl fit.mtl` interrupted after fit.json was staged: only an
+    OSError removed the staged temporaries, so a KeyboardInterrupt (or any other error)
+    left `.fit.tmpXXXX.json` beside the output."""
+    from phongfit.io import files
+
+    real = files._stage
+    calls = []
+
+    def stage(target, write):
+        calls.append(target)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(target, write)
+
+    monkeypatch.setattr(files, "_stage", stage)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_texts([(tmp_path / "fit.json", "{}"), (tmp_path / "fit.mtl", "x")])
+    assert os.listdir(tmp_path) == []
 
 
 @pytest.mark.parametrize("name,kwargs,match", [

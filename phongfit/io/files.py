@@ -212,10 +212,12 @@ def write_files(files: list[tuple[Path | str, Callable[[str], None]]], what: str
         _commit(staged)
         if after is not None:
             after()
-    except (OSError, WriteFailed) as e:
+    except BaseException as e:  # Ctrl-C or any error: no staged temporary file is left
         for tmp, _ in staged:
             unlink_quiet(tmp)
-        raise InputError(f"{where}: cannot write {what}: {reason_of(e)}") from e
+        if isinstance(e, (OSError, WriteFailed)):
+            raise InputError(f"{where}: cannot write {what}: {reason_of(e)}") from e
+        raise
 
 
 def _text_writer(text: str) -> Callable[[str], None]:
