@@ -488,6 +488,30 @@ def test_8bit_srgb_target():
     assert 1e-4 < r.noise_sigma < 2e-3
 
 
+def test_white_margin_leaves_out_the_codes_just_below_white():
+    """View.white_margin = 6: codes 249-255 are saturated (a lossy codec's ringing of a
+    clipped highlight), codes up to 248 still fitted; counted by hand from the codes."""
+    from phongfit.io import srgb_decode, srgb_encode
+
+    scene = _bright_clamped_scene()
+    target = target_of(scene)
+    codes = np.round(srgb_encode(np.clip(target[..., :3], 0, 1)) * 255)
+    decoded = np.concatenate([srgb_decode(codes / 255), target[..., 3:]], axis=2)
+    plain = View(decoded, scene, quantization_step=1 / 255, encoding="srgb")
+    marked = replace(plain, white_margin=6)
+    visible = target[..., 3] > 0
+    top = codes[visible]
+    assert np.sum((top >= 249) & (top < 255)) > 20  # the test means something
+    _, info0 = build_design(plain, dtype="float64")
+    design, info = build_design(marked, dtype="float64")
+    dark = int(np.sum(top <= 0))
+    assert info0.saturated == int(np.sum(top >= 255)) + dark
+    assert info.saturated == int(np.sum(top >= 249)) + dark
+    y, w = np.asarray(design.y), np.asarray(design.w)
+    kept = np.round(srgb_encode(y[:3]) * 255)
+    assert np.all(w[:3][kept >= 249] == 0) and np.all(w[:3][(kept == 248)] > 0)
+
+
 def test_view_from_png(tmp_path):
     """An 8-bit PNG written and read by phongfit.io: View.from_image takes its
     quantisation (1/255) and sRGB encoding."""

@@ -525,3 +525,54 @@ def test_a_coefficient_at_its_bound_keeps_a_standard_error(tmp_path):
     for name in ("ka.g", "kd.g"):
         assert r.value(name) == 0.0
         assert 0.0 < r.stderr_of(name) < 1.0
+
+
+def _jpeg_view(tmp_path, material: str, size: int, quality: int):
+    """A View of the noise-free one-light sphere written as a JPEG (Pillow, 4:2:0) and
+    read back, with its scene."""
+    from PIL import Image
+
+    from phongfit.render import render
+    from phongfit.scene import scene_from_dict
+
+    scene = scene_from_dict(one_light_sphere(material, size))
+    rgb = np.clip(np.asarray(render(scene, dtype="float64"))[..., :3], 0.0, 1.0)
+    path = tmp_path / f"{material}.jpg"
+    Image.fromarray(np.rint(srgb_encode(rgb) * 255).astype(np.uint8)).save(
+        path, quality=quality, subsampling=2)
+    return View.from_image(read_image(path), scene), scene
+
+
+def test_white_margin_of_a_clipped_highlight_removes_its_ringing(tmp_path):
+    """Brass (ks.r = 0.99: its red and green highlight above white) at JPEG quality 80:
+    the codec decodes the clipped entries to codes below 255, which a plain fit takes as
+    measurements of values below white, pulling ks.g from 0.94 to 0.73.  white_margin
+    (from the codec's image of the render) covers every clipped entry of the file itself,
+    and the fit without those codes is within 0.03 of the truth.  A sphere that clips
+    nothing (jade) has no margin."""
+    import dataclasses
+
+    from phongfit._fit import fit
+    from phongfit._fit import params as P
+    from phongfit._fit.api import NEUTRAL_START
+    from phongfit._fit.lossy import white_margin
+    from phongfit.render import render
+
+    view, scene = _jpeg_view(tmp_path, "brass", 32, 80)
+    truth = P.to_vector(scene.material)
+    margin = white_margin([view], truth, None, 0.05)
+    raw = np.asarray(render(scene.replace(clamp=False), dtype="float64"))
+    clipped = (raw[..., :3] >= 1.0) & (raw[..., 3:] > 0)
+    codes = np.rint(srgb_encode(np.asarray(view.target)[..., :3]) * 255)
+    assert clipped.sum() > 30 and np.any(codes[clipped] < 255)  # the ringing is there
+    assert 0 < margin <= 32 and np.all(codes[clipped] >= 255 - margin)
+    ks = slice(P.index_of("ks.r"), P.index_of("ks.r") + 3)
+    plain = fit(dataclasses.replace(view, lossy=None), start=NEUTRAL_START)
+    marked = fit(dataclasses.replace(view, lossy=None, white_margin=margin),
+                 start=NEUTRAL_START)
+    assert marked.saturated > plain.saturated
+    assert abs(plain.x[ks][1] - truth[ks][1]) > 0.15  # ks.g 0.73 for 0.94
+    assert np.max(np.abs(marked.x[ks] - truth[ks])) < 0.06
+    assert abs(marked.x[ks][1] - truth[ks][1]) < 0.03
+    jade, jade_scene = _jpeg_view(tmp_path, "jade", 32, 80)
+    assert white_margin([jade], P.to_vector(jade_scene.material), None, 0.05) == 0

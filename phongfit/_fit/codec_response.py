@@ -483,12 +483,14 @@ class CodecResponse:
             for t in self.taus:
                 mean, variance = code_moments(rgb, t)
                 codecs.append(LinearisedJpeg(mean, variance + 1.0 / 12.0, v.lossy))
-            # which decoded codes the fit censors (at 0 or 255), from their mean (a white
-            # highlight on a green object bleeds its chroma into its neighbours) and
-            # scatter (the coefficients' rounding adds to the noise)
+            # which decoded codes the fit censors (at 0, and at 255 or from 255 minus the
+            # view's white margin), from their mean (a white highlight on a green object
+            # bleeds its chroma into its neighbours) and scatter (the coefficients'
+            # rounding adds to the noise)
             decoded, spread = codecs[self.taus.size // 2].decoded_moments()
             kept, gain = censored_response(decoded, np.sqrt(spread + 1.0 / 12.0),
-                                           _model_codes(rgb))
+                                           _model_codes(rgb),
+                                           high=254.5 - int(v.white_margin))
             # the codes' mean moves by E[code'] (clipped where v ± τ leaves [0, 1])
             coded = mean_code_slope(rgb, middle)
             self.parts.append((usable, columns, codecs,

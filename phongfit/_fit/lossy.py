@@ -373,12 +373,63 @@ def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], 
         why = "the fit did not converge"
     else:
         try:
+            views, result = _without_white_ringing(result, views, refit, model)
             return _corrected(result, views, refit, model, replicates,
                               _seed_of(views, seed))
         except (InputError, FloatingPointError, np.linalg.LinAlgError) as exc:
             why = f"a replicate could not be fitted: {exc}"
     return dataclasses.replace(result, extra={**result.extra, "lossy": {
         "codec": codec, "not_corrected": why}})
+
+
+MAX_WHITE_MARGIN = 32
+"""The most codes below white :func:`white_margin` takes as saturated."""
+
+
+def white_margin(views, x: np.ndarray, model: str | None, spread: float) -> int:
+    r"""How many codes below white the codec spreads a highlight clipped at white over:
+    255 minus the lowest code of the codec's image of the render at x,
+    :math:`C(\text{render}(x))` (:func:`simulate` with τ = 0 on its :func:`background`,
+    ``spread`` its threshold), over the entries whose render is at or above white, the
+    most over the lossy views (at most :data:`MAX_WHITE_MARGIN`); 0 when none is.
+
+    Why: the fit leaves out a saturated entry (code 255: its value is only known to be
+    ≥ 1), but a JPEG's DCT rounding and chroma averaging decode a clipped highlight to
+    codes from 255 down to some 245 at quality 80 (brass's red and green), and those
+    entries were fitted as measurements of unclipped values below white: they pulled
+    its specular colours 20-25 replicate spreads low, and which of them fell below 255
+    changed with the noise, so that the corrected estimate had two branches (ks.g
+    covered 77.5 % over 40 fits)."""
+    margin = 0
+    for v in views:
+        if v.lossy is None or v.quantization_step is None:
+            continue
+        clean, inside = _rendered(v, x, model)
+        clipped = inside[..., None] & (clean >= 1.0)
+        if not clipped.any():
+            continue
+        coded = simulate(v, background(v, clean, inside, spread), 0.0,
+                         np.random.default_rng(0))[..., :3]
+        codes = np.rint(_encode(coded, v.encoding) / float(v.quantization_step))
+        top = np.rint(1.0 / float(v.quantization_step))
+        margin = max(margin, int(top - codes[clipped].min()))
+    return min(margin, MAX_WHITE_MARGIN)
+
+
+def _without_white_ringing(result, views, refit, model):
+    """(views, result): the lossy views with their :func:`white_margin` at the fit and
+    the target refitted with it (started at the fit), or both unchanged when the fit
+    clips no entry at white (or the refit does not converge)."""
+    x_hat = np.asarray(result.x, float)
+    spread = 2.0 * float(np.sqrt(residual_variance(views, x_hat, model)))
+    margin = white_margin(views, x_hat, model, spread)
+    if margin == 0:
+        return views, result
+    marked = [dataclasses.replace(v, white_margin=margin) if v.lossy is not None else v
+              for v in views]
+    # fitted as the replicates are (lossy=None: refit does not correct)
+    again = refit([dataclasses.replace(v, lossy=None) for v in marked], x_hat)
+    return (marked, again) if again.converged else (views, result)
 
 
 def _seed_of(views, seed: int) -> int:
@@ -530,6 +581,8 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
                    "refitting them; the reported material solves mean(refit)(x) = fit, "
                    "the standard errors are the replicates' spread through that map"),
         "replicates": len(xs) + k_bias * (len(level_fits) + 2) + 2 * len(signs) + 1,
+        # codes below white also taken as saturated (white_margin; 0: none clipped)
+        "white_margin": max(int(v.white_margin) for v in lossy),
         "noise_sigma_before_codec": tau,  # RMS of the τ_i
         "noise_sigma_estimate": float(np.exp(log_tau)),  # τ̂ (codec_residual)
         "noise_sigma_log_stderr": log_tau_sd,  # se(log τ̂) (inf: not told apart)
