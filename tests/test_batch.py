@@ -295,3 +295,11 @@ def test_data_synthetic_batch_equals_single_fits(tmp_path):
         batch = to_vector(material_from_dict(recs[item.id]["result"]["material"])[0])
         worst = max(worst, max_rel(batch, single.x))
     assert worst < 1e-6, worst
+
+
+def test_csv_manifest_with_a_byte_order_mark(tmp_path):
+    """Excel's "CSV UTF-8" starts with a byte-order mark: the first column is still
+    'image' (it was read as '\\ufeffimage', and the manifest refused for lacking one)."""
+    (tmp_path / "m.csv").write_bytes("\ufeffimage,id\none.exr,a\n".encode("utf-8"))
+    items = read_manifest(tmp_path / "m.csv")
+    assert [i.id for i in items] == ["a"] and str(items[0].image).endswith("one.exr")

@@ -144,7 +144,8 @@ def read_manifest(path: str | os.PathLike) -> list[ManifestItem]:
     base = p.parent
     if p.suffix.lower() == ".csv":
         try:
-            rows = list(csv.DictReader(text.splitlines()))
+            # a byte-order mark (Excel's "CSV UTF-8") is not part of the first column's name
+            rows = list(csv.DictReader(text.removeprefix("\ufeff").splitlines()))
         except csv.Error as exc:
             raise InputError(f"{p}: malformed CSV ({exc})") from None
         if not rows:

@@ -161,7 +161,7 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
     nbits = _DEFAULT_BITS[fmt] if bits is None else bits
     if nbits not in _ALLOWED_BITS[fmt]:
         raise InputError(f"{p}: {p.suffix} supports bits "
-                         f"{' or '.join(map(str, _ALLOWED_BITS[fmt]))}, not {bits}")
+                         f"{' or '.join(map(str, _ALLOWED_BITS[fmt]))}, not {bits!r}")
     is_float = fmt in _ALWAYS_FLOAT or nbits == 32
     if is_float and enc == "srgb":
         raise InputError(f"{p}: float {p.suffix} images are always linear; "
