@@ -202,6 +202,10 @@ def image_fit(scene: Scene, from_model: str, value: float, to_model: str, start:
         r, k = _residual(dst_terms, colour, target, jnp.float64(p), to_model, mask, extra)
         return float(r), float(k)
 
+    if not start > 0:  # an exponent of 0: the lobe is the constant 1 in every model
+        raise ValueError(f"{from_model} exponent {value:g}: a lobe of exponent 0 is constant "
+                         "(the same in every model), so there is no lobe shape to fit; "
+                         "its equivalent is exponent 0")
     if dst.parameter == "roughness":
         low, high = start / math.sqrt(span), min(1.0, start * math.sqrt(span))
     else:

@@ -342,6 +342,15 @@ def test_cli_extreme_values_and_specular_free_scenes_exit_2(tmp_path, capsys):
         err = _bad(["convert", "--scene", str(scene)], capsys)
         assert "no light has a specular colour" in err
         scene.unlink()
+    # a scene whose shininess is 0 (a constant lobe): said so, not "fit_parameter: need
+    # 0 < low < high"
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps({**base, "material": {"name": "gold", "shininess": 0},
+                                 "lights": [{"type": "directional",
+                                             "direction": [-1, -1, -1]}]}))
+    err = _bad(["convert", "--scene", str(scene)], capsys)
+    assert "exponent 0" in err and "constant" in err and "fit_parameter" not in err
+    scene.unlink()
     assert list(tmp_path.iterdir()) == []
     # the largest accepted values still convert
     assert main(["convert", "--from", "phong", "--shininess", "1e12", "--theta-d", "89"]) == 0
