@@ -352,9 +352,12 @@ def _lossy_note(d: dict, quiet: bool) -> None:
     n0 = (lossy.get("uncorrected") or {}).get("shininess")
     n1 = d["material"]["shininess"]
     shift = f"; shininess {n0:.4g} -> {n1:.4g}" if isinstance(n0, (int, float)) else ""
+    margin = int(lossy.get("white_margin") or 0)
+    clipped = (f"; codes {255 - margin}-255 left out (a highlight clipped at white, "
+               "which the codec spreads below it)" if margin > 0 else "")
     note(f"lossy target ({lossy['codec']}): removed the codec's bias by refitting "
-         f"{lossy['replicates']} re-encoded replicates{shift}; standard errors from their "
-         "spread (fit.json: lossy)", False)
+         f"{lossy['replicates']} re-encoded replicates{shift}{clipped}; standard errors "
+         "from their spread (fit.json: lossy)", False)
 
 
 def _encoding_note(views, args) -> None:

@@ -99,7 +99,10 @@ def test_cli_says_what_it_did_about_a_lossy_target(capsys):
     _lossy_note(d, quiet=False)
     line = capsys.readouterr().err.strip()
     assert "JPEG quality 95" in line and "58 re-encoded replicates" in line
-    assert "13.2 -> 12.9" in line and "\n" not in line
+    assert "13.2 -> 12.9" in line and "\n" not in line and "clipped" not in line
+    _lossy_note({**d, "lossy": {**d["lossy"], "white_margin": 7}}, quiet=False)
+    line = capsys.readouterr().err.strip()
+    assert "codes 248-255 left out" in line and "clipped at white" in line
     _lossy_note({**d, "lossy": {"codec": "JPEG", "not_corrected": "the fit did not converge"}},
                 quiet=False)
     line = capsys.readouterr().err.strip()

@@ -49,7 +49,9 @@ residual is far above that width, the excess noise the residual shows
 (:func:`phongfit._fit.engine._residual_noise_views`, ``excess_sigma`` here): in code
 units the weight of an entry is :math:`\omega = 1/(1/12 + c'^2\tau_e^2)`, c' the codes
 per linear unit, so bright entries count far more than dark ones.  Decoded codes at 0 or
-255 are censored (weight 0); which are depends on the noise, so the fit's mean response
+255 are censored (weight 0; from 255 minus the view's ``white_margin`` on, where a
+highlight is clipped: :func:`phongfit._fit.lossy.white_margin`); which are depends on the
+noise, so the fit's mean response
 counts each entry with the chance P that it is kept and the mean response G of its
 term of the normal equations (:func:`censored_response`, from the decoded codes' mean
 and scatter, :meth:`LinearisedJpeg.decoded_moments`).  With :math:`A = \partial\,

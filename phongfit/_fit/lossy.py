@@ -29,6 +29,17 @@ Because :math:`C` is known, the fit can be *repeated on simulated images*:
    same codes as OpenImageIO's writer, ``tests/test_lossy.py``), decode, and fit the
    replicate as the target was fitted (same settings, started at x).
 
+A highlight clipped at white needs one thing first.  A saturated code (255) is left out
+of the fit (its value is only known to be ≥ 1), but the codec decodes a clipped region
+to codes from 255 down to some 245 (brass at quality 80: the DCT rounding and the chroma
+averaging with its coloured neighbours), and those entries would be fitted as
+measurements of values below white: they pulled brass's specular colours 20-25 replicate
+spreads low, and since which of them fall below 255 changes with the noise, the corrected
+estimate had two branches (ks.r 0.64-2.42 for 0.99, ks.g covered 77.5 %).  So the codes
+within :func:`white_margin` of white (how far the codec's own image of the fit spreads
+its clipped entries) are left out too (:attr:`View.white_margin`), the target is
+refitted without them, and the replicates and the computed Jacobian censor alike.
+
 With :math:`m(x) = E[\text{fit of a replicate at } x] = x + b(x)` (b the bias), the
 corrected estimate solves :math:`m(\tilde x) = \hat x`.  The one-step bootstrap
 correction :math:`\tilde x = \hat x - b(\hat x)` is not enough: the bias changes with x
@@ -134,37 +145,28 @@ Known limits
 ------------
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
 given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 fits:
-93.5-98.0 % per parameter, RMS z 0.95 (seeds 1000-1199; 100 fresh ones: 91-99 %, RMS z
-1.00).  Twelve other cases of 40 fits (six materials at qualities 70-95, 32²-40²): mean
-95.3 % over their 120 cells, 10 cells below 90 % (about 6 expected by chance at 40
-fits), 4 of them brass's.  Fresh 200-fit cases: bronze 32² at quality 85 93.5-97.5 %,
-cyan rubber 32² at 90 90.5-97.5 %, polished gold 40² at 85 93.5-99.0 % (kd too wide,
-below).  What remains:
+93.0-97.0 % per parameter, RMS z 1.00 (seeds 1000-1199).  Twelve other cases of 40 fits
+(eleven materials at qualities 70-95, 32²-40²): mean 96.0 % over their 120 cells, 5
+cells below 90 % (about 6 expected by chance at 40 fits), 31 at 100 % (15 expected).
+Brass at quality 80, whose clipped highlight failed before :func:`white_margin`
+(ks.g 77.5 %, RMS z 1.30), is at 92.5-100 %, RMS z 0.91.  What remains:
 
-* **a clipped highlight far from linear**: brass (ks.r = 0.99, its red highlight above
-  white) has uncorrected specular colours 20-25 replicate spreads low, and over that
-  range the mean-fit map is not the local linear model the Newton steps and the
-  standard errors use: the corrected ks.g stops short (77.5 % covered, z down to -4.6)
-  and ks.r scatters over 0.64-2.42 for a truth of 0.99 (RMS z 1.30).  A test-inversion
-  interval (the set of x whose replicates' mean explains x̂) would cover it, at the cost
-  of a search per coordinate;
-* **too wide on some materials**: 29 of the 120 cells are at 100 % (15 expected), and
-  polished gold's kd covers 98.5-99 % over 200 fits (the standard errors claim 1.18-1.35
-  spreads of amplification where the estimates show 1.09-1.16; the computed J at the
-  truth agrees with the brute force there, so the excess is in J at the fit's own point
-  and τ̂, not pinned down).  Where
+* **too wide on some materials**: the cells at 100 % are chrome's, red plastic's
+  coefficients at their bound, silver's removed directions and pearl's ambient; where
   the codec removes a direction together with its noise (silver's specular chroma) the
-  variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), and τ̂
-  comes out high on saturated materials (pearl's median 0.0053, brass's 0.0071, for a
-  truth of 0.004: the codec residual is calibrated at the first corrected point, which
-  for them is far from the truth);
+  variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), a
+  convention; polished gold's kd covered 98.5-99 % over 200 fits before the white
+  margin (the README has the rerun);
+* **the white margin is one number per file**: the lowest code of the codec's image of
+  the fitted render over its clipped entries, at τ = 0; every code from there to 255 is
+  left out, also where nothing is clipped (a near-white diffuse area loses its
+  brightest codes), and noise that spreads a clipped region further below is not
+  counted;
 * **the spread is evaluated near the estimate, not the truth**, and it depends on the
   material (a grey material's chroma is a dead zone of the codec);
 * **the computed J is first order**: it leaves out libjpeg's integer arithmetic and the
   fit's nonlinearity beyond first order (against Pillow's own mean round trip at quality
-  50 it leaves 0.19 of the codec's change unexplained, the identity 0.67; on brass at
-  quality 80 the linearised codec's change is 21 % off the brute force's in RMS, where
-  the censoring and weights it projects with are right).
+  50 it leaves 0.19 of the codec's change unexplained, the identity 0.67).
 
 Which formats
 -------------
