@@ -44,8 +44,11 @@ the codec's change with the codes' weights and ignored the censoring of codes at
 0.90, and the intervals 10-25 % too wide (97-98.5 % on ka and kd here); with the fit's own
 weights, the censoring and the clipped highlight's codes it is within the brute force's
 noise.  The 8-bit kind's τ̂ was 10-16 % low (alpha pooled with the colours), now
-estimated apart.  The table is ``summary.md`` (seeds 1000-1199) and the other cases are
-in the README.
+estimated apart.  A highlight clipped at white failed under JPEG (brass at quality 80:
+ks.g 77.5 %, RMS z 1.30): the codec decodes it to codes just below 255, which the fit
+took as measurements below white; those codes are now left out (``white_margin``),
+which also moved this table's JPEG row (the jade sphere clips 78 entries).  The table
+is ``summary.md`` (seeds 1000-1199) and the other cases are in the README.
 
 ``--quality``, ``--material``, ``--size`` and ``--first-seed`` change the JPEG quality
 (written with Pillow, 4:2:0 chroma: at quality 95 the same codes as
@@ -56,8 +59,8 @@ bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, 
 coverage factor, τ̂ and the CPU seconds of the fit.
 
 Usage (from the repository root; the table committed here was run on the 2-core machine
-as two halves of 100 JPEG fits side by side, 484 s each, ~4.3 s of CPU per fit: 89-97
-replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits take ~13 s
+as two halves of 100 JPEG fits side by side, 463 s each, a median 3.4 s of CPU per fit:
+90-98 replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits take ~13 s
 after compiling; the per-fit rows do not depend on how the seeds are split)::
 
     python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000

@@ -551,8 +551,9 @@ def test_white_margin_of_a_clipped_highlight_removes_its_ringing(tmp_path):
     the codec decodes the clipped entries to codes below 255, which a plain fit takes as
     measurements of values below white, pulling ks.g from 0.94 to 0.73.  white_margin
     (from the codec's image of the render) covers every clipped entry of the file itself,
-    and the fit without those codes is within 0.03 of the truth.  A sphere that clips
-    nothing (jade) has no margin."""
+    and the fit without those codes is within 0.03 of the truth; a fit whose highlight
+    the ringing pulled below white gets a margin from the file's own 255s.  A sphere
+    that clips nothing (jade) has none."""
     import dataclasses
 
     from phongfit._fit import fit
@@ -577,5 +578,12 @@ def test_white_margin_of_a_clipped_highlight_removes_its_ringing(tmp_path):
     assert abs(plain.x[ks][1] - truth[ks][1]) > 0.15  # ks.g 0.73 for 0.94
     assert np.max(np.abs(marked.x[ks] - truth[ks])) < 0.06
     assert abs(marked.x[ks][1] - truth[ks][1]) < 0.03
+    # a fit pulled below white by the ringing still gets the margin: the file's own 255s
+    low = truth.copy()
+    low[ks] = 0.2  # no highlight above white
+    raw_low = np.asarray(render(scene.replace(clamp=False), dtype="float64",
+                                material=P.to_material(low)))
+    assert not np.any((raw_low[..., :3] >= 1.0) & (raw_low[..., 3:] > 0))
+    assert white_margin([view], low, None, 0.05) > 0
     jade, jade_scene = _jpeg_view(tmp_path, "jade", 32, 80)
     assert white_margin([jade], P.to_vector(jade_scene.material), None, 0.05) == 0

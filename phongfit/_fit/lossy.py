@@ -392,8 +392,12 @@ def white_margin(views, x: np.ndarray, model: str | None, spread: float) -> int:
     r"""How many codes below white the codec spreads a highlight clipped at white over:
     255 minus the lowest code of the codec's image of the render at x,
     :math:`C(\text{render}(x))` (:func:`simulate` with τ = 0 on its :func:`background`,
-    ``spread`` its threshold), over the entries whose render is at or above white, the
-    most over the lossy views (at most :data:`MAX_WHITE_MARGIN`); 0 when none is.
+    ``spread`` its threshold), over the entries that are clipped: those whose render is
+    at or above white, and those the file itself has at 255 (taken as white in the
+    render), the most over the lossy views (at most :data:`MAX_WHITE_MARGIN`); 0 when
+    none is.  The file's own 255s count because the fit may not clip where the file
+    does: the ringing it is to remove pulls the fit's highlight down (brass 32² at
+    quality 90: in 1 of 10 fits ks.r came out at 0.55 for 0.99, a highlight below white).
 
     Why: the fit leaves out a saturated entry (code 255: its value is only known to be
     ≥ 1), but a JPEG's DCT rounding and chroma averaging decode a clipped highlight to
@@ -407,31 +411,41 @@ def white_margin(views, x: np.ndarray, model: str | None, spread: float) -> int:
         if v.lossy is None or v.quantization_step is None:
             continue
         clean, inside = _rendered(v, x, model)
-        clipped = inside[..., None] & (clean >= 1.0)
+        top = np.rint(1.0 / float(v.quantization_step))
+        saturated = np.rint(_encode(np.asarray(v.target, float)[..., :3], v.encoding)
+                            / float(v.quantization_step)) >= top
+        clipped = inside[..., None] & ((clean >= 1.0) | saturated)
         if not clipped.any():
             continue
+        clean = np.where(clipped, np.maximum(clean, 1.0), clean)
         coded = simulate(v, background(v, clean, inside, spread), 0.0,
                          np.random.default_rng(0))[..., :3]
         codes = np.rint(_encode(coded, v.encoding) / float(v.quantization_step))
-        top = np.rint(1.0 / float(v.quantization_step))
         margin = max(margin, int(top - codes[clipped].min()))
     return min(margin, MAX_WHITE_MARGIN)
 
 
 def _without_white_ringing(result, views, refit, model):
     """(views, result): the lossy views with their :func:`white_margin` at the fit and
-    the target refitted with it (started at the fit), or both unchanged when the fit
-    clips no entry at white (or the refit does not converge)."""
-    x_hat = np.asarray(result.x, float)
-    spread = 2.0 * float(np.sqrt(residual_variance(views, x_hat, model)))
-    margin = white_margin(views, x_hat, model, spread)
-    if margin == 0:
-        return views, result
-    marked = [dataclasses.replace(v, white_margin=margin) if v.lossy is not None else v
-              for v in views]
-    # fitted as the replicates are (lossy=None: refit does not correct)
-    again = refit([dataclasses.replace(v, lossy=None) for v in marked], x_hat)
-    return (marked, again) if again.converged else (views, result)
+    the target refitted with it (started at the fit; once more if the margin at the
+    refit is wider), or both unchanged when nothing is clipped at white (or the refit
+    does not converge)."""
+    margin, out = 0, (views, result)
+    for _ in range(2):  # again at the refit, which may clip more
+        x_hat = np.asarray(out[1].x, float)
+        spread = 2.0 * float(np.sqrt(residual_variance(views, x_hat, model)))
+        wider = white_margin(views, x_hat, model, spread)
+        if wider <= margin:
+            break
+        margin = wider
+        marked = [dataclasses.replace(v, white_margin=margin) if v.lossy is not None
+                  else v for v in views]
+        # fitted as the replicates are (lossy=None: refit does not correct)
+        again = refit([dataclasses.replace(v, lossy=None) for v in marked], x_hat)
+        if not again.converged:
+            break
+        out = (marked, again)
+    return out
 
 
 def _seed_of(views, seed: int) -> int:
