@@ -59,9 +59,9 @@ bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, 
 coverage factor, τ̂ and the CPU seconds of the fit.
 
 Usage (from the repository root; the table committed here was run on the 2-core machine
-as two halves of 100 JPEG fits side by side, 463 s each, a median 3.4 s of CPU per fit:
-90-98 replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits take ~13 s
-after compiling; the per-fit rows do not depend on how the seeds are split)::
+as two halves of 100 JPEG fits side by side, 505-520 s each, a median 5.0 s of CPU per
+fit: 90-98 replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits
+take ~13 s after compiling; the per-fit rows do not depend on how the seeds are split)::
 
     python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000
     python experiments/error_bar_coverage.py --kinds jpeg --jpeg-seeds 40 --first-seed 9000 \\

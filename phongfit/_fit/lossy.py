@@ -145,7 +145,7 @@ Known limits
 ------------
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
 given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 fits:
-93.0-97.0 % per parameter, RMS z 1.00 (seeds 1000-1199).  Twelve other cases of 40 fits
+93.0-97.5 % per parameter, RMS z 1.00 (seeds 1000-1199).  Twelve other cases of 40 fits
 (eleven materials at qualities 70-95, 32²-40²): mean 96.0 % over their 120 cells, 5
 cells below 90 % (about 6 expected by chance at 40 fits), 31 at 100 % (15 expected).
 Brass at quality 80, whose clipped highlight failed before :func:`white_margin`
