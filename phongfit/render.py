@@ -214,7 +214,6 @@ def make_shader(scene: Scene, dtype: str = "float32", gbuffer: GBuffer | None = 
     return Shader(gbuffer=gb, plan=plan, dtype=dt, fn=fn)
 
 
-@scoped
 def _check_material_values(material: Material) -> None:
     """InputError unless the material's (concrete) values are finite and non-negative: a
     shininess of -1 or NaN rendered an image (NaN pixels for NaN) without a word.
@@ -232,6 +231,7 @@ def _check_material_values(material: Material) -> None:
                              f"{np.round(v, 6).tolist()}")
 
 
+@scoped
 def render(scene: Scene, dtype: str = "float32", material: Material | None = None,
            gbuffer: GBuffer | None = None) -> jnp.ndarray:
     """Render ``scene`` to a linear, straight-alpha RGBA image of shape (height, width, 4).

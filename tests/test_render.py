@@ -181,6 +181,23 @@ def test_pixel_parity_with_numpy_reference(case):
     print(message)
 
 
+def test_float64_render_has_float64_precision_with_the_process_flag_off():
+    """render(dtype="float64") turns JAX's 64-bit types on for its own call only: in a
+    process with them off (every user's, unlike this suite's) its image still agrees
+    with the NumPy reference to 1e-9, not float32's 1e-6.  render once lost that scope
+    (a decorator left on a helper inserted above it) and gave float32 values typed
+    float64, and a float64 fit of them stopped at 2e-8 relative error."""
+    seed, kinds, projection, model, local_viewer, clamp = PARITY_CASES[0]
+    d = random_scene(seed, kinds, projection=projection, model=model,
+                     local_viewer=local_viewer, clamp=clamp)
+    ref = reference_render(d)
+    with jax.enable_x64(False):
+        img = pf_image(d, "float64")
+    both = reference_gbuffer(d)["mask"] & covered(img)
+    assert img.dtype == np.float64 and both.sum() > 50
+    assert np.abs(img - ref)[both].max() <= 1e-9
+
+
 def test_reference_camera_matches_gbuffer_positions():
     """The reference's own rays (gluLookAt/gluPerspective inverse) hit the same points."""
     d = random_scene(11, ("point",), projection="perspective", model="blinn-phong",
