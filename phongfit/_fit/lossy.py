@@ -146,13 +146,18 @@ Known limits
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
 given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 fits:
 93.0-97.5 % per parameter, RMS z 1.00 (seeds 1000-1199).  Twelve other cases of 40 fits
-(eleven materials at qualities 70-95, 32²-40²): mean 96.0 % over their 120 cells, 5
-cells below 90 % (about 6 expected by chance at 40 fits), 31 at 100 % (15 expected).
+(eleven materials at qualities 70-95, 32²-40²): mean 95.9 % over their 120 cells, 7
+cells below 90 % (about 6 expected by chance at 40 fits), 32 at 100 % (15 expected).
 Brass at quality 80, whose clipped highlight failed before :func:`white_margin`
-(ks.g 77.5 %, RMS z 1.30), is at 92.5-100 %, RMS z 0.91.  What remains:
+(ks.g 77.5 %, RMS z 1.30), is at 87.5-97.5 %, RMS z 0.94; brass 32² at quality 90
+(200 fresh fits) at 96.0-99.0 %, RMS z 0.86.  What remains:
 
 * **too wide on some materials**: the cells at 100 % are chrome's, red plastic's
-  coefficients at their bound, silver's removed directions and pearl's ambient; where
+  coefficients at their bound, silver's removed directions and pearl's ambient, and the
+  clipped brass 32² at quality 90 covers ka.b and n 98.5-99 %: its τ̂ is 0.0071 for a
+  truth of 0.004 (the codec residual, :func:`codec_residual`, still counts the entries
+  the white margin leaves out, where the fit's codec image and the file differ most;
+  counting only the fit's own entries is the next thing to try); where
   the codec removes a direction together with its noise (silver's specular chroma) the
   variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), a
   convention; polished gold's kd covered 98.5-99 % over 200 fits before the white
