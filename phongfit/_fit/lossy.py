@@ -160,8 +160,8 @@ Brass at quality 80, whose clipped highlight failed before :func:`white_margin`
   counting only the fit's own entries is the next thing to try); where
   the codec removes a direction together with its noise (silver's specular chroma) the
   variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), a
-  convention; polished gold's kd covered 98.5-99 % over 200 fits before the white
-  margin (the README has the rerun);
+  convention; polished gold 40² at quality 85 (200 fits) covers kd 97.5-98 %, at the
+  band's edge (RMS z 0.78-0.87 on kd; 98.5-99 % before the white margin);
 * **the white margin is one number per file**: the lowest code of the codec's image of
   the fitted render over its clipped entries, at τ = 0; every code from there to 255 is
   left out, also where nothing is clipped (a near-white diffuse area loses its
