@@ -404,13 +404,11 @@ def _print_stdout(text: str, end: str = "\n") -> None:
 
 
 def _stdout_gone() -> None:
-    """After a broken pipe: point stdout at /dev/null so the exit flush stays silent."""
-    try:
-        fd = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(fd, sys.stdout.fileno())
-        os.close(fd)
-    except (OSError, ValueError):
-        pass
+    """After a broken pipe: stdout to /dev/null (:func:`phongfit.io.files.
+    discard_after_broken_pipe`), so the exit flush stays silent."""
+    from .io.files import discard_after_broken_pipe
+
+    discard_after_broken_pipe(sys.stdout)
 
 
 def cmd_fit_batch(args) -> int:

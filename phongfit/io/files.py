@@ -100,7 +100,7 @@ def _write_special(path: str | os.PathLike, write: Callable[[str], None], suffix
             out.write(data)
             out.flush()
         except BrokenPipeError:  # `| head -1`: the reader has gone, as for Unix tools
-            _stdout_gone()
+            discard_after_broken_pipe(sys.stdout)
         return
     fd = os.open(path, os.O_WRONLY)
     try:
@@ -110,7 +110,9 @@ def _write_special(path: str | os.PathLike, write: Callable[[str], None], suffix
     except BrokenPipeError:  # /dev/stdout or a FIFO whose reader has gone
         out = _fstat_quiet(1)
         if out is not None and os.path.samestat(os.fstat(fd), out):
-            _stdout_gone()
+            import sys
+
+            discard_after_broken_pipe(sys.stdout)
     finally:
         os.close(fd)
 
@@ -122,21 +124,22 @@ def _fstat_quiet(fd: int) -> os.stat_result | None:
         return None
 
 
-def _stdout_gone() -> None:
-    """After a broken pipe on standard output: point it at /dev/null, so that later
-    writes and the exit's flush stay silent (the reader has gone; nothing is wrong)."""
-    import sys
-
+def discard_after_broken_pipe(stream) -> None:
+    """After a broken pipe on ``stream`` (``| head -1``: the reader has gone, nothing is
+    wrong): point its descriptor at /dev/null, so that later writes and the exit's flush
+    stay silent, as Unix tools end.  The one implementation: the CLI's and the server
+    client's prints use it too."""
     try:
-        if sys.stdout is not None:
-            try:
-                sys.stdout.flush()
-            except (BrokenPipeError, ValueError):
-                pass
+        flush = getattr(stream, "flush", None)
+        if flush is not None:
+            flush()
+    except (BrokenPipeError, ValueError, OSError):
+        pass
+    try:
         fd = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(fd, 1)
+        os.dup2(fd, stream.fileno())
         os.close(fd)
-    except OSError:
+    except (OSError, ValueError):
         pass
 
 

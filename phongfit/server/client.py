@@ -92,12 +92,9 @@ def _write(stream, data: bytes) -> None:
             stream.write(data.decode(errors="replace"))
             stream.flush()
     except BrokenPipeError:  # `| head -1`: the reader has gone; drop the rest quietly
-        try:
-            fd = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(fd, stream.fileno())
-            os.close(fd)
-        except (OSError, ValueError):
-            pass
+        from ..io.files import discard_after_broken_pipe
+
+        discard_after_broken_pipe(stream)
 
 
 def _control(op: str, timeout: float) -> dict | None:
