@@ -415,18 +415,18 @@ def white_margin(views, x: np.ndarray, model: str | None, spread: float) -> int:
     for v in views:
         if v.lossy is None or v.quantization_step is None:
             continue
+        def codes(linear, v=v):
+            return np.rint(_encode(linear, v.encoding) / float(v.quantization_step))
+
         clean, inside = _rendered(v, x, model)
-        top = np.rint(1.0 / float(v.quantization_step))
-        saturated = np.rint(_encode(np.asarray(v.target, float)[..., :3], v.encoding)
-                            / float(v.quantization_step)) >= top
+        top = codes(1.0)
+        saturated = codes(np.asarray(v.target, float)[..., :3]) >= top
         clipped = inside[..., None] & ((clean >= 1.0) | saturated)
         if not clipped.any():
             continue
         clean = np.where(clipped, np.maximum(clean, 1.0), clean)
-        coded = simulate(v, background(v, clean, inside, spread), 0.0,
-                         np.random.default_rng(0))[..., :3]
-        codes = np.rint(_encode(coded, v.encoding) / float(v.quantization_step))
-        margin = max(margin, int(top - codes[clipped].min()))
+        coded = simulate(v, background(v, clean, inside, spread), 0.0, None)[..., :3]
+        margin = max(margin, int(top - codes(coded)[clipped].min()))
     return min(margin, MAX_WHITE_MARGIN)
 
 
