@@ -144,8 +144,13 @@ def check_image(width: int, height: int, channels: int, path) -> None:
 
 def require_regular(path: str | os.PathLike, what: str) -> Path:
     """``path`` as a Path when it is an existing regular file; InputError otherwise (a
-    FIFO or device would block or never end, a folder is not a file)."""
+    FIFO or device would block or never end, a folder is not a file, and a path with a
+    NUL byte, e.g. from a manifest, names no file: ``os.stat`` said "ValueError: embedded
+    null byte")."""
     p = Path(path)
+    if "\0" in str(p):
+        shown = str(p).replace("\0", "\\0")  # no raw NUL in a one-line message
+        raise InputError(f"{shown}: cannot read {what}: the {what} path contains a NUL byte")
     try:
         st = os.stat(p)
     except FileNotFoundError:

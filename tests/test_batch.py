@@ -217,6 +217,30 @@ def test_fit_batch_cli_bad_input(tmp_path, capsys):
     assert main(["fit-batch", str(noimg), "-o", str(tmp_path / "nodir" / "r.jsonl")]) == 2
 
 
+def test_fit_batch_nul_byte_in_a_manifest_path_is_that_items_error(tmp_path, capsys):
+    """A NUL byte in an item's image (CSV or JSON) or scene path failed the item with
+    "ValueError: embedded null byte" (os.stat's message); it is now an item error that
+    says so, and the batch goes on to the next items."""
+    write_image(tmp_path / "ok.exr", np.full((4, 4, 4), 0.5))
+    (tmp_path / "m.csv").write_text('id,image\na,"x\0y.exr"\nb,missing.exr\n')
+    (tmp_path / "m.json").write_text(json.dumps([
+        {"id": "a", "image": "x\0y.exr"}, {"id": "s", "image": "ok.exr", "scene": "s\0.json"},
+        {"id": "b", "image": "missing.exr"}]))
+    for name in ("m.csv", "m.json"):
+        out = tmp_path / f"{name}.jsonl"
+        assert main(["fit-batch", str(tmp_path / name), "-o", str(out), "--quiet"]) == 3
+        recs = {r["id"]: r for r in read_jsonl(out)}
+        assert set(recs) == ({"a", "b"} if name == "m.csv" else {"a", "s", "b"})
+        assert all(r["status"] == "error" for r in recs.values())
+        assert recs["a"]["error"].endswith("cannot read image: the image path contains a NUL "
+                                           "byte"), recs["a"]
+        assert "x\\0y.exr" in recs["a"]["error"] and "\0" not in recs["a"]["error"]
+        assert "no such file" in recs["b"]["error"]
+        if "s" in recs:
+            assert "scene file path contains a NUL byte" in recs["s"]["error"], recs["s"]
+    capsys.readouterr()
+
+
 @pytest.mark.parametrize("sigma", [1e-320, 1e300, "1e-20"])
 def test_manifest_noise_sigma_has_the_bounds_of_the_option(tmp_path, capsys, sigma):
     """An item's noise_sigma is --noise-sigma's: 1e-320 failed the item with
