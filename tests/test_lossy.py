@@ -261,6 +261,53 @@ def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
     assert L.codec_residual([view], x, None, 1.0, [noisy]) > 1e-5
 
 
+def test_codec_residual_counts_only_the_entries_the_fit_keeps(tmp_path):
+    """With a white margin m the fit leaves out codes 255 - m … 255 (View.white_margin):
+    the codec residual and the residual variance are then the means over the other object
+    RGB entries, by hand, in the target and in a replicate alike; m = 0 counts them all."""
+    import dataclasses
+
+    from PIL import Image
+
+    import phongfit as pf
+    from phongfit._fit import lossy as L
+    from phongfit._fit import params as P
+    from phongfit.render import render
+
+    scene = pf.scene_from_dict({"image": {"width": 16, "height": 16},
+                                "camera": {"eye": [0, 0, 3]},
+                                "geometry": {"type": "sphere", "radius": 1},
+                                "material": {"name": "jade"},
+                                "lights": [{"type": "directional",
+                                            "direction": [-1, -1, -1]}]})
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    inside = clean[..., 3] > 0
+    codes = np.rint(srgb_encode(np.clip(clean[..., :3], 0, 1)) * 255).astype(np.uint8)
+    rows, cols = np.nonzero(inside)
+    codes[rows[:6], cols[:6], 0] = [255, 250, 246, 245, 244, 200]  # near white in red
+    path = tmp_path / "t.jpg"
+    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
+    view = View.from_image(read_image(path), scene)
+    x = P.to_vector(scene.material)
+    rgb, _ = L._rendered(view, x, None)
+    coded = L.simulate(view, rgb, 0.0, None)[..., :3]
+    noisy = L.simulate(view, rgb, 0.01, np.random.default_rng(0))
+    m = 10
+    marked = dataclasses.replace(view, white_margin=m)
+    for target in (np.asarray(view.target, float), noisy):
+        y = target[..., :3]
+        y_codes = np.rint(srgb_encode(y) * 255)
+        kept = inside[..., None] & (y_codes < 255 - m)
+        assert 0 < (inside[..., None] & ~kept).sum() < kept.sum() / 10  # some left out
+        by_hand = np.mean((y - coded)[kept] ** 2)
+        every = np.mean((y - coded)[np.broadcast_to(inside[..., None], y.shape)] ** 2)
+        assert by_hand != pytest.approx(every, rel=1e-3)  # the margin's entries matter
+        assert L.codec_residual([marked], x, None, 1.0, [target]) == pytest.approx(by_hand)
+        assert L.codec_residual([view], x, None, 1.0, [target]) == pytest.approx(every)
+        assert L.residual_variance([marked], x, None, [target]) == pytest.approx(
+            np.mean((y - rgb)[kept] ** 2))
+
+
 def test_noise_exponent_by_hand():
     """Spreads 1 → 2 over τ × 4: α = log 2/log 4 = ½; growing faster than τ: 1; shrinking:
     0; a spread of 0: 0 (not defined)."""

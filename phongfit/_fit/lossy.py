@@ -344,7 +344,10 @@ def residual_variance(views, x: np.ndarray, model: str | None,
 
 def _mean_square_difference(views, x, model, targets, reference) -> float:
     """Mean of (target − reference(view, render at x, object mask))² over the object RGB
-    entries of the lossy views (``targets`` replacing their targets when given)."""
+    entries of the lossy views (``targets`` replacing their targets when given) that a
+    fit keeps: those a view's :attr:`~phongfit._fit.objective.View.white_margin` leaves
+    out as saturated (codes from 255 − margin up, in that target) are not counted, as
+    the fit does not count them."""
     total, count = 0.0, 0
     k = 0
     for v in views:
@@ -353,10 +356,19 @@ def _mean_square_difference(views, x, model, targets, reference) -> float:
         rgb, inside = _rendered(v, x, model)
         t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
         k += 1
-        d = (t - reference(v, rgb, inside))[inside]
+        kept = np.broadcast_to(inside[..., None], t.shape)
+        if v.white_margin > 0 and v.quantization_step is not None:
+            kept = kept & (_codes(v, t) < _codes(v, 1.0) - int(v.white_margin))
+        d = (t - reference(v, rgb, inside))[kept]
         total += float(np.sum(d ** 2))
         count += d.size
     return total / max(count, 1)
+
+
+def _codes(view, linear) -> np.ndarray:
+    """The 8-bit (or ``view.quantization_step``) codes of linear values in the view's
+    file encoding."""
+    return np.rint(_encode(linear, view.encoding) / float(view.quantization_step))
 
 
 def correct_lossy_bias(result, views: list, refit: Callable[[list, np.ndarray], object], *,
@@ -415,18 +427,15 @@ def white_margin(views, x: np.ndarray, model: str | None, spread: float) -> int:
     for v in views:
         if v.lossy is None or v.quantization_step is None:
             continue
-        def codes(linear, v=v):
-            return np.rint(_encode(linear, v.encoding) / float(v.quantization_step))
-
         clean, inside = _rendered(v, x, model)
-        top = codes(1.0)
-        saturated = codes(np.asarray(v.target, float)[..., :3]) >= top
+        top = _codes(v, 1.0)
+        saturated = _codes(v, np.asarray(v.target, float)[..., :3]) >= top
         clipped = inside[..., None] & ((clean >= 1.0) | saturated)
         if not clipped.any():
             continue
         clean = np.where(clipped, np.maximum(clean, 1.0), clean)
         coded = simulate(v, background(v, clean, inside, spread), 0.0, None)[..., :3]
-        margin = max(margin, int(top - codes(coded)[clipped].min()))
+        margin = max(margin, int(top - _codes(v, coded)[clipped].min()))
     return min(margin, MAX_WHITE_MARGIN)
 
 
