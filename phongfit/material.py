@@ -29,6 +29,7 @@ from jax.typing import ArrayLike
 
 from ._pytree import Module
 from .errors import InputError
+from .validate import short
 
 # --------------------------------------------------------------------------- material
 
@@ -43,7 +44,8 @@ class Material(Module):
     """ADS material (glMaterial).  RGBA coefficients, scalar shininess, RGB emission.
 
     Defaults are OpenGL's: ambient 0.2, diffuse 0.8, specular 0, emission 0,
-    shininess 0 (alphas 1).
+    shininess 0 (alphas 1).  Fields are arrays (NumPy or JAX) or numbers; a list or tuple
+    of numbers becomes a float64 array (a JAX array when it holds JAX values).
     """
 
     ambient: RGBA = field(default_factory=lambda: np.array([0.2, 0.2, 0.2, 1.0]))
@@ -52,20 +54,31 @@ class Material(Module):
     shininess: Scalar = field(default_factory=lambda: np.array(0.0))
     emission: RGB = field(default_factory=lambda: np.zeros(3))
 
+    def __post_init__(self) -> None:
+        # A list or tuple of numbers is taken as the array it spells (as a scene file's
+        # values are): kept as given it was a pytree node, not a leaf, and render's
+        # indexing failed with "list indices must be integers or slices, not tuple".
+        for name in _FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                object.__setattr__(self, name, _sequence_array(value, name))
+        super().__post_init__()
+
     def __check_init__(self) -> None:
         """RGBA colours (last axis 4), RGB emission (3), real numbers: a Material with 7
-        diffuse entries or complex values is refused, not rendered."""
+        diffuse entries, complex values or a field of None is refused, not rendered."""
+        for name in _FIELDS:
+            if getattr(self, name) is None:  # render failed: "'NoneType' object is not ..."
+                raise TypeError(f"Material.{name}: expected numbers, got None")
         for name, size in (("ambient", 4), ("diffuse", 4), ("specular", 4), ("emission", 3)):
-            value = getattr(self, name)
-            if value is None:
-                continue
-            shape = np.shape(value)
+            shape = np.shape(getattr(self, name))
             if len(shape) == 0 or shape[-1] != size:
                 raise InputError(f"Material.{name}: expected {size} values "
                                  f"({'RGBA' if size == 4 else 'RGB'}), got shape {shape}")
-        for name in ("ambient", "diffuse", "specular", "shininess", "emission"):
+        for name in _FIELDS:
             dt = getattr(getattr(self, name), "dtype", None)
-            if dt is not None and (np.issubdtype(dt, np.complexfloating) or dt == np.dtype(object)):
+            if dt is not None and (np.issubdtype(dt, np.complexfloating)
+                                   or dt.kind in "OUS"):  # object, str, bytes
                 raise TypeError(f"Material.{name}: expected real numbers, got {dt}")
 
     def to_dict(self) -> dict:
@@ -76,6 +89,27 @@ class Material(Module):
             "shininess": float(self.shininess),
             "emission": _floats_list(self.emission),
         }
+
+_FIELDS = ("ambient", "diffuse", "specular", "shininess", "emission")
+
+
+def _sequence_array(value: list | tuple, name: str):
+    """A list/tuple of numbers (nested for a batch) as a float64 array; with JAX values
+    in it (tracers under jit/grad) a JAX array, so that it stays traceable."""
+    import jax
+
+    if any(isinstance(v, jax.Array) for v in jax.tree.leaves(value)):
+        import jax.numpy as jnp
+
+        return jnp.asarray(value)
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError):  # ragged
+        a = None
+    if a is None or a.dtype.kind not in "iuf":  # None, bool, str, complex entries
+        raise TypeError(f"Material.{name}: expected a sequence of numbers, got {short(value)}")
+    return a.astype(np.float64)
+
 
 def _floats_list(x) -> list[float]:
     return [float(v) for v in np.asarray(x).reshape(-1)]

@@ -217,10 +217,14 @@ def make_shader(scene: Scene, dtype: str = "float32", gbuffer: GBuffer | None = 
 def _check_material_values(material: Material) -> None:
     """InputError unless the material's (concrete) values are finite and non-negative: a
     shininess of -1 or NaN rendered an image (NaN pixels for NaN) without a word.
-    Traced values (render under jax.jit / grad) are not checked."""
+    Traced values (render under jax.jit / grad) are not checked.  A None field (a
+    Material rebuilt from leaves, e.g. by jax.tree.map, which skips its validation) is a
+    TypeError naming it; the shader failed with "'NoneType' object is not subscriptable"."""
     for name in ("ambient", "diffuse", "specular", "shininess", "emission"):
         value = getattr(material, name)
-        if value is None or isinstance(value, jax.core.Tracer):
+        if value is None:
+            raise TypeError(f"material.{name}: expected numbers, got None")
+        if isinstance(value, jax.core.Tracer):
             continue
         try:
             v = np.asarray(value, dtype=float)

@@ -318,6 +318,38 @@ def test_material_with_wrong_entry_counts_is_refused():
         pf.Material(ambient=np.ones(4, complex))
 
 
+def test_material_lists_are_arrays_and_none_fields_are_named():
+    """Material(ambient=[0.1] * 4) was kept as a list (a pytree node, not a leaf) and
+    render failed with "TypeError: list indices must be integers or slices, not tuple";
+    a None field was let through to "'NoneType' object is not subscriptable"."""
+    import jax
+
+    scene = pf.scene_from_dict(SPHERE)
+    listed = pf.Material(ambient=[0.1] * 4, diffuse=(0.5, 0.4, 0.3, 1), shininess=5,
+                         specular=[0.2, 0.2, 0.2, 1.0], emission=[0, 0, 0])
+    arrays = pf.Material(ambient=np.full(4, 0.1), diffuse=np.array([0.5, 0.4, 0.3, 1.0]),
+                         shininess=5, specular=np.array([0.2, 0.2, 0.2, 1.0]))
+    assert isinstance(listed.ambient, np.ndarray) and listed.ambient.dtype == np.float64
+    assert len(jax.tree.leaves(listed)) == 5 and listed == arrays
+    np.testing.assert_array_equal(pf.render(scene, material=listed, dtype="float64"),
+                                  pf.render(scene, material=arrays, dtype="float64"))
+    with pytest.raises(InputError, match="Material.ambient: expected 4 values"):
+        pf.Material(ambient=[0.1] * 3)
+    for bad in (["a"] * 4, [True] * 4, [None] * 4, [1j] * 4, [0.1, [0.2, 0.3]]):
+        with pytest.raises(TypeError, match="Material.ambient: expected a sequence of numbers"):
+            pf.Material(ambient=bad)
+    for name in ("ambient", "shininess", "emission"):
+        with pytest.raises(TypeError, match=f"Material.{name}: expected numbers, got None"):
+            pf.Material(**{name: None})
+    # rebuilt from leaves (jax.tree.map), a Material is not validated: render names it
+    holed = jax.tree.map(lambda x: None if np.shape(x) == (4,) else x, pf.Material())
+    with pytest.raises(TypeError, match="material.ambient: expected numbers, got None"):
+        pf.render(scene, material=holed)
+    # a list holding traced values stays traceable
+    spec = jax.jit(lambda s: pf.Material(specular=[s, 0.0, 0.0, 1.0]).specular)(0.5)
+    np.testing.assert_allclose(spec, [0.5, 0.0, 0.0, 1.0])
+
+
 def test_render_arguments_are_named_in_errors():
     scene = pf.scene_from_dict(SPHERE)
     with pytest.raises(InputError, match="dtype"):
