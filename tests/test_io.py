@@ -461,6 +461,21 @@ def test_bad_pixels_rejected(tmp_path, rgba):
     assert os.listdir(tmp_path) == []
 
 
+def test_non_real_pixels_refused(tmp_path, rgba):
+    """Complex pixels were cast to float64 (a ComplexWarning, the imaginary part dropped)
+    and written; strings were parsed as numbers.  Now refused, naming ``rgba``, with no
+    file left; bool pixels are documented as 0 and 1 and written so."""
+    for bad in (rgba + 0.5j, rgba.astype(complex), rgba.astype(object),
+                np.full(rgba.shape, "0.5"), [[[0.5] * 4, [0.5] * 3]]):
+        with pytest.raises(InputError, match="a.exr: cannot write image: rgba "):
+            write_image(tmp_path / "a.exr", bad)
+    assert os.listdir(tmp_path) == []
+    mask = np.zeros(rgba.shape, bool)
+    mask[0, :, :] = True
+    write_image(tmp_path / "m.png", mask)
+    np.testing.assert_array_equal(read_image(tmp_path / "m.png").pixels, mask.astype(float))
+
+
 def test_overwrite_keeps_mode_and_follows_symlink(tmp_path, rgba):
     real = tmp_path / "real.exr"
     write_image(real, rgba)

@@ -151,9 +151,10 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
     """Write a linear straight-alpha RGBA image (H, W, 4; RGB (H, W, 3) gets alpha 1).
 
     The format follows the extension (see the module docstring for bits, encodings and where
-    ``metadata`` goes). Atomic; any failure — bad extension/bits/encoding, non-finite pixels,
-    missing or unwritable directory, an OpenImageIO error — raises ``InputError`` and leaves
-    no file behind.
+    ``metadata`` goes). Pixels are real numbers (float, int, or bool as 0 and 1); complex,
+    string and object arrays are refused, not cast. Atomic; any failure — bad
+    extension/bits/encoding, non-real or non-finite pixels, missing or unwritable directory,
+    an OpenImageIO error — raises ``InputError`` and leaves no file behind.
     """
     p = Path(path)
     fmt = _format_of(p)
@@ -168,7 +169,14 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
                          "encoding 'srgb' applies to 8/16-bit formats only")
     enc = "linear" if is_float else (enc or "srgb")
 
-    a = np.asarray(rgba, dtype=np.float64)
+    try:
+        a = np.asarray(rgba)
+    except (TypeError, ValueError):  # ragged nested lists
+        raise InputError(f"{p}: cannot write image: rgba is not an array of numbers") from None
+    if a.dtype.kind not in "biuf":  # complex lost its imaginary part; str was parsed
+        raise InputError(f"{p}: cannot write image: rgba must hold real numbers, got "
+                         f"{a.dtype} pixels")
+    a = a.astype(np.float64)
     if a.ndim != 3 or a.shape[2] not in (3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
         raise InputError(f"{p}: cannot write image: expected (H, W, 4) pixels, got {a.shape}")
     if not np.isfinite(a).all():
