@@ -66,6 +66,30 @@ def test_second_fit_batch_on_the_same_results_is_refused_with_the_pid(batch, tmp
     assert [r["id"] for r in recs] == ["a"] and recs[0]["status"] == "ok"
 
 
+def test_two_runs_creating_the_same_new_results_file_at_once(tmp_path, monkeypatch):
+    """The second of two runs that start on a path that does not exist yet is refused the
+    lock and must leave the first run's new file alone (a check for existence before the
+    open made both take it as theirs, and the refused one removed it)."""
+    out = tmp_path / "new.jsonl"
+    real_open = ResultsFile._open
+    first = []
+
+    def open_after_the_other_run(self, flags):
+        if not first:  # the other run creates the file and takes the lock just now
+            first.append(None)
+            first[0] = ResultsFile(out)
+            first[0].append({"id": "x", "status": "ok"})
+        return real_open(self, flags)
+
+    monkeypatch.setattr(ResultsFile, "_open", open_after_the_other_run)
+    with pytest.raises(InputError, match=f"in use by PID {os.getpid()}"):
+        ResultsFile(out)
+    monkeypatch.undo()
+    assert out.exists(), "the refused run removed the other run's results file"
+    first[0].close()
+    assert json.loads(out.read_text()) == {"id": "x", "status": "ok"}
+
+
 # --------------------------------------------------------------------------- 2. validate first
 
 

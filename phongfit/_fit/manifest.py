@@ -252,8 +252,15 @@ class ResultsFile:
         if is_special(self.path):  # /dev/null, a FIFO: write, never read or truncate
             self._fd = self._open(os.O_WRONLY | os.O_APPEND)
             return
-        created = not self.path.exists()
-        self._fd = self._open(os.O_RDWR | os.O_CREAT | os.O_APPEND)
+        # created by this run or not, decided by the open itself (O_EXCL): with a test
+        # before it, two runs starting at once on a new path could both take the file as
+        # theirs, and the one refused the lock removed the other's file
+        try:
+            self._fd = self._open(os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_APPEND)
+            created = True
+        except FileExistsError:
+            self._fd = self._open(os.O_RDWR | os.O_APPEND)
+            created = False
         try:
             self._lock()
             keep = self._read(repair=not overwrite)
@@ -275,6 +282,8 @@ class ResultsFile:
     def _open(self, flags: int) -> int:
         try:
             return os.open(self.path, flags | getattr(os, "O_CLOEXEC", 0), 0o644)
+        except FileExistsError:
+            raise
         except OSError as exc:
             raise InputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
 
