@@ -50,13 +50,14 @@ took as measurements below white; those codes are now left out (``white_margin``
 which also moved this table's JPEG row (the jade sphere clips 78 entries).  The table
 is ``summary.md`` (seeds 1000-1199) and the other cases are in the README.
 
-``--quality``, ``--material``, ``--size`` and ``--first-seed`` change the JPEG quality
-(written with Pillow, 4:2:0 chroma: at quality 95 the same codes as
-:func:`phongfit.io.write_image`), the table material, the image size and the first seed
-(fresh seeds for checking a change).  Every fitted RGB parameter (ka, kd, ks) and n is
-counted; ``coverage.csv`` also records, for JPEG fits, the uncorrected estimate, the
-bias, the Jacobian's diagonal ("slope"), the replicates' spread, the last step, the
-coverage factor, τ̂ and the CPU seconds of the fit.
+``--quality``, ``--subsampling``, ``--noise``, ``--material``, ``--size`` and
+``--first-seed`` change the JPEG quality and chroma subsampling (written with Pillow,
+default 4:2:0: at quality 95 the same codes as :func:`phongfit.io.write_image`), the σ of
+the noise before the 8-bit or JPEG codes (default 0.004), the table material, the image
+size and the first seed (fresh seeds for checking a change).  Every fitted RGB parameter
+(ka, kd, ks) and n is counted; ``coverage.csv`` also records, for JPEG fits, the
+uncorrected estimate, the bias, the Jacobian's diagonal ("slope"), the replicates'
+spread, the last step, the coverage factor, τ̂ and the CPU seconds of the fit.
 
 Usage (from the repository root; the table committed here was run on the 2-core machine
 as two halves of 100 JPEG fits side by side, 505-520 s each, a median 5.0 s of CPU per
@@ -111,23 +112,28 @@ SCENE = {
     "material": {"name": "jade"},
 }
 KINDS = ("gaussian", "8-bit", "jpeg")
+NOISE = 0.004  # σ of the noise before the 8-bit or JPEG file's codes
+SUBSAMPLING = {"4:4:4": 0, "4:2:2": 1, "4:2:0": 2}  # JPEG chroma → Pillow's codes
 PARAMS = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
 QUALITY = 95
 
 
-def _write_jpeg(path: Path, linear: np.ndarray, quality: int) -> None:
-    """An sRGB JPEG of linear RGB(A) pixels at IJG ``quality``, 4:2:0 chroma (Pillow: at
-    quality 95 the same codes as :func:`phongfit.io.write_image`, tests/test_lossy.py)."""
+def _write_jpeg(path: Path, linear: np.ndarray, quality: int,
+                subsampling: str = "4:2:0") -> None:
+    """An sRGB JPEG of linear RGB(A) pixels at IJG ``quality`` and chroma ``subsampling``
+    (Pillow: at quality 95, 4:2:0 the same codes as :func:`phongfit.io.write_image`,
+    tests/test_lossy.py)."""
     from PIL import Image
 
     from phongfit.io import srgb_encode
 
     codes = np.rint(srgb_encode(np.clip(linear[..., :3], 0.0, 1.0)) * 255.0).astype(np.uint8)
-    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=int(quality), subsampling=2)
+    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=int(quality),
+                                       subsampling=SUBSAMPLING[subsampling])
 
 
 def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path,
-            quality: int = QUALITY):
+            quality: int = QUALITY, noise: float = NOISE, subsampling: str = "4:2:0"):
     """The view of one noisy target of ``kind`` (files read back as a user's would be, with
     :meth:`View.from_image`: a JPEG's view carries its codec)."""
     from phongfit._fit import View
@@ -135,12 +141,12 @@ def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folde
 
     if kind == "gaussian":
         return View(clean + rng.normal(0.0, 0.01, clean.shape), scene)
-    noisy = np.clip(clean + rng.normal(0.0, 0.004, clean.shape), 0.0, 1.0)
+    noisy = np.clip(clean + rng.normal(0.0, noise, clean.shape), 0.0, 1.0)
     path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
     if kind == "8-bit":
         write_image(path, noisy)
     else:
-        _write_jpeg(path, noisy, quality)
+        _write_jpeg(path, noisy, quality, subsampling)
     return View.from_image(read_image(path), scene)
 
 
@@ -151,7 +157,8 @@ def scene_dict(material: str = "jade", size: int = 32) -> dict:
 
 
 def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str = "jade",
-        size: int = 32, first_seed: int = 0) -> list[dict]:
+        size: int = 32, first_seed: int = 0, noise: float = NOISE,
+        subsampling: str = "4:2:0") -> list[dict]:
     """Every fit of every kind: one row per fit and parameter (seeds first_seed, …)."""
     from phongfit._fit import fit
     from phongfit._fit.api import NEUTRAL_START
@@ -170,7 +177,7 @@ def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str = "jade"
             t0 = time.perf_counter()
             for seed in range(first_seed, first_seed + seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
-                view = _target(kind, clean, scene, rng, Path(d), quality)
+                view = _target(kind, clean, scene, rng, Path(d), quality, noise, subsampling)
                 t1 = time.process_time()
                 r = fit(view, start=NEUTRAL_START)
                 cpu = time.process_time() - t1
@@ -283,6 +290,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0,
                     help="seed of the first fit of each kind (default 0; fresh seeds for a "
                          "check of a change tuned on others)")
+    ap.add_argument("--noise", type=float, default=NOISE,
+                    help=f"σ of the noise before the 8-bit and JPEG codes (default {NOISE})")
+    ap.add_argument("--subsampling", choices=list(SUBSAMPLING), default="4:2:0",
+                    help="JPEG chroma subsampling (default 4:2:0)")
     add_output_options(ap, f"{QUICK_SEEDS} fits per kind, {QUICK_JPEG_SEEDS} JPEG fits "
                            "(written to the quick/ scratch folder)")
     args = ap.parse_args(argv)
@@ -294,16 +305,21 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--kinds takes a comma-separated subset of {','.join(KINDS)}")
     if not 1 <= args.quality <= 100 or not 8 <= args.size <= 512 or args.first_seed < 0:
         ap.error("--quality takes 1-100, --size 8-512, --first-seed >= 0")
+    if not 0 < args.noise <= 0.1:
+        ap.error("--noise takes a σ in (0, 0.1]")
     seeds = {k: count for k in KINDS if k in kinds}
     if "jpeg" in seeds and args.jpeg_seeds is not None:
         seeds["jpeg"] = args.jpeg_seeds
     elif "jpeg" in seeds and args.quick and args.seeds is None:
         seeds["jpeg"] = QUICK_JPEG_SEEDS
     rows = run(seeds, quality=args.quality, material=args.material, size=args.size,
-               first_seed=args.first_seed)
+               first_seed=args.first_seed, noise=args.noise, subsampling=args.subsampling)
     out = output_folder(args, STUDY)
     case = (f"{args.size}×{args.size} {args.material} sphere"
             + (f", JPEG quality {args.quality}" if "jpeg" in seeds else "")
+            + (f" {args.subsampling}" if "jpeg" in seeds and args.subsampling != "4:2:0"
+               else "")
+            + (f", noise {args.noise:g} before the codes" if args.noise != NOISE else "")
             + f", seeds {args.first_seed}-{args.first_seed + max(seeds.values()) - 1}")
     text = summarise(rows, seeds, case)
     write_csv(out / "coverage.csv", rows, list(rows[0]))
