@@ -336,6 +336,7 @@ def cmd_fit(args) -> int:
         if fixed:
             note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
         _lossy_note(d, args.quiet)
+        _censored_note(d, args.quiet)
         _adequacy_warning(d, views, args.quiet)
     return EXIT_OK if d["converged"] else EXIT_NOT_CONVERGED
 
@@ -358,6 +359,16 @@ def _lossy_note(d: dict, quiet: bool) -> None:
     note(f"lossy target ({lossy['codec']}): removed the codec's bias by refitting "
          f"{lossy['replicates']} re-encoded replicates{shift}{clipped}; standard errors "
          "from their spread (fit.json: lossy)", False)
+
+
+def _censored_note(d: dict, quiet: bool) -> None:
+    """Say that code-0 entries were fitted as censored (fit.json's ``censored``)."""
+    c = d.get("censored")
+    if quiet or not c:
+        return
+    note(f"{c['entries']} entries at code 0 fitted as censored (the value is only known to "
+         f"be below the darkest code's edge; {c['steps']} Newton steps; fit.json: "
+         "censored)", False)
 
 
 def _encoding_note(views, args) -> None:

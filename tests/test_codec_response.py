@@ -279,7 +279,7 @@ def test_jacobian_against_brute_force_refits(tmp_path, monkeypatch):
             rng = np.random.default_rng([5, i])
             reps = []
             for v in views:
-                rgb, inside = lossy._rendered(v, lossy._from_search(u), None)
+                rgb, inside = v.rendered(lossy._from_search(u))
                 t = lossy.simulate(v, rgb, tau, rng)
                 reps.append(dataclasses.replace(v, target=t, lossy=None))
             out.append(lossy._to_search(np.asarray(refit(reps, lossy._from_search(u)).x)))
@@ -295,8 +295,8 @@ def test_jacobian_against_brute_force_refits(tmp_path, monkeypatch):
         brute[:, j] = (fits(u0 + d) - fits(u0 - d)).mean(axis=0) / (2 * d[k])
     active = free & (spread > 0)
     def computed(excess):
-        jac = CodecResponse(views, u0, tau, active, lambda v, u: lossy._rendered(
-            v, lossy._from_search(u), None), excess_sigma=excess).jacobian(2 * spread)
+        jac = CodecResponse(views, u0, tau, active, lambda v, u: v.rendered(
+            lossy._from_search(u)), excess_sigma=excess).jacobian(2 * spread)
         return jac[np.ix_(rows, cols)] / scale
 
     rows = np.flatnonzero(active)

@@ -252,7 +252,7 @@ def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
     Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
     view = View.from_image(read_image(path), scene)
     x = P.to_vector(scene.material)
-    rgb, inside = L._rendered(view, x, None)
+    rgb, inside = view.rendered(x)
     coded = L.simulate(view, rgb, 0.0, None)
     assert np.array_equal(coded[..., :3], np.asarray(view.target, float)[..., :3])
     assert L.codec_residual([view], x, None, 1.0) == 0.0
@@ -289,7 +289,7 @@ def test_codec_residual_counts_only_the_entries_the_fit_keeps(tmp_path):
     Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
     view = View.from_image(read_image(path), scene)
     x = P.to_vector(scene.material)
-    rgb, _ = L._rendered(view, x, None)
+    rgb, _ = view.rendered(x)
     coded = L.simulate(view, rgb, 0.0, None)[..., :3]
     noisy = L.simulate(view, rgb, 0.01, np.random.default_rng(0))
     m = 10

@@ -370,7 +370,10 @@ def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved]) -> list
     for i, (item, res) in enumerate(zip(items, residuals, strict=True)):
         for k, (d, r, v) in enumerate(zip(item.problem, res, item.views, strict=True)):
             w = np.asarray(d.w, float)[:3]
-            r = np.where(w > 0, np.asarray(r, float), np.nan)
+            used = w > 0
+            if item.infos[k].censored is not None:  # working responses: one sign, not noise
+                used &= ~item.infos[k].censored
+            r = np.where(used, np.asarray(r, float), np.nan)
             groups.setdefault((v.scene.image.width, v.scene.image.height, r.shape),
                               []).append((i, k, r))
     area = [1.0] * len(items)
@@ -468,10 +471,12 @@ equations lose κ²·ε₃₂ ≈ 0.1 of relative accuracy there."""
 
 
 def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
-              history: bool = False) -> list[FitResult]:
-    """Fit every item: :func:`solve_rounds`, then the refit with the residual's noise and
-    the float64 refinement where they apply (the module docstring), each batched over
-    the items it applies to.  Time fields are 0 (the caller times)."""
+              history: bool = False, censor_dark: bool = True) -> list[FitResult]:
+    """Fit every item: :func:`solve_rounds`, then the refit with the residual's noise, the
+    censored fit of dark codes and the float64 refinement where they apply (the module
+    docstring), each batched over the items it applies to.  ``censor_dark=False`` leaves
+    code-0 entries out instead (a JPEG's replicates: its bias correction simulates them).
+    Time fields are 0 (the caller times)."""
     items = list(items)
     results, solved = solve_rounds(items, settings, calls, history)
     chains = [[r] for r in results]  # the fits that led to each result (for its history)
@@ -490,6 +495,9 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
             results[i] = _with_residual_noise(second, results[i], tau2)
             chains[i].append(results[i])
             fitted[i] = noisy
+
+    if censor_dark:
+        _censored_dark_codes(items, settings, calls, history, results, chains, fitted)
 
     if settings.dtype == "float32":
         # float32 stagnated, the solution removed parameters (ks → 0 hides n, …), or the
@@ -523,7 +531,7 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
 
             def refit(views, x, _calls=calls):
                 return fit_items([prepare(views, settings, x, host=_calls.host)], settings,
-                                 _calls)[0]
+                                 _calls, censor_dark=False)[0]
 
             results[i] = correct_lossy_bias(results[i], list(item.views), refit,
                                             model=settings.model, seed=settings.seed)
@@ -532,6 +540,77 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
         results = [dataclasses.replace(r, history=_chained_history(c))
                    for r, c in zip(results, chains, strict=True)]
     return results
+
+
+def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Calls,
+                         history: bool, results: list[FitResult],
+                         chains: list[list[FitResult]], fitted: list[list[View]]) -> None:
+    r"""Code-0 entries of quantised lossless targets with a known noise as censored
+    measurements (:mod:`phongfit._fit.censoring`), in place: Newton steps on the censored
+    likelihood, each a batched least-squares fit of the working responses, until no free
+    parameter moves by :data:`~phongfit._fit.censoring.STEP_TOL` standard errors and an
+    estimated noise level by :data:`~phongfit._fit.censoring.NOISE_TOL` of itself.  An
+    estimated τ is re-estimated at each step, and the correlation area too, over the
+    entries whose noise the code-0 edge does not truncate (``View.censored``; the first
+    estimate was the fit's that left them out, 6-33 % high on red plastic).  The result
+    records ``extra["censored"]``: the entries, the steps, whether they converged (a
+    censored fit that does not is the result's non-convergence, with the reason)."""
+    from . import censoring as C
+
+    tau: dict[int, float | None] = {}
+    for i, r in enumerate(results):
+        if r.converged and not any(v.lossy is not None for v in items[i].views) \
+                and C.has_dark_codes(fitted[i]):
+            estimated = "noise_excess_sigma" in r.extra
+            if estimated or all(v.sigma is not None for v in items[i].views):
+                tau[i] = float(r.extra["noise_excess_sigma"]) if estimated else None
+    base = {i: fitted[i] for i in tau}  # each step's views are made from these
+    first = {i: results[i] for i in tau}
+    steps = dict.fromkeys(tau, 0)
+    todo = list(tau)
+    while todo:
+        plans = []
+        for i in todo:
+            views, count = C.working_views(base[i], np.asarray(results[i].x, float), tau[i],
+                                           settings.model)
+            if count:
+                plans.append((i, views, count))
+        if not plans:
+            break
+        staged = [prepare(v, settings, results[i].x, host=calls.host) for i, v, _ in plans]
+        news, infos = solve_rounds(staged, settings, calls, history)
+        todo = []
+        for (i, views, count), item, new, info in zip(plans, staged, news, infos, strict=True):
+            steps[i] += 1
+            record = {"entries": count, "steps": steps[i]}
+            if not new.converged:  # the fit that leaves them out is not the answer either
+                results[i] = dataclasses.replace(
+                    results[i], converged=False,
+                    convergence_reason=f"the censored fit of {count} code-0 entries did not "
+                    f"converge at step {steps[i]}: {new.convergence_reason}",
+                    extra={**results[i].extra, "censored": {**record, "converged": False}})
+                continue
+            step = C.moved(new.x, results[i].x, new.stderr, new.free)
+            still = step > C.STEP_TOL
+            if tau[i] is not None:  # the excess beyond σq² + τ² over the uncensored entries
+                excess = _excess_noise(item, new, info, floor=False)[0]
+                t2 = max(tau[i] ** 2 + excess, 0.0)
+                still |= abs(np.sqrt(t2) - tau[i]) > C.NOISE_TOL * tau[i]
+                tau[i] = float(np.sqrt(t2))
+            record = {**record, "converged": not still, "last_step_stderr": step}
+            new = dataclasses.replace(new, extra={**new.extra, "censored": record})
+            results[i] = (_with_residual_noise(new, first[i], tau[i] ** 2)
+                          if tau[i] is not None else _refit_of(new, first[i]))
+            fitted[i] = views
+            if still and steps[i] < C.MAX_ITERATIONS:
+                todo.append(i)
+            elif still:
+                results[i] = dataclasses.replace(
+                    results[i], converged=False,
+                    convergence_reason=f"the censored fit of {count} code-0 entries did not "
+                    f"settle in {C.MAX_ITERATIONS} Newton steps (the last moved "
+                    f"{step:.2g} standard errors)")
+            chains[i].append(results[i])
 
 
 EMISSION_P_VALUE = 0.05
@@ -647,18 +726,23 @@ def _residual_noise_views(item: Item, first: FitResult,
     return noisy, tau2
 
 
-def _excess_noise(item: Item, first: FitResult, info: Information) -> tuple[float, float]:
-    """The noise variance beyond quantisation, τ², of the colour entries and of the alpha
-    entries of ``item`` at ``first``'s solution (:func:`_residual_noise_views`), each over
-    the entries the fit used and the degrees of freedom of its own parameters (alpha's:
-    the free ``*.a``)."""
+def _excess_noise(item: Item, first: FitResult, info: Information, *,
+                  floor: bool = True) -> tuple[float, float]:
+    """The noise variance beyond the weights' (quantisation's, for a first fit), τ², of
+    the colour entries and of the alpha entries of ``item`` at ``first``'s solution
+    (:func:`_residual_noise_views`), each over the entries the fit used, less a censored
+    fit's working responses (``ViewInfo.censored``), and the degrees of freedom of its
+    own parameters (alpha's: the free ``*.a``); floored at 0 unless ``floor`` is
+    False."""
     # over the entries the fit used: a clamped "vertex" view's censored entries (weight 0)
     # are not the linear model, so their residual is model error, not noise (counted,
     # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_vertex_clamp_noise.py)
     excess, m = np.zeros(2), np.zeros(2, int)
-    for d, diff in zip(item.problem, info.difference, strict=True):
+    for d, diff, vi in zip(item.problem, info.difference, item.infos, strict=True):
         w = np.asarray(d.w, float)
         used = w > 0
+        if vi.censored is not None:
+            used[:3] &= ~vi.censored
         r = np.asarray(diff, float)  # model − target, (4, P)
         e = np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)
         excess += [e[:3].sum(), e[3].sum()]
@@ -666,7 +750,9 @@ def _excess_noise(item: Item, first: FitResult, info: Information) -> tuple[floa
     free = np.isfinite(first.stderr)
     alpha_p = int(free[[P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA]].sum())
     dof = m - np.array([int(free.sum()) - alpha_p, alpha_p])
-    tau2 = np.maximum(excess / np.maximum(dof, 1), 0.0)
+    tau2 = excess / np.maximum(dof, 1)
+    if floor:
+        tau2 = np.maximum(tau2, 0.0)
     return float(tau2[0]), float(tau2[1])
 
 

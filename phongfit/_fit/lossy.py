@@ -296,15 +296,6 @@ def _decode(encoded: np.ndarray, encoding: str) -> np.ndarray:
     return srgb_decode(encoded) if encoding == "srgb" else encoded
 
 
-def _rendered(view, x: np.ndarray, model: str | None) -> tuple[np.ndarray, np.ndarray]:
-    """(RGB (H, W, 3), object mask (H, W)) of the view's scene at material x, float64."""
-    from ..render import render
-
-    scene = view.scene if model is None else view.scene.replace(model=model)
-    img = np.asarray(render(scene, dtype="float64", material=P.to_material(x)), float)
-    return img[..., :3], img[..., 3] > 0
-
-
 def background(view, rendered: np.ndarray, inside: np.ndarray, spread: float) -> np.ndarray:
     """The background a replicate is simulated on (H, W, 3): the scene's own (the render
     outside the object) when the target's background agrees with it to within ``spread``
@@ -353,7 +344,7 @@ def _mean_square_difference(views, x, model, targets, reference) -> float:
     for v in views:
         if v.lossy is None:
             continue
-        rgb, inside = _rendered(v, x, model)
+        rgb, inside = v.rendered(x, model)
         t = np.asarray(v.target if targets is None else targets[k], float)[..., :3]
         k += 1
         kept = np.broadcast_to(inside[..., None], t.shape)
@@ -427,7 +418,7 @@ def white_margin(views, x: np.ndarray, model: str | None, spread: float) -> int:
     for v in views:
         if v.lossy is None or v.quantization_step is None:
             continue
-        clean, inside = _rendered(v, x, model)
+        clean, inside = v.rendered(x, model)
         top = _codes(v, 1.0)
         saturated = _codes(v, np.asarray(v.target, float)[..., :3]) >= top
         clipped = inside[..., None] & ((clean >= 1.0) | saturated)
@@ -487,7 +478,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
         """(the fit, its residual variance, its codec residual) of one replicate at x."""
         reps, lossy_targets = [], []
         for v in views:
-            clean, inside = _rendered(v, x, model)
+            clean, inside = v.rendered(x, model)
             if v.lossy is not None:
                 t = simulate(v, background(v, clean, inside, spread_bg), tau, rng)
                 lossy_targets.append(t)
@@ -558,7 +549,7 @@ def _corrected(result, views, refit, model, replicates: int, seed: int):
     w_tau = min(float(log_tau_sd), MAX_LOG_NOISE_SD)
     response = CodecResponse(views, centre, tau_hat * np.exp(w_tau * np.sqrt(3.0)
                                                             * np.array([-1.0, 0.0, 1.0])),
-                             active, lambda v, u: _rendered(v, _from_search(u), model),
+                             active, lambda v, u: v.rendered(_from_search(u), model),
                              weights=(1.0, 4.0, 1.0),
                              excess_sigma=float(result.extra.get("noise_excess_sigma", 0.0)))
     measured = design_jacobian(signs, delta, plus, minus)

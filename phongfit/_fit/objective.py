@@ -107,6 +107,12 @@ class View:
             at 250 is not a measurement of an unclipped 0.96.  Set by the lossy
             correction from the codec's own image of the fit
             (:func:`phongfit._fit.lossy.white_margin`), and kept by its replicates.
+        censored: (H, W, 3) bool or None: the RGB entries at the code-0 edge of a
+            censored fit (:mod:`phongfit._fit.censoring`, set by the engine): the code-0
+            ones, whose target is their working response (fitted with their σ even at or
+            below 0, not left out as saturated), and those whose model value is just
+            above the edge (their noise is truncated by it); all are left out of the
+            residual's noise and correlation estimates.
     """
 
     target: Any
@@ -118,6 +124,7 @@ class View:
     name: str = ""
     lossy: Any = None
     white_margin: int = 0
+    censored: Any = None
 
     @classmethod
     def from_image(cls, image, scene: Scene, **kw) -> View:
@@ -130,6 +137,15 @@ class View:
         return cls(target=image.pixels, scene=scene,
                    quantization_step=getattr(image, "quantization_step", None),
                    encoding=getattr(image, "encoding", "linear"), **kw)
+
+    def rendered(self, x, model: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(RGB (H, W, 3), object mask (H, W)) of the view's scene rendered at material
+        x (16,) in float64 (``model`` replacing the scene's shading model when given)."""
+        from ..render import render
+
+        scene = self.scene if model is None else self.scene.replace(model=model)
+        img = np.asarray(render(scene, dtype="float64", material=P.to_material(x)), float)
+        return img[..., :3], img[..., 3] > 0
 
     @property
     def label(self) -> str:
@@ -304,6 +320,7 @@ class ViewInfo:
     has_alpha: bool
     shading: str = "pixel"
     vertex_clamp: VertexClamp | None = None  # clamped "vertex" views (see censor_vertex_clamp)
+    censored: np.ndarray | None = None  # (3, P) the working-response entries (View.censored)
 
 
 @functools.lru_cache(maxsize=64)
@@ -639,6 +656,9 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     pixels = geo.pixels
     flat = target.reshape(h * w, 4)
     y = flat[pixels]
+    censored = None
+    if view.censored is not None:
+        censored = np.asarray(view.censored, bool).reshape(h * w, 3)[pixels]
     if not np.all(np.isfinite(y)):
         bad = int(np.sum(~np.all(np.isfinite(y), axis=1)))
         raise InputError(f"{label}: {bad} visible pixel(s) are NaN or infinite")
@@ -659,7 +679,9 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
         # when needed: phongfit.io loads OpenImageIO
         from ..io import quantisation_width, srgb_decode
 
-        width = quantisation_width(target, qstep, view.encoding).reshape(h * w, 4)[pixels]
+        # (a censored fit's working responses may be below 0: their codes' width is code 0's)
+        coded = target if view.censored is None else np.maximum(target, 0.0)
+        width = quantisation_width(coded, qstep, view.encoding).reshape(h * w, 4)[pixels]
         if sigma is None:
             sigma_p = width / np.sqrt(12.0)
         else:
@@ -678,6 +700,8 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     n_saturated = 0
     if scene.clamp or quantised:
         saturated = (y[:, :3] >= 1.0 - tol_hi) | (y[:, :3] <= 0.0)
+        if censored is not None:  # working responses: fitted (View.censored)
+            saturated &= ~censored
         n_saturated = int(saturated.sum())
         if n_saturated:
             weight = np.ones_like(y) if weight is None else weight
@@ -724,7 +748,8 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     info = ViewInfo(label=label, plan=plan, num_pixels=int(pixels.size), pixel_index=pixels,
                     num_entries=entries, saturated=n_saturated,
                     sigma_known=sigma_p is not None,
-                    has_alpha=has_alpha, shading=scene.shading, vertex_clamp=vclamp)
+                    has_alpha=has_alpha, shading=scene.shading, vertex_clamp=vclamp,
+                    censored=None if censored is None else censored.T.copy())
     return StagedDesign(info, terms, design)
 
 

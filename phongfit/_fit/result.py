@@ -160,7 +160,8 @@ class FitResult:
     def to_dict(self) -> dict[str, Any]:
         """FIT.json (DESIGN.md's keys, plus ``emission``, ``free``, ``reasons``,
         ``condition_number``, ``evaluations``, ``compile_s``, ``noise_sigma_source``,
-        ``pixels``, ``saturated_entries`` and ``multistart``)."""
+        ``pixels``, ``saturated_entries`` and ``multistart``; ``censored`` when code-0
+        entries were fitted as censored, :mod:`phongfit._fit.censoring`)."""
         return {
             "material": _finite(self.x),
             "stderr": _finite(self.stderr),
@@ -190,6 +191,8 @@ class FitResult:
             "adequacy": _finite(self.adequacy),
             "refined": self.extra.get("refined"),
             **({"lossy": _finite(self.extra["lossy"])} if "lossy" in self.extra else {}),
+            **({"censored": _finite(self.extra["censored"])} if "censored" in self.extra
+               else {}),
             **({"emission_test": _finite(self.extra["emission_test"])}
                if "emission_test" in self.extra else {}),
             **({"history": _finite(self.history)} if self.history is not None else {}),

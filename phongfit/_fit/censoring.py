@@ -1,0 +1,181 @@
+r"""Dark codes as censored measurements: the likelihood of an 8-bit code 0.
+
+A quantised target's code 0 says only that the value before quantisation was below the
+code's upper edge c (the noise clipped at 0, then rounded): :math:`y^* < c`, with
+:math:`c = \operatorname{dec}(q/2)` (q one code).  Left out of the fit, as the
+saturated entries are, they bias it wherever the noise reaches 0: the entries kept near
+a black channel are those whose noise happened to be positive.  On a red plastic sphere
+(ka = 0, kd.g = kd.b = 0) written as 8-bit PNGs with noise 0.004, ka.g came out
++0.011 (2.5 standard errors) high and n 3 high, and the 95 % intervals covered ka.g
+11 % and n 2.5 % of 200 fits; ruby's dark green and blue 80-88 %.
+
+Their likelihood is the censored (Tobit) one: with :math:`y^* \sim N(\mu_i, \sigma_i^2)`
+(:math:`\mu_i` the render, :math:`\sigma_i` the noise before quantisation) and
+:math:`a_i = (c - \mu_i)/\sigma_i`,
+
+.. math:: \ell_i = \log\Phi(a_i), \qquad
+          \frac{\partial\ell_i}{\partial\mu_i} = -\frac{\lambda_i}{\sigma_i}, \qquad
+          -\frac{\partial^2\ell_i}{\partial\mu_i^2} = \frac{\lambda_i(\lambda_i + a_i)}
+          {\sigma_i^2}, \qquad \lambda_i = \frac{\varphi(a_i)}{\Phi(a_i)}.
+
+Its maximum is found by Newton steps (:func:`working_views`), each a weighted
+least-squares fit in which a censored entry is the *working response*
+:math:`z_i = \mu_i - \sigma_i/(\lambda_i + a_i)` with noise
+:math:`\sigma_i/\sqrt{\lambda_i(\lambda_i + a_i)}` (the other entries as they are): the
+least-squares gradient there, :math:`(z_i - \mu_i)\lambda_i(\lambda_i + a_i)/\sigma_i^2 =
+-\lambda_i/\sigma_i`, is the censored score, so the fixed point is the censored
+likelihood's maximum, and the last fit's information (Gauss-Newton, with
+:math:`\lambda(\lambda + a)/\sigma^2` at the censored entries) is its observed
+information: the standard errors are the censored likelihood's.  An entry far below the
+edge (:math:`a \gg 0`) carries almost no information (its weight → 0); one far above
+(:math:`a \ll 0`, a code 0 where the model is bright) pulls like a measurement at c.
+
+It applies to quantised lossless targets whose noise beyond quantisation is known (given,
+or estimated from the residual: ``noise_excess_sigma``), and only where the fitted
+object has code-0 entries; a JPEG's dark codes are simulated by its bias correction
+(:mod:`phongfit._fit.lossy`) instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from .objective import View
+
+MAX_ITERATIONS = 12
+"""The most Newton steps (each one weighted least-squares fit)."""
+
+STEP_TOL = 0.01
+"""Converged when no free parameter moves by more than this many standard errors (and an
+estimated noise level by :data:`NOISE_TOL` of itself)."""
+
+NOISE_TOL = 3e-3
+
+EDGE_SIGMAS = 3.0
+"""Entries whose model value is less than this many σ above the code-0 edge are left out
+of the residual's statistics (noise level, correlation area) with the censored ones:
+their noise is truncated by the edge (only those that landed above it are measurements),
+so their residuals have a positive mean (counted, the correlation area of a red plastic
+sphere's fit came out 3-5)."""
+
+MAX_WEIGHT_RATIO = 1e6
+"""A censored entry's working noise is at most this many times its noise (an entry far
+below the code's edge: its information → 0)."""
+
+
+def code_edge(view: View) -> float:
+    """c: the linear value below which the target's codes round to 0 (half a code)."""
+    half = 0.5 * float(view.quantization_step)
+    if view.encoding == "srgb":
+        from ..io import srgb_decode  # when needed: phongfit.io loads OpenImageIO
+
+        return float(srgb_decode(half))
+    return half
+
+
+def censored_entries(view: View, inside: np.ndarray) -> np.ndarray:
+    """(H, W, 3) bool: the RGB entries at code 0 of the object's pixels (``inside``, and
+    the view's mask when it has one)."""
+    target = np.asarray(view.target, float)[..., :3]
+    use = inside if view.mask is None else inside & np.asarray(view.mask, bool)
+    return use[..., None] & (target <= 0.0)
+
+
+def tobit_terms(mu: np.ndarray, sigma: np.ndarray, edge: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    r"""(working response z, working noise) of censored entries with model values ``mu``,
+    noise ``sigma`` and code edge c (module docstring): :math:`z = \mu - \sigma/(\lambda
+    + a)` and :math:`\sigma/\sqrt{\lambda(\lambda + a)}`, λ by ``log_ndtr`` (finite for
+    every a), the working noise capped at :data:`MAX_WEIGHT_RATIO` σ."""
+    from scipy.special import log_ndtr
+
+    a = np.asarray((edge - mu) / sigma, float)
+    lam = np.exp(-0.5 * a * a - 0.5 * np.log(2.0 * np.pi) - log_ndtr(a))  # φ(a)/Φ(a)
+    gap = lam + a  # > 0 for every a; far above the edge it cancels: from Φ's expansion,
+    # λ = |a|/(1 - u), λ + a = |a| u/(1 - u), u = a⁻² - 3a⁻⁴ + 15a⁻⁶ - 105a⁻⁸ (a < -10)
+    far = a < -10.0
+    if np.any(far):
+        s = 1.0 / np.square(a[far])
+        u = s * (1.0 - s * (3.0 - s * (15.0 - 105.0 * s)))
+        lam[far] = -a[far] / (1.0 - u)
+        gap[far] = -a[far] * u / (1.0 - u)
+    gap = np.maximum(gap, np.finfo(float).tiny)
+    info = np.minimum(lam * gap, 1.0)  # in units of 1/σ²: 1 - the truncated variance
+    z = mu - sigma / np.maximum(gap, 1.0 / MAX_WEIGHT_RATIO)
+    noise = sigma / np.sqrt(np.maximum(info, MAX_WEIGHT_RATIO ** -2))
+    return z, noise
+
+
+def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
+                  model: str | None) -> tuple[list[View], int]:
+    r"""The views of one Newton step (module docstring) at x, and how many entries are
+    censored.  ``views`` are the fit's quantised lossless views with their σ (given, or
+    the noise refit's :math:`\sqrt{\sigma_q^2 + \tau_0^2}`), their targets as read;
+    ``tau`` the colours' noise before quantisation, estimated (their σ become
+    :math:`\sqrt{\sigma_q^2 + \tau^2}`), or None when the views' σ are given (and are
+    that noise).  A censored entry becomes its working response with its working noise;
+    ``View.censored`` marks those and the entries within :data:`EDGE_SIGMAS` σ above the
+    edge (left out of the residual's statistics); other views are returned as they
+    are."""
+    out, count = [], 0
+    for v in views:
+        if v.quantization_step is None or v.lossy is not None or v.sigma is None:
+            out.append(v)
+            continue
+        target = _rgba(np.asarray(v.target, float))
+        sigma = _full_sigma(v, target.shape)
+        if tau is not None:
+            sq = _quantisation_sigma(v, target)
+            sigma[..., :3] = np.sqrt(sq[..., :3] ** 2 + float(tau) ** 2)
+            before = np.full(target.shape[:2] + (3,), float(tau))
+        else:
+            before = sigma[..., :3]
+        mu, inside = v.rendered(x, model)
+        cens = censored_entries(v, inside)
+        count += int(cens.sum())
+        edge = code_edge(v)
+        z, s_w = tobit_terms(mu, before, edge)
+        target[..., :3] = np.where(cens, z, target[..., :3])
+        sigma[..., :3] = np.where(cens, s_w, sigma[..., :3])
+        near = inside[..., None] & (mu < edge + EDGE_SIGMAS * before)
+        out.append(dataclasses.replace(v, target=target, sigma=sigma, censored=cens | near))
+    return out, count
+
+
+def has_dark_codes(views: Sequence[View]) -> bool:
+    """Whether a quantised lossless view with a σ has code-0 RGB entries (anywhere: the
+    object's are counted by :func:`working_views`)."""
+    return any(v.quantization_step is not None and v.lossy is None and v.sigma is not None
+               and bool(np.any(np.asarray(v.target, float)[..., :3] <= 0.0)) for v in views)
+
+
+def moved(x_new: np.ndarray, x_old: np.ndarray, stderr: np.ndarray, free: np.ndarray) -> float:
+    """The largest step of a free parameter, in its standard errors."""
+    d = np.abs(np.asarray(x_new, float) - np.asarray(x_old, float))
+    se = np.where(np.isfinite(stderr) & (stderr > 0), stderr, np.inf)
+    return float(np.max(np.where(free, d / se, 0.0), initial=0.0))
+
+
+def _rgba(target: np.ndarray) -> np.ndarray:
+    if target.shape[2] == 4:
+        return target.copy()
+    return np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
+
+
+def _full_sigma(view: View, shape) -> np.ndarray:
+    """The view's given σ as an (H, W, 4) array."""
+    s = np.asarray(view.sigma, float)
+    if s.ndim == 2:
+        s = s[..., None]
+    return np.broadcast_to(s, shape).copy()
+
+
+def _quantisation_sigma(view: View, target: np.ndarray) -> np.ndarray:
+    """(H, W, 4) the quantisation noise of the target's codes (width/√12)."""
+    from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
+
+    return quantisation_width(target, float(view.quantization_step),
+                              view.encoding) / np.sqrt(12.0)

@@ -1,0 +1,172 @@
+"""Code-0 entries of an 8-bit target as censored measurements (phongfit._fit.censoring).
+
+The working responses are checked against the censored (Tobit) likelihood written out
+from its definition with math.erfc and finite differences, and a fit of a red plastic
+sphere (a black green and blue: ka = kd.g = kd.b = 0) against that likelihood's own
+gradient: its solution is the censored likelihood's maximum.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from phongfit._fit import View, fit
+from phongfit._fit import censoring as C
+from phongfit._fit import params as P
+from phongfit.io import read_image, srgb_decode, srgb_encode
+from phongfit.render import render
+from phongfit.scene import scene_from_dict
+
+
+def log_cdf(a: float) -> float:
+    """log Φ(a) from the definition (erfc: accurate in the lower tail)."""
+    return math.log(0.5 * math.erfc(-a / math.sqrt(2.0)))
+
+
+@pytest.mark.parametrize("a", [-3.0, -1.0, 0.0, 0.5, 2.0, 4.0])
+def test_working_response_is_the_censored_likelihoods_newton_step(a):
+    """With ℓ(μ) = log Φ((c − μ)/σ): the least-squares residual (z − μ)/noise² is ℓ′(μ)
+    and 1/noise² is −ℓ″(μ) (central differences), and at a = 0 by hand: λ = 2φ(0),
+    information λ² = 2/π per σ²."""
+    c, sigma = 1.5e-4, 0.004
+    mu = c - a * sigma
+    z, noise = C.tobit_terms(np.array([mu]), np.array([sigma]), c)
+    h = 1e-3 * sigma
+
+    def ell(m):
+        return log_cdf((c - m) / sigma)
+
+    score = (ell(mu + h) - ell(mu - h)) / (2 * h)
+    curvature = (ell(mu + h) - 2 * ell(mu) + ell(mu - h)) / h ** 2
+    assert (z[0] - mu) / noise[0] ** 2 == pytest.approx(score, rel=1e-5)
+    assert 1.0 / noise[0] ** 2 == pytest.approx(-curvature, rel=1e-4)
+    if a == 0.0:
+        lam = 2.0 / math.sqrt(2.0 * math.pi)
+        assert z[0] == pytest.approx(mu - sigma / lam, rel=1e-12)
+        assert noise[0] == pytest.approx(sigma / math.sqrt(2.0 / math.pi), rel=1e-12)
+
+
+def test_working_terms_stay_finite_at_the_extremes():
+    """Far below the edge (a → +∞: no information) the working noise is capped at
+    MAX_WEIGHT_RATIO σ; far above it (a → −∞: a code 0 where the model is bright) the
+    working response tends to the edge with noise σ; σ from 1e-12 to 1."""
+    c = 1.5e-4
+    for sigma in (1e-12, 1e-6, 0.004, 1.0):
+        a = np.array([-1e6, -1e3, -40.0, -8.0, 0.0, 8.0, 40.0, 1e3, 1e6])
+        mu = c - a * sigma
+        z, noise = C.tobit_terms(mu, np.full(a.shape, sigma), c)
+        assert np.all(np.isfinite(z)) and np.all(np.isfinite(noise))
+        assert np.all(noise >= sigma * (1 - 1e-9))
+        assert np.all(noise <= C.MAX_WEIGHT_RATIO * sigma * (1 + 1e-9))
+        assert z[0] == pytest.approx(c, abs=1e-3 * sigma + 1e-18)  # pulled to the edge
+        assert noise[0] == pytest.approx(sigma, rel=1e-3)
+        assert noise[-1] == pytest.approx(C.MAX_WEIGHT_RATIO * sigma, rel=1e-9)
+
+
+RED_PLASTIC = {
+    "image": {"width": 24, "height": 24},
+    "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
+    "geometry": {"type": "sphere", "radius": 1},
+    "global_ambient": [0.2, 0.2, 0.2],
+    "lights": [{"type": "directional", "direction": [-1, -1, -1]}],
+    "material": {"name": "red_plastic"},
+}
+
+
+@pytest.fixture(scope="module")
+def dark_png(tmp_path_factory):
+    """(the view, the scene) of a noisy 8-bit sRGB PNG of a red plastic sphere: about
+    half its object's green and blue entries are code 0."""
+    scene = scene_from_dict(RED_PLASTIC)
+    clean = np.asarray(render(scene, dtype="float64"), float)[..., :3]
+    noisy = np.clip(clean + np.random.default_rng(3).normal(0.0, 0.004, clean.shape), 0, 1)
+    path = tmp_path_factory.mktemp("dark") / "red.png"
+    Image.fromarray(np.rint(srgb_encode(noisy) * 255).astype(np.uint8), "RGB").save(path)
+    return View.from_image(read_image(path), scene), scene
+
+
+def censored_log_likelihood(view, scene, x, tau):
+    """The fit's log-likelihood written out: entries with a code above 0 and below 255
+    are N(render, σq² + τ²) (σq the code's width/√12), code-0 entries log Φ((c − μ)/τ)
+    with c the linear value of half a code; 255s are left out as the fit leaves them."""
+    from phongfit.io import quantisation_width
+
+    mu, inside = view.rendered(x)
+    y = np.asarray(view.target, float)[..., :3]
+    codes = np.rint(srgb_encode(y) * 255)
+    use = inside[..., None] & (codes < 255)
+    zero = use & (codes == 0)
+    meas = use & (codes > 0)
+    sq = quantisation_width(y, 1 / 255, "srgb") / math.sqrt(12)
+    var = sq ** 2 + tau ** 2
+    c = float(srgb_decode(0.5 / 255))
+    a = (c - mu[zero]) / tau
+    log_phi = np.array([log_cdf(v) for v in a])
+    return float(-0.5 * np.sum((y[meas] - mu[meas]) ** 2 / var[meas]) + np.sum(log_phi))
+
+
+def test_fit_of_dark_codes_is_the_censored_likelihoods_maximum(dark_png):
+    """The fit's solution is a stationary point of the censored likelihood (at its own τ)
+    in every free parameter away from its bound: each central-difference gradient times
+    the reported standard error is below 0.1 (one standard error's move changes the
+    log-likelihood by that much at most); the fit records the censored entries and says
+    so in FIT.json; the black channels come out at 0 within their standard errors."""
+    view, scene = dark_png
+    r = fit(view)
+    assert r.converged, r.convergence_reason
+    rec = r.extra["censored"]
+    assert rec["converged"] and rec["entries"] > 100
+    assert r.to_dict()["censored"]["entries"] == rec["entries"]
+    tau = r.extra["noise_excess_sigma"]
+    assert 0.003 < tau < 0.005  # the noise was 0.004
+    x = np.asarray(r.x, float)
+    checked = 0
+    for j in np.flatnonzero(r.free):
+        se = float(r.stderr[j])
+        if x[j] < 3 * se or j in (P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA):
+            continue  # at (or near) its bound: the maximum is there, not a zero gradient
+        h = 0.05 * se
+        up, down = x.copy(), x.copy()
+        up[j] += h
+        down[j] -= h
+        g = (censored_log_likelihood(view, scene, up, tau)
+             - censored_log_likelihood(view, scene, down, tau)) / (2 * h)
+        assert abs(g * se) < 0.1, (P.NAMES[j], g * se)
+        checked += 1
+    assert checked >= 5  # ka.r, kd.r, ks.r, ks.g, ks.b, n
+    for name in ("ka.g", "ka.b", "kd.g", "kd.b"):
+        assert r.value(name) <= 2.0 * r.stderr_of(name)
+
+
+def test_leaving_dark_codes_out_is_not_the_maximum(dark_png):
+    """The same likelihood's gradient is far from 0 at the fit that leaves the code-0
+    entries out (held as saturated: the fit before this step), which is what makes the
+    check above discriminating: there some |gradient × se| exceeds 1 (ka.g and ka.b
+    came out well above 0)."""
+    import dataclasses
+
+    view, scene = dark_png
+    r = fit(view)
+    tau = r.extra["noise_excess_sigma"]
+    # the code-0 entries left out: the same target with them marked saturated (white)
+    y = np.asarray(view.target, float).copy()
+    left_out = fit(dataclasses.replace(view, target=np.where(y <= 0, 1.0, y)))
+    assert "censored" not in left_out.extra
+    x = np.asarray(left_out.x, float)
+    worst = 0.0
+    for j in np.flatnonzero(left_out.free & r.free):
+        se = float(r.stderr[j])
+        if x[j] < 3 * se or j in (P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA):
+            continue
+        h = 0.05 * se
+        up, down = x.copy(), x.copy()
+        up[j] += h
+        down[j] -= h
+        g = (censored_log_likelihood(view, scene, up, tau)
+             - censored_log_likelihood(view, scene, down, tau)) / (2 * h)
+        worst = max(worst, abs(g * se))
+    assert worst > 1.0
