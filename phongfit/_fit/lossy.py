@@ -145,23 +145,24 @@ Known limits
 ------------
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
 given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 fits:
-93.0-97.5 % per parameter, RMS z 1.00 (seeds 1000-1199).  Twelve other cases of 40 fits
-(eleven materials at qualities 70-95, 32²-40²): mean 95.9 % over their 120 cells, 7
+92.5-98.0 % per parameter, RMS z 0.99 (seeds 1000-1199).  Twelve other cases of 40 fits
+(eleven materials at qualities 70-95, 32²-40²): mean 95.5 % over their 120 cells, 8
 cells below 90 % (about 6 expected by chance at 40 fits), 32 at 100 % (15 expected).
 Brass at quality 80, whose clipped highlight failed before :func:`white_margin`
-(ks.g 77.5 %, RMS z 1.30), is at 87.5-97.5 %, RMS z 0.94; brass 32² at quality 90
-(200 fresh fits) at 96.0-99.0 %, RMS z 0.86.  What remains:
+(ks.g 77.5 %, RMS z 1.30), is at 95.0-100 %, RMS z 0.86; brass 32² at quality 90
+(200 fresh fits) at 95.5-98.0 %, RMS z 0.93 (96.0-99.0 % with τ̂ 0.0071 for 0.004 while
+:func:`codec_residual` counted the codes the margin leaves out).  What remains:
 
-* **too wide on some materials**: the cells at 100 % are chrome's, red plastic's
-  coefficients at their bound, silver's removed directions and pearl's ambient, and the
-  clipped brass 32² at quality 90 covers ka.b and n 98.5-99 %: its τ̂ is 0.0071 for a
-  truth of 0.004 (the codec residual, :func:`codec_residual`, still counts the entries
-  the white margin leaves out, where the fit's codec image and the file differ most;
-  counting only the fit's own entries is the next thing to try); where
-  the codec removes a direction together with its noise (silver's specular chroma) the
-  variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), a
-  convention; polished gold 40² at quality 85 (200 fits) covers kd 97.5-98 %, at the
-  band's edge (RMS z 0.78-0.87 on kd; 98.5-99 % before the white margin);
+* **too wide on some materials**: the cells at 100 % are chrome's, brass's at quality
+  80, red plastic's coefficients at their bound, silver's removed directions and pearl's
+  ambient; polished gold 40² at quality 85 (200 fits) covers ka.g and kd.r 99 % (RMS z
+  0.78-0.90 on ka and kd); where the codec removes a direction together with its noise
+  (silver's specular chroma) the variance along it is set to 1/:data:`SINGULAR_FLOOR`²
+  spreads² ("unknown"), a convention;
+* **jade at quality 85 has a blue bias** the correction leaves (mean z +0.55 on kd.b,
+  −0.66 on ks.b over 40 fits; ka.g and ks.b cover 82.5 %), with every version of the
+  white margin; its green highlight is clipped and the chroma of 4:2:0 mixes it into
+  blue;
 * **the white margin is one number per file**: the lowest code of the codec's image of
   the fitted render over its clipped entries, at τ = 0; every code from there to 255 is
   left out, also where nothing is clipped (a near-white diffuse area loses its
