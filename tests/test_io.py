@@ -476,6 +476,19 @@ def test_non_real_pixels_refused(tmp_path, rgba):
     np.testing.assert_array_equal(read_image(tmp_path / "m.png").pixels, mask.astype(float))
 
 
+def test_integer_codes_are_refused_not_written_white(tmp_path, rgba):
+    """uint8 / uint16 pixels above 1 are an image's codes: taken as linear values, every
+    code above 1 was clipped to white.  Refused with the decoding to do; 0/1 uint8 masks
+    still write."""
+    for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
+        codes = np.rint(rgba * top).astype(dtype)
+        with pytest.raises(InputError, match=rf"{dtype.__name__} codes up to \d+.*\(codes / {top}"):
+            write_image(tmp_path / "c.png", codes)
+    assert os.listdir(tmp_path) == []
+    write_image(tmp_path / "m.png", np.ones(rgba.shape, np.uint8))
+    np.testing.assert_array_equal(read_image(tmp_path / "m.png").pixels, 1.0)
+
+
 def test_overwrite_keeps_mode_and_follows_symlink(tmp_path, rgba):
     real = tmp_path / "real.exr"
     write_image(real, rgba)

@@ -151,8 +151,9 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
     """Write a linear straight-alpha RGBA image (H, W, 4; RGB (H, W, 3) gets alpha 1).
 
     The format follows the extension (see the module docstring for bits, encodings and where
-    ``metadata`` goes). Pixels are real numbers (float, int, or bool as 0 and 1); complex,
-    string and object arrays are refused, not cast. Atomic; any failure — bad
+    ``metadata`` goes). Pixels are real linear values (float, int, or bool as 0 and 1);
+    complex, string and object arrays are refused, not cast, and so are uint8/uint16 arrays
+    above 1 (an image's codes, not linear values). Atomic; any failure — bad
     extension/bits/encoding, non-real or non-finite pixels, missing or unwritable directory,
     an OpenImageIO error — raises ``InputError`` and leaves no file behind.
     """
@@ -176,6 +177,12 @@ def write_image(path: str | os.PathLike, rgba: Any, *, encoding: str | None = No
     if a.dtype.kind not in "biuf":  # complex lost its imaginary part; str was parsed
         raise InputError(f"{p}: cannot write image: rgba must hold real numbers, got "
                          f"{a.dtype} pixels")
+    if a.dtype in (np.uint8, np.uint16) and a.size and int(a.max()) > 1:
+        # an image's codes, not linear values: written as such, every code above 1 was white
+        raise InputError(f"{p}: cannot write image: rgba holds {a.dtype} codes up to "
+                         f"{int(a.max())}, not linear values in [0, 1]; decode them first "
+                         f"(codes / {255 if a.dtype == np.uint8 else 65535}, then "
+                         "phongfit.io.srgb_decode for sRGB)")
     a = a.astype(np.float64)
     if a.ndim != 3 or a.shape[2] not in (3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
         raise InputError(f"{p}: cannot write image: expected (H, W, 4) pixels, got {a.shape}")
