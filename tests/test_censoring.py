@@ -109,6 +109,17 @@ def censored_log_likelihood(view, scene, x, tau):
     return float(-0.5 * np.sum((y[meas] - mu[meas]) ** 2 / var[meas]) + np.sum(log_phi))
 
 
+def gradient_times_stderr(view, scene, x, j: int, se: float, tau: float) -> float:
+    """∂ log L/∂x_j × se_j by central differences over ±0.05 se_j: how much a move of one
+    standard error changes the censored log-likelihood, to first order."""
+    h = 0.05 * se
+    up, down = x.copy(), x.copy()
+    up[j] += h
+    down[j] -= h
+    return se * (censored_log_likelihood(view, scene, up, tau)
+                 - censored_log_likelihood(view, scene, down, tau)) / (2 * h)
+
+
 def test_fit_of_dark_codes_is_the_censored_likelihoods_maximum(dark_png):
     """The fit's solution is a stationary point of the censored likelihood (at its own τ)
     in every free parameter away from its bound: each central-difference gradient times
@@ -129,13 +140,8 @@ def test_fit_of_dark_codes_is_the_censored_likelihoods_maximum(dark_png):
         se = float(r.stderr[j])
         if x[j] < 3 * se or j in (P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA):
             continue  # at (or near) its bound: the maximum is there, not a zero gradient
-        h = 0.05 * se
-        up, down = x.copy(), x.copy()
-        up[j] += h
-        down[j] -= h
-        g = (censored_log_likelihood(view, scene, up, tau)
-             - censored_log_likelihood(view, scene, down, tau)) / (2 * h)
-        assert abs(g * se) < 0.1, (P.NAMES[j], g * se)
+        g = gradient_times_stderr(view, scene, x, j, se, tau)
+        assert abs(g) < 0.1, (P.NAMES[j], g)
         checked += 1
     assert checked >= 5  # ka.r, kd.r, ks.r, ks.g, ks.b, n
     for name in ("ka.g", "ka.b", "kd.g", "kd.b"):
@@ -162,11 +168,5 @@ def test_leaving_dark_codes_out_is_not_the_maximum(dark_png):
         se = float(r.stderr[j])
         if x[j] < 3 * se or j in (P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA):
             continue
-        h = 0.05 * se
-        up, down = x.copy(), x.copy()
-        up[j] += h
-        down[j] -= h
-        g = (censored_log_likelihood(view, scene, up, tau)
-             - censored_log_likelihood(view, scene, down, tau)) / (2 * h)
-        worst = max(worst, abs(g * se))
+        worst = max(worst, abs(gradient_times_stderr(view, scene, x, j, se, tau)))
     assert worst > 1.0

@@ -228,13 +228,14 @@ def test_stratified_noise_levels_by_hand():
     assert np.array_equal(taus, stratified_noise_levels(np.log(0.004), 0.5, 4, 1e-4, 3))
 
 
-def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
-    """The codec's image of the render at x has codec residual 0 at x (exactly: the codec
-    is deterministic), though its plain residual (the codec's error) is not 0; noise added
-    before the codec raises the codec residual."""
+def _jade_q75_view(path, near_white=None):
+    """(view, clean render) of a 16² jade sphere under one directional light written as a
+    quality-75 JPEG at ``path``; ``near_white`` codes replace the red channel of the first
+    object pixels (row-major) before encoding."""
+    from PIL import Image
+
     import phongfit as pf
-    from phongfit._fit import lossy as L
-    from phongfit._fit import params as P
+    from phongfit.render import render
 
     scene = pf.scene_from_dict({"image": {"width": 16, "height": 16},
                                 "camera": {"eye": [0, 0, 3]},
@@ -242,16 +243,24 @@ def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
                                 "material": {"name": "jade"},
                                 "lights": [{"type": "directional",
                                             "direction": [-1, -1, -1]}]})
-    from phongfit.render import render
-
     clean = np.asarray(render(scene, dtype="float64"), float)
-    path = tmp_path / "t.jpg"
-    from PIL import Image
-
     codes = np.rint(srgb_encode(np.clip(clean[..., :3], 0, 1)) * 255).astype(np.uint8)
+    if near_white is not None:
+        rows, cols = np.nonzero(clean[..., 3] > 0)
+        codes[rows[:len(near_white)], cols[:len(near_white)], 0] = near_white
     Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
-    view = View.from_image(read_image(path), scene)
-    x = P.to_vector(scene.material)
+    return View.from_image(read_image(path), scene), clean
+
+
+def test_codec_residual_subtracts_the_codecs_own_error(tmp_path):
+    """The codec's image of the render at x has codec residual 0 at x (exactly: the codec
+    is deterministic), though its plain residual (the codec's error) is not 0; noise added
+    before the codec raises the codec residual."""
+    from phongfit._fit import lossy as L
+    from phongfit._fit import params as P
+
+    view, _ = _jade_q75_view(tmp_path / "t.jpg")
+    x = P.to_vector(view.scene.material)
     rgb, inside = view.rendered(x)
     coded = L.simulate(view, rgb, 0.0, None)
     assert np.array_equal(coded[..., :3], np.asarray(view.target, float)[..., :3])
@@ -267,28 +276,12 @@ def test_codec_residual_counts_only_the_entries_the_fit_keeps(tmp_path):
     RGB entries, by hand, in the target and in a replicate alike; m = 0 counts them all."""
     import dataclasses
 
-    from PIL import Image
-
-    import phongfit as pf
     from phongfit._fit import lossy as L
     from phongfit._fit import params as P
-    from phongfit.render import render
 
-    scene = pf.scene_from_dict({"image": {"width": 16, "height": 16},
-                                "camera": {"eye": [0, 0, 3]},
-                                "geometry": {"type": "sphere", "radius": 1},
-                                "material": {"name": "jade"},
-                                "lights": [{"type": "directional",
-                                            "direction": [-1, -1, -1]}]})
-    clean = np.asarray(render(scene, dtype="float64"), float)
+    view, clean = _jade_q75_view(tmp_path / "t.jpg", [255, 250, 246, 245, 244, 200])
     inside = clean[..., 3] > 0
-    codes = np.rint(srgb_encode(np.clip(clean[..., :3], 0, 1)) * 255).astype(np.uint8)
-    rows, cols = np.nonzero(inside)
-    codes[rows[:6], cols[:6], 0] = [255, 250, 246, 245, 244, 200]  # near white in red
-    path = tmp_path / "t.jpg"
-    Image.fromarray(codes, "RGB").save(path, "JPEG", quality=75, subsampling=2)
-    view = View.from_image(read_image(path), scene)
-    x = P.to_vector(scene.material)
+    x = P.to_vector(view.scene.material)
     rgb, _ = view.rendered(x)
     coded = L.simulate(view, rgb, 0.0, None)[..., :3]
     noisy = L.simulate(view, rgb, 0.01, np.random.default_rng(0))
