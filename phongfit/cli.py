@@ -391,7 +391,18 @@ def _adequacy_warning(d: dict, views, quiet: bool) -> None:
         return
     causes = ["the shading mode (per-vertex or flat shading fitted per pixel?)",
               "the encoding (sRGB vs linear)", "a wrong scene (camera, lights, geometry)"]
-    if any(str(v.label).lower().endswith((".jpg", ".jpeg")) for v in views):
+    jpeg = any(str(v.label).lower().endswith((".jpg", ".jpeg")) for v in views)
+    if (not jpeg and d.get("noise_sigma_source") == "estimated"
+            and all(getattr(v, "quantization_step", None) is not None for v in views)):
+        # an 8/16-bit image with noise beyond its codes (a photograph's, a renderer's) is
+        # the common case: the fit estimated that noise and its standard errors use it
+        note(f"warning: the residual is {d['residual_to_noise']:.3g}x the quantisation noise "
+             "of the image's codes: either the image has noise beyond them (estimated from "
+             f"the residual, noise_sigma {d['noise_sigma']:.3g}, and used for the standard "
+             f"errors) or the model does not fit it; if the image should be noise-free, "
+             f"check {'; '.join(causes)}", False)
+        return
+    if jpeg:
         causes.insert(0, "lossy compression (JPEG)")
     note(f"warning: the model does not explain the image: residual {d['residual_to_noise']:.3g}"
          f"x the assumed noise (chi-squared test); likely causes: {'; '.join(causes)}", False)

@@ -147,6 +147,23 @@ def test_jpeg_errors_cover_the_truth_and_the_model_is_flagged(tmp_path, scene, i
     assert d["model_adequate"] is False and d["residual_to_noise"] > 3
 
 
+def test_noisy_8bit_warning_names_the_estimated_noise(tmp_path, scene, image, capsys):
+    """An 8-bit PNG with noise beyond its codes: the CLI's one warning says the noise was
+    estimated (with its σ, as in fit.json) and used for the standard errors, rather than
+    only that the model does not explain the image."""
+    noisy = np.clip(image + np.random.default_rng(5).normal(0.0, 0.004, image.shape), 0, 1)
+    noisy[..., 3] = image[..., 3]
+    path = tmp_path / "n.png"
+    write_image(path, noisy, metadata={"scene": SCENE})
+    assert main(["fit", str(path), "-o", str(tmp_path / "f.json")]) == 0
+    d = json.loads((tmp_path / "f.json").read_text())
+    assert d["noise_sigma_source"] == "estimated" and d["model_adequate"] is False
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("warning:")]
+    assert len(lines) == 1, lines
+    assert "noise beyond them" in lines[0] and f"{d['noise_sigma']:.3g}" in lines[0]
+    assert "does not explain the image" not in lines[0]
+
+
 # --------------------------------------------------------------------------- 10. non-finite
 
 
