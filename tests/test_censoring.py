@@ -170,3 +170,22 @@ def test_leaving_dark_codes_out_is_not_the_maximum(dark_png):
             continue
         worst = max(worst, abs(gradient_times_stderr(view, scene, x, j, se, tau)))
     assert worst > 1.0
+
+
+def test_negative_floats_of_a_clamped_scene_are_fitted_as_measurements():
+    """A clamped render is never below 0 (every shading term is >= 0), so a float target's
+    negative values are noise on a dark value: fitted, not left out as clamped (left out,
+    red plastic's black green and blue kept only their positive noise: ka.g several
+    standard errors high).  Only exact 0s and the white clip are left out."""
+    scene = scene_from_dict({**RED_PLASTIC, "clamp": True, "lights": [
+        {"type": "directional", "direction": [-1, -1, -1], "diffuse": [0.5] * 3,
+         "specular": [0.5] * 3}]})
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    assert clean[..., :3].max() < 0.9  # nothing at the white clip
+    noisy = clean.copy()
+    noisy[..., :3] += np.random.default_rng(4).normal(0.0, 0.01, clean[..., :3].shape)
+    r = fit(View(noisy, scene))
+    assert r.converged, r.convergence_reason
+    assert r.saturated == 0  # before: the ~half of the black entries below 0
+    for name in ("ka.g", "ka.b"):
+        assert r.value(name) <= 2.0 * r.stderr_of(name), (name, r.value(name))

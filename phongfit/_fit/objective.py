@@ -38,12 +38,15 @@ Which pixels and entries are fitted
 * Only pixels fully covered by the surface (:attr:`GBuffer.mask`) and inside the view's
   optional ``mask``; supersampled G-buffers (spp > 1) average their samples.
 * **Saturation.** When the scene clamps (``"clamp": true``) or the target is quantised
-  (8/16-bit), an RGB entry at the clip — :math:`y \ge 1 - \tau` or :math:`y \le 0` — is
-  only a bound on the true value, so it is **excluded** (weight 0), never fitted as a
-  true value.  :math:`\tau` is half a quantisation step for quantised targets, 1e-6
-  otherwise.  Exclusion is per (pixel, channel): the channels of a pixel are separate
-  equations (channel *c* depends only on the channel-*c* coefficients and n), so a
-  pixel with a clipped red keeps its green and blue.  On the remaining entries the
+  (8/16-bit), an RGB entry at the clip — :math:`y \ge 1 - \tau`, a code 0, or a float
+  exactly 0 — is only a bound on the true value, so it is **excluded** (weight 0), never
+  fitted as a true value (a code 0 with a known noise is fitted as censored instead:
+  :mod:`phongfit._fit.censoring`).  A float below 0 is kept: no clamped render is
+  negative (every shading term is ≥ 0), so it is noise on a dark value, and leaving it
+  out kept only the positive noise there.  :math:`\tau` is half a quantisation step for
+  quantised targets, 1e-6 otherwise.  Exclusion is per (pixel, channel): the channels of
+  a pixel are separate equations (channel *c* depends only on the channel-*c* coefficients
+  and n), so a pixel with a clipped red keeps its green and blue.  On the remaining entries the
   *unclamped* model is used: at the solution it is below the clip there, and it keeps
   the objective smooth (and linear in the colours for variable projection).  Alpha is
   not censored: an alpha of 1 is taken as kd.a = 1.
@@ -699,7 +702,10 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     weight = None if sigma_p is None else 1.0 / sigma_p
     n_saturated = 0
     if scene.clamp or quantised:
-        saturated = (y[:, :3] >= 1.0 - tol_hi) | (y[:, :3] <= 0.0)
+        # at or below 0: a code 0, or a float at the clip; a float below 0 cannot be a
+        # clamped render's value (every shading term is >= 0): noise, so a measurement
+        dark = y[:, :3] <= 0.0 if quantised else y[:, :3] == 0.0
+        saturated = (y[:, :3] >= 1.0 - tol_hi) | dark
         if censored is not None:  # working responses: fitted (View.censored)
             saturated &= ~censored
         n_saturated = int(saturated.sum())
