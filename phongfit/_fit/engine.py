@@ -29,6 +29,8 @@ Then the policies (:func:`fit_items`):
 
 * quantised targets whose residual is above the quantisation noise are refitted with
   the noise the residual shows (:func:`_residual_noise_views`);
+* code-0 entries of quantised lossless targets with a known noise are fitted as censored
+  measurements (:func:`_censored_dark_codes`, :mod:`~phongfit._fit.censoring`);
 * a float32 fit that stagnated, or lost parameters at its solution, is refined in
   float64 from its solution (so the verdict is not that of a float32 rounding floor);
 * with ``history``, the recorded iterates of the fits that led to each result, chained.
@@ -371,7 +373,7 @@ def _correlation_areas(items: Sequence[Item], solved: Sequence[_Solved]) -> list
         for k, (d, r, v) in enumerate(zip(item.problem, res, item.views, strict=True)):
             w = np.asarray(d.w, float)[:3]
             used = w > 0
-            if item.infos[k].censored is not None:  # working responses: one sign, not noise
+            if item.infos[k].censored is not None:  # at the code-0 edge: not plain noise
                 used &= ~item.infos[k].censored
             r = np.where(used, np.asarray(r, float), np.nan)
             groups.setdefault((v.scene.image.width, v.scene.image.height, r.shape),
