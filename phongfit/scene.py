@@ -345,6 +345,9 @@ def geometry_from_dict(d: dict, base_dir: Path | None = None) -> Geometry:
     mesh_path = d.get("path")
     if not isinstance(mesh_path, str) or not mesh_path:
         raise InputError(f"{path}.path: required for a mesh (a file trimesh can load)")
+    if "\0" in mesh_path:  # names no file (and a raw NUL does not belong in a message)
+        raise InputError(f"{path}.path: the mesh path contains a NUL byte: "
+                         f"{mesh_path.replace(chr(0), chr(92) + '0')}")
     p = Path(mesh_path)
     if not p.is_absolute() and base_dir is not None:
         p = base_dir / p

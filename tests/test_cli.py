@@ -69,6 +69,8 @@ def test_render_overrides(tmp_path):
     (lambda d: d.update(material={"shininess": -3}), "material.shininess"),
     (lambda d: d.update(material={"name": "unobtainium"}), "unknown material 'unobtainium'"),
     (lambda d: d.update(geometry={"type": "mesh", "path": "missing.obj"}), "mesh file not found"),
+    (lambda d: d.update(geometry={"type": "mesh", "path": "a\0b.obj"}),
+     "geometry.path: the mesh path contains a NUL byte: a\\0b.obj"),
     (lambda d: d["lights"][0].update(type="laser"), "lights[0].type"),
 ])
 def test_render_bad_scene_exits_2_and_writes_nothing(tmp_path, capsys, mutate, needle):
