@@ -524,6 +524,42 @@ def test_interval_jacobian_finds_the_self_consistent_scale():
     assert jac[1, 1] == 0.8 and se[1] == pytest.approx(1.25, rel=1e-3)
 
 
+def test_interval_jacobian_without_a_fixed_point_takes_its_widest_round():
+    """A staircase response with no fixed point (spread 1): slope 0.5 over a range
+    beyond 10 spreads, 0.05 below it (the codec's rounding hides a small change).  A
+    slope of 0.05 gives se 20, whose range ±39 sees the slope 0.5; that gives se 2, whose
+    range ±3.9 sees 0.05: the damped iteration never settles.  The interval must be the
+    widest round's (se 20, J's slope 0.05: the direction is nearly unknown), whichever
+    round the iteration stops at (stopped at a short one, a silver sphere at quality 60
+    got a z of -71).  A response that settles keeps the plain iteration's J."""
+    from phongfit._fit.lossy import interval_jacobian
+
+    class Staircase:
+        def jacobian(self, reach, joint=False):
+            j = np.zeros((16, 16))
+            j[0, 0] = 0.5 if reach[0] > 10.0 else 0.05
+            return j
+
+    active = np.zeros(16, bool)
+    active[0] = True
+    cov = np.diag(np.where(active, 1.0, 0.0))
+    none = np.zeros(16, bool)
+    for rounds in (5, 6, 7):  # whichever round it stops at
+        jac, se = interval_jacobian(Staircase(), np.zeros((16, 16)), none, cov, active,
+                                    np.where(active, 1.0, 0.0), iterations=rounds)
+        assert jac[0, 0] == 0.05 and se[0] == pytest.approx(20.0)
+
+    class Flat:
+        def jacobian(self, reach, joint=False):
+            j = np.zeros((16, 16))
+            j[0, 0] = 0.5
+            return j
+
+    jac, se = interval_jacobian(Flat(), np.zeros((16, 16)), none, cov, active,
+                                np.where(active, 1.0, 0.0))
+    assert jac[0, 0] == 0.5 and se[0] == pytest.approx(2.0, rel=0.05)
+
+
 def test_trusted_step_keeps_its_direction_within_the_trust_region():
     """A step of (12, 3) spreads (spreads 0.01, 0.1 → step (0.12, 0.3)) is halved as a
     whole to reach 6 spreads at most; a short one, a coordinate not fitted and no spreads

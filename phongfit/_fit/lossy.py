@@ -870,6 +870,10 @@ def mapped_variance(jac: np.ndarray, cov: np.ndarray, active: np.ndarray,
 
 INTERVAL_ITERATIONS = 6
 
+INTERVAL_SETTLED = 1.5
+"""The factor by which the last two rounds of :func:`interval_jacobian` may still differ
+in a coordinate's standard error before its widest round is taken instead."""
+
 
 def interval_jacobian(response: CodecResponse, measured: np.ndarray, from_design: np.ndarray,
                       cov: np.ndarray, active: np.ndarray, spread: np.ndarray,
@@ -883,14 +887,34 @@ def interval_jacobian(response: CodecResponse, measured: np.ndarray, from_design
     each coordinate's range ±1.96 se_k, se = sqrt(diag J⁻¹ΣJ⁻ᵀ) (``cov`` = Σ) from that J,
     rows ``from_design`` replaced by the design's (``measured``), iterated from se =
     ``spread``.  The plain iteration alternates between two values, so each round takes
-    the geometric mean of the old and the new se."""
+    the geometric mean of the old and the new se.
+
+    Where the codec nearly removes a direction the staircase has no fixed point at these
+    scales: J's entries there swing with the range (0.05 to 0.5 on the blue colours of a
+    48 × 48 silver sphere at quality 60) and the iteration with them, and the J it
+    stopped at gave ka.b a standard error of 0.03 spreads and a z of -71.  When the last
+    two rounds' se still differ by more than a factor :data:`INTERVAL_SETTLED` in some
+    coordinate, the round whose J gives the largest standard errors (summed in log over
+    the active coordinates) is taken: the interval is then the widest the iteration
+    visited, not wherever it stopped (J over the geometric mean of the rounds' se still
+    gave z up to 13 there; the widest round covers, too widely: RMS z 0.24)."""
     se = np.array(spread, float)
     jac = np.zeros_like(measured)
+    rounds = []
     for _ in range(int(iterations)):
         jac = response.jacobian(Z95 * se)
         jac[from_design] = measured[from_design]
         new = np.sqrt(np.maximum(mapped_variance(jac, cov, active), 0.0))
-        se = np.sqrt(se * np.where(np.isfinite(new), new, se))
+        new = np.where(np.isfinite(new), new, se)
+        rounds.append((jac, new))
+        se = np.sqrt(se * new)
+    if len(rounds) >= 2 and np.any(active):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            change = np.abs(np.log(rounds[-1][1][active] / rounds[-2][1][active]))
+        if np.any(~(change <= np.log(INTERVAL_SETTLED))):
+            def width(r):
+                return float(np.sum(np.log(np.maximum(r[1][active], np.finfo(float).tiny))))
+            jac, se = max(rounds, key=width)
     return jac, se
 
 
