@@ -43,7 +43,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .objective import View
+from .objective import View, with_alpha
 
 MAX_ITERATIONS = 12
 """The most Newton steps (each one weighted least-squares fit)."""
@@ -125,10 +125,10 @@ def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
         if v.quantization_step is None or v.lossy is not None or v.sigma is None:
             out.append(v)
             continue
-        target = _rgba(np.asarray(v.target, float))
+        target = np.array(with_alpha(np.asarray(v.target, float)))  # written below
         sigma = _full_sigma(v, target.shape)
-        if tau is not None:
-            sq = _quantisation_sigma(v, target)
+        if tau is not None:  # as the noise refit makes them (engine._residual_noise_views)
+            sq = v.quantisation_sigma()
             sigma[..., :3] = np.sqrt(sq[..., :3] ** 2 + float(tau) ** 2)
             before = np.full(target.shape[:2] + (3,), float(tau))
         else:
@@ -159,23 +159,9 @@ def moved(x_new: np.ndarray, x_old: np.ndarray, stderr: np.ndarray, free: np.nda
     return float(np.max(np.where(free, d / se, 0.0), initial=0.0))
 
 
-def _rgba(target: np.ndarray) -> np.ndarray:
-    if target.shape[2] == 4:
-        return target.copy()
-    return np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
-
-
 def _full_sigma(view: View, shape) -> np.ndarray:
     """The view's given σ as an (H, W, 4) array."""
     s = np.asarray(view.sigma, float)
     if s.ndim == 2:
         s = s[..., None]
     return np.broadcast_to(s, shape).copy()
-
-
-def _quantisation_sigma(view: View, target: np.ndarray) -> np.ndarray:
-    """(H, W, 4) the quantisation noise of the target's codes (width/√12)."""
-    from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
-
-    return quantisation_width(target, float(view.quantization_step),
-                              view.encoding) / np.sqrt(12.0)

@@ -715,16 +715,9 @@ def _residual_noise_views(item: Item, first: FitResult,
     if not (tau2 > 0 and all(v.quantization_step is not None and v.sigma is None
                              for v in views)):
         return None
-    from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
-
-    noisy = []
-    for v in views:
-        target = np.asarray(v.target, float)
-        if target.shape[2] == 3:
-            target = np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
-        sq = quantisation_width(target, float(v.quantization_step), v.encoding) / np.sqrt(12)
-        excess = np.array([tau2, tau2, tau2, alpha_tau2])
-        noisy.append(dataclasses.replace(v, sigma=np.sqrt(sq ** 2 + excess)))
+    excess = np.array([tau2, tau2, tau2, alpha_tau2])
+    noisy = [dataclasses.replace(v, sigma=np.sqrt(v.quantisation_sigma() ** 2 + excess))
+             for v in views]
     return noisy, tau2
 
 

@@ -141,6 +141,15 @@ class View:
                    quantization_step=getattr(image, "quantization_step", None),
                    encoding=getattr(image, "encoding", "linear"), **kw)
 
+    def quantisation_sigma(self) -> np.ndarray:
+        """(H, W, 4) the quantisation noise of a quantised target's codes: each code's
+        linear width / √12 (an RGB target gets alpha 1, as the fit does)."""
+        from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
+
+        target = with_alpha(np.asarray(self.target, float))
+        return quantisation_width(target, float(self.quantization_step),
+                                  self.encoding) / np.sqrt(12.0)
+
     def rendered(self, x, model: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(RGB (H, W, 3), object mask (H, W)) of the view's scene rendered at material
         x (16,) in float64 (``model`` replacing the scene's shading model when given)."""
@@ -561,6 +570,13 @@ def _entry_sigma(sigma, shape, label: str) -> np.ndarray | None:
     return s
 
 
+def with_alpha(target: np.ndarray) -> np.ndarray:
+    """An (H, W, 3 or 4) target as (H, W, 4): alpha 1 added to RGB (RGBA as it is)."""
+    if target.shape[2] == 4:
+        return target
+    return np.concatenate([target, np.ones(target.shape[:2] + (1,))], axis=2)
+
+
 def check_view(view: View) -> tuple[np.ndarray, bool]:
     """Validate a view's target; returns it as (H, W, 4) float64 and whether it had alpha."""
     label = view.label
@@ -595,8 +611,7 @@ def check_view(view: View) -> tuple[np.ndarray, bool]:
     if not scene.lights:
         raise InputError(f"{label}: the scene has no lights (a fit needs at least one)")
     has_alpha = target.shape[2] == 4
-    if not has_alpha:
-        target = np.concatenate([target, np.ones((h, w, 1))], axis=2)
+    target = with_alpha(target)
     if view.encoding not in ("srgb", "linear"):
         raise InputError(f"{label}: encoding must be 'srgb' or 'linear', got {view.encoding!r}")
     return target, has_alpha
