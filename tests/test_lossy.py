@@ -213,6 +213,38 @@ def test_log_noise_level_by_hand():
     assert est == pytest.approx(np.log(0.001)) and sd == np.inf
 
 
+def test_noise_levels_read_the_convex_residual_off_a_third_level():
+    """The codec residual is convex in log τ: a quadratic through the calibration in
+    ``codec_residual``'s docstring (7.5, 9.7, 13.5 at τ = 0.002, 0.004, 0.008, i.e.
+    9.7 + 3x + 0.8x², x = log₂(τ/0.004)).  For a target at the truth 0.004 (9.7), the
+    chord of the trial levels 0.002 and 0.008 reads x̂ = −1 + 2.2/3 (τ̂ 0.00331, 17 %
+    low); with the third level at that estimate the bracket [x_c, 1] reads
+    x̂ = x_c + (9.7 − f(x_c))/((13.5 − f(x_c))/(1 − x_c)) = −0.0595 (τ̂ 0.00384)."""
+    from phongfit._fit.lossy import _noise_levels, log_noise_level
+
+    def f(t):
+        x = np.log2(t / 0.004)
+        return 9.7 + 3.0 * x + 0.8 * x ** 2
+
+    calls = []
+
+    def trial(t):
+        calls.append(t)
+        return [f(t) - 0.1, f(t), f(t) + 0.1]
+
+    chord, _ = log_noise_level([0.002, 0.008], [trial(0.002), trial(0.008)], 9.7)
+    assert np.exp(chord) == pytest.approx(0.004 * 2 ** (-1 + 2.2 / 3), rel=1e-9)
+    calls.clear()
+    taus, est, sd = _noise_levels(trial, (0.002, trial(0.002)), 9.7, 1e-5, 8, seed=0)
+    assert calls[1] == pytest.approx(0.008) and calls[2] == pytest.approx(np.exp(chord))
+    xc = -1 + 2.2 / 3
+    fc = 9.7 + 3 * xc + 0.8 * xc ** 2
+    x_hat = xc + (9.7 - fc) / ((13.5 - fc) / (1 - xc))
+    assert x_hat == pytest.approx(-0.0595, abs=1e-4)
+    assert est == pytest.approx(np.log(0.004) + x_hat * np.log(2.0), abs=1e-9)
+    assert np.isfinite(sd) and len(taus) == 8
+
+
 def test_stratified_noise_levels_by_hand():
     """τ_i = τ̂·exp(w z_i), z_i the normal quantiles at 1/8, 3/8, 5/8, 7/8 (±1.150349,
     ±0.318639), in a seeded order; w capped at MAX_LOG_NOISE_SD; floored."""

@@ -51,8 +51,8 @@ replicate spreads in any coordinate (:func:`trusted`: the linear map is a local 
 
 1. :math:`u_1 = \hat u - (\bar m(\hat u) - \hat u)` from 8 replicates at
    :math:`\hat u` (slope 1);
-2. the noise levels :math:`\tau_i` from 16 (or 24) replicates at :math:`u_1` at two
-   (or three) trial levels (:func:`_noise_levels`, below), and the replicates' spreads
+2. the noise levels :math:`\tau_i` from 24 (or 16) replicates at :math:`u_1` at three
+   (or two) trial levels (:func:`_noise_levels`, below), and the replicates' spreads
    :math:`\sigma` at τ̂ from them (:func:`spread_at`);
 3. the Jacobian :math:`J = \partial m/\partial u`, **computed** from the file's codec
    settings (:mod:`phongfit._fit.codec_response`: the render's Jacobian through the codec
@@ -120,7 +120,8 @@ residual** y − C(render(x̂)) (:func:`codec_residual`): the codec's image of t
 the same deterministic error, so what remains is what the noise did through the codec
 (5.2, 7.5, 9.7, 13.5, 16.8·10⁻⁴ there for τ = 0.001 … 0.016, about linear in log τ).
 It is calibrated against log τ by replicates at :math:`u_1` at two trial levels a factor
-4 apart (a third at the estimate when that falls outside them), and the target's value is
+4 apart and a third at the first estimate (the residual is convex in log τ: read off the
+chord of the two alone, τ̂ ran 3-20 % low), and the target's value is
 interpolated (:func:`log_noise_level`, with its standard error from the replicates'
 scatter and the calibration's own noise): τ̂ then had median 0.0039 and a log-scatter of
 0.34 (reported 0.31) on those fits.  The replicates get *different* noise levels,
@@ -128,8 +129,8 @@ scatter and the calibration's own noise): τ̂ then had median 0.0039 and a log-
 (:func:`stratified_noise_levels`), so that their spread includes how far the bias moves
 with the uncertain τ.
 
-Cost: 1 + 8 + 16 (+ 8 for a third noise level) + 2N + 8 + K refits (K =
-:data:`REPLICATES`; N = 16 for 8-15 fitted coordinates: 89 or 97 for the 11 of a jade
+Cost: 1 + 8 + 24 (16 where the first estimate is at a trial level) + 2N + 8 + K refits
+(K = :data:`REPLICATES`; N = 16 for 8-15 fitted coordinates: 97 for the 11 of a jade
 sphere) of the target's size, each started at its point (a few tenths of a second on a
 32 × 32 target), and the computed Jacobian (2 renders per fitted coordinate and some
 hundred linearised codec passes: about 0.5 s on a 32 × 32 target).  The replicates'
@@ -977,11 +978,6 @@ NOISE_LEVEL_RATIO = 4.0
 """The ratio of the trial noise levels that calibrate :func:`codec_residual` against log τ
 (:func:`_noise_levels`)."""
 
-OUTSIDE = float(np.log(1.5))
-"""A third trial level is added at the estimate of log τ when it falls more than this
-outside the two (the line is only a local model)."""
-
-
 def log_noise_level(levels: Sequence[float], d: Sequence[Sequence[float]],
                     d_obs: float) -> tuple[float, float]:
     r"""(log τ̂, its standard error) from the codec residuals ``d[a]`` of replicates at the
@@ -1056,21 +1052,23 @@ def _noise_levels(trial: Callable[[float], list[float]], first: tuple[float, lis
     ``first`` = (τ_a, the codec residuals of replicates at τ_a); ``trial(τ)`` returns
     those of a few replicates at τ (all at one point, u1).  The second level is
     τ_a × or ÷ :data:`NOISE_LEVEL_RATIO` (towards ``d_obs``; up when that would go below
-    the 8-bit rounding noise ``floor``); a third at the estimate when it falls more than
-    a factor e^OUTSIDE = 1.5 outside them.  Then :func:`log_noise_level` and
+    the 8-bit rounding noise ``floor``); a third at the first estimate (unless within
+    10 % of a level), and the estimate is read again from the bracket around ``d_obs``.
+    The third level is always taken: the codec residual is convex in log τ, so the chord
+    between levels 4× apart reads τ̂ low (from the calibration in :func:`codec_residual`,
+    0.0033 for a truth of 0.004; measured, τ̂ median 0.0031-0.0039 on 40-fit cases
+    before, and 0.0039 on jade's with it).  Then :func:`log_noise_level` and
     :func:`stratified_noise_levels`."""
     tau_a, d_a = first
     up = d_obs > float(np.mean(d_a)) or tau_a / NOISE_LEVEL_RATIO < floor
     tau_b = tau_a * NOISE_LEVEL_RATIO if up else tau_a / NOISE_LEVEL_RATIO
     levels, d = [tau_a, tau_b], [list(d_a), list(trial(tau_b))]
     est, sd = log_noise_level(levels, d, d_obs)
-    lo, hi = np.log(min(levels)), np.log(max(levels))
-    if not (lo - OUTSIDE <= est <= hi + OUTSIDE) or not np.isfinite(sd):
-        tau_c = max(float(np.exp(est)), floor)
-        if all(abs(np.log(tau_c / t)) > 0.1 for t in levels):
-            levels.append(tau_c)
-            d.append(list(trial(tau_c)))
-            est, sd = log_noise_level(levels, d, d_obs)
+    tau_c = max(float(np.exp(est)), floor)
+    if all(abs(np.log(tau_c / t)) > 0.1 for t in levels):
+        levels.append(tau_c)
+        d.append(list(trial(tau_c)))
+        est, sd = log_noise_level(levels, d, d_obs)
     est = max(est, float(np.log(floor)))
     return stratified_noise_levels(est, sd, count, floor, seed), est, sd
 
