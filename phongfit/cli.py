@@ -362,13 +362,16 @@ def _lossy_note(d: dict, quiet: bool) -> None:
 
 
 def _censored_note(d: dict, quiet: bool) -> None:
-    """Say that code-0 entries were fitted as censored (fit.json's ``censored``)."""
+    """Say that clipped entries were fitted as censored (fit.json's ``censored``)."""
     c = d.get("censored")
     if quiet or not c:
         return
-    note(f"{c['entries']} entries at code 0 fitted as censored (the value is only known to "
-         f"be below the darkest code's edge; {c['steps']} Newton steps; fit.json: "
-         "censored)", False)
+    if c.get("at") == "clipped-float":
+        where = "at exactly 0 or 1 (the image was clipped)", "at or beyond the clip"
+    else:
+        where = "at code 0 or the top code", "beyond the darkest or brightest code's edge"
+    note(f"{c['entries']} entries {where[0]} fitted as censored (the value is only known to "
+         f"be {where[1]}; {c['steps']} Newton steps; fit.json: censored)", False)
 
 
 def _encoding_note(views, args) -> None:

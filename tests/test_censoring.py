@@ -92,19 +92,21 @@ def dark_png(tmp_path_factory):
 def censored_log_likelihood(view, scene, x, tau):
     """The fit's log-likelihood written out: entries with a code above 0 and below 255
     are N(render, σq² + τ²) (σq the code's width/√12), code-0 entries log Φ((c − μ)/τ)
-    with c the linear value of half a code; 255s are left out as the fit leaves them."""
+    with c the linear value of half a code, 255s log Φ((μ − c')/τ) with c' that of
+    254.5."""
     from phongfit.io import quantisation_width
 
     mu, inside = view.rendered(x)
     y = np.asarray(view.target, float)[..., :3]
     codes = np.rint(srgb_encode(y) * 255)
-    use = inside[..., None] & (codes < 255)
+    use = inside[..., None]
     zero = use & (codes == 0)
-    meas = use & (codes > 0)
+    top = use & (codes == 255)
+    meas = use & (codes > 0) & (codes < 255)
     sq = quantisation_width(y, 1 / 255, "srgb") / math.sqrt(12)
     var = sq ** 2 + tau ** 2
-    c = float(srgb_decode(0.5 / 255))
-    a = (c - mu[zero]) / tau
+    c, c_top = float(srgb_decode(0.5 / 255)), float(srgb_decode(254.5 / 255))
+    a = np.concatenate([(c - mu[zero]) / tau, (mu[top] - c_top) / tau])
     log_phi = np.array([log_cdf(v) for v in a])
     return float(-0.5 * np.sum((y[meas] - mu[meas]) ** 2 / var[meas]) + np.sum(log_phi))
 
@@ -148,19 +150,19 @@ def test_fit_of_dark_codes_is_the_censored_likelihoods_maximum(dark_png):
         assert r.value(name) <= 2.0 * r.stderr_of(name)
 
 
-def test_leaving_dark_codes_out_is_not_the_maximum(dark_png):
+def test_leaving_dark_codes_out_is_not_the_maximum(dark_png, monkeypatch):
     """The same likelihood's gradient is far from 0 at the fit that leaves the code-0
     entries out (held as saturated: the fit before this step), which is what makes the
     check above discriminating: there some |gradient × se| exceeds 1 (ka.g and ka.b
     came out well above 0)."""
-    import dataclasses
+    from phongfit._fit import engine
 
     view, scene = dark_png
     r = fit(view)
     tau = r.extra["noise_excess_sigma"]
-    # the code-0 entries left out: the same target with them marked saturated (white)
-    y = np.asarray(view.target, float).copy()
-    left_out = fit(dataclasses.replace(view, target=np.where(y <= 0, 1.0, y)))
+    # the clipped entries left out: the fit without the censored step
+    monkeypatch.setattr(engine, "_censored_dark_codes", lambda *a, **k: None)
+    left_out = fit(view)
     assert "censored" not in left_out.extra
     x = np.asarray(left_out.x, float)
     worst = 0.0
@@ -189,3 +191,104 @@ def test_negative_floats_of_a_clamped_scene_are_fitted_as_measurements():
     assert r.saturated == 0  # before: the ~half of the black entries below 0
     for name in ("ka.g", "ka.b"):
         assert r.value(name) <= 2.0 * r.stderr_of(name), (name, r.value(name))
+
+
+# --------------------------------------------------------------------------- clipped floats
+
+BRIGHT_RED_PLASTIC = {**RED_PLASTIC, "lights": [
+    {"type": "directional", "direction": [-1, -1, -1], "diffuse": [1.6] * 3,
+     "specular": [1.5] * 3}]}
+
+
+@pytest.fixture(scope="module")
+def clipped_float():
+    """(the view, the scene) of a float red plastic sphere plus N(0, 0.02²) clipped to
+    [0, 1], as an image file of floats is: its black green and blue have exact 0s, its
+    red highlight exact 1s."""
+    scene = scene_from_dict(BRIGHT_RED_PLASTIC)
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    noisy = clean.copy()
+    noisy[..., :3] = np.clip(clean[..., :3] + np.random.default_rng(5).normal(
+        0.0, 0.02, clean[..., :3].shape), 0.0, 1.0)
+    return View(noisy, scene), scene
+
+
+def float_log_likelihood(view, x, tau):
+    """A clipped float's log-likelihood written out: entries in (0, 1) N(render, τ²),
+    exact 0s log Φ((0 − μ)/τ), exact 1s log Φ((μ − 1)/τ), over the object's pixels."""
+    mu, inside = view.rendered(x)
+    y = np.asarray(view.target, float)[..., :3]
+    use = inside[..., None] & np.ones(y.shape, bool)
+    zero, one = use & (y == 0.0), use & (y == 1.0)
+    meas = use & (y > 0.0) & (y < 1.0)
+    a = np.concatenate([(0.0 - mu[zero]) / tau, (mu[one] - 1.0) / tau])
+    return float(-0.5 * np.sum((y[meas] - mu[meas]) ** 2) / tau ** 2
+                 + sum(log_cdf(v) for v in a))
+
+
+def _worst_float_gradient(view, x, stderr, free, tau) -> tuple[float, int]:
+    worst, checked = 0.0, 0
+    for j in np.flatnonzero(free):
+        se = float(stderr[j])
+        if x[j] < 3 * se or j in (P.KA_ALPHA, P.KD_ALPHA, P.KS_ALPHA):
+            continue  # at (or near) its bound
+        h = 0.05 * se
+        up, down = x.copy(), x.copy()
+        up[j] += h
+        down[j] -= h
+        g = se * (float_log_likelihood(view, up, tau)
+                  - float_log_likelihood(view, down, tau)) / (2 * h)
+        worst, checked = max(worst, abs(g)), checked + 1
+    return worst, checked
+
+
+def test_clipped_float_is_the_two_sided_censored_maximum(clipped_float):
+    """A float target clipped to [0, 1] (exact 0s and 1s, nothing beyond): the fit is a
+    stationary point of the two-sided censored likelihood at its own τ (|gradient × se|
+    < 0.1 for every free parameter away from its bound), records the censored entries,
+    and estimates τ near the 0.02 of the noise; the black channels come out at 0."""
+    view, scene = clipped_float
+    y = np.asarray(view.target)[..., :3]
+    inside = np.asarray(render(scene))[..., 3] > 0
+    assert np.sum((y == 0) & inside[..., None]) > 100 and np.sum(
+        (y == 1) & inside[..., None]) > 5  # both edges are there
+    r = fit(view)
+    assert r.converged, r.convergence_reason
+    rec = r.extra["censored"]
+    assert rec["at"] == "clipped-float" and rec["converged"] and rec["entries"] > 100
+    tau = r.extra["noise_excess_sigma"]
+    assert 0.017 < tau < 0.023
+    worst, checked = _worst_float_gradient(view, np.asarray(r.x, float), r.stderr, r.free,
+                                           tau)
+    assert checked >= 4 and worst < 0.1, worst
+    for name in ("ka.g", "ka.b", "kd.g", "kd.b"):
+        assert r.value(name) <= 2.0 * r.stderr_of(name)
+
+
+def test_clipped_float_fitted_as_values_is_not_the_maximum(clipped_float, monkeypatch):
+    """Without the censored step (the exact 0s fitted as values, the 1s left out) the
+    same likelihood's gradient is far from 0: the check above discriminates."""
+    from phongfit._fit import engine
+
+    view, _ = clipped_float
+    r = fit(view)
+    monkeypatch.setattr(engine, "_censored_dark_codes", lambda *a, **k: None)
+    plain = fit(view)
+    assert "censored" not in plain.extra
+    worst, _ = _worst_float_gradient(view, np.asarray(plain.x, float), r.stderr,
+                                     plain.free & r.free, r.extra["noise_excess_sigma"])
+    assert worst > 1.0
+
+
+def test_noise_free_float_zeros_are_values():
+    """A noise-free render's exact 0s (red plastic's black green and blue) are true
+    values, not a clip: its residual is float rounding, below FLOAT_NOISE_FLOOR, so
+    nothing is censored and the fit recovers the material."""
+    scene = scene_from_dict(RED_PLASTIC)
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    inside = clean[..., 3] > 0
+    assert np.sum((clean[..., :3] == 0) & inside[..., None]) > 100
+    r = fit(View(clean, scene), dtype="float64")
+    assert r.converged and "censored" not in r.extra
+    truth = P.to_vector(scene.material)
+    assert np.max(np.abs(np.asarray(r.x) - truth)[r.free]) < 1e-6

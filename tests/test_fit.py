@@ -451,8 +451,15 @@ def test_clamped_target_excludes_saturated():
     r = fit(target, scene, dtype="float64", start=NEUTRAL_START)
     assert r.saturated == info.saturated
     assert np.max(errors(r, scene.material)[fitted(r)]) < 1e-6
-    # the same pixels taken as true values (an unclamped scene) bias the fit
-    biased = fit(target, scene.replace(clamp=False), dtype="float64", start=NEUTRAL_START)
+    # a float image at exactly 1 and never above was clipped, whatever its scene says:
+    # an unclamped scene's fit leaves them out too
+    unclamped = fit(target, scene.replace(clamp=False), dtype="float64", start=NEUTRAL_START)
+    assert unclamped.saturated == info.saturated
+    assert np.max(errors(unclamped, scene.material)[fitted(unclamped)]) < 1e-6
+    # the same pixels taken as true values (clipped just below 1: not a clip at 1) bias it
+    below = np.where(target >= 1.0, 0.9999, target)
+    biased = fit(below, scene.replace(clamp=False), dtype="float64", start=NEUTRAL_START)
+    assert biased.saturated == 0
     assert np.max(errors(biased, scene.material)[fitted(biased)]) > 1e-3
 
 

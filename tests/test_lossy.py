@@ -654,7 +654,7 @@ def _jpeg_view(tmp_path, material: str, size: int, quality: int):
     return View.from_image(read_image(path), scene), scene
 
 
-def test_white_margin_of_a_clipped_highlight_removes_its_ringing(tmp_path):
+def test_white_margin_of_a_clipped_highlight_removes_its_ringing(tmp_path, monkeypatch):
     """Brass (ks.r = 0.99: its red and green highlight above white) at JPEG quality 80:
     the codec decodes the clipped entries to codes below 255, which a plain fit takes as
     measurements of values below white, pulling ks.g from 0.94 to 0.73.  white_margin
@@ -664,12 +664,15 @@ def test_white_margin_of_a_clipped_highlight_removes_its_ringing(tmp_path):
     that clips nothing (jade) has none."""
     import dataclasses
 
-    from phongfit._fit import fit
+    from phongfit._fit import engine, fit
     from phongfit._fit import params as P
     from phongfit._fit.api import NEUTRAL_START
     from phongfit._fit.lossy import white_margin
     from phongfit.render import render
 
+    # the codes left out as a JPEG's fits leave them (its target and replicates are not
+    # censored: the bias correction simulates the clip), here with the codec removed
+    monkeypatch.setattr(engine, "_censored_dark_codes", lambda *a, **k: None)
     view, scene = _jpeg_view(tmp_path, "brass", 32, 80)
     truth = P.to_vector(scene.material)
     margin = white_margin([view], truth, None, 0.05)

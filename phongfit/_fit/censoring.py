@@ -1,13 +1,17 @@
-r"""Dark codes as censored measurements: the likelihood of an 8-bit code 0.
+r"""Clipped entries as censored measurements: the likelihood of an 8-bit code 0 or 255.
 
 A quantised target's code 0 says only that the value before quantisation was below the
 code's upper edge c (the noise clipped at 0, then rounded): :math:`y^* < c`, with
 :math:`c = \operatorname{dec}(q/2)` (q one code).  Left out of the fit, as the
-saturated entries are, they bias it wherever the noise reaches 0: the entries kept near
+saturated entries were, they bias it wherever the noise reaches 0: the entries kept near
 a black channel are those whose noise happened to be positive.  On a red plastic sphere
 (ka = 0, kd.g = kd.b = 0) written as 8-bit PNGs with noise 0.004, ka.g came out
 +0.011 (2.5 standard errors) high and n 3 high, and the 95 % intervals covered ka.g
-11 % and n 2.5 % of 200 fits; ruby's dark green and blue 80-88 %.
+11 % and n 2.5 % of 200 fits; ruby's dark green and blue 80-88 %.  The top code is the
+mirror image, :math:`y^* > c'` with :math:`c' = \operatorname{dec}(1 - q/2)`
+(:func:`white_edge`): left out, the kept entries near white are those whose noise
+happened to be negative (jade, whose green diffuse is 0.89, at noise 0.03: ks.g covered
+77 % and kd.g 84 % of 100 8-bit fits, RMS z 1.14; censored 96-97 %, RMS z 1.00).
 
 Their likelihood is the censored (Tobit) one: with :math:`y^* \sim N(\mu_i, \sigma_i^2)`
 (:math:`\mu_i` the render, :math:`\sigma_i` the noise before quantisation) and
@@ -29,11 +33,18 @@ likelihood's maximum, and the last fit's information (Gauss-Newton, with
 information: the standard errors are the censored likelihood's.  An entry far below the
 edge (:math:`a \gg 0`) carries almost no information (its weight → 0); one far above
 (:math:`a \ll 0`, a code 0 where the model is bright) pulls like a measurement at c.
+A top-code entry is the same with μ, c replaced by −μ, −c' (its working response
+:math:`\mu + \sigma/(\lambda + a)`, :math:`a = (\mu - c')/\sigma`).
 
 It applies to quantised lossless targets whose noise beyond quantisation is known (given,
 or estimated from the residual: ``noise_excess_sigma``), and only where the fitted
 object has code-0 entries; a JPEG's dark codes are simulated by its bias correction
-(:mod:`phongfit._fit.lossy`) instead.
+(:mod:`phongfit._fit.lossy`) instead.  A float target clipped at 0 (exact 0s and nothing
+below: :func:`clipped_at_zero`) is censored alike at c = 0, and one clipped at 1
+(:func:`clipped_at_one`) at c' = 1, with its σ given or its residual's (above
+:data:`FLOAT_NOISE_FLOOR`): fitted as values, the exact 0s and 1s of a noisy red plastic
+sphere (σ = 0.01) clipped to [0, 1] put ka.g 2.9 standard errors high and ks.r 5.7 low
+(2 % and 0 % of 200 intervals covered them; censored 94-100 %, as unclipped).
 """
 
 from __future__ import annotations
@@ -43,7 +54,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .objective import View, with_alpha
+from .objective import FLOAT_SATURATION_TOL, View, with_alpha
 
 MAX_ITERATIONS = 12
 """The most Newton steps (each one weighted least-squares fit)."""
@@ -66,8 +77,17 @@ MAX_WEIGHT_RATIO = 1e6
 below the code's edge: its information → 0)."""
 
 
+FLOAT_NOISE_FLOOR = 1e-5
+"""A float target's exact 0s are censored only where its residual's noise is above this
+(linear units): a noise-free render's exact 0s are true values (its residual is float
+rounding, ~1e-8), a clipped noisy image's are bounds."""
+
+
 def code_edge(view: View) -> float:
-    """c: the linear value below which the target's codes round to 0 (half a code)."""
+    """c: the linear value below which the target's codes round to 0 (half a code); 0 for
+    a float target (clipped at 0)."""
+    if view.quantization_step is None:
+        return 0.0
     half = 0.5 * float(view.quantization_step)
     if view.encoding == "srgb":
         from ..io import srgb_decode  # when needed: phongfit.io loads OpenImageIO
@@ -76,12 +96,40 @@ def code_edge(view: View) -> float:
     return half
 
 
+def white_edge(view: View) -> float:
+    """c': the linear value above which the target's codes are taken as saturated: half a
+    code below the top code, or below the lowest of its ``white_margin`` (a JPEG's clipped
+    highlight, :func:`phongfit._fit.lossy.white_margin`); 1 for a float target (clipped at
+    1)."""
+    if view.quantization_step is None:
+        return 1.0
+    edge = 1.0 - (int(view.white_margin) + 0.5) * float(view.quantization_step)
+    if view.encoding == "srgb":
+        from ..io import srgb_decode
+
+        return float(srgb_decode(edge))
+    return edge
+
+
 def censored_entries(view: View, inside: np.ndarray) -> np.ndarray:
-    """(H, W, 3) bool: the RGB entries at code 0 of the object's pixels (``inside``, and
-    the view's mask when it has one)."""
+    """(H, W, 3) bool: the RGB entries at code 0 (a float's exact 0) of the object's
+    pixels (``inside``, and the view's mask when it has one)."""
     target = np.asarray(view.target, float)[..., :3]
     use = inside if view.mask is None else inside & np.asarray(view.mask, bool)
     return use[..., None] & (target <= 0.0)
+
+
+def censored_white_entries(view: View, inside: np.ndarray) -> np.ndarray:
+    """(H, W, 3) bool: the RGB entries at the top code (a float's 1, when the view is
+    clipped there: :func:`clipped_at_one`) of the object's pixels."""
+    target = np.asarray(view.target, float)[..., :3]
+    use = inside if view.mask is None else inside & np.asarray(view.mask, bool)
+    if view.quantization_step is None:
+        top = target >= 1.0 - FLOAT_SATURATION_TOL if clipped_at_one(view) else \
+            np.zeros(target.shape, bool)
+    else:
+        top = target > white_edge(view)
+    return use[..., None] & top
 
 
 def tobit_terms(mu: np.ndarray, sigma: np.ndarray, edge: float
@@ -93,7 +141,8 @@ def tobit_terms(mu: np.ndarray, sigma: np.ndarray, edge: float
     from scipy.special import log_ndtr
 
     a = np.asarray((edge - mu) / sigma, float)
-    lam = np.exp(-0.5 * a * a - 0.5 * np.log(2.0 * np.pi) - log_ndtr(a))  # φ(a)/Φ(a)
+    with np.errstate(over="ignore", invalid="ignore"):  # a ≪ 0 is replaced below
+        lam = np.exp(-0.5 * a * a - 0.5 * np.log(2.0 * np.pi) - log_ndtr(a))  # φ(a)/Φ(a)
     gap = lam + a  # > 0 for every a; far above the edge it cancels: from Φ's expansion,
     # λ = |a|/(1 - u), λ + a = |a| u/(1 - u), u = a⁻² - 3a⁻⁴ + 15a⁻⁶ - 105a⁻⁸ (a < -10)
     far = a < -10.0
@@ -122,7 +171,8 @@ def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
     are."""
     out, count = [], 0
     for v in views:
-        if v.quantization_step is None or v.lossy is not None or v.sigma is None:
+        if v.lossy is not None or v.sigma is None or (
+                v.quantization_step is None and not (clipped_at_zero(v) or clipped_at_one(v))):
             out.append(v)
             continue
         target = np.array(with_alpha(np.asarray(v.target, float)))  # written below
@@ -134,22 +184,52 @@ def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
         else:
             before = sigma[..., :3]
         mu, inside = v.rendered(x, model)
-        cens = censored_entries(v, inside)
-        count += int(cens.sum())
-        edge = code_edge(v)
+        low = censored_entries(v, inside) if v.quantization_step is not None \
+            or clipped_at_zero(v) else np.zeros(mu.shape, bool)
+        high = censored_white_entries(v, inside)
+        count += int(low.sum() + high.sum())
+        edge, top = code_edge(v), white_edge(v)
         z, s_w = tobit_terms(mu, before, edge)
-        target[..., :3] = np.where(cens, z, target[..., :3])
-        sigma[..., :3] = np.where(cens, s_w, sigma[..., :3])
-        near = inside[..., None] & (mu < edge + EDGE_SIGMAS * before)
-        out.append(dataclasses.replace(v, target=target, sigma=sigma, censored=cens | near))
+        # above the top edge: the mirror image (y* > c' is −y* < −c')
+        z_hi, s_hi = tobit_terms(-mu, before, -top)
+        target[..., :3] = np.where(low, z, np.where(high, -z_hi, target[..., :3]))
+        sigma[..., :3] = np.where(low, s_w, np.where(high, s_hi, sigma[..., :3]))
+        near = inside[..., None] & ((mu < edge + EDGE_SIGMAS * before)
+                                    | (mu > top - EDGE_SIGMAS * before))
+        out.append(dataclasses.replace(v, target=target, sigma=sigma,
+                                       censored=low | high | near))
     return out, count
 
 
-def has_dark_codes(views: Sequence[View]) -> bool:
-    """Whether a quantised lossless view with a σ has code-0 RGB entries (anywhere: the
-    object's are counted by :func:`working_views`)."""
+def has_clipped_codes(views: Sequence[View]) -> bool:
+    """Whether a quantised lossless view with a σ has RGB entries at code 0 or at the top
+    code (anywhere: the object's are counted by :func:`working_views`)."""
+    def clipped(v):
+        rgb = np.asarray(v.target, float)[..., :3]
+        return bool(np.any(rgb <= 0.0) or np.any(rgb > white_edge(v)))
+
     return any(v.quantization_step is not None and v.lossy is None and v.sigma is not None
-               and bool(np.any(np.asarray(v.target, float)[..., :3] <= 0.0)) for v in views)
+               and clipped(v) for v in views)
+
+
+def clipped_at_zero(view: View) -> bool:
+    """Whether a float (unquantised, lossless) view was clipped at 0: its colours have
+    exact 0s and nothing below 0 (noise on a dark value would go below 0 unclipped)."""
+    if view.quantization_step is not None or view.lossy is not None:
+        return False
+    rgb = np.asarray(view.target, float)[..., :3]
+    return bool(rgb.size) and float(np.min(rgb)) == 0.0
+
+
+def clipped_at_one(view: View) -> bool:
+    """Whether a float lossless view was clipped at 1: its colours reach 1 exactly (or its
+    scene clamps) and nothing exceeds 1."""
+    if view.quantization_step is not None or view.lossy is not None:
+        return False
+    rgb = np.asarray(view.target, float)[..., :3]
+    if not rgb.size or float(np.max(rgb)) > 1.0:
+        return False
+    return bool(view.scene.clamp) or bool(np.any(rgb == 1.0))
 
 
 def moved(x_new: np.ndarray, x_old: np.ndarray, stderr: np.ndarray, free: np.ndarray) -> float:

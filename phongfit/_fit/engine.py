@@ -29,8 +29,9 @@ Then the policies (:func:`fit_items`):
 
 * quantised targets whose residual is above the quantisation noise are refitted with
   the noise the residual shows (:func:`_residual_noise_views`);
-* code-0 entries of quantised lossless targets with a known noise are fitted as censored
-  measurements (:func:`_censored_dark_codes`, :mod:`~phongfit._fit.censoring`);
+* entries at code 0 or the top code of quantised lossless targets with a known noise,
+  and the exact 0s and 1s of clipped float targets, are fitted as censored measurements
+  (:func:`_censored_dark_codes`, :mod:`~phongfit._fit.censoring`);
 * a float32 fit that stagnated, or lost parameters at its solution, is refined in
   float64 from its solution (so the verdict is not that of a float32 rounding floor);
 * with ``history``, the recorded iterates of the fits that led to each result, chained.
@@ -58,6 +59,7 @@ from .objective import (
     ViewInfo,
     build_problem,
     censor_vertex_clamp,
+    with_alpha,
 )
 from .result import FitResult
 from .settings import FitSettings
@@ -499,7 +501,8 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
             fitted[i] = noisy
 
     if censor_dark:
-        _censored_dark_codes(items, settings, calls, history, results, chains, fitted)
+        _censored_dark_codes(items, settings, calls, history, results, chains, fitted,
+                             dict(enumerate(solved)))
 
     if settings.dtype == "float32":
         # float32 stagnated, the solution removed parameters (ks → 0 hides n, …), or the
@@ -546,8 +549,14 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
 
 def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Calls,
                          history: bool, results: list[FitResult],
-                         chains: list[list[FitResult]], fitted: list[list[View]]) -> None:
-    r"""Code-0 entries of quantised lossless targets with a known noise as censored
+                         chains: list[list[FitResult]], fitted: list[list[View]],
+                         infos: dict[int, Information]) -> None:
+    r"""Entries at code 0 or the top code of quantised lossless targets with a known noise,
+    and the exact 0s and 1s of float targets clipped there
+    (:func:`~phongfit._fit.censoring.clipped_at_zero`, ``clipped_at_one``) with
+    a given σ or a residual noise above
+    :data:`~phongfit._fit.censoring.FLOAT_NOISE_FLOOR` (estimated from the first fit's
+    residual, ``infos`` the information at each first solution), as censored
     measurements (:mod:`phongfit._fit.censoring`), in place: Newton steps on the censored
     likelihood, each a batched least-squares fit of the working responses, until no free
     parameter moves by :data:`~phongfit._fit.censoring.STEP_TOL` standard errors and an
@@ -560,13 +569,28 @@ def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Ca
     from . import censoring as C
 
     tau: dict[int, float | None] = {}
+    base = {}  # each step's views are made from these
     for i, r in enumerate(results):
-        if r.converged and not any(v.lossy is not None for v in items[i].views) \
-                and C.has_dark_codes(fitted[i]):
+        if not r.converged or any(v.lossy is not None for v in items[i].views):
+            continue
+        if C.has_clipped_codes(fitted[i]):
             estimated = "noise_excess_sigma" in r.extra
             if estimated or all(v.sigma is not None for v in items[i].views):
                 tau[i] = float(r.extra["noise_excess_sigma"]) if estimated else None
-    base = {i: fitted[i] for i in tau}  # each step's views are made from these
+                base[i] = fitted[i]
+        elif any(C.clipped_at_zero(v) or C.clipped_at_one(v) for v in fitted[i]) \
+                and i in infos:
+            if all(v.sigma is not None for v in fitted[i]):
+                tau[i], base[i] = None, fitted[i]
+            elif all(v.sigma is None and v.quantization_step is None for v in fitted[i]):
+                # σ not given: the residual's, colours and alpha apart (_excess_noise)
+                t2, a2 = _excess_noise(items[i], r, infos[i], beyond_weights=False)
+                if np.sqrt(t2) > C.FLOAT_NOISE_FLOOR:
+                    sd = np.sqrt([t2, t2, t2, max(a2, t2 * 1e-6)])
+                    tau[i] = float(np.sqrt(t2))
+                    base[i] = [dataclasses.replace(v, sigma=np.broadcast_to(
+                        sd, with_alpha(np.asarray(v.target, float)).shape).copy())
+                        for v in fitted[i]]
     first = {i: results[i] for i in tau}
     steps = dict.fromkeys(tau, 0)
     todo = list(tau)
@@ -584,11 +608,13 @@ def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Ca
         todo = []
         for (i, views, count), item, new, info in zip(plans, staged, news, infos, strict=True):
             steps[i] += 1
-            record = {"entries": count, "steps": steps[i]}
+            what = ("clipped-code" if any(v.quantization_step is not None for v in views)
+                    else "clipped-float")
+            record = {"entries": count, "steps": steps[i], "at": what}
             if not new.converged:  # the fit that leaves them out is not the answer either
                 results[i] = dataclasses.replace(
                     results[i], converged=False,
-                    convergence_reason=f"the censored fit of {count} code-0 entries did not "
+                    convergence_reason=f"the censored fit of {count} clipped entries did not "
                     f"converge at step {steps[i]}: {new.convergence_reason}",
                     extra={**results[i].extra, "censored": {**record, "converged": False}})
                 continue
@@ -609,7 +635,7 @@ def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Ca
             elif still:
                 results[i] = dataclasses.replace(
                     results[i], converged=False,
-                    convergence_reason=f"the censored fit of {count} code-0 entries did not "
+                    convergence_reason=f"the censored fit of {count} clipped entries did not "
                     f"settle in {C.MAX_ITERATIONS} Newton steps (the last moved "
                     f"{step:.2g} standard errors)")
             chains[i].append(results[i])
@@ -686,12 +712,14 @@ def _drop_unneeded_emission(settings: FitSettings, fitted: list[list[View]],
 def _refit_of(new: FitResult, first: FitResult) -> FitResult:
     """``new``, a fit of the views ``first`` was fitted to, keeps the record of how those
     views came about: the noise the residual showed (:func:`_with_residual_noise`: σ
-    estimated, the correlation-area inflation, the first fit's adequacy verdict) and the
-    float64 refinement."""
+    estimated, the correlation-area inflation, the first fit's adequacy verdict), the
+    censored fit's record and the float64 refinement."""
     if "noise_excess_sigma" in first.extra:
         new = _with_residual_noise(new, first, first.extra["noise_excess_sigma"] ** 2)
-    if "refined" in first.extra and "refined" not in new.extra:
-        new = dataclasses.replace(new, extra={**new.extra, "refined": first.extra["refined"]})
+    for key in ("refined", "censored"):  # (a censored fit's refinement fits its working
+        # responses: the record of how they came about stays)
+        if key in first.extra and key not in new.extra:
+            new = dataclasses.replace(new, extra={**new.extra, key: first.extra[key]})
     return new
 
 
@@ -722,13 +750,14 @@ def _residual_noise_views(item: Item, first: FitResult,
 
 
 def _excess_noise(item: Item, first: FitResult, info: Information, *,
-                  floor: bool = True) -> tuple[float, float]:
+                  floor: bool = True, beyond_weights: bool = True) -> tuple[float, float]:
     """The noise variance beyond the weights' (quantisation's, for a first fit), τ², of
     the colour entries and of the alpha entries of ``item`` at ``first``'s solution
     (:func:`_residual_noise_views`), each over the entries the fit used, less a censored
     fit's working responses (``ViewInfo.censored``), and the degrees of freedom of its
     own parameters (alpha's: the free ``*.a``); floored at 0 unless ``floor`` is
-    False."""
+    False.  ``beyond_weights=False``: the residual's whole variance (an unweighted float
+    fit, whose weights are 1, not 1/σ)."""
     # over the entries the fit used: a clamped "vertex" view's censored entries (weight 0)
     # are not the linear model, so their residual is model error, not noise (counted,
     # they made τ 6-7× the truth on a clamped Gouraud sphere, tests/test_vertex_clamp_noise.py)
@@ -739,7 +768,8 @@ def _excess_noise(item: Item, first: FitResult, info: Information, *,
         if vi.censored is not None:
             used[:3] &= ~vi.censored
         r = np.asarray(diff, float)  # model − target, (4, P)
-        e = np.where(used, r ** 2 - 1.0 / np.where(used, w, 1.0) ** 2, 0.0)
+        known = 1.0 / np.where(used, w, 1.0) ** 2 if beyond_weights else 0.0
+        e = np.where(used, r ** 2 - known, 0.0)
         excess += [e[:3].sum(), e[3].sum()]
         m += [int(used[:3].sum()), int(used[3].sum())]
     free = np.isfinite(first.stderr)

@@ -37,11 +37,13 @@ Which pixels and entries are fitted
 -----------------------------------
 * Only pixels fully covered by the surface (:attr:`GBuffer.mask`) and inside the view's
   optional ``mask``; supersampled G-buffers (spp > 1) average their samples.
-* **Saturation.** When the scene clamps (``"clamp": true``) or the target is quantised
-  (8/16-bit), an RGB entry at the clip — :math:`y \ge 1 - \tau`, a code 0, or a float
-  exactly 0 — is only a bound on the true value, so it is **excluded** (weight 0), never
-  fitted as a true value (a code 0 with a known noise is fitted as censored instead:
-  :mod:`phongfit._fit.censoring`).  A float below 0 is kept: no clamped render is
+* **Saturation.** When the scene clamps (``"clamp": true``), the target is quantised
+  (8/16-bit), or a float target reaches exactly 1 and never exceeds it (an image clipped
+  at white, whatever its scene says), an RGB entry at the clip — :math:`y \ge 1 - \tau`,
+  a code 0, or a float exactly 0 in a clamped scene — is only a bound on the true value,
+  so it is **excluded** (weight 0), never fitted as a true value (where the noise is
+  known or estimated, the engine fits these entries, and a clipped float's exact 0s, as
+  censored instead: :mod:`phongfit._fit.censoring`).  A float below 0 is kept: no clamped render is
   negative (every shading term is ≥ 0), so it is noise on a dark value, and leaving it
   out kept only the positive noise there.  :math:`\tau` is half a quantisation step for
   quantised targets, 1e-6 otherwise.  Exclusion is per (pixel, channel): the channels of
@@ -143,10 +145,12 @@ class View:
 
     def quantisation_sigma(self) -> np.ndarray:
         """(H, W, 4) the quantisation noise of a quantised target's codes: each code's
-        linear width / √12 (an RGB target gets alpha 1, as the fit does)."""
+        linear width / √12 (an RGB target gets alpha 1, as the fit does); 0 for floats."""
         from ..io import quantisation_width  # when needed: phongfit.io loads OpenImageIO
 
         target = with_alpha(np.asarray(self.target, float))
+        if self.quantization_step is None:
+            return np.zeros(target.shape)
         return quantisation_width(target, float(self.quantization_step),
                                   self.encoding) / np.sqrt(12.0)
 
@@ -697,8 +701,9 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
         # when needed: phongfit.io loads OpenImageIO
         from ..io import quantisation_width, srgb_decode
 
-        # (a censored fit's working responses may be below 0: their codes' width is code 0's)
-        coded = target if view.censored is None else np.maximum(target, 0.0)
+        # (a censored fit's working responses may be below 0 or above 1: their codes'
+        # width is code 0's or the top code's)
+        coded = target if view.censored is None else np.clip(target, 0.0, 1.0)
         width = quantisation_width(coded, qstep, view.encoding).reshape(h * w, 4)[pixels]
         if sigma is None:
             sigma_p = width / np.sqrt(12.0)
@@ -716,10 +721,18 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     # weights: None while they are all 1 (the common case: then made on the device)
     weight = None if sigma_p is None else 1.0 / sigma_p
     n_saturated = 0
-    if scene.clamp or quantised:
+    # a float target whose colours reach exactly 1 and never exceed it was clipped at
+    # white (as every image file is), whatever the scene says: those entries are bounds
+    # (fitted as values, a noisy red plastic's clipped highlight pulled ks.r 5.7 standard
+    # errors low); its exact 0s stay measurements here (a noise-free render has true 0s)
+    # and are censored by the engine where the residual shows noise (censoring)
+    white_clipped = (not quantised and not scene.clamp and y.size > 0
+                     and bool(np.any(y[:, :3] == 1.0)) and float(np.max(y[:, :3])) <= 1.0)
+    if scene.clamp or quantised or white_clipped:
         # at or below 0: a code 0, or a float at the clip; a float below 0 cannot be a
         # clamped render's value (every shading term is >= 0): noise, so a measurement
-        dark = y[:, :3] <= 0.0 if quantised else y[:, :3] == 0.0
+        dark = (y[:, :3] <= 0.0 if quantised else y[:, :3] == 0.0 if scene.clamp
+                else np.zeros(y[:, :3].shape, bool))
         saturated = (y[:, :3] >= 1.0 - tol_hi) | dark
         if censored is not None:  # working responses: fitted (View.censored)
             saturated &= ~censored

@@ -160,8 +160,9 @@ class FitResult:
     def to_dict(self) -> dict[str, Any]:
         """FIT.json (DESIGN.md's keys, plus ``emission``, ``free``, ``reasons``,
         ``condition_number``, ``evaluations``, ``compile_s``, ``noise_sigma_source``,
-        ``pixels``, ``saturated_entries`` and ``multistart``; ``censored`` when code-0
-        entries were fitted as censored, :mod:`phongfit._fit.censoring`)."""
+        ``pixels``, ``saturated_entries`` and ``multistart``; ``censored`` when clipped
+        entries (code 0 or the top code, a clipped float's 0 or 1) were fitted as
+        censored, :mod:`phongfit._fit.censoring`)."""
         return {
             "material": _finite(self.x),
             "stderr": _finite(self.stderr),
