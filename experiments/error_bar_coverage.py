@@ -12,6 +12,8 @@ start):
 
 * ``gaussian``: the float64 render plus N(0, 0.01²) per entry (RGB and alpha), kept as
   floats (σ estimated from the residual);
+* ``clipped`` (on request): the same noisy floats clipped to [0, 1] and written as a
+  float EXR, as an image file of floats is (its exact 0s and 1s are censored);
 * ``8-bit``: render + N(0, 0.004²), clipped, written as an sRGB PNG and read back (the
   quantisation width is the noise floor; the residual shows the noise above it);
 * ``jpeg``: render + N(0, 0.004²), written as JPEG (quality 95, 4:2:0 chroma) and read
@@ -111,8 +113,10 @@ SCENE = {
                {"type": "point", "position": [-2, 1, 2], "attenuation": [1, 0, 0.1]}],
     "material": {"name": "jade"},
 }
-KINDS = ("gaussian", "8-bit", "jpeg")
+KINDS = ("gaussian", "8-bit", "jpeg", "clipped")
+DEFAULT_KINDS = KINDS[:3]  # (the committed table's; "clipped" on request)
 NOISE = 0.004  # σ of the noise before the 8-bit or JPEG file's codes
+FLOAT_NOISE = 0.01  # σ of the float kinds' noise (gaussian, clipped)
 SUBSAMPLING = {"4:4:4": 0, "4:2:2": 1, "4:2:0": 2}  # JPEG chroma → Pillow's codes
 PARAMS = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
 QUALITY = 95
@@ -133,14 +137,19 @@ def _write_jpeg(path: Path, linear: np.ndarray, quality: int,
 
 
 def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folder: Path,
-            quality: int = QUALITY, noise: float = NOISE, subsampling: str = "4:2:0"):
+            quality: int = QUALITY, noise: float = NOISE, subsampling: str = "4:2:0",
+            float_noise: float = FLOAT_NOISE):
     """The view of one noisy target of ``kind`` (files read back as a user's would be, with
     :meth:`View.from_image`: a JPEG's view carries its codec)."""
     from phongfit._fit import View
     from phongfit.io import read_image, write_image
 
     if kind == "gaussian":
-        return View(clean + rng.normal(0.0, 0.01, clean.shape), scene)
+        return View(clean + rng.normal(0.0, float_noise, clean.shape), scene)
+    if kind == "clipped":  # a float image file: the noise clipped to [0, 1], then written
+        path = folder / "t.exr"
+        write_image(path, np.clip(clean + rng.normal(0.0, float_noise, clean.shape), 0, 1))
+        return View.from_image(read_image(path), scene)
     noisy = np.clip(clean + rng.normal(0.0, noise, clean.shape), 0.0, 1.0)
     path = folder / ("t.png" if kind == "8-bit" else "t.jpg")
     if kind == "8-bit":
@@ -156,16 +165,39 @@ def scene_dict(material: str = "jade", size: int = 32) -> dict:
             "material": {"name": material}}
 
 
-def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str = "jade",
-        size: int = 32, first_seed: int = 0, noise: float = NOISE,
-        subsampling: str = "4:2:0") -> list[dict]:
+def case_scene(scene_path: str | None = None, material: str | None = None,
+               size: int | None = None):
+    """The Scene of a case: the experiment's sphere (:data:`SCENE`; jade, 32²), or a scene
+    file (``"default"``: phongfit's built-in teapot scene) with its own material and
+    image unless ``material`` (a table name) or ``size`` (the width; the height keeps the
+    file's aspect) replace them."""
+    from dataclasses import replace
+
+    from phongfit.material import get_material
+    from phongfit.scene import default_scene, load_scene, scene_from_dict
+
+    if scene_path is None:
+        return scene_from_dict(scene_dict(material or "jade", size or 32))
+    scene = default_scene() if scene_path == "default" else load_scene(scene_path)
+    if material is not None:
+        scene = replace(scene, material=get_material(material), material_name=material)
+    if size is not None:
+        w, h = scene.image.width, scene.image.height
+        scene = replace(scene, image=replace(scene.image, width=int(size),
+                                             height=max(1, round(size * h / w))))
+    return scene
+
+
+def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str | None = None,
+        size: int | None = None, first_seed: int = 0, noise: float = NOISE,
+        subsampling: str = "4:2:0", scene_path: str | None = None,
+        float_noise: float = FLOAT_NOISE) -> list[dict]:
     """Every fit of every kind: one row per fit and parameter (seeds first_seed, …)."""
     from phongfit._fit import fit
     from phongfit._fit.api import NEUTRAL_START
     from phongfit.render import render
-    from phongfit.scene import scene_from_dict
 
-    scene = scene_from_dict(scene_dict(material, size))
+    scene = case_scene(scene_path, material, size)
     m = scene.material
     truth = {**{f"{k}.{c}": g[i] for k, g in (("ka", m.ambient), ("kd", m.diffuse),
                                               ("ks", m.specular))
@@ -177,7 +209,8 @@ def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str = "jade"
             t0 = time.perf_counter()
             for seed in range(first_seed, first_seed + seeds[kind]):
                 rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
-                view = _target(kind, clean, scene, rng, Path(d), quality, noise, subsampling)
+                view = _target(kind, clean, scene, rng, Path(d), quality, noise, subsampling,
+                               float_noise)
                 t1 = time.process_time()
                 r = fit(view, start=NEUTRAL_START)
                 cpu = time.process_time() - t1
@@ -254,7 +287,7 @@ def summarise(rows: list[dict], seeds: dict[str, int], case: str = "32×32 jade 
     lines.append("| correlation area (median) | " + " | ".join(areas) + " |")
     adequate = [
         f"{100 * np.mean([bool(r['model_adequate']) for r in rows if r['kind'] == k]):.0f} %"
-        if k != "gaussian" else "n/a (σ estimated)" for k in kinds]
+        if k not in ("gaussian", "clipped") else "n/a (σ estimated)" for k in kinds]
     lines.append("| model_adequate true | " + " | ".join(adequate) + " |")
     conv = [f"{100 * np.mean([r['converged'] for r in rows if r['kind'] == k]):.0f} %"
             for k in kinds]
@@ -281,17 +314,27 @@ def main(argv: list[str] | None = None) -> int:
                     help="fits of the JPEG kind (default --seeds, --quick "
                          f"{QUICK_JPEG_SEEDS}; each JPEG fit refits about 90 simulated "
                          "replicates, see phongfit._fit.lossy)")
-    ap.add_argument("--kinds", default=",".join(KINDS),
-                    help=f"comma-separated target kinds to fit (default {','.join(KINDS)})")
+    ap.add_argument("--kinds", default=",".join(DEFAULT_KINDS),
+                    help=f"comma-separated target kinds to fit, of {','.join(KINDS)} "
+                         f"(default {','.join(DEFAULT_KINDS)}; clipped: the float target "
+                         "clipped to [0, 1] and written as an EXR)")
     ap.add_argument("--quality", type=int, default=QUALITY,
                     help=f"JPEG quality of the jpeg kind, 1-100 (default {QUALITY})")
-    ap.add_argument("--material", default="jade", help="table material (default jade)")
-    ap.add_argument("--size", type=int, default=32, help="image width = height (default 32)")
+    ap.add_argument("--material", default=None,
+                    help="table material (default jade, or the --scene file's)")
+    ap.add_argument("--size", type=int, default=None,
+                    help="image width = height (default 32); with --scene the width, the "
+                         "height keeping the file's aspect (default the file's)")
+    ap.add_argument("--scene", default=None,
+                    help="a scene file (JSON or TOML) to fit instead of the experiment's "
+                         "sphere, or 'default' for phongfit's built-in teapot scene")
     ap.add_argument("--first-seed", type=int, default=0,
                     help="seed of the first fit of each kind (default 0; fresh seeds for a "
                          "check of a change tuned on others)")
     ap.add_argument("--noise", type=float, default=NOISE,
                     help=f"σ of the noise before the 8-bit and JPEG codes (default {NOISE})")
+    ap.add_argument("--float-noise", type=float, default=FLOAT_NOISE,
+                    help=f"σ of the gaussian and clipped kinds' noise (default {FLOAT_NOISE})")
     ap.add_argument("--subsampling", choices=list(SUBSAMPLING), default="4:2:0",
                     help="JPEG chroma subsampling (default 4:2:0)")
     add_output_options(ap, f"{QUICK_SEEDS} fits per kind, {QUICK_JPEG_SEEDS} JPEG fits "
@@ -303,23 +346,35 @@ def main(argv: list[str] | None = None) -> int:
     kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
     if not kinds or any(k not in KINDS for k in kinds):
         ap.error(f"--kinds takes a comma-separated subset of {','.join(KINDS)}")
-    if not 1 <= args.quality <= 100 or not 8 <= args.size <= 512 or args.first_seed < 0:
+    if (not 1 <= args.quality <= 100 or not 8 <= (args.size or 32) <= 512
+            or args.first_seed < 0):
         ap.error("--quality takes 1-100, --size 8-512, --first-seed >= 0")
-    if not 0 < args.noise <= 0.1:
-        ap.error("--noise takes a σ in (0, 0.1]")
+    if not (0 < args.noise <= 0.1 and 0 < args.float_noise <= 0.1):
+        ap.error("--noise and --float-noise take a σ in (0, 0.1]")
     seeds = {k: count for k in KINDS if k in kinds}
     if "jpeg" in seeds and args.jpeg_seeds is not None:
         seeds["jpeg"] = args.jpeg_seeds
     elif "jpeg" in seeds and args.quick and args.seeds is None:
         seeds["jpeg"] = QUICK_JPEG_SEEDS
+    try:
+        scene = case_scene(args.scene, args.material, args.size)
+    except Exception as e:  # an unreadable scene file, an unknown material
+        ap.error(str(e))
     rows = run(seeds, quality=args.quality, material=args.material, size=args.size,
-               first_seed=args.first_seed, noise=args.noise, subsampling=args.subsampling)
+               first_seed=args.first_seed, noise=args.noise, subsampling=args.subsampling,
+               scene_path=args.scene, float_noise=args.float_noise)
     out = output_folder(args, STUDY)
-    case = (f"{args.size}×{args.size} {args.material} sphere"
+    where = ("sphere" if args.scene is None else
+             f"{type(scene.geometry).__name__.lower()} of "
+             f"{'the default scene' if args.scene == 'default' else args.scene}"
+             f" ({len(scene.lights)} lights, {scene.model})")
+    case = (f"{scene.image.width}×{scene.image.height} {scene.material_name or 'its'} {where}"
             + (f", JPEG quality {args.quality}" if "jpeg" in seeds else "")
             + (f" {args.subsampling}" if "jpeg" in seeds and args.subsampling != "4:2:0"
                else "")
             + (f", noise {args.noise:g} before the codes" if args.noise != NOISE else "")
+            + (f", float noise {args.float_noise:g}" if args.float_noise != FLOAT_NOISE
+               else "")
             + f", seeds {args.first_seed}-{args.first_seed + max(seeds.values()) - 1}")
     text = summarise(rows, seeds, case)
     write_csv(out / "coverage.csv", rows, list(rows[0]))
