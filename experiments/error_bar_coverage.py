@@ -166,19 +166,29 @@ def scene_dict(material: str = "jade", size: int = 32) -> dict:
 
 
 def case_scene(scene_path: str | None = None, material: str | None = None,
-               size: int | None = None):
+               size: int | None = None, shading: str | None = None,
+               samples: int | None = None):
     """The Scene of a case: the experiment's sphere (:data:`SCENE`; jade, 32²), or a scene
     file (``"default"``: phongfit's built-in teapot scene) with its own material and
     image unless ``material`` (a table name) or ``size`` (the width; the height keeps the
-    file's aspect) replace them."""
+    file's aspect) replace them; ``shading`` ("pixel", "vertex", "flat") and ``samples``
+    (per pixel) replace the scene's."""
     from dataclasses import replace
 
     from phongfit.material import get_material
     from phongfit.scene import default_scene, load_scene, scene_from_dict
 
     if scene_path is None:
-        return scene_from_dict(scene_dict(material or "jade", size or 32))
-    scene = default_scene() if scene_path == "default" else load_scene(scene_path)
+        scene = scene_from_dict(scene_dict(material or "jade", size or 32))
+        material = size = None
+    else:
+        scene = default_scene() if scene_path == "default" else load_scene(scene_path)
+    if shading is not None:
+        from phongfit.scene import check_shading
+
+        scene = replace(scene, shading=check_shading(shading, scene.geometry))
+    if samples is not None:
+        scene = replace(scene, image=replace(scene.image, samples_per_pixel=int(samples)))
     if material is not None:
         scene = replace(scene, material=get_material(material), material_name=material)
     if size is not None:
@@ -191,13 +201,14 @@ def case_scene(scene_path: str | None = None, material: str | None = None,
 def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str | None = None,
         size: int | None = None, first_seed: int = 0, noise: float = NOISE,
         subsampling: str = "4:2:0", scene_path: str | None = None,
-        float_noise: float = FLOAT_NOISE) -> list[dict]:
+        float_noise: float = FLOAT_NOISE, shading: str | None = None,
+        samples: int | None = None) -> list[dict]:
     """Every fit of every kind: one row per fit and parameter (seeds first_seed, …)."""
     from phongfit._fit import fit
     from phongfit._fit.api import NEUTRAL_START
     from phongfit.render import render
 
-    scene = case_scene(scene_path, material, size)
+    scene = case_scene(scene_path, material, size, shading, samples)
     m = scene.material
     truth = {**{f"{k}.{c}": g[i] for k, g in (("ka", m.ambient), ("kd", m.diffuse),
                                               ("ks", m.specular))
@@ -328,6 +339,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", default=None,
                     help="a scene file (JSON or TOML) to fit instead of the experiment's "
                          "sphere, or 'default' for phongfit's built-in teapot scene")
+    ap.add_argument("--shading", choices=("pixel", "vertex", "flat"), default=None,
+                    help="the shading frequency (default the scene's)")
+    ap.add_argument("--samples-per-pixel", type=int, default=None,
+                    help="supersampling (default the scene's)")
     ap.add_argument("--first-seed", type=int, default=0,
                     help="seed of the first fit of each kind (default 0; fresh seeds for a "
                          "check of a change tuned on others)")
@@ -357,17 +372,24 @@ def main(argv: list[str] | None = None) -> int:
     elif "jpeg" in seeds and args.quick and args.seeds is None:
         seeds["jpeg"] = QUICK_JPEG_SEEDS
     try:
-        scene = case_scene(args.scene, args.material, args.size)
+        if args.samples_per_pixel is not None and not 1 <= args.samples_per_pixel <= 64:
+            raise ValueError("--samples-per-pixel takes 1-64")
+        scene = case_scene(args.scene, args.material, args.size, args.shading,
+                           args.samples_per_pixel)
     except Exception as e:  # an unreadable scene file, an unknown material
         ap.error(str(e))
     rows = run(seeds, quality=args.quality, material=args.material, size=args.size,
                first_seed=args.first_seed, noise=args.noise, subsampling=args.subsampling,
-               scene_path=args.scene, float_noise=args.float_noise)
+               scene_path=args.scene, float_noise=args.float_noise, shading=args.shading,
+               samples=args.samples_per_pixel)
     out = output_folder(args, STUDY)
     where = ("sphere" if args.scene is None else
              f"{type(scene.geometry).__name__.lower()} of "
              f"{'the default scene' if args.scene == 'default' else args.scene}"
              f" ({len(scene.lights)} lights, {scene.model})")
+    where += (f", {scene.shading} shading" if scene.shading != "pixel" else "") + (
+        f", {scene.image.samples_per_pixel} samples per pixel"
+        if scene.image.samples_per_pixel > 1 else "")
     case = (f"{scene.image.width}×{scene.image.height} {scene.material_name or 'its'} {where}"
             + (f", JPEG quality {args.quality}" if "jpeg" in seeds else "")
             + (f" {args.subsampling}" if "jpeg" in seeds and args.subsampling != "4:2:0"
