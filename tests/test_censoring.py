@@ -292,3 +292,22 @@ def test_noise_free_float_zeros_are_values():
     assert r.converged and "censored" not in r.extra
     truth = P.to_vector(scene.material)
     assert np.max(np.abs(np.asarray(r.x) - truth)[r.free]) < 1e-6
+
+
+def test_cli_says_a_clipped_float_exr_was_censored(tmp_path, clipped_float, capsys):
+    """``phongfit fit`` on a float EXR clipped to [0, 1]: fit.json records the censored
+    entries (``at``: clipped-float) and the CLI's note says the image was clipped."""
+    import json
+
+    from phongfit.cli import main
+    from phongfit.io import write_image
+
+    view, _ = clipped_float
+    target, scene_file, out = tmp_path / "t.exr", tmp_path / "s.json", tmp_path / "f.json"
+    write_image(target, np.asarray(view.target))
+    scene_file.write_text(json.dumps(BRIGHT_RED_PLASTIC))
+    assert main(["fit", str(target), "--scene", str(scene_file), "-o", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["censored"]["at"] == "clipped-float" and d["censored"]["entries"] > 100
+    err = capsys.readouterr().err
+    assert "at exactly 0 or 1 (the image was clipped) fitted as censored" in err, err

@@ -550,13 +550,13 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
 def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Calls,
                          history: bool, results: list[FitResult],
                          chains: list[list[FitResult]], fitted: list[list[View]],
-                         infos: dict[int, Information]) -> None:
+                         first_infos: dict[int, Information]) -> None:
     r"""Entries at code 0 or the top code of quantised lossless targets with a known noise,
     and the exact 0s and 1s of float targets clipped there
     (:func:`~phongfit._fit.censoring.clipped_at_zero`, ``clipped_at_one``) with
     a given σ or a residual noise above
     :data:`~phongfit._fit.censoring.FLOAT_NOISE_FLOOR` (estimated from the first fit's
-    residual, ``infos`` the information at each first solution), as censored
+    residual, ``first_infos`` the information at each first solution), as censored
     measurements (:mod:`phongfit._fit.censoring`), in place: Newton steps on the censored
     likelihood, each a batched least-squares fit of the working responses, until no free
     parameter moves by :data:`~phongfit._fit.censoring.STEP_TOL` standard errors and an
@@ -579,12 +579,12 @@ def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Ca
                 tau[i] = float(r.extra["noise_excess_sigma"]) if estimated else None
                 base[i] = fitted[i]
         elif any(C.clipped_at_zero(v) or C.clipped_at_one(v) for v in fitted[i]) \
-                and i in infos:
+                and i in first_infos:
             if all(v.sigma is not None for v in fitted[i]):
                 tau[i], base[i] = None, fitted[i]
             elif all(v.sigma is None and v.quantization_step is None for v in fitted[i]):
                 # σ not given: the residual's, colours and alpha apart (_excess_noise)
-                t2, a2 = _excess_noise(items[i], r, infos[i], beyond_weights=False)
+                t2, a2 = _excess_noise(items[i], r, first_infos[i], beyond_weights=False)
                 if np.sqrt(t2) > C.FLOAT_NOISE_FLOOR:
                     sd = np.sqrt([t2, t2, t2, max(a2, t2 * 1e-6)])
                     tau[i] = float(np.sqrt(t2))
