@@ -56,7 +56,10 @@ is ``summary.md`` (seeds 1000-1199) and the other cases are in the README.
 ``--first-seed`` change the JPEG quality and chroma subsampling (written with Pillow,
 default 4:2:0: at quality 95 the same codes as :func:`phongfit.io.write_image`), the σ of
 the noise before the 8-bit or JPEG codes (default 0.004), the table material, the image
-size and the first seed (fresh seeds for checking a change).  Every fitted RGB parameter
+size and the first seed (fresh seeds for checking a change); ``--scene`` fits another
+scene file (or ``default``, the built-in teapot scene), with ``--shading`` and
+``--samples-per-pixel``; ``--float-noise`` sets the float kinds' σ (default 0.01).
+Every fitted RGB parameter
 (ka, kd, ks) and n is counted; ``coverage.csv`` also records, for JPEG fits, the
 uncorrected estimate, the bias, the Jacobian's diagonal ("slope"), the replicates'
 spread, the last step, the coverage factor, τ̂ and the CPU seconds of the fit.
@@ -73,7 +76,7 @@ take ~13 s after compiling; the per-fit rows do not depend on how the seeds are 
 writes ``coverage.csv`` (one row per fit and parameter) and ``summary.md`` (the table)
 to DIR (default ``experiments/results/error_bar_coverage``).  ``--quick`` (a smoke test:
 10 fits per kind, 2 JPEG fits, about a minute) writes to its ``quick/`` scratch folder;
-``--kinds jpeg`` fits only the named kinds (comma-separated).
+``--kinds jpeg`` fits only the named kinds (comma-separated; ``clipped`` only when named).
 """
 
 from __future__ import annotations
