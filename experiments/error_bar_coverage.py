@@ -65,8 +65,8 @@ uncorrected estimate, the bias, the Jacobian's diagonal ("slope"), the replicate
 spread, the last step, the coverage factor, τ̂ and the CPU seconds of the fit.
 
 Usage (from the repository root; the table committed here was run on the 2-core machine
-as two halves of 100 JPEG fits side by side, 550 s each, a median 4.7 s of CPU per
-fit: 90-98 replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits
+as two halves of 100 JPEG fits side by side, 470 s each, a median 4.0 s of CPU per
+fit: 97 replicate refits and the computed Jacobian; 200 Gaussian and 200 8-bit fits
 take ~13 s after compiling; the per-fit rows do not depend on how the seeds are split)::
 
     python experiments/error_bar_coverage.py --seeds 200 --jpeg-seeds 200 --first-seed 1000
