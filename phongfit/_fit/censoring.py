@@ -54,7 +54,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .objective import FLOAT_SATURATION_TOL, View, with_alpha
+from .objective import FLOAT_SATURATION_TOL, View, clipped_at_white, with_alpha
 
 MAX_ITERATIONS = 12
 """The most Newton steps (each one weighted least-squares fit)."""
@@ -111,25 +111,31 @@ def white_edge(view: View) -> float:
     return edge
 
 
-def censored_entries(view: View, inside: np.ndarray) -> np.ndarray:
-    """(H, W, 3) bool: the RGB entries at code 0 (a float's exact 0) of the object's
-    pixels (``inside``, and the view's mask when it has one)."""
-    target = np.asarray(view.target, float)[..., :3]
+def _object_entries(view: View, inside: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """(H, W, 3) bool: the RGB entries ``at`` of the object's pixels (``inside``, and the
+    view's mask when it has one)."""
     use = inside if view.mask is None else inside & np.asarray(view.mask, bool)
-    return use[..., None] & (target <= 0.0)
+    return use[..., None] & at
+
+
+def censored_entries(view: View, inside: np.ndarray) -> np.ndarray:
+    """(H, W, 3) bool: the RGB entries at code 0 (a float's exact 0, when the view is
+    clipped there: :func:`clipped_at_zero`) of the object's pixels."""
+    target = np.asarray(view.target, float)[..., :3]
+    if view.quantization_step is None and not clipped_at_zero(view):
+        return np.zeros(target.shape, bool)
+    return _object_entries(view, inside, target <= 0.0)
 
 
 def censored_white_entries(view: View, inside: np.ndarray) -> np.ndarray:
     """(H, W, 3) bool: the RGB entries at the top code (a float's 1, when the view is
     clipped there: :func:`clipped_at_one`) of the object's pixels."""
     target = np.asarray(view.target, float)[..., :3]
-    use = inside if view.mask is None else inside & np.asarray(view.mask, bool)
-    if view.quantization_step is None:
-        top = target >= 1.0 - FLOAT_SATURATION_TOL if clipped_at_one(view) else \
-            np.zeros(target.shape, bool)
-    else:
-        top = target > white_edge(view)
-    return use[..., None] & top
+    if view.quantization_step is not None:
+        return _object_entries(view, inside, target > white_edge(view))
+    if not clipped_at_one(view):
+        return np.zeros(target.shape, bool)
+    return _object_entries(view, inside, target >= 1.0 - FLOAT_SATURATION_TOL)
 
 
 def tobit_terms(mu: np.ndarray, sigma: np.ndarray, edge: float
@@ -184,9 +190,7 @@ def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
         else:
             before = sigma[..., :3]
         mu, inside = v.rendered(x, model)
-        low = censored_entries(v, inside) if v.quantization_step is not None \
-            or clipped_at_zero(v) else np.zeros(mu.shape, bool)
-        high = censored_white_entries(v, inside)
+        low, high = censored_entries(v, inside), censored_white_entries(v, inside)
         count += int(low.sum() + high.sum())
         edge, top = code_edge(v), white_edge(v)
         z, s_w = tobit_terms(mu, before, edge)
@@ -229,7 +233,7 @@ def clipped_at_one(view: View) -> bool:
     rgb = np.asarray(view.target, float)[..., :3]
     if not rgb.size or float(np.max(rgb)) > 1.0:
         return False
-    return bool(view.scene.clamp) or bool(np.any(rgb == 1.0))
+    return bool(view.scene.clamp) or clipped_at_white(rgb)
 
 
 def moved(x_new: np.ndarray, x_old: np.ndarray, stderr: np.ndarray, free: np.ndarray) -> float:

@@ -641,6 +641,14 @@ class StagedDesign(NamedTuple):
         return self.make(*terms)
 
 
+def clipped_at_white(rgb: np.ndarray) -> bool:
+    """Whether float colours were clipped at white: they reach exactly 1 and never exceed
+    it (an unclipped noisy or HDR value above 1, or a continuous one at exactly 1, is not
+    a clip)."""
+    rgb = np.asarray(rgb)
+    return bool(rgb.size) and float(np.max(rgb)) <= 1.0 and bool(np.any(rgb == 1.0))
+
+
 def build_design(view: View, model: str | None = None, dtype="float32", *,
                  host: bool = False) -> tuple[Design, ViewInfo]:
     """Precompute the material-independent data of ``view`` (see the module docstring).
@@ -726,8 +734,7 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     # (fitted as values, a noisy red plastic's clipped highlight pulled ks.r 5.7 standard
     # errors low); its exact 0s stay measurements here (a noise-free render has true 0s)
     # and are censored by the engine where the residual shows noise (censoring)
-    white_clipped = (not quantised and not scene.clamp and y.size > 0
-                     and bool(np.any(y[:, :3] == 1.0)) and float(np.max(y[:, :3])) <= 1.0)
+    white_clipped = not quantised and not scene.clamp and clipped_at_white(y[:, :3])
     if scene.clamp or quantised or white_clipped:
         # at or below 0: a code 0, or a float at the clip; a float below 0 cannot be a
         # clamped render's value (every shading term is >= 0): noise, so a measurement
