@@ -121,7 +121,11 @@ DEFAULT_KINDS = KINDS[:3]  # (the committed table's; "clipped" on request)
 NOISE = 0.004  # σ of the noise before the 8-bit or JPEG file's codes
 FLOAT_NOISE = 0.01  # σ of the float kinds' noise (gaussian, clipped)
 SUBSAMPLING = {"4:4:4": 0, "4:2:2": 1, "4:2:0": 2}  # JPEG chroma → Pillow's codes
-PARAMS = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "ks.r", "ks.g", "ks.b", "shininess")
+# every parameter a fit can free (a table row only where some fit freed it): kd.a is the
+# image's alpha (fitted where the target has one), ke the emission (where the nested test
+# keeps it)
+PARAMS = ("ka.r", "ka.g", "ka.b", "kd.r", "kd.g", "kd.b", "kd.a", "ks.r", "ks.g", "ks.b",
+          "shininess", "ke.r", "ke.g", "ke.b")
 QUALITY = 95
 
 
@@ -208,14 +212,12 @@ def run(seeds: dict[str, int], *, quality: int = QUALITY, material: str | None =
         samples: int | None = None) -> list[dict]:
     """Every fit of every kind: one row per fit and parameter (seeds first_seed, …)."""
     from phongfit._fit import fit
+    from phongfit._fit import params as P
     from phongfit._fit.api import NEUTRAL_START
     from phongfit.render import render
 
     scene = case_scene(scene_path, material, size, shading, samples)
-    m = scene.material
-    truth = {**{f"{k}.{c}": g[i] for k, g in (("ka", m.ambient), ("kd", m.diffuse),
-                                              ("ks", m.specular))
-                for i, c in enumerate("rgb")}, "shininess": m.shininess}
+    truth = dict(zip(P.NAMES, P.to_vector(scene.material), strict=True))
     clean = np.asarray(render(scene, dtype="float64"), float)
     rows = []
     with tempfile.TemporaryDirectory() as d:
@@ -284,7 +286,8 @@ def summarise(rows: list[dict], seeds: dict[str, int], case: str = "32×32 jade 
              "(target 90-98 %); last rows: RMS of z = error / stderr (1 when honest) "
              "and the median correlation area.", "",
              "| parameter | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
-    for name in PARAMS:
+    fitted = [n for n in PARAMS if any(r["param"] == n for r in rows)]
+    for name in fitted:
         cells = []
         for kind in kinds:
             sel = [r for r in rows if r["kind"] == kind and r["param"] == name]
@@ -309,7 +312,7 @@ def summarise(rows: list[dict], seeds: dict[str, int], case: str = "32×32 jade 
     lines += ["", "Per parameter: mean z (bias in standard errors) / RMS z "
               "(1 when honest).", "",
               "| parameter | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
-    for name in PARAMS:
+    for name in fitted:
         cells = []
         for kind in kinds:
             z = [r["z"] for r in rows

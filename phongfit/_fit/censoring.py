@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -249,3 +250,112 @@ def _full_sigma(view: View, shape) -> np.ndarray:
     if s.ndim == 2:
         s = s[..., None]
     return np.broadcast_to(s, shape).copy()
+
+
+# --------------------------------------------------------------------------- alpha
+
+ALPHA_STEP_TOL = 1e-9
+"""The alpha's censored likelihood is maximised to this (relative, on μ and log τ)."""
+
+
+def clipped_alpha(alpha: np.ndarray, step: float | None) -> bool:
+    r"""Whether the fitted pixels' alpha ``alpha`` (1-D) is a noisy value clipped at 1:
+    some entries at the top (the top code; a float's exact 1 with nothing above) and
+    some below.  An alpha that is 1 everywhere is a true 1 (kd.a = 1 exactly), and one
+    that never reaches 1 is not clipped."""
+    a = np.asarray(alpha, float)
+    if a.size < 2:
+        return False
+    if step is None:
+        top = a == 1.0
+        below = a[a < 1.0]
+        return bool(top.any() and not np.any(a > 1.0) and below.size
+                    and np.ptp(below) > FLOAT_NOISE_FLOOR)
+    top = np.rint(a / float(step)) >= np.rint(1.0 / float(step))
+    return bool(top.any() and not top.all())
+
+
+def _log_mass(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """log(Φ(hi) − Φ(lo)) for lo < hi, stable in both tails (by symmetry where lo > 0)."""
+    from scipy.special import log_ndtr
+
+    upper = lo > 0.0  # both in the upper tail: Φ(−lo) − Φ(−hi)
+    a, b = np.where(upper, -hi, lo), np.where(upper, -lo, hi)
+    lb, la = log_ndtr(b), log_ndtr(a)
+    with np.errstate(divide="ignore"):
+        return lb + np.log1p(-np.exp(np.minimum(la - lb, 0.0)))
+
+
+def alpha_log_likelihood(mu: float, tau: float, alpha: np.ndarray,
+                         step: float | None) -> float:
+    r"""The log-likelihood of a constant alpha μ with noise τ before the clip at 1 (and,
+    for codes, before rounding to ``step``) of the entries ``alpha`` (1-D).
+
+    Codes (the exact grouped likelihood: code k holds the values in
+    :math:`[(k - ½)q, (k + ½)q)`, the top code K everything above :math:`(K - ½)q`, code 0
+    everything below q/2): :math:`\sum_i \log[\Phi((u_i - \mu)/\tau) - \Phi((l_i -
+    \mu)/\tau)]`.  Floats: :math:`\sum_{a_i < 1} \log\varphi((a_i - \mu)/\tau) - \log\tau
+    + n_1\log\Phi((\mu - 1)/\tau)` (the entries at exactly 1 censored)."""
+    from scipy.special import log_ndtr
+
+    a = np.asarray(alpha, float)
+    if step is None:
+        seen = a[a < 1.0]
+        r = (seen - mu) / tau
+        return float(np.sum(-0.5 * r * r - np.log(tau) - 0.5 * np.log(2.0 * np.pi))
+                     + np.sum(a >= 1.0) * log_ndtr((mu - 1.0) / tau))
+    q = float(step)
+    codes, counts = np.unique(np.rint(a / q).astype(np.int64), return_counts=True)
+    top = int(np.rint(1.0 / q))
+    lo = np.where(codes <= 0, -np.inf, (codes - 0.5) * q)
+    hi = np.where(codes >= top, np.inf, (codes + 0.5) * q)
+    return float(np.sum(counts * _log_mass((lo - mu) / tau, (hi - mu) / tau)))
+
+
+class AlphaFit(NamedTuple):
+    """The censored fit of kd.a (:func:`fit_censored_alpha`)."""
+
+    value: float  # μ̂
+    noise_sigma: float  # τ̂ (or the given τ)
+    stderr: float  # se(μ̂)
+    converged: bool
+
+
+def fit_censored_alpha(alpha: np.ndarray, step: float | None,
+                       tau: float | None = None) -> AlphaFit:
+    r"""The maximum of :func:`alpha_log_likelihood` over μ and log τ (τ
+    held when given), the standard error from the observed information (the inverse of
+    the negative Hessian, by central differences).  The fit's model of alpha is the
+    constant kd.a over every fitted pixel, so this is the censored fit of kd.a, apart from
+    the colours (no other parameter enters alpha)."""
+    from scipy.optimize import minimize
+
+    a = np.asarray(alpha, float)
+    floor = 0.0 if step is None else float(step) / np.sqrt(12.0)
+    spread = max(float(np.std(a)), floor, FLOAT_NOISE_FLOOR)
+    start = np.array([float(np.mean(a)) + 0.5 * spread, np.log(2.0 * spread)])
+    if tau is not None:
+        start = start[:1]
+
+    def nll(p):
+        t = float(np.exp(p[1])) if tau is None else float(tau)
+        v = -alpha_log_likelihood(float(p[0]), t, a, step)
+        return v if np.isfinite(v) else 1e300
+
+    scale = np.array([spread, 1.0])[:start.size]
+    found = minimize(lambda s: nll(start + s * scale), np.zeros(start.size),
+                     method="Nelder-Mead",
+                     options={"xatol": ALPHA_STEP_TOL, "fatol": 1e-12, "maxiter": 4000})
+    best = start + found.x * scale
+    h = 1e-3 * scale
+    k = best.size
+    H = np.empty((k, k))
+    for i in range(k):
+        for j in range(k):
+            ei, ej = np.eye(k)[i] * h[i], np.eye(k)[j] * h[j]
+            H[i, j] = (nll(best + ei + ej) - nll(best + ei - ej) - nll(best - ei + ej)
+                       + nll(best - ei - ej)) / (4.0 * h[i] * h[j])
+    cov = np.linalg.pinv(H)
+    t_hat = float(np.exp(best[1])) if tau is None else float(tau)
+    return AlphaFit(float(best[0]), t_hat, float(np.sqrt(max(cov[0, 0], 0.0))),
+                    bool(found.success))

@@ -528,6 +528,10 @@ def fit_items(items: Sequence[Item], settings: FitSettings, calls: Calls, *,
                         **ref.extra, "refined": f"float64 (the float32 fit {why})"}), first)
                     chains[i].append(results[i])
     _drop_unneeded_emission(settings, fitted, results, chains, calls, history)
+    if censor_dark:
+        for i, item in enumerate(items):
+            results[i] = _censored_alpha(item, results[i])
+            chains[i][-1] = results[i]
     for i, item in enumerate(items):
         if any(v.lossy is not None for v in item.views):
             # a lossy (JPEG) target: the codec's bias, estimated by re-encoding (fits of
@@ -639,6 +643,56 @@ def _censored_dark_codes(items: Sequence[Item], settings: FitSettings, calls: Ca
                     f"settle in {C.MAX_ITERATIONS} Newton steps (the last moved "
                     f"{step:.2g} standard errors)")
             chains[i].append(results[i])
+
+
+def _censored_alpha(item: Item, result: FitResult) -> FitResult:
+    r"""kd.a fitted by the censored likelihood where the target's alpha is noisy and
+    clipped at 1 (:func:`~phongfit._fit.censoring.clipped_alpha`: some fitted entries at
+    the top code, a float's exact 1, and some below).  Fitted as values, the entries at 1
+    say only "at least 1" and the kept ones below are those whose noise was negative: an
+    8-bit jade sphere with noise 0.004 got kd.a = 0.9985 ± 0.0001 for a true 1 (z = −15,
+    none of 200 intervals covered it).  The model of alpha is the constant kd.a, no
+    other parameter enters it, so the censored fit is one of (kd.a, τ_α) alone
+    (:func:`~phongfit._fit.censoring.fit_censored_alpha`), τ_α held at the given σ when
+    there is one; the standard error is inflated by the correlation area as the colours'
+    are.  FIT.json's ``alpha_censored`` records it."""
+    from . import censoring as C
+
+    if (not result.free[P.KD_ALPHA] or any(v.lossy is not None for v in item.views)
+            or not all(i.has_alpha for i in item.infos)):
+        return result
+    steps = {v.quantization_step for v in item.views}
+    if len(steps) != 1:
+        return result
+    step = steps.pop()
+    alpha = np.concatenate([np.asarray(v.target, float)[..., 3].reshape(-1)[i.pixel_index]
+                            for v, i in zip(item.views, item.infos, strict=True)])
+    if not C.clipped_alpha(alpha, step):
+        return result
+    given = _sigma_given(item)
+    tau = None
+    if given:
+        tau = float(np.median(np.concatenate([
+            C._full_sigma(v, with_alpha(np.asarray(v.target, float)).shape)[..., 3]
+            .reshape(-1)[i.pixel_index] for v, i in zip(item.views, item.infos,
+                                                        strict=True)])))
+    found = C.fit_censored_alpha(alpha, step, tau)
+    area = 1.0 if given else max(float(result.extra.get("correlation_area") or 1.0), 1.0)
+    x = np.array(result.x, float)
+    se = np.array(result.stderr, float)
+    record = {"entries": int(np.sum(alpha >= 1.0 if step is None
+                                    else np.rint(alpha / step) >= np.rint(1.0 / step))),
+              "of": int(alpha.size), "at": "clipped-float" if step is None else "clipped-code",
+              "noise_sigma": found.noise_sigma, "converged": found.converged,
+              "uncensored": float(x[P.KD_ALPHA]), "uncensored_stderr": float(se[P.KD_ALPHA])}
+    x[P.KD_ALPHA] = found.value
+    se[P.KD_ALPHA] = found.stderr * np.sqrt(area)
+    out = dataclasses.replace(result, x=x, material=P.to_material(x), stderr=se,
+                              extra={**result.extra, "alpha_censored": record})
+    if not found.converged and result.converged:
+        out = dataclasses.replace(out, converged=False, convergence_reason=(
+            "the censored fit of kd.a (an alpha clipped at 1) did not converge"))
+    return out
 
 
 EMISSION_P_VALUE = 0.05

@@ -51,7 +51,8 @@ Which pixels and entries are fitted
   and n), so a pixel with a clipped red keeps its green and blue.  On the remaining entries the
   *unclamped* model is used: at the solution it is below the clip there, and it keeps
   the objective smooth (and linear in the colours for variable projection).  Alpha is
-  not censored: an alpha of 1 is taken as kd.a = 1.
+  fitted as values here; a noisy alpha clipped at 1 gets kd.a from its censored
+  likelihood afterwards (:func:`phongfit._fit.engine._censored_alpha`).
 * **Quantised targets** (``quantization_step``, e.g. 1/255, with ``encoding`` "srgb" or
   "linear"): the pixels are the decoded linear values and each entry's noise is the
   quantisation error, :math:`\sigma_{\text{lin}} = \frac{d\,\text{linear}}{d\,\text{encoded}}

@@ -20,9 +20,20 @@ The condition number reported is that of the weighted Jacobian over the free
 parameters with the shininess column per unit of log n (so it does not depend on the
 scale of n): :math:`\kappa(J) = \sqrt{\lambda_{\max}/\lambda_{\min}}` of the scaled F.
 
-Bounds: a coefficient at 0 (an active bound) gets the unconstrained Gauss-Newton
-standard error — the curvature there — which is conservative for the one-sided
-estimate.
+Bounds.  The colour coefficients are ≥ 0, and an estimate with some of them at exactly 0
+(an active bound A; the others I) lies on that face of the feasible set: its other
+parameters are the fit with A held at 0, so their covariance is that fit's,
+:math:`s^2(F_{II})^{-1}` (:func:`bounded_inverse`), not the unconstrained
+:math:`s^2[F^{-1}]_{II}`, which spreads them along directions the bound forbids.  An
+active coefficient j gets the standard error of releasing it alone (the others of A
+held), :math:`s\sqrt{[(F_{I_jI_j})^{-1}]_{jj}}`, :math:`I_j = I \cup \{j\}`: the scale on
+which the image would move it off 0.  With the unconstrained covariance, 200 Gaussian
+fits of a red plastic sphere (ka = kd.g = kd.b = 0, ``experiments/error_bar_coverage.py``)
+covered those coefficients 99-100 % with RMS z 0.22-0.30 (and 0.71 on kd.r); on the
+face, 97-100 %, RMS z 0.44-0.63 (kd.r 1.08).  A truth *at* the bound is covered whenever
+its estimate is 0 (most fits: 0.67-0.77 of them there), so its symmetric interval covers
+more than 95 % whatever the standard error; ``FitResult`` does not report one-sided
+limits.
 """
 
 from __future__ import annotations
@@ -80,6 +91,24 @@ def _inverse_and_condition(F: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray
     return inv, cond
 
 
+def bounded_inverse(F: np.ndarray, scale: np.ndarray, active: np.ndarray) -> np.ndarray:
+    r"""F⁻¹ (p, p) for an estimate with the coefficients ``active`` (p,) at their bound 0
+    (module docstring): over the others I, :math:`(F_{II})^{-1}`; for an active j, its
+    row of :math:`(F_{I_j I_j})^{-1}` with :math:`I_j = I \cup \{j\}`; 0 between two
+    active ones."""
+    p = F.shape[0]
+    out = np.zeros((p, p))
+    inactive = np.flatnonzero(~active)
+    if inactive.size:
+        out[np.ix_(inactive, inactive)] = _inverse_and_condition(
+            F[np.ix_(inactive, inactive)], scale[inactive])[0]
+    for j in np.flatnonzero(active):
+        use = np.append(inactive, j)
+        row = _inverse_and_condition(F[np.ix_(use, use)], scale[use])[0][-1]
+        out[j, use] = out[use, j] = row
+    return out
+
+
 def condition_number(F: np.ndarray, free: np.ndarray, x: np.ndarray) -> float:
     """κ(J) over the free parameters, shininess per unit of log n (see the module docs)."""
     idx = np.flatnonzero(free)
@@ -127,7 +156,13 @@ def gauss_newton_batch(F: np.ndarray, free: np.ndarray, x: np.ndarray, *, rss, e
         return [Uncertainty((), np.full(P.NUM_PARAMS, np.nan), np.zeros((0, 0)),
                             np.zeros((0, 0)), float("nan"), float(sigma[b]), int(dof[b]))
                 for b in range(B)]
-    inv, cond = _inverse_and_condition(F[:, idx[:, None], idx[None, :]], _log_scale(x, idx))
+    Ff = F[:, idx[:, None], idx[None, :]]
+    scale = _log_scale(x, idx)
+    inv, cond = _inverse_and_condition(Ff, scale)
+    # an active bound (a colour coefficient at exactly 0): the covariance on that face
+    active = (np.asarray(x, float)[:, idx] <= 0.0) & (idx != P.SHININESS)[None, :]
+    for b in np.flatnonzero(active.any(axis=1)):
+        inv[b] = bounded_inverse(Ff[b], scale[b], active[b])
     cov = s2[:, None, None] * inv
     se = np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
