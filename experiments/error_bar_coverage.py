@@ -14,6 +14,9 @@ start):
   floats (σ estimated from the residual);
 * ``clipped`` (on request): the same noisy floats clipped to [0, 1] and written as a
   float EXR, as an image file of floats is (its exact 0s and 1s are censored);
+* ``exr`` (on request): the render plus N(0, 0.01²) on its colours only, its alpha
+  exactly as rendered (1), written as a float EXR (a render a user adds noise to: kd.a
+  is the alpha's exact value, not fitted);
 * ``8-bit``: render + N(0, 0.004²), clipped, written as an sRGB PNG and read back (the
   quantisation width is the noise floor; the residual shows the noise above it);
 * ``jpeg``: render + N(0, 0.004²), written as JPEG (quality 95, 4:2:0 chroma) and read
@@ -116,8 +119,8 @@ SCENE = {
                {"type": "point", "position": [-2, 1, 2], "attenuation": [1, 0, 0.1]}],
     "material": {"name": "jade"},
 }
-KINDS = ("gaussian", "8-bit", "jpeg", "clipped")
-DEFAULT_KINDS = KINDS[:3]  # (the committed table's; "clipped" on request)
+KINDS = ("gaussian", "8-bit", "jpeg", "clipped", "exr")
+DEFAULT_KINDS = KINDS[:3]  # (the committed table's; "clipped" and "exr" on request)
 NOISE = 0.004  # σ of the noise before the 8-bit or JPEG file's codes
 FLOAT_NOISE = 0.01  # σ of the float kinds' noise (gaussian, clipped)
 SUBSAMPLING = {"4:4:4": 0, "4:2:2": 1, "4:2:0": 2}  # JPEG chroma → Pillow's codes
@@ -153,6 +156,12 @@ def _target(kind: str, clean: np.ndarray, scene, rng: np.random.Generator, folde
 
     if kind == "gaussian":
         return View(clean + rng.normal(0.0, float_noise, clean.shape), scene)
+    if kind == "exr":  # noise on the colours only, the render's exact alpha: an EXR
+        noisy = clean.copy()
+        noisy[..., :3] += rng.normal(0.0, float_noise, clean[..., :3].shape)
+        path = folder / "t.exr"
+        write_image(path, noisy)
+        return View.from_image(read_image(path), scene)
     if kind == "clipped":  # a float image file: the noise clipped to [0, 1], then written
         path = folder / "t.exr"
         write_image(path, np.clip(clean + rng.normal(0.0, float_noise, clean.shape), 0, 1))
@@ -304,7 +313,7 @@ def summarise(rows: list[dict], seeds: dict[str, int], case: str = "32×32 jade 
     lines.append("| correlation area (median) | " + " | ".join(areas) + " |")
     adequate = [
         f"{100 * np.mean([bool(r['model_adequate']) for r in rows if r['kind'] == k]):.0f} %"
-        if k not in ("gaussian", "clipped") else "n/a (σ estimated)" for k in kinds]
+        if k not in ("gaussian", "clipped", "exr") else "n/a (σ estimated)" for k in kinds]
     lines.append("| model_adequate true | " + " | ".join(adequate) + " |")
     conv = [f"{100 * np.mean([r['converged'] for r in rows if r['kind'] == k]):.0f} %"
             for k in kinds]
@@ -334,7 +343,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kinds", default=",".join(DEFAULT_KINDS),
                     help=f"comma-separated target kinds to fit, of {','.join(KINDS)} "
                          f"(default {','.join(DEFAULT_KINDS)}; clipped: the float target "
-                         "clipped to [0, 1] and written as an EXR)")
+                         "clipped to [0, 1] and written as an EXR; exr: the noise on the "
+                         "colours only, the exact alpha, written as an EXR)")
     ap.add_argument("--quality", type=int, default=QUALITY,
                     help=f"JPEG quality of the jpeg kind, 1-100 (default {QUALITY})")
     ap.add_argument("--material", default=None,

@@ -332,9 +332,19 @@ def cmd_fit(args) -> int:
         note(f"wrote {out}: shininess {m['shininess']:.6g}, converged {d['converged']}, "
              f"residual rms {d['residual_rms']:.3g}"
              + ("" if d["converged"] else f" ({d.get('convergence_reason')})"), args.quiet)
-        fixed = [k for k, v in d.get("reasons", {}).items() if v]
-        if fixed:
-            note(f"not identifiable (held fixed): {', '.join(fixed)}", args.quiet)
+        held = [k for k, v in d.get("reasons", {}).items() if v]
+        unknown = [k for k in held if not result.is_identifiable(k)]
+        known = [k for k in held if result.is_identifiable(k)]
+        if unknown:
+            note(f"not identifiable (held fixed): {', '.join(unknown)}", args.quiet)
+        # identified but not fitted: not among --free, or kd.a from an exact alpha
+        start = [k for k in known if "held at its start value" in d["reasons"][k]]
+        if start:
+            note(f"held at the start (not among the free parameters): {', '.join(start)}",
+                 args.quiet)
+        for k in known:
+            if k not in start:
+                note(f"held: {d['reasons'][k]}", args.quiet)
         _lossy_note(d, args.quiet)
         _censored_note(d, args.quiet)
         _adequacy_warning(d, views, args.quiet)

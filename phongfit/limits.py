@@ -160,7 +160,8 @@ def require_regular(path: str | os.PathLike, what: str) -> Path:
     if stat.S_ISDIR(st.st_mode):
         raise InputError(f"{p}: is a directory, not a {what}")
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{p}: is not a regular file (a pipe or device); give a {what} file")
+        raise InputError(f"{p}: is not a regular file (a pipe or device); give a regular "
+                         f"{what} file")
     return p
 
 

@@ -1,5 +1,8 @@
-"""A noisy alpha clipped at 1 (an 8-bit PNG's code 255, a float EXR's exact 1): kd.a is
-fitted by the censored likelihood (phongfit._fit.censoring.fit_censored_alpha).
+"""The target's alpha and kd.a.  A noisy alpha clipped at 1 (an 8-bit PNG's code 255, a
+float EXR's exact 1): kd.a is fitted by the censored likelihood
+(phongfit._fit.censoring.fit_censored_alpha).  A noise-free alpha (one value on every
+fitted pixel) is kd.a's value, held, and its zero residuals do not dilute the noise
+estimate; a file without alpha does not fit kd.a.
 
 The likelihood is written out here from its definition with math.erfc (the grouped
 normal of the codes), its maximum found by a grid, and the fit checked against it; the
@@ -107,7 +110,51 @@ def test_exact_alpha_is_a_value(tmp_path):
     view, _ = noisy_png(tmp_path, 7, alpha_noise=False)
     r = fit(view)
     assert "alpha_censored" not in r.extra
-    assert r.value("kd.a") == pytest.approx(1.0, abs=1e-6)
+    assert r.value("kd.a") == 1.0 and not r.is_free("kd.a")
+    assert "exactly" in r.reasons["kd.a"]
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.55])
+def test_an_exact_alpha_does_not_dilute_the_noise(alpha):
+    """A float RGBA target whose alpha is one value on every pixel (a render's) and whose
+    colours are noisy: σ estimated from the residual is the colours' (within 10 % of the
+    true 0.01, as the RGB-only target's: identical fits), not diluted by the alpha's
+    zero residuals (by √(3/4): standard errors 13 % short, RMS z 1.12 over 100 files);
+    kd.a is that value, held, with the reason."""
+    spec = {**JADE, "material": {"name": "jade"}}
+    scene = scene_from_dict(spec)
+    clean = np.asarray(render(scene, dtype="float64"), float)
+    rgb = clean[..., :3] + np.random.default_rng(2).normal(0.0, 0.01, clean[..., :3].shape)
+    rgba = np.concatenate([rgb, np.full(rgb.shape[:2] + (1,), alpha)], axis=2)
+    plain, full = fit(View(rgb, scene)), fit(View(rgba, scene))
+    assert full.noise_sigma == pytest.approx(plain.noise_sigma, rel=1e-6)
+    assert 0.009 < full.noise_sigma < 0.011
+    names = plain.correlation["names"]
+    assert full.correlation["names"] == names
+    for n in names:
+        assert full.stderr_of(n) == pytest.approx(plain.stderr_of(n), rel=1e-6)
+    assert full.value("kd.a") == pytest.approx(alpha, rel=1e-7)  # (float32 of the fit)
+    assert not full.is_free("kd.a")
+    assert f"kd.a = {alpha:g} exactly" in full.reasons["kd.a"]
+
+
+def test_a_file_without_alpha_does_not_fit_kd_a(tmp_path):
+    """A JPEG (or any file without an alpha channel) says nothing about kd.a: the alpha
+    of 1 filled in on reading is not fitted (before, kd.a = 1 ± 0.0001 was reported)."""
+    from PIL import Image
+
+    from phongfit.io import srgb_encode
+
+    scene = scene_from_dict(JADE)
+    clean = np.asarray(render(scene, dtype="float64"), float)[..., :3]
+    noisy = np.clip(clean + np.random.default_rng(4).normal(0, 0.004, clean.shape), 0, 1)
+    path = tmp_path / "jade.png"
+    Image.fromarray(np.rint(srgb_encode(noisy) * 255).astype(np.uint8), "RGB").save(path)
+    image = read_image(path)
+    assert not image.has_alpha
+    r = fit(View.from_image(image, scene))
+    assert not r.is_free("kd.a")
+    assert "no target has an alpha channel" in r.reasons["kd.a"]
 
 
 def test_clipped_float_alpha(tmp_path):
@@ -140,3 +187,26 @@ def test_censored_alpha_numerics_stay_finite():
     found = C.fit_censored_alpha(a, 1 / 255)
     assert np.isfinite(found.value) and np.isfinite(found.stderr) and found.stderr > 0
     assert P.KD_ALPHA == P.index_of("kd.a")
+
+
+def test_cli_says_kd_a_is_the_exact_alpha(tmp_path, capsys):
+    """``phongfit fit`` on an EXR whose alpha is the render's exact 1: the note says kd.a
+    is held at it (identifiable, not fitted), not that it is unidentifiable; fit.json
+    has it identifiable, not free, and σ the colours' (about the true 0.01)."""
+    import json
+
+    from phongfit.cli import main
+
+    scene = scene_from_dict(JADE)
+    image = np.array(render(scene, dtype="float64"), float)
+    image[..., :3] += np.random.default_rng(9).normal(0, 0.01, image[..., :3].shape)
+    target, scene_file, out = tmp_path / "t.exr", tmp_path / "s.json", tmp_path / "f.json"
+    write_image(target, image)
+    scene_file.write_text(json.dumps(JADE))
+    assert main(["fit", str(target), "--scene", str(scene_file), "-o", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["identifiable"]["diffuse"][3] is True and d["free"]["diffuse"][3] is False
+    assert 0.009 < d["noise_sigma"] < 0.011
+    err = capsys.readouterr().err
+    assert "held: kd.a = 1 exactly" in err, err
+    assert not any("not identifiable" in line and "kd.a" in line for line in err.splitlines())

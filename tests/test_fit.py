@@ -266,8 +266,11 @@ def test_identifiable_layout_and_to_dict(w1):
     assert d["identifiable"]["ambient"] == [True, True, True, False]
     assert d["identifiable"]["diffuse"] == [True, True, True, True]
     names = d["correlation"]["names"]
-    assert len(d["correlation"]["matrix"]) == len(names) == 11
-    assert "shininess" in names and "ka.a" not in names
+    # kd.a is identified but not fitted: the render's alpha is exactly 1 (noise-free)
+    assert len(d["correlation"]["matrix"]) == len(names) == 10
+    assert "shininess" in names and "ka.a" not in names and "kd.a" not in names
+    assert d["free"]["diffuse"] == [True, True, True, False]
+    assert "kd.a = 1 exactly" in d["reasons"]["kd.a"]
     json.dumps(d)  # serialisable
     assert d["solver"] == "varpro" and d["phongfit_version"] == phongfit.__version__
     assert np.isfinite(r.condition_number) and r.condition_number > 1

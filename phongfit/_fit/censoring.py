@@ -201,7 +201,8 @@ def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
         sigma[..., :3] = np.where(low, s_w, np.where(high, s_hi, sigma[..., :3]))
         near = inside[..., None] & ((mu < edge + EDGE_SIGMAS * before)
                                     | (mu > top - EDGE_SIGMAS * before))
-        out.append(dataclasses.replace(v, target=target, sigma=sigma,
+        channels = np.asarray(v.target).shape[2]  # (an RGB target stays RGB: no alpha)
+        out.append(dataclasses.replace(v, target=target[..., :channels], sigma=sigma,
                                        censored=low | high | near))
     return out, count
 

@@ -34,6 +34,9 @@ Then the policies (:func:`fit_items`):
   (:func:`_censored_dark_codes`, :mod:`~phongfit._fit.censoring`);
 * a float32 fit that stagnated, or lost parameters at its solution, is refined in
   float64 from its solution (so the verdict is not that of a float32 rounding floor);
+* a noisy alpha clipped at 1 gets kd.a from its censored likelihood
+  (:func:`_censored_alpha`); a noise-free alpha (one value on every fitted pixel) is
+  kd.a's value, held by :func:`prepare` and not fitted;
 * with ``history``, the recorded iterates of the fits that led to each result, chained.
 """
 
@@ -51,7 +54,7 @@ from .._version import __version__
 from . import params as P
 from .adequacy import P_VALUE_LIMIT, assess, chi2_sf
 from .history import KINDS, solve_with_history
-from .identify import Identification, identify_batch, likely_free
+from .identify import Identification, exact_alpha, identify_batch, likely_free
 from .jacobian import Information, information
 from .objective import (
     Problem,
@@ -145,7 +148,11 @@ def prepare(views: Sequence[View], settings: FitSettings, x0: np.ndarray, *,
                                    ahead=ahead)
     if any(i.vertex_clamp is not None for i in infos):
         problem, infos = settle_vertex_clamp(settings, problem, infos, x0)
-    return Item(tuple(views), problem, infos, np.asarray(x0, float))
+    x0 = np.array(x0, float)
+    alpha = exact_alpha(infos)
+    if alpha is not None:  # a noise-free alpha: kd.a is its value
+        x0[P.KD_ALPHA] = alpha
+    return Item(tuple(views), problem, infos, x0)
 
 
 def probe_point(x0: np.ndarray, cand: np.ndarray) -> np.ndarray:
@@ -658,15 +665,18 @@ def _censored_alpha(item: Item, result: FitResult) -> FitResult:
     are.  FIT.json's ``alpha_censored`` records it."""
     from . import censoring as C
 
-    if (not result.free[P.KD_ALPHA] or any(v.lossy is not None for v in item.views)
-            or not all(i.has_alpha for i in item.infos)):
+    # the views whose alpha is fitted (a noise-free one is not: prepare)
+    pairs = [(v, i) for v, i in zip(item.views, item.infos, strict=True)
+             if i.has_alpha and i.exact_alpha is None]
+    if (not result.free[P.KD_ALPHA] or not pairs
+            or any(v.lossy is not None for v in item.views)):
         return result
-    steps = {v.quantization_step for v in item.views}
+    steps = {v.quantization_step for v, _ in pairs}
     if len(steps) != 1:
         return result
     step = steps.pop()
     alpha = np.concatenate([np.asarray(v.target, float)[..., 3].reshape(-1)[i.pixel_index]
-                            for v, i in zip(item.views, item.infos, strict=True)])
+                            for v, i in pairs])
     if not C.clipped_alpha(alpha, step):
         return result
     given = _sigma_given(item)
@@ -674,8 +684,7 @@ def _censored_alpha(item: Item, result: FitResult) -> FitResult:
     if given:
         tau = float(np.median(np.concatenate([
             C._full_sigma(v, with_alpha(np.asarray(v.target, float)).shape)[..., 3]
-            .reshape(-1)[i.pixel_index] for v, i in zip(item.views, item.infos,
-                                                        strict=True)])))
+            .reshape(-1)[i.pixel_index] for v, i in pairs])))
     found = C.fit_censored_alpha(alpha, step, tau)
     area = 1.0 if given else max(float(result.extra.get("correlation_area") or 1.0), 1.0)
     x = np.array(result.x, float)

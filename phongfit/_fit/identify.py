@@ -137,7 +137,7 @@ def likely_free(candidates: np.ndarray, infos: Sequence[ViewInfo]) -> tuple[int,
     free = np.asarray(candidates, bool).copy()
     free[[P.KA_ALPHA, P.KS_ALPHA]] = False
     plans = [i.plan for i in infos]
-    if not any(i.has_alpha for i in infos):
+    if not any(i.has_alpha and i.exact_alpha is None for i in infos):
         free[P.KD_ALPHA] = False
     if not any(p.has_ambient for p in plans):
         free[list(P.KA)] = False
@@ -149,6 +149,28 @@ def likely_free(candidates: np.ndarray, infos: Sequence[ViewInfo]) -> tuple[int,
                                       for p in plans):
         free[list(P.KE)] = False
     return tuple(int(i) for i in np.flatnonzero(free))
+
+
+def exact_alpha(infos: Sequence[ViewInfo]) -> float | None:
+    """The alpha of views whose alpha channels are all one and the same value on every
+    fitted pixel (a noise-free alpha: kd.a is that value, held there by
+    :func:`~phongfit._fit.engine.prepare`), else None."""
+    values = {i.exact_alpha for i in infos if i.has_alpha}
+    return values.pop() if len(values) == 1 and None not in values else None
+
+
+def _no_alpha_reason(infos: Sequence[ViewInfo]) -> str:
+    """Why kd.a is not fitted: no target has an alpha channel, or each one's is a single
+    value on every fitted pixel (noise-free: kd.a is held at it, :func:`~phongfit._fit.
+    engine.prepare`)."""
+    exact = sorted({i.exact_alpha for i in infos if i.has_alpha})
+    if not exact:
+        return "kd.a has no influence: no target has an alpha channel"
+    if None in exact or len(exact) > 1:
+        return ("kd.a not fitted: the targets' alpha channels are each exactly one value "
+                f"({', '.join(f'{v:g}' for v in exact if v is not None)}), and they differ")
+    return (f"kd.a = {exact[0]:g} exactly: the target's alpha is {exact[0]:g} on every fitted "
+            "pixel (a noise-free alpha is the value, not an estimate)")
 
 
 def identify_batch(F: np.ndarray, x: np.ndarray, infos: Sequence[Sequence[ViewInfo]], *,
@@ -210,7 +232,7 @@ def identify_batch(F: np.ndarray, x: np.ndarray, infos: Sequence[Sequence[ViewIn
         for j in (P.KA_ALPHA, P.KS_ALPHA):
             reasons[j] = ALPHA_REASON.format(name=P.NAMES[j])
         if no_alpha[b]:
-            reasons[P.KD_ALPHA] = "kd.a has no influence: no target has an alpha channel"
+            reasons[P.KD_ALPHA] = _no_alpha_reason(infos[b])
         for j in np.flatnonzero(no_influence[b]):
             reasons[j] = _no_influence_reason(j, x[b], infos[b], float(max_specular[b]),
                                               rel[b, j])
@@ -222,7 +244,10 @@ def identify_batch(F: np.ndarray, x: np.ndarray, infos: Sequence[Sequence[ViewIn
         for j in np.flatnonzero(ident[b] & ~cand):
             reasons[j] = (f"{P.NAMES[j]} is held at its start value (not among the free "
                           "parameters)")
-        out.append(Identification(identifiable=ident[b].copy(), free=free,
+        known = ident[b].copy()
+        if no_alpha[b] and exact_alpha(infos[b]) is not None:
+            known[P.KD_ALPHA] = True  # the image gives it exactly: identified, not fitted
+        out.append(Identification(identifiable=known, free=free,
                                   reasons=tuple(reasons), column_norm=rel[b].copy(),
                                   sine=sine[b].copy()))
     return out

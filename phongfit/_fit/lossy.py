@@ -323,17 +323,17 @@ def background(view, rendered: np.ndarray, inside: np.ndarray, spread: float) ->
 
 
 def simulate(view, clean: np.ndarray, tau: float, rng: np.random.Generator) -> np.ndarray:
-    """A replicate target (H, W, 4) of a lossy ``view``: ``clean`` (H, W, 3: the render at
-    the fitted material on its background, :func:`background`) plus N(0, τ²) per linear
-    entry (everywhere: the noise was in the image before it was compressed; clipped to
-    [0, 1] as the file's codes are), quantised to the file's 8-bit codes in its encoding
-    and put through its codec.  The target's alpha is kept (a JPEG has none)."""
+    """A replicate target (H, W, 3 or 4, as the view's) of a lossy ``view``: ``clean``
+    (H, W, 3: the render at the fitted material on its background, :func:`background`)
+    plus N(0, τ²) per linear entry (everywhere: the noise was in the image before it was
+    compressed; clipped to [0, 1] as the file's codes are), quantised to the file's 8-bit
+    codes in its encoding and put through its codec.  The target's alpha is kept, if it
+    has one (a JPEG has none)."""
     target = np.asarray(view.target, float)
     rgb = clean + rng.normal(0.0, tau, clean.shape) if tau > 0 else clean
     codes = np.rint(_encode(rgb, view.encoding) * 255.0).astype(np.uint8)
     decoded = _decode(view.lossy.round_trip(codes).astype(float) / 255.0, view.encoding)
-    out = target.copy() if target.shape[2] == 4 else np.concatenate(
-        [target, np.ones(target.shape[:2] + (1,))], axis=2)
+    out = target.copy()  # (its alpha, if it has one: a JPEG has none)
     out[..., :3] = decoded
     return out
 
@@ -1093,7 +1093,6 @@ def _plain_replicate(view, clean, inside, sigma: float, rng) -> np.ndarray:
     if view.quantization_step is not None:
         q = float(view.quantization_step)
         rgb = _decode(np.rint(_encode(rgb, view.encoding) / q) * q, view.encoding)
-    out = target.copy() if target.shape[2] == 4 else np.concatenate(
-        [target, np.ones(target.shape[:2] + (1,))], axis=2)
+    out = target.copy()
     out[..., :3] = rgb
     return out

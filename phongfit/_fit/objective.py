@@ -140,7 +140,10 @@ class View:
             from ..io.codecs import codec_of
 
             kw["lossy"] = codec_of(image.path, image.format)
-        return cls(target=image.pixels, scene=scene,
+        # an image without an alpha channel (JPEG, RGB PNG/EXR) says nothing about kd.a:
+        # its pixels' filled-in alpha of 1 is not a measurement
+        pixels = image.pixels if getattr(image, "has_alpha", True) else image.pixels[..., :3]
+        return cls(target=pixels, scene=scene,
                    quantization_step=getattr(image, "quantization_step", None),
                    encoding=getattr(image, "encoding", "linear"), **kw)
 
@@ -335,6 +338,7 @@ class ViewInfo:
     saturated: int  # RGB entries excluded as saturated / censored
     sigma_known: bool
     has_alpha: bool
+    exact_alpha: float | None = None  # the alpha when it is one value on every fitted pixel
     shading: str = "pixel"
     vertex_clamp: VertexClamp | None = None  # clamped "vertex" views (see censor_vertex_clamp)
     censored: np.ndarray | None = None  # (3, P) the working-response entries (View.censored)
@@ -751,7 +755,14 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
             if not np.any(weight[:, :3] > 0):
                 raise InputError(f"{label}: no usable pixel: every visible RGB value is "
                                  "saturated")
-    if not has_alpha:
+    # a noise-free alpha (every fitted entry the same value, as a render's or an opaque
+    # photograph's 1) is not a measurement with noise: kd.a is that value (prepare holds
+    # it there), and its entries, fitted with a residual of exactly 0, would dilute a
+    # residual-estimated noise by the alpha's share of the entries (a quarter: standard
+    # errors 13 % short on every float RGBA file with an exact alpha)
+    exact_alpha = (float(y[0, 3]) if has_alpha and y.shape[0] and np.all(y[:, 3] == y[0, 3])
+                   else None)
+    if not has_alpha or exact_alpha is not None:
         weight = np.ones_like(y) if weight is None else weight
         weight[:, 3] = 0.0
 
@@ -790,7 +801,8 @@ def stage_design(view: View, model: str | None = None, dtype="float32", *,
     info = ViewInfo(label=label, plan=plan, num_pixels=int(pixels.size), pixel_index=pixels,
                     num_entries=entries, saturated=n_saturated,
                     sigma_known=sigma_p is not None,
-                    has_alpha=has_alpha, shading=scene.shading, vertex_clamp=vclamp,
+                    has_alpha=has_alpha, exact_alpha=exact_alpha,
+                    shading=scene.shading, vertex_clamp=vclamp,
                     censored=None if censored is None else censored.T.copy())
     return StagedDesign(info, terms, design)
 
