@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 import pytest
+from scenes import one_light_sphere
 
 from phongfit._fit import View, fit
 from phongfit._fit import censoring as C
@@ -24,14 +25,7 @@ from phongfit.io import read_image, write_image
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 
-JADE = {
-    "image": {"width": 24, "height": 24},
-    "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
-    "geometry": {"type": "sphere", "radius": 1},
-    "global_ambient": [0.2, 0.2, 0.2],
-    "lights": [{"type": "directional", "direction": [-1, -1, -1]}],
-    "material": {"name": "jade"},
-}
+JADE = one_light_sphere("jade", 24)
 
 
 def cdf(a: float) -> float:
@@ -121,8 +115,7 @@ def test_an_exact_alpha_does_not_dilute_the_noise(alpha):
     true 0.01, as the RGB-only target's: identical fits), not diluted by the alpha's
     zero residuals (by √(3/4): standard errors 13 % short, RMS z 1.12 over 100 files);
     kd.a is that value, held, with the reason."""
-    spec = {**JADE, "material": {"name": "jade"}}
-    scene = scene_from_dict(spec)
+    scene = scene_from_dict(JADE)
     clean = np.asarray(render(scene, dtype="float64"), float)
     rgb = clean[..., :3] + np.random.default_rng(2).normal(0.0, 0.01, clean[..., :3].shape)
     rgba = np.concatenate([rgb, np.full(rgb.shape[:2] + (1,), alpha)], axis=2)

@@ -11,20 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes import one_light_sphere
 
 from phongfit._fit import View, fit
 from phongfit._fit import params as P
 from phongfit.render import render
 from phongfit.scene import scene_from_dict
 
-RED_PLASTIC = {
-    "image": {"width": 32, "height": 32},
-    "camera": {"eye": [0, 0, 3], "fov_y_deg": 45},
-    "geometry": {"type": "sphere", "radius": 1},
-    "global_ambient": [0.2, 0.2, 0.2],
-    "lights": [{"type": "directional", "direction": [-1, -1, -1]}],
-    "material": {"name": "red_plastic"},
-}
+RED_PLASTIC = one_light_sphere("red_plastic", 32)
 
 
 @pytest.fixture(scope="module")
