@@ -183,7 +183,7 @@ def working_views(views: Sequence[View], x: np.ndarray, tau: float | None,
             out.append(v)
             continue
         target = np.array(with_alpha(np.asarray(v.target, float)))  # written below
-        sigma = _full_sigma(v, target.shape)
+        sigma = full_sigma(v, target.shape)
         if tau is not None:  # as the noise refit makes them (engine._residual_noise_views)
             sq = v.quantisation_sigma()
             sigma[..., :3] = np.sqrt(sq[..., :3] ** 2 + float(tau) ** 2)
@@ -245,7 +245,7 @@ def moved(x_new: np.ndarray, x_old: np.ndarray, stderr: np.ndarray, free: np.nda
     return float(np.max(np.where(free, d / se, 0.0), initial=0.0))
 
 
-def _full_sigma(view: View, shape) -> np.ndarray:
+def full_sigma(view: View, shape) -> np.ndarray:
     """The view's given σ as an (H, W, 4) array."""
     s = np.asarray(view.sigma, float)
     if s.ndim == 2:

@@ -683,7 +683,7 @@ def _censored_alpha(item: Item, result: FitResult) -> FitResult:
     tau = None
     if given:
         tau = float(np.median(np.concatenate([
-            C._full_sigma(v, with_alpha(np.asarray(v.target, float)).shape)[..., 3]
+            C.full_sigma(v, with_alpha(np.asarray(v.target, float)).shape)[..., 3]
             .reshape(-1)[i.pixel_index] for v, i in pairs])))
     found = C.fit_censored_alpha(alpha, step, tau)
     area = 1.0 if given else max(float(result.extra.get("correlation_area") or 1.0), 1.0)

@@ -163,12 +163,12 @@ def _no_alpha_reason(infos: Sequence[ViewInfo]) -> str:
     """Why kd.a is not fitted: no target has an alpha channel, or each one's is a single
     value on every fitted pixel (noise-free: kd.a is held at it, :func:`~phongfit._fit.
     engine.prepare`)."""
-    exact = sorted({i.exact_alpha for i in infos if i.has_alpha})
-    if not exact:
+    if not any(i.has_alpha for i in infos):
         return "kd.a has no influence: no target has an alpha channel"
-    if None in exact or len(exact) > 1:
+    exact = sorted({i.exact_alpha for i in infos if i.has_alpha and i.exact_alpha is not None})
+    if len(exact) != 1:
         return ("kd.a not fitted: the targets' alpha channels are each exactly one value "
-                f"({', '.join(f'{v:g}' for v in exact if v is not None)}), and they differ")
+                f"({', '.join(f'{v:g}' for v in exact)}), and they differ")
     return (f"kd.a = {exact[0]:g} exactly: the target's alpha is {exact[0]:g} on every fitted "
             "pixel (a noise-free alpha is the value, not an estimate)")
 
