@@ -146,33 +146,33 @@ Known limits
 ------------
 Measured (``experiments/error_bar_coverage.py``: noise 0.004 before the codec, σ not
 given; the tables in the README).  The 32 × 32 jade sphere at quality 95, 200 fits:
-93.5-96.5 % per parameter, RMS z 0.97 (seeds 1000-1199).  Twelve other cases of 40 fits
-(eleven materials at qualities 70-95, 32²-40²): mean 95.8 % over their 120 cells, 6
-cells below 90 % (about 6 expected by chance at 40 fits), 27 at 100 % (15 expected).
+92.5-97.0 % per parameter, RMS z 0.98 (seeds 1000-1199).  Twelve other cases of 40 fits
+(eleven materials at qualities 70-95, 32²-40²): mean 95.5 % over their 120 cells, 7
+cells below 90 % (about 6 expected by chance at 40 fits), 29 at 100 % (15 expected).
 Brass at quality 80, whose clipped highlight failed before :func:`white_margin`
-(ks.g 77.5 %, RMS z 1.30), is at 90.0-100 %, RMS z 0.90; brass 32² at quality 90
-(200 fresh fits) at 96.0-98.0 %, RMS z 0.91 (96.0-99.0 % with τ̂ 0.0071 for 0.004 while
+(ks.g 77.5 %, RMS z 1.30), is at 87.5-100 %, RMS z 1.02; brass 32² at quality 90
+(200 fresh fits) at 92.5-98.5 %, RMS z 0.93 (96.0-99.0 % with τ̂ 0.0071 for 0.004 while
 :func:`codec_residual` counted the codes the margin leaves out).  The default teapot
-scene (48 × 36, three lights) at quality 90: 90.0-100 %, RMS z 0.99 (40 fits).  What
+scene (48 × 36, three lights) at quality 90: 90.0-97.5 %, RMS z 1.04 (40 fits).  What
 remains:
 
-* **too wide on some materials**: the cells at 100 % are chrome's, silver's, brass's at
-  quality 80, red plastic's coefficients at their bound, silver's removed directions and pearl's
-  ambient; polished gold 40² at quality 85 (200 fits) covers ka.g 98.5 % (RMS z
-  0.80-0.86 on ka and kd); jade 32² at quality 95 (seeds 3000-3099) 95.0-100 %, RMS z
-  0.89; where the codec removes a direction together with its noise
-  (silver's specular chroma) the variance along it is set to 1/:data:`SINGULAR_FLOOR`²
-  spreads² ("unknown"), a convention;
+* **too wide on some materials**: the cells at 100 % are chrome's, silver's, copper's,
+  ruby's, red plastic's coefficients at their bound (and its kd.r, correlated with them);
+  polished gold 40² at quality 85 (200 fits) covers kd.r and kd.g 98.5 % (RMS z
+  0.77-0.86 on ka and kd), silver 32² at quality 80 97.5-100 % (RMS z 0.73); where the
+  codec removes a direction together with its noise (silver's specular chroma) the
+  variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), a
+  convention;
 * **where the intervals' scale has no fixed point** (:func:`interval_jacobian`: the codec
   nearly removes a direction, a grey material's chroma at low quality) the widest round
   is taken: silver 48² at quality 60 covers 100 % with RMS z 0.22 (it was 75 % on ka.b
   with z down to -71 before), so such intervals are far too wide, and honest only in
   that they do not claim what the file cannot tell;
-* **jade at quality 85 has a blue bias** the correction leaves (mean z +0.50 on kd.b,
-  −0.63 on ks.b over 40 fits; ks.b covers 80 %, ka.g 85 %), with every version of the
-  white margin and of the noise level; its green highlight is clipped and the chroma of
-  4:2:0 mixes it into blue; a pearl sphere under a Phong spotlight at quality 85 (80
-  fits) covers its blue colours 88.8-92.5 % (RMS z 1.03-1.08) and ks.r 100 % (0.72):
+* **jade at quality 85 has a blue bias** the correction leaves (mean z +0.52 on kd.b,
+  −0.57 on ks.b over 40 fits; both cover 85 %), with every version of the white margin
+  and of the noise level; its green highlight is clipped and the chroma of 4:2:0 mixes
+  it into blue; a pearl sphere under a Phong spotlight at quality 85 (80 fits) covers
+  its blue colours 91.2-93.8 % (RMS z 1.04-1.12) and the others 97.5-98.8 % (0.78-0.94):
   the colour channels' intervals are not equally honest at quality 85;
 * **the white margin is one number per file**: the lowest code of the codec's image of
   the fitted render over its clipped entries, at τ = 0; every code from there to 255 is
