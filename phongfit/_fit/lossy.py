@@ -159,10 +159,12 @@ remains:
 * **too wide on some materials**: the cells at 100 % are chrome's, silver's, copper's,
   ruby's, red plastic's coefficients at their bound (and its kd.r, correlated with them);
   polished gold 40² at quality 85 (200 fits) covers kd.r and kd.g 98.5 % (RMS z
-  0.77-0.86 on ka and kd), silver 32² at quality 80 97.5-100 % (RMS z 0.73); where the
-  codec removes a direction together with its noise (silver's specular chroma) the
+  0.77-0.86 on ka and kd), silver 32² at quality 80 97.5-100 % (RMS z 0.73), and a grey
+  white plastic 32² at quality 75 100 % in every cell (RMS z 0.36: 40 fits); where the
+  codec removes a direction together with its noise (a grey material's chroma) the
   variance along it is set to 1/:data:`SINGULAR_FLOOR`² spreads² ("unknown"), a
-  convention;
+  convention that is honest about the file (a slightly coloured truth gives the same
+  image) but far too wide at a grey truth;
 * **where the intervals' scale has no fixed point** (:func:`interval_jacobian`: the codec
   nearly removes a direction, a grey material's chroma at low quality) the widest round
   is taken: silver 48² at quality 60 covers 100 % with RMS z 0.22 (it was 75 % on ka.b
