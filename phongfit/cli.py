@@ -298,6 +298,7 @@ def _fit_settings(args, *, multistart: int = 0):
 
 def cmd_fit(args) -> int:
     from ._fit import fit
+    from ._fit.identify import NOT_FREE_REASON
     from .io import atomic_write_texts, mtl_text
 
     out = _check_output(args.output)
@@ -338,7 +339,7 @@ def cmd_fit(args) -> int:
         if unknown:
             note(f"not identifiable (held fixed): {', '.join(unknown)}", args.quiet)
         # identified but not fitted: not among --free, or kd.a from an exact alpha
-        start = [k for k in known if "held at its start value" in d["reasons"][k]]
+        start = [k for k in known if d["reasons"][k] == NOT_FREE_REASON.format(name=k)]
         if start:
             note(f"held at the start (not among the free parameters): {', '.join(start)}",
                  args.quiet)

@@ -259,6 +259,15 @@ ALPHA_STEP_TOL = 1e-9
 """The alpha's censored likelihood is maximised to this (relative, on μ and log τ)."""
 
 
+def alpha_at_top(alpha: np.ndarray, step: float | None) -> np.ndarray:
+    """Which alpha entries (1-D) are at the clip: the top code, or a float's 1 (or above:
+    not a clip, which :func:`clipped_alpha` tells apart)."""
+    a = np.asarray(alpha, float)
+    if step is None:
+        return a >= 1.0
+    return np.rint(a / float(step)) >= np.rint(1.0 / float(step))
+
+
 def clipped_alpha(alpha: np.ndarray, step: float | None) -> bool:
     r"""Whether the fitted pixels' alpha ``alpha`` (1-D) is a noisy value clipped at 1:
     some entries at the top (the top code; a float's exact 1 with nothing above) and
@@ -267,12 +276,11 @@ def clipped_alpha(alpha: np.ndarray, step: float | None) -> bool:
     a = np.asarray(alpha, float)
     if a.size < 2:
         return False
+    top = alpha_at_top(a, step)
     if step is None:
-        top = a == 1.0
-        below = a[a < 1.0]
+        below = a[~top]
         return bool(top.any() and not np.any(a > 1.0) and below.size
                     and np.ptp(below) > FLOAT_NOISE_FLOOR)
-    top = np.rint(a / float(step)) >= np.rint(1.0 / float(step))
     return bool(top.any() and not top.all())
 
 
@@ -301,10 +309,10 @@ def alpha_log_likelihood(mu: float, tau: float, alpha: np.ndarray,
 
     a = np.asarray(alpha, float)
     if step is None:
-        seen = a[a < 1.0]
-        r = (seen - mu) / tau
+        top = alpha_at_top(a, None)
+        r = (a[~top] - mu) / tau
         return float(np.sum(-0.5 * r * r - np.log(tau) - 0.5 * np.log(2.0 * np.pi))
-                     + np.sum(a >= 1.0) * log_ndtr((mu - 1.0) / tau))
+                     + np.sum(top) * log_ndtr((mu - 1.0) / tau))
     q = float(step)
     codes, counts = np.unique(np.rint(a / q).astype(np.int64), return_counts=True)
     top = int(np.rint(1.0 / q))

@@ -689,8 +689,7 @@ def _censored_alpha(item: Item, result: FitResult) -> FitResult:
     area = 1.0 if given else max(float(result.extra.get("correlation_area") or 1.0), 1.0)
     x = np.array(result.x, float)
     se = np.array(result.stderr, float)
-    record = {"entries": int(np.sum(alpha >= 1.0 if step is None
-                                    else np.rint(alpha / step) >= np.rint(1.0 / step))),
+    record = {"entries": int(np.sum(C.alpha_at_top(alpha, step))),
               "of": int(alpha.size), "at": "clipped-float" if step is None else "clipped-code",
               "noise_sigma": found.noise_sigma, "converged": found.converged,
               "uncensored": float(x[P.KD_ALPHA]), "uncensored_stderr": float(se[P.KD_ALPHA])}

@@ -43,6 +43,8 @@ PRIORITY: tuple[int, ...] = (*P.KD, P.KD_ALPHA, *P.KS, P.SHININESS, *P.KA, *P.KE
 ALPHA_REASON = ("{name} never influences the image: the output alpha is kd.a "
                 "(OpenGL), the alphas of ka and ks are unused")
 _CHANNEL = {0: "red", 1: "green", 2: "blue"}
+NOT_FREE_REASON = "{name} is held at its start value (not among the free parameters)"
+"""The reason of an identifiable parameter that ``free`` (``--free``) leaves out."""
 
 
 @dataclass(frozen=True)
@@ -165,11 +167,12 @@ def _no_alpha_reason(infos: Sequence[ViewInfo]) -> str:
     engine.prepare`)."""
     if not any(i.has_alpha for i in infos):
         return "kd.a has no influence: no target has an alpha channel"
-    exact = sorted({i.exact_alpha for i in infos if i.has_alpha and i.exact_alpha is not None})
-    if len(exact) != 1:
+    value = exact_alpha(infos)
+    if value is None:
+        exact = sorted({i.exact_alpha for i in infos if i.exact_alpha is not None})
         return ("kd.a not fitted: the targets' alpha channels are each exactly one value "
                 f"({', '.join(f'{v:g}' for v in exact)}), and they differ")
-    return (f"kd.a = {exact[0]:g} exactly: the target's alpha is {exact[0]:g} on every fitted "
+    return (f"kd.a = {value:g} exactly: the target's alpha is {value:g} on every fitted "
             "pixel (a noise-free alpha is the value, not an estimate)")
 
 
@@ -242,8 +245,7 @@ def identify_batch(F: np.ndarray, x: np.ndarray, infos: Sequence[Sequence[ViewIn
                 reasons[j] = _confounded_reason(j, sorted(big, key=rank.get), infos[b])
         free = ident[b] & cand
         for j in np.flatnonzero(ident[b] & ~cand):
-            reasons[j] = (f"{P.NAMES[j]} is held at its start value (not among the free "
-                          "parameters)")
+            reasons[j] = NOT_FREE_REASON.format(name=P.NAMES[j])
         known = ident[b].copy()
         if no_alpha[b] and exact_alpha(infos[b]) is not None:
             known[P.KD_ALPHA] = True  # the image gives it exactly: identified, not fitted
